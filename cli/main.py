@@ -1,0 +1,77 @@
+"""The `mirrorlidar` command: one subcommand per pipeline stage.
+
+Subcommands live in their own modules (`cli/<name>.py`, each exposing `command`); a stage that
+is not built yet simply has no module, so it does not appear in the CLI.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import logging
+import sys
+
+import click
+
+from toolkit.errors import InputError
+
+# Order here is the order in `mirrorlidar --help`.
+COMMAND_MODULES = ("simulate", "sync", "project", "calibrate", "map", "evaluate", "report", "reproduce")
+
+
+class _Main(click.Group):
+    """Group that turns user-input errors into one line and exit code 2."""
+
+    def invoke(self, ctx: click.Context):  # noqa: D401 - click API
+        try:
+            return super().invoke(ctx)
+        except InputError as exc:
+            if ctx.obj and ctx.obj.get("debug"):
+                raise
+            click.echo(f"Error: {exc}", err=True)
+            sys.exit(2)
+        except (click.ClickException, click.Abort, click.exceptions.Exit, SystemExit):
+            raise
+        except KeyboardInterrupt:
+            click.echo("Interrupted.", err=True)
+            sys.exit(130)
+        except Exception as exc:  # internal failure: exit 1, traceback only with --debug
+            if ctx.obj and ctx.obj.get("debug"):
+                raise
+            click.echo(f"Internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", err=True)
+            sys.exit(1)
+
+
+@click.group(cls=_Main, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.option("--debug", is_flag=True, help="Show full tracebacks instead of one-line errors.")
+@click.option("-v", "--verbose", count=True, help="More log output (-v info, -vv debug).")
+@click.version_option(package_name="mirrorlidar")
+@click.pass_context
+def app(ctx: click.Context, debug: bool, verbose: int) -> None:
+    """Livox Mid-40 + spinning mirror rig: from raw captures to calibrated maps and reports.
+
+    \b
+    Typical chain:
+      mirrorlidar simulate calibration --out sim/        # or use your own rig's logs
+      mirrorlidar calibrate sim/calib.yaml -o calib.json
+      mirrorlidar project sim/station1.csv --calibration calib.json --station s1 -o s1.ply
+      mirrorlidar evaluate planes --reference sim/gt.pcd --cloud s1.ply --features sim/features.yaml -o eval/
+    """
+    ctx.ensure_object(dict)
+    ctx.obj["debug"] = debug
+    level = logging.WARNING - 10 * min(verbose, 2)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+
+
+for _name in COMMAND_MODULES:
+    if importlib.util.find_spec(f"cli.{_name}") is not None:
+        app.add_command(importlib.import_module(f"cli.{_name}").command)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app(prog_name="mirrorlidar")
+
+
+if __name__ == "__main__":
+    main()
