@@ -1,0 +1,70 @@
+"""Dataset assembly helpers shared by the simulators: point tables and manifest.json."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.io.atomic import atomic_path, write_json_atomic
+
+ROW_GROUP_ROWS = 1 << 20
+
+
+def write_point_table(path: str | os.PathLike, columns: dict[str, np.ndarray]) -> Path:
+    """Write columns as a Parquet point table (DESIGN.md §4), atomically, in row groups."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.table({k: np.ascontiguousarray(v) for k, v in columns.items()})
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, row_group_size=ROW_GROUP_ROWS, compression="zstd")
+    return Path(path)
+
+
+def versions() -> dict[str, str]:
+    """Versions of the packages that shape a simulated dataset."""
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for name in ("mirrorlidar", "numpy", "open3d", "scipy", "pyarrow"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return out
+
+
+def sha256(path: str | os.PathLike) -> str:
+    """SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def write_manifest(out_dir: str | os.PathLike, kind: str, parameters: dict, seed: int | None,
+                   truth: list[str], files: list[str] | None = None) -> Path:
+    """Write DIR/manifest.json: kind, parameters, seed, truth file names, file hashes, versions.
+
+    Versions are recorded without the Python patch level so regenerating on a different patch
+    release gives the same bytes.
+    """
+    out = Path(out_dir)
+    listed = sorted(set((files or []) + truth))
+    manifest = {
+        "kind": kind,
+        "generator": "mirrorlidar simulate",
+        "seed": seed,
+        "parameters": parameters,
+        "truth": truth,
+        "files": {name: {"bytes": (out / name).stat().st_size, "sha256": sha256(out / name)}
+                  for name in listed if (out / name).exists()},
+        "versions": versions(),
+    }
+    write_json_atomic(out / "manifest.json", manifest)
+    return out / "manifest.json"
