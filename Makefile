@@ -1,0 +1,29 @@
+# Two commands on a fresh Debian machine (see README):
+#   make reproduce   install everything, regenerate the paper's tables and figures from sample_data/
+#   make test        install everything, lint and run the test suite
+.PHONY: install test lint reproduce bench sample clean
+
+VENV := .venv
+BIN := $(VENV)/bin
+OUT ?= reports_out
+
+install:
+	@bash scripts/bootstrap.sh
+
+lint: install
+	$(BIN)/ruff check toolkit cli reports tests benchmarks
+
+test: install lint
+	$(BIN)/python -m pytest -q
+
+reproduce: install
+	$(BIN)/mirrorlidar reproduce --out $(OUT)
+
+bench: install
+	$(BIN)/python benchmarks/run_all.py
+
+sample: install
+	$(BIN)/mirrorlidar simulate sample --out sample_data
+
+clean:
+	rm -rf $(OUT) .pytest_cache .ruff_cache

@@ -1,0 +1,120 @@
+"""The calibration file (JSON, DESIGN.md §4): load, validate, save.
+
+Required: `model`, `mirror_plane`, `axis`; everything else optional on input and written on
+output. The plane is normalised to a unit normal on load (eq. 5); a zero normal is an error.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from toolkit.errors import InputError
+from toolkit.geometry.mirror import COUNTS_PER_REV, axis_pose, project
+from toolkit.geometry.tait_bryan import pose_from_tait_bryan
+from toolkit.io.atomic import write_json_atomic
+
+
+class Axis(BaseModel):
+    """Rotation-axis pose M_cal = TB(0, py, pz, 0, fi, ka) (px and om fixed by gauge)."""
+
+    model_config = ConfigDict(extra="forbid")
+    py: float = 0.0
+    pz: float = 0.0
+    fi: float = 0.0
+    ka: float = 0.0
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.py, self.pz, self.fi, self.ka])
+
+
+class Station(BaseModel):
+    """A station pose (Tait-Bryan px, py, pz, om, fi, ka) plus optional fit statistics."""
+
+    model_config = ConfigDict(extra="allow")
+    pose_tait_bryan: list[float] = Field(min_length=6, max_length=6)
+
+    @field_validator("pose_tait_bryan")
+    @classmethod
+    def _finite(cls, v: list[float]) -> list[float]:
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError("pose values must be finite")
+        return v
+
+
+class MirrorCalibration(BaseModel):
+    """Mirror plane + axis (+ station poses and fit statistics) of one rig."""
+
+    model_config = ConfigDict(extra="allow")
+    model: Literal["physical", "paper"]
+    mirror_plane: list[float] = Field(min_length=4, max_length=4)
+    axis: Axis
+    counts_per_rev: int = Field(default=COUNTS_PER_REV, gt=0)
+    stations: dict[str, Station] = Field(default_factory=dict)
+    rms_m: float | None = None
+    n_correspondences: int | None = None
+    iterations: int | None = None
+    covariance: list[list[float]] | None = None
+
+    @field_validator("mirror_plane")
+    @classmethod
+    def _unit_normal(cls, v: list[float]) -> list[float]:
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError("mirror_plane values must be finite")
+        norm = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+        if norm < 1e-9:
+            raise ValueError("mirror_plane normal (a, b, c) is zero")
+        if abs(norm - 1.0) < 1e-12:
+            return list(v)
+        return [x / norm for x in v]
+
+    def axis_pose(self) -> np.ndarray:
+        """M_cal as a 4×4 matrix."""
+        return axis_pose(self.axis.py, self.axis.pz, self.axis.fi, self.axis.ka)
+
+    def station_pose(self, name: str) -> np.ndarray:
+        """4×4 pose of a named station; InputError naming the known ones if missing."""
+        if name not in self.stations:
+            known = ", ".join(sorted(self.stations)) or "none"
+            raise InputError(f"station {name!r} is not in the calibration (known: {known})")
+        return pose_from_tait_bryan(self.stations[name].pose_tait_bryan)
+
+    def project(self, points: np.ndarray, theta: np.ndarray, pose: np.ndarray | None = None) -> np.ndarray:
+        """Raw Livox points + mirror angles → 3-D points (Livox frame, or `pose` applied)."""
+        P = project(points, theta, np.asarray(self.mirror_plane), self.axis_pose(), model=self.model)
+        if pose is not None:
+            P = P @ pose[:3, :3].T + pose[:3, 3]
+        return P
+
+
+def _first_error(path: os.PathLike | str, exc: ValidationError) -> InputError:
+    err = exc.errors()[0]
+    where = ".".join(str(p) for p in err["loc"]) or "(top level)"
+    return InputError(f"{path}: field {where}: {err['msg']}")
+
+
+def load_calibration(path: os.PathLike | str) -> MirrorCalibration:
+    """Read and validate a calibration JSON; one-line InputError on any problem."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = json.load(fh)
+    except FileNotFoundError:
+        raise InputError(f"{path}: calibration file not found") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a JSON object at the top level")
+    try:
+        return MirrorCalibration.model_validate(data)
+    except ValidationError as exc:
+        raise _first_error(path, exc) from None
+
+
+def save_calibration(path: os.PathLike | str, calib: MirrorCalibration) -> None:
+    """Write the calibration JSON atomically."""
+    write_json_atomic(path, calib.model_dump(exclude_none=True))
