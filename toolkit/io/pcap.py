@@ -1,0 +1,401 @@
+"""pcap / pcapng capture files of UDP streams (Ethernet/IPv4/UDP; DESIGN.md §4).
+
+Writing produces classic libpcap files (µs or ns resolution, linktype Ethernet), atomically.
+Reading accepts classic pcap (either byte order, µs or ns) and pcapng (framing by dpkt), with
+Ethernet (optionally 802.1Q-tagged), Linux cooked (SLL/SLL2), BSD loopback and raw-IP link
+layers. The classic reader scans record headers in a loop (the only per-packet Python work);
+link/IP/UDP headers are parsed with NumPy over whole blocks, so whole captures stream in
+bounded memory.
+
+Public API
+----------
+- ``PcapWriter(path, nanosecond=False)`` context manager; ``.write(host_time_s, src_port,
+  dst_port, payload)`` and ``.write_batch(host_time_s, src_port, dst_port, payloads, src_ip=,
+  dst_ip=)`` where ``payloads`` is a (R, L) uint8 matrix or a list of bytes (records are written
+  in the order given).
+- ``write_pcap(path, records, nanosecond=False)``: ``records`` iterable of
+  ``(host_time_s, src_port, dst_port, payload_bytes)``.
+- ``write_pcap_arrays(path, host_time_s, src_port, dst_port, payloads, sort=True)``: bulk
+  variant; with ``sort`` records are written in stable order of host time (arrival order).
+- ``iter_udp_batches(path, chunk_bytes=...) -> Iterator[UdpBatch]``: every UDP datagram.
+- ``iter_streams(path, ports={"livox": 56001, "encoder": 10001}, by="dst")`` ->
+  ``Iterator[dict[str, UdpBatch]]``: the same batches demultiplexed by UDP port.
+- ``UdpBatch``: ``host_time`` (s), ``src_port``, ``dst_port``, ``payload_length``,
+  ``file_offset`` (byte offset of the record in the file), ``.rows(length) -> (n, length)``
+  uint8 matrix of the payloads with that length, ``.payload(i) -> bytes``, ``.select(mask)``.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import os
+import struct
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.errors import InputError
+from toolkit.io.atomic import atomic_path
+
+log = logging.getLogger(__name__)
+
+DEFAULT_PORTS = {"livox": 56001, "encoder": 10001}
+LINKTYPE_NULL, LINKTYPE_ETHERNET, LINKTYPE_RAW, LINKTYPE_SLL, LINKTYPE_IPV4, LINKTYPE_SLL2 = 0, 1, 101, 113, 228, 276
+_MAGIC_US, _MAGIC_NS = 0xA1B2C3D4, 0xA1B23C4D
+_FRAME_HDR = 14 + 20 + 8  # Ethernet + IPv4 + UDP
+_DEFAULT_CHUNK = 32 << 20
+
+
+# ----------------------------------------------------------------------------------------- writing
+def _ip_int(ip) -> int:
+    return int(ipaddress.IPv4Address(ip)) if isinstance(ip, str) else int(ip)
+
+
+def _frame_headers(n: int, lengths: np.ndarray, host_time: np.ndarray, src_port, dst_port, src_ip, dst_ip,
+                   nanosecond: bool, ident0: int) -> np.ndarray:
+    """(n, 58) uint8: pcap record header + Ethernet + IPv4 + UDP headers."""
+    h = np.zeros((n, 16 + _FRAME_HDR), np.uint8)
+    t = np.asarray(host_time, dtype=np.float64)
+    sec = np.floor(t)
+    scale = 1e9 if nanosecond else 1e6
+    sub = np.rint((t - sec) * scale).astype(np.int64)
+    sec = sec.astype(np.int64) + (sub >= scale)
+    sub = np.where(sub >= scale, sub - int(scale), sub)
+    frame_len = (lengths + _FRAME_HDR).astype(np.uint32)
+    rec = np.empty((n, 4), "<u4")
+    rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3] = sec, sub, frame_len, frame_len
+    h[:, :16] = rec.view(np.uint8).reshape(n, 16)
+    e = 16
+    h[:, e:e + 6] = (0x02, 0x00, 0x00, 0x00, 0x00, 0x01)  # locally administered MACs
+    h[:, e + 6:e + 12] = (0x02, 0x00, 0x00, 0x00, 0x00, 0x02)
+    h[:, e + 12:e + 14] = (0x08, 0x00)
+    ip = e + 14
+    total = (lengths + 28).astype(np.uint16)
+    ident = (np.arange(n, dtype=np.int64) + ident0) & 0xFFFF
+    sip = np.broadcast_to(np.asarray([_ip_int(x) for x in np.atleast_1d(src_ip)], np.uint32), (n,))
+    dip = np.broadcast_to(np.asarray([_ip_int(x) for x in np.atleast_1d(dst_ip)], np.uint32), (n,))
+    h[:, ip] = 0x45
+    h[:, ip + 2], h[:, ip + 3] = total >> 8, total & 0xFF
+    h[:, ip + 4], h[:, ip + 5] = ident >> 8, ident & 0xFF
+    h[:, ip + 6] = 0x40  # don't fragment
+    h[:, ip + 8], h[:, ip + 9] = 64, 17
+    for k in range(4):
+        h[:, ip + 12 + k] = (sip >> (24 - 8 * k)) & 0xFF
+        h[:, ip + 16 + k] = (dip >> (24 - 8 * k)) & 0xFF
+    words = h[:, ip:ip + 20].astype(np.uint32).reshape(n, 10, 2)
+    s = (words[:, :, 0] << 8 | words[:, :, 1]).sum(axis=1)
+    s = (s & 0xFFFF) + (s >> 16)
+    s = (s & 0xFFFF) + (s >> 16)
+    ck = (~s) & 0xFFFF
+    h[:, ip + 10], h[:, ip + 11] = ck >> 8, ck & 0xFF
+    u = ip + 20
+    sp = np.broadcast_to(np.asarray(src_port, np.uint32), (n,))
+    dp = np.broadcast_to(np.asarray(dst_port, np.uint32), (n,))
+    ul = (lengths + 8).astype(np.uint32)
+    h[:, u], h[:, u + 1] = sp >> 8, sp & 0xFF
+    h[:, u + 2], h[:, u + 3] = dp >> 8, dp & 0xFF
+    h[:, u + 4], h[:, u + 5] = ul >> 8, ul & 0xFF
+    return h
+
+
+class PcapWriter:
+    """Streaming classic-pcap writer (Ethernet/IPv4/UDP frames), atomic on close."""
+
+    def __init__(self, path: str | os.PathLike, nanosecond: bool = False, snaplen: int = 65535):
+        self.path = Path(path)
+        self.nanosecond = nanosecond
+        self.snaplen = snaplen
+        self._ctx = None
+        self._fh = None
+        self._ident = 0
+        self.records = 0
+
+    def __enter__(self) -> PcapWriter:
+        self._ctx = atomic_path(self.path)
+        tmp = self._ctx.__enter__()
+        self._fh = open(tmp, "wb")
+        magic = _MAGIC_NS if self.nanosecond else _MAGIC_US
+        self._fh.write(struct.pack("<IHHiIII", magic, 2, 4, 0, 0, self.snaplen, LINKTYPE_ETHERNET))
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        self._fh.close()
+        return bool(self._ctx.__exit__(exc_type, exc, tb))
+
+    def write(self, host_time_s: float, src_port: int, dst_port: int, payload: bytes, **ips) -> None:
+        """Write one datagram."""
+        self.write_batch(np.array([host_time_s]), src_port, dst_port, [bytes(payload)], **ips)
+
+    def write_batch(self, host_time_s, src_port, dst_port, payloads, src_ip="192.168.1.100",
+                    dst_ip="192.168.1.50") -> None:
+        """Write R datagrams in the given order (vectorised frame construction)."""
+        host_time_s = np.asarray(host_time_s, dtype=np.float64).reshape(-1)
+        n = host_time_s.shape[0]
+        if n == 0:
+            return
+        if isinstance(payloads, np.ndarray) and payloads.ndim == 2:
+            mat = np.ascontiguousarray(payloads, dtype=np.uint8)
+            lengths = np.full(n, mat.shape[1], np.int64)
+            flat = mat.reshape(-1)
+        else:
+            lst = [bytes(p) for p in payloads]
+            lengths = np.fromiter((len(p) for p in lst), np.int64, count=len(lst))
+            flat = np.frombuffer(b"".join(lst), np.uint8)
+        if lengths.shape[0] != n:
+            raise ValueError("payloads and host_time_s differ in length")
+        if np.any(lengths > 65507):
+            raise ValueError("UDP payload longer than 65507 bytes")
+        hdr = _frame_headers(n, lengths, host_time_s, src_port, dst_port, src_ip, dst_ip, self.nanosecond,
+                             self._ident)
+        self._ident += n
+        hl = hdr.shape[1]
+        rec_len = hl + lengths
+        starts = np.concatenate([[0], np.cumsum(rec_len)[:-1]])
+        out = np.empty(int(rec_len.sum()), np.uint8)
+        out[starts[:, None] + np.arange(hl)] = hdr
+        pay_starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+        dest = np.repeat(starts + hl - pay_starts, lengths) + np.arange(flat.shape[0])
+        out[dest] = flat
+        self._fh.write(out.tobytes())
+        self.records += n
+
+
+def write_pcap(path: str | os.PathLike, records: Iterable[tuple[float, int, int, bytes]],
+               nanosecond: bool = False, batch: int = 8192) -> int:
+    """Write (host_time_s, src_port, dst_port, payload) records to a classic pcap; returns count."""
+    with PcapWriter(path, nanosecond=nanosecond) as w:
+        buf: list[tuple[float, int, int, bytes]] = []
+
+        def flush():
+            if buf:
+                w.write_batch(np.array([r[0] for r in buf]), np.array([r[1] for r in buf]),
+                              np.array([r[2] for r in buf]), [r[3] for r in buf])
+                buf.clear()
+
+        for r in records:
+            buf.append(r)
+            if len(buf) >= batch:
+                flush()
+        flush()
+        return w.records
+
+
+def write_pcap_arrays(path: str | os.PathLike, host_time_s, src_port, dst_port, payloads, sort: bool = True,
+                      nanosecond: bool = False, batch: int = 65536) -> int:
+    """Bulk write: arrays of R records (payloads (R, L) uint8 or list of bytes); returns count."""
+    t = np.asarray(host_time_s, dtype=np.float64).reshape(-1)
+    sp = np.broadcast_to(np.asarray(src_port), t.shape)
+    dp = np.broadcast_to(np.asarray(dst_port), t.shape)
+    order = np.argsort(t, kind="stable") if sort else np.arange(t.shape[0])
+    is_mat = isinstance(payloads, np.ndarray) and payloads.ndim == 2
+    with PcapWriter(path, nanosecond=nanosecond) as w:
+        for a in range(0, t.shape[0], batch):
+            idx = order[a:a + batch]
+            pl = payloads[idx] if is_mat else [payloads[i] for i in idx]
+            w.write_batch(t[idx], sp[idx], dp[idx], pl)
+        return w.records
+
+
+# ----------------------------------------------------------------------------------------- reading
+@dataclass
+class UdpBatch:
+    """UDP datagrams of one block of a capture; payload bytes stay in the shared block buffer."""
+
+    host_time: np.ndarray  # float64 s
+    src_port: np.ndarray  # uint16
+    dst_port: np.ndarray  # uint16
+    payload_offset: np.ndarray  # int64 start in `buffer`
+    payload_length: np.ndarray  # int64
+    file_offset: np.ndarray  # int64 byte offset of the record in the file
+    buffer: np.ndarray  # uint8
+
+    def __len__(self) -> int:
+        return int(self.host_time.shape[0])
+
+    def select(self, mask) -> UdpBatch:
+        """Datagrams where `mask` is true (or at the given indices)."""
+        return UdpBatch(self.host_time[mask], self.src_port[mask], self.dst_port[mask], self.payload_offset[mask],
+                        self.payload_length[mask], self.file_offset[mask], self.buffer)
+
+    def rows(self, length: int) -> tuple[np.ndarray, np.ndarray]:
+        """(mask, (n, length) uint8 matrix) of the datagrams whose payload has `length` bytes."""
+        mask = self.payload_length == length
+        start = self.payload_offset[mask]
+        return mask, self.buffer[start[:, None] + np.arange(length)]
+
+    def payload(self, i: int) -> bytes:
+        """Payload of datagram `i` as bytes."""
+        o = int(self.payload_offset[i])
+        return self.buffer[o:o + int(self.payload_length[i])].tobytes()
+
+
+def _be16(buf: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    return (buf[pos].astype(np.int64) << 8) | buf[pos + 1]
+
+
+def _parse_frames(buf: np.ndarray, rec_pos: np.ndarray, cap_len: np.ndarray, host_time: np.ndarray,
+                  file_base: np.ndarray, linktype: int, path) -> tuple[UdpBatch, int]:
+    """Vectorised link/IPv4/UDP header parse of frames at `rec_pos` (frame start) in `buf`."""
+    n = rec_pos.shape[0]
+    end = rec_pos + cap_len
+    pad = np.concatenate([buf, np.zeros(64, np.uint8)])  # header reads past a truncated frame stay in range
+    if linktype == LINKTYPE_ETHERNET:
+        et = _be16(pad, rec_pos + 12)
+        l3 = rec_pos + 14
+        vlan = (et == 0x8100) | (et == 0x88A8)
+        et = np.where(vlan, _be16(pad, rec_pos + 16), et)
+        l3 = np.where(vlan, l3 + 4, l3)
+        is_ip = et == 0x0800
+    elif linktype == LINKTYPE_SLL:
+        is_ip = _be16(pad, rec_pos + 14) == 0x0800
+        l3 = rec_pos + 16
+    elif linktype == LINKTYPE_SLL2:
+        is_ip = _be16(pad, rec_pos) == 0x0800
+        l3 = rec_pos + 20
+    elif linktype == LINKTYPE_NULL:
+        fam = pad[rec_pos].astype(np.int64) | (pad[rec_pos + 3].astype(np.int64))
+        is_ip = fam == 2
+        l3 = rec_pos + 4
+    elif linktype in (LINKTYPE_RAW, LINKTYPE_IPV4):
+        is_ip = np.ones(n, bool)
+        l3 = rec_pos
+    else:
+        raise InputError(f"{path}: byte offset 20: unsupported pcap link type {linktype}")
+    vihl = pad[l3]
+    ihl = (vihl & 0x0F).astype(np.int64) * 4
+    frag = _be16(pad, l3 + 6) & 0x3FFF
+    ok = is_ip & ((vihl >> 4) == 4) & (pad[l3 + 9] == 17) & (frag == 0) & (ihl >= 20)
+    udp = l3 + ihl
+    ok &= udp + 8 <= end
+    ulen = _be16(pad, udp + 4) - 8
+    plen = np.minimum(ulen, end - udp - 8)
+    truncated = ok & (plen < ulen)
+    ok &= plen >= 0
+    if np.any(truncated):
+        log.warning("%s: %d UDP datagrams truncated by the capture snaplen", path, int(truncated.sum()))
+    skipped = int(n - ok.sum())
+    batch = UdpBatch(host_time[ok], _be16(pad, udp[ok]).astype(np.uint16), _be16(pad, udp[ok] + 2).astype(np.uint16),
+                     (udp[ok] + 8).astype(np.int64), plen[ok].astype(np.int64), file_base[ok].astype(np.int64), buf)
+    return batch, skipped
+
+
+def _classic_header(path, head: bytes):
+    if len(head) < 24:
+        raise InputError(f"{path}: byte offset 0: file too short for a pcap header")
+    for endian in "<>":
+        (magic,) = struct.unpack(endian + "I", head[:4])
+        if magic in (_MAGIC_US, _MAGIC_NS):
+            linktype = struct.unpack(endian + "I", head[20:24])[0] & 0x0FFFFFFF
+            return endian, (1e-9 if magic == _MAGIC_NS else 1e-6), linktype
+    return None
+
+
+def _iter_classic(path, fh, endian: str, scale: float, linktype: int, chunk_bytes: int) -> Iterator[UdpBatch]:
+    hdr = struct.Struct(endian + "I")
+    u32 = np.dtype(endian + "u4")
+    file_pos = 24
+    tail = b""
+    skipped_total = 0
+    while True:
+        block = fh.read(chunk_bytes)
+        data = tail + block
+        if not data:
+            break
+        size = len(data)
+        starts: list[int] = []
+        append = starts.append
+        unpack = hdr.unpack_from
+        pos = 0
+        while pos + 16 <= size:  # record framing: the only per-packet loop
+            nxt = pos + 16 + unpack(data, pos + 8)[0]
+            if nxt > size:
+                break
+            append(pos)
+            pos = nxt
+        if not block and pos < size:
+            log.warning("%s: byte offset %d: truncated last record (%d bytes) ignored", path, file_pos + pos,
+                        size - pos)
+            pos = size
+        buf = np.frombuffer(data, np.uint8)
+        if starts:
+            st = np.asarray(starts, np.int64)
+            words = buf[st[:, None] + np.arange(16)].copy().view(u32).reshape(-1, 4).astype(np.int64)
+            ht = words[:, 0] + words[:, 1] * scale
+            incl = words[:, 2]
+            if np.any(incl > 262144):
+                bad = int(st[np.argmax(incl > 262144)])
+                raise InputError(f"{path}: byte offset {file_pos + bad}: corrupt pcap record length")
+            batch, skipped = _parse_frames(buf, st + 16, incl, ht, file_pos + st, linktype, path)
+            skipped_total += skipped
+            yield batch
+        tail = data[pos:]
+        file_pos += pos
+        if not block:
+            break
+    if skipped_total:
+        log.info("%s: %d non-UDP/IPv4 frames skipped", path, skipped_total)
+
+
+def _iter_pcapng(path, fh, chunk_records: int) -> Iterator[UdpBatch]:
+    import dpkt
+
+    try:
+        reader = dpkt.pcapng.Reader(fh)
+    except (ValueError, dpkt.dpkt.UnpackError) as exc:
+        raise InputError(f"{path}: byte offset 0: not a readable pcapng file ({exc})") from None
+    linktype = reader.datalink()
+    times: list[float] = []
+    frames: list[bytes] = []
+
+    def flush():
+        lens = np.fromiter((len(f) for f in frames), np.int64, count=len(frames))
+        starts = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
+        buf = np.frombuffer(b"".join(frames), np.uint8)
+        batch, _ = _parse_frames(buf, starts, lens, np.asarray(times, np.float64), np.full(len(frames), -1),
+                                 linktype, path)
+        times.clear()
+        frames.clear()
+        return batch
+
+    try:
+        for ts, frame in reader:
+            times.append(ts)
+            frames.append(frame)
+            if len(frames) >= chunk_records:
+                yield flush()
+    except (ValueError, struct.error) as exc:
+        log.warning("%s: pcapng read stopped early: %s", path, exc)
+    if frames:
+        yield flush()
+
+
+def iter_udp_batches(path: str | os.PathLike, chunk_bytes: int = _DEFAULT_CHUNK) -> Iterator[UdpBatch]:
+    """Every UDP/IPv4 datagram of a pcap or pcapng file, in file order, in blocks."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such capture file")
+    with open(path, "rb") as fh:
+        head = fh.read(24)
+        classic = _classic_header(path, head)
+        if classic is not None:
+            yield from _iter_classic(path, fh, *classic, chunk_bytes)
+            return
+        if head[:4] == b"\x0a\x0d\x0d\x0a":
+            fh.seek(0)
+            yield from _iter_pcapng(path, fh, max(1024, chunk_bytes // 1024))
+            return
+        raise InputError(f"{path}: byte offset 0: not a pcap or pcapng file (magic {head[:4].hex()})")
+
+
+def iter_streams(path: str | os.PathLike, ports: dict[str, int] | None = None, by: str = "dst",
+                 chunk_bytes: int = _DEFAULT_CHUNK) -> Iterator[dict[str, UdpBatch]]:
+    """Blocks of a capture demultiplexed into named streams by UDP port (`by` = "dst" or "src")."""
+    ports = dict(DEFAULT_PORTS if ports is None else ports)
+    if by not in ("dst", "src"):
+        raise ValueError("by must be 'dst' or 'src'")
+    for batch in iter_udp_batches(path, chunk_bytes):
+        key = batch.dst_port if by == "dst" else batch.src_port
+        yield {name: batch.select(key == port) for name, port in ports.items()}
