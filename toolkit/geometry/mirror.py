@@ -56,19 +56,29 @@ def angle_from_counts(count: np.ndarray, counts_per_rev: int = COUNTS_PER_REV) -
     return 2.0 * np.pi * np.asarray(count, dtype=float) / counts_per_rev
 
 
-def _rotation_at(axis_T: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """R_θ = R_cal·Rx(θ), (N,3,3)."""
-    return np.einsum("ij,njk->nik", axis_T[:3, :3], rot_x(theta))
+def _rotate_about_x(v: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Rx(θ)·v for one vector v (3,) and angles θ (N,) → (N,3), without building N matrices."""
+    c, s = np.cos(theta), np.sin(theta)
+    out = np.empty((theta.shape[0], 3))
+    out[:, 0] = v[0]
+    out[:, 1] = c * v[1] - s * v[2]
+    out[:, 2] = s * v[1] + c * v[2]
+    return out
 
 
 def mirror_plane_at(mirror_plane: np.ndarray, axis_T: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """Mirror plane in the Livox frame at encoder angles θ (N,) → (N,4) (eq. 7–9)."""
+    """Mirror plane in the Livox frame at encoder angles θ (N,) → (N,4) (eq. 7–9).
+
+    [n d]_θ = [n d]·(M_cal·Rx(θ))⁻¹, i.e. n_θ = R_cal·Rx(θ)·n and d_θ = d − n_θ·t_cal.
+    """
     theta = np.atleast_1d(np.asarray(theta, dtype=float))
     plane = np.asarray(mirror_plane, dtype=float)
-    R = _rotation_at(np.asarray(axis_T, dtype=float), theta)
-    n = R @ plane[:3]
-    d = plane[3] - n @ np.asarray(axis_T, dtype=float)[:3, 3]
-    return np.concatenate([n, d[:, None]], axis=1)
+    axis_T = np.asarray(axis_T, dtype=float)
+    n = _rotate_about_x(plane[:3], theta) @ axis_T[:3, :3].T
+    out = np.empty((theta.shape[0], 4))
+    out[:, :3] = n
+    out[:, 3] = plane[3] - n @ axis_T[:3, 3]
+    return out
 
 
 def _check(points: np.ndarray, theta: np.ndarray, model: str) -> tuple[np.ndarray, np.ndarray]:
@@ -91,8 +101,10 @@ def project(points: np.ndarray, theta: np.ndarray, mirror_plane: np.ndarray, axi
     planes = mirror_plane_at(mirror_plane, axis_T, th)
     n, d = planes[:, :3], planes[:, 3]
     if model == "physical":
-        e = np.einsum("ij,ij->i", n, P) + d
-        return P - 2.0 * e[:, None] * n
+        e = np.einsum("ij,ij->i", n, P)
+        e += d
+        e *= -2.0
+        return P + e[:, None] * n
     L = np.linalg.norm(P, axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         b = P / L[:, None]

@@ -1,0 +1,25 @@
+"""Run every benchmarks/bench_*.py in turn, then assemble RESULTS.md (`make bench`)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).parent
+
+
+def main() -> int:
+    failed = []
+    for script in sorted(HERE.glob("bench_*.py")):
+        print(f"== {script.name}", flush=True)
+        if subprocess.call([sys.executable, str(script)]) != 0:
+            failed.append(script.name)
+    subprocess.call([sys.executable, str(HERE / "collect.py")])
+    if failed:
+        print("failed: " + ", ".join(failed))
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
