@@ -30,8 +30,8 @@ def command() -> None:
               help="Output .parquet with columns t, x, y, z (unit directions).")
 def livox_pattern_cmd(seconds: float, fit_to: str | None, output: str) -> None:
     """Unit ray directions of the bare Livox Mid-40 (Risley prisms, 100 000 points/s)."""
+    from toolkit.io.tables import write_table
     from toolkit.sim import livox
-    from toolkit.sim.dataset import write_point_table
 
     if not output.endswith(".parquet"):
         raise InputError(f"{output}: output must be a .parquet file")
@@ -48,8 +48,52 @@ def livox_pattern_cmd(seconds: float, fit_to: str | None, output: str) -> None:
         params, ks = livox.fit_wedge_angles(livox.off_axis_deg(xyz))
         click.echo(f"fitted wedge angles {params.wedge1_deg:.4f}° {params.wedge2_deg:.4f}° (KS {ks:.4f})")
     t, d = livox.livox_pattern(seconds, params=params)
-    write_point_table(output, {"t": t, "x": d[:, 0], "y": d[:, 1], "z": d[:, 2]})
+    write_table(output, {"t": t, "x": d[:, 0], "y": d[:, 1], "z": d[:, 2]})
     click.echo(f"wrote {len(t)} directions to {output}")
+
+
+def _check_seconds(seconds: float, name: str = "--seconds", limit: float = 3600.0) -> None:
+    if not 0 < seconds <= limit:
+        raise InputError(f"{name}: must be in (0, {limit:g}], got {seconds}")
+
+
+@command.command(name="capture")
+@click.option("--scene", type=click.Choice(["parking", "npp", "terrain"]), default="parking", show_default=True)
+@click.option("--seconds", type=float, default=2.0, show_default=True, help="Capture length.")
+@click.option("--rpm", type=float, default=100.0, show_default=True, help="Mirror speed, 1-200 RPM.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--data-type", type=click.Choice(["0", "1"]), default="0", show_default=True,
+              help="Livox point format: 0 Cartesian, 1 spherical.")
+@click.option("--pre-lock", type=float, default=0.0, show_default=True,
+              help="Seconds at the start before the Livox locks to PPS (timestamp_type 0).")
+@click.option("--drift-ppm", type=float, default=25.0, show_default=True, help="Livox clock drift.")
+@click.option("--drop", type=float, default=2e-4, show_default=True, help="Packet drop probability.")
+@click.option("--duplicate", type=float, default=1e-4, show_default=True, help="Packet duplicate probability.")
+@click.option("--jitter-us", type=float, default=250.0, show_default=True, help="Mean extra network delay.")
+@click.option("--unhomed", is_flag=True, help="Start before homing (counts arbitrary until the zero pulse).")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")
+def capture_cmd(scene: str, seconds: float, rpm: float, seed: int, data_type: str, pre_lock: float,
+                drift_ppm: float, drop: float, duplicate: float, jitter_us: float, unhomed: bool, out: str) -> None:
+    """A raw rig capture: capture.pcap (Livox + encoder UDP) + truth.parquet + manifest.json."""
+    from cli.common import echo_table
+    from toolkit.sim.capture import simulate_capture
+    from toolkit.sim.rig import RigConfig
+
+    _check_seconds(seconds)
+    if not 1.0 <= rpm <= 200.0:
+        raise InputError(f"--rpm: must be in [1, 200], got {rpm}")
+    for name, p in (("--drop", drop), ("--duplicate", duplicate)):
+        if not 0.0 <= p < 1.0:
+            raise InputError(f"{name}: probability must be in [0, 1), got {p}")
+    if pre_lock < 0 or jitter_us < 0:
+        raise InputError("--pre-lock/--jitter-us: must be non-negative")
+    rig = RigConfig(data_type=int(data_type), homed=not unhomed)
+    rig.clock.pps_lock_s = pre_lock
+    rig.clock.livox_drift_ppm = drift_ppm
+    rig.network.drop_prob, rig.network.duplicate_prob = drop, duplicate
+    rig.network.jitter_s = jitter_us * 1e-6
+    stats = simulate_capture(out, scene, seconds, rpm, seed, rig)
+    echo_table([(k, v) for k, v in stats.items()], title=f"capture written to {out}")
 
 
 def _register_extensions() -> None:

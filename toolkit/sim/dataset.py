@@ -1,4 +1,4 @@
-"""Dataset assembly helpers shared by the simulators: point tables and manifest.json."""
+"""Dataset assembly helpers shared by the simulators: manifest.json with hashes and versions."""
 
 from __future__ import annotations
 
@@ -7,22 +7,7 @@ import os
 import platform
 from pathlib import Path
 
-import numpy as np
-
-from toolkit.io.atomic import atomic_path, write_json_atomic
-
-ROW_GROUP_ROWS = 1 << 20
-
-
-def write_point_table(path: str | os.PathLike, columns: dict[str, np.ndarray]) -> Path:
-    """Write columns as a Parquet point table (DESIGN.md §4), atomically, in row groups."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    table = pa.table({k: np.ascontiguousarray(v) for k, v in columns.items()})
-    with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, row_group_size=ROW_GROUP_ROWS, compression="zstd")
-    return Path(path)
+from toolkit.io.atomic import write_json_atomic
 
 
 def versions() -> dict[str, str]:

@@ -43,7 +43,7 @@ def refract(incident: np.ndarray, normal: np.ndarray, ratio: float) -> np.ndarra
     `normal` may point either way; it is flipped to face the incident side. `ratio` = n₁/n₂.
     Rays in total internal reflection come back as NaN.
     """
-    c = -np.einsum("ij,ij->i", incident, normal)
+    c = -(incident[:, 0] * normal[:, 0] + incident[:, 1] * normal[:, 1] + incident[:, 2] * normal[:, 2])
     flip = c < 0
     nrm = np.where(flip[:, None], -normal, normal)
     c = np.abs(c)

@@ -259,7 +259,7 @@ def ahrs(truth: DriveTruth, noise: RobotNoise = RobotNoise(), seed: int = 0) -> 
 
 @dataclasses.dataclass(frozen=True)
 class EkfConfig:
-    """Measurement and process noise of the EKF (1σ)."""
+    """Measurement and process noise of the EKF (1σ; process noises per √s)."""
 
     odom_v_sigma: float = 0.02
     odom_w_sigma: float = 0.03
@@ -267,20 +267,25 @@ class EkfConfig:
     imu_yaw_sigma: float = math.radians(0.5)
     gyro_sigma: float = 0.005
     accel_noise: float = 0.5
-    yaw_accel_noise: float = 1.0
-    attitude_noise: float = math.radians(2.0)
+    rate_noise: float = 2.0
+    attitude_noise: float = math.radians(0.01)
+
+
+# state layout: position 0:3, attitude (roll, pitch, yaw) 3:6, forward speed 6, body rates 7:10
+_N = 10
 
 
 def ekf_localization(odom: WheelOdometry, imu: AhrsReadings, config: EkfConfig = EkfConfig(),
                      initial_pose: np.ndarray | None = None) -> Trajectory:
-    """Fuse wheel twist and AHRS attitude + gyro yaw rate with an EKF (robot_localization style).
+    """Fuse wheel twist and AHRS attitude + gyro rates with an EKF (robot_localization style).
 
-    State [x, y, z, roll, pitch, yaw, v, w]: constant-velocity motion in 3-D along the body
-    heading; predictions at every IMU sample, wheel updates (v, w) at the odometry rate, AHRS
-    updates (roll, pitch, yaw, gyro w). Returns the filtered world←base_link trajectory at the
-    IMU times. The loop is over messages (time steps), not over points.
+    State [x, y, z, roll, pitch, yaw, v, ωx, ωy, ωz]: constant-velocity motion in 3-D along the
+    body heading, attitude propagated with the body rates; predictions at every IMU sample, wheel
+    updates (v, ωz) at the odometry rate, AHRS updates (roll, pitch, yaw, gyro ω). Returns the
+    filtered world←base_link trajectory at the IMU times. The loop is over messages (time
+    steps), not over points.
     """
-    x = np.zeros(8)
+    x = np.zeros(_N)
     if initial_pose is not None:
         x[0:3] = initial_pose[:3, 3]
         ypr = Rotation.from_matrix(initial_pose[:3, :3]).as_euler("ZYX")
@@ -288,35 +293,39 @@ def ekf_localization(odom: WheelOdometry, imu: AhrsReadings, config: EkfConfig =
     else:
         x[0:3] = odom.trajectory.positions[0]
         x[5] = _yaw(odom.trajectory.rotations[:1])[0]
-    P = np.diag([1e-6, 1e-6, 1e-6, 1e-4, 1e-4, 1e-6, 1e-4, 1e-4])
+        rpy0 = imu.orientation[:1].as_euler("ZYX")[0]
+        x[3], x[4] = rpy0[2], rpy0[1]
+    P = np.diag([1e-6, 1e-6, 1e-6, 1e-4, 1e-4, 1e-6, 1e-4, 1e-4, 1e-4, 1e-4])
     imu_rpy = imu.orientation.as_euler("ZYX")[:, ::-1]
-    h_odom = np.zeros((2, 8))
-    h_odom[0, 6] = h_odom[1, 7] = 1.0
+    h_odom = np.zeros((2, _N))
+    h_odom[0, 6] = h_odom[1, 9] = 1.0
     r_odom = np.diag([config.odom_v_sigma**2, config.odom_w_sigma**2])
-    h_imu = np.zeros((4, 8))
-    h_imu[0, 3] = h_imu[1, 4] = h_imu[2, 5] = h_imu[3, 7] = 1.0
-    r_imu = np.diag([config.imu_rp_sigma**2, config.imu_rp_sigma**2, config.imu_yaw_sigma**2,
-                     config.gyro_sigma**2])
+    h_imu = np.zeros((6, _N))
+    for r, c in enumerate((3, 4, 5, 7, 8, 9)):
+        h_imu[r, c] = 1.0
+    r_imu = np.diag([config.imu_rp_sigma**2, config.imu_rp_sigma**2, config.imu_yaw_sigma**2]
+                    + [config.gyro_sigma**2] * 3)
     ti = imu.t
     oi = 0
     n_odom = len(odom.t)
     t_prev = ti[0]
-    out = np.empty((len(ti), 8))
-    eye = np.eye(8)
+    out = np.empty((len(ti), _N))
+    eye = np.eye(_N)
     for k in range(len(ti)):
         tk = ti[k]
         # wheel odometry messages up to tk, each after a prediction to its time
         while oi < n_odom and odom.t[oi] <= tk:
             x, P = _ekf_predict(x, P, odom.t[oi] - t_prev, config)
             t_prev = odom.t[oi]
-            innov = np.array([odom.speed[oi], odom.yaw_rate[oi]]) - x[6:8]
+            innov = np.array([odom.speed[oi] - x[6], odom.yaw_rate[oi] - x[9]])
             x, P = _ekf_update(x, P, innov, h_odom, r_odom, eye)
             oi += 1
         x, P = _ekf_predict(x, P, tk - t_prev, config)
         t_prev = tk
         z = imu_rpy[k]
+        g = imu.angular_velocity[k]
         innov = np.array([_wrap(z[0] - x[3]), _wrap(z[1] - x[4]), _wrap(z[2] - x[5]),
-                          imu.angular_velocity[k, 2] - x[7]])
+                          g[0] - x[7], g[1] - x[8], g[2] - x[9]])
         x, P = _ekf_update(x, P, innov, h_imu, r_imu, eye)
         out[k] = x
     poses = np.tile(np.eye(4), (len(ti), 1, 1))
@@ -328,24 +337,31 @@ def ekf_localization(odom: WheelOdometry, imu: AhrsReadings, config: EkfConfig =
 def _ekf_predict(x: np.ndarray, P: np.ndarray, dt: float, cfg: EkfConfig) -> tuple[np.ndarray, np.ndarray]:
     if dt <= 0:
         return x, P
-    pitch, yaw, v, w = x[4], x[5], x[6], x[7]
+    roll, pitch, yaw, v = x[3], x[4], x[5], x[6]
+    wx, wy, wz = x[7], x[8], x[9]
+    cr, sr = math.cos(roll), math.sin(roll)
     cp, sp, cy, sy = math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
+    tp = sp / cp
     x = x.copy()
     x[0] += v * cp * cy * dt
     x[1] += v * cp * sy * dt
     x[2] += -v * sp * dt
-    x[5] = _wrap(yaw + w * dt)
-    F = np.eye(8)
+    # Euler-angle rates from body rates (ZYX convention)
+    x[3] = _wrap(roll + (wx + (wy * sr + wz * cr) * tp) * dt)
+    x[4] = _wrap(pitch + (wy * cr - wz * sr) * dt)
+    x[5] = _wrap(yaw + (wy * sr + wz * cr) / cp * dt)
+    F = np.eye(_N)
     F[0, 4], F[0, 5], F[0, 6] = -v * sp * cy * dt, -v * cp * sy * dt, cp * cy * dt
     F[1, 4], F[1, 5], F[1, 6] = -v * sp * sy * dt, v * cp * cy * dt, cp * sy * dt
     F[2, 4], F[2, 6] = -v * cp * dt, -sp * dt
-    F[5, 7] = dt
-    q = np.zeros(8)
+    F[3, 7], F[3, 8], F[3, 9] = dt, sr * tp * dt, cr * tp * dt
+    F[4, 8], F[4, 9] = cr * dt, -sr * dt
+    F[5, 8], F[5, 9] = sr / cp * dt, cr / cp * dt
+    q = np.empty(_N)
     q[0:3] = 1e-6 * dt
-    q[3:5] = cfg.attitude_noise**2 * dt
-    q[5] = 1e-6 * dt
+    q[3:6] = cfg.attitude_noise**2 * dt
     q[6] = cfg.accel_noise**2 * dt
-    q[7] = cfg.yaw_accel_noise**2 * dt
+    q[7:10] = cfg.rate_noise**2 * dt
     P = F @ P @ F.T + np.diag(q)
     return x, P
 

@@ -1,0 +1,183 @@
+"""Raw captures of the simulated rig: Livox + encoder UDP packets as a host would record them.
+
+Packets leave the lidar and the mirror controller at their send times (controller clock);
+each one reaches the host after a base latency plus an exponential jitter, so packets can
+overtake one another; some are dropped and some duplicated. Host arrival times are in the
+host's Unix clock (offset and drift against the controller). The encoding of the packets
+themselves is `toolkit.io.livox` / `toolkit.io.encoder`; the file is `toolkit.io.pcap`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+
+import numpy as np
+
+from toolkit.io import encoder as enc_io
+from toolkit.io import livox as livox_io
+from toolkit.io import pcap as pcap_io
+from toolkit.sim import livox
+from toolkit.sim.rig import NetworkConfig, RigConfig, RigScan
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass
+class Delivery:
+    """Which packets reached the host (indices, duplicates repeated) and when (host clock, s)."""
+
+    index: np.ndarray
+    host_time: np.ndarray
+    dropped: np.ndarray  # bool per original packet
+    n_duplicates: int
+
+
+def deliver(send_time: np.ndarray, latency_s: float, net: NetworkConfig, rig: RigConfig,
+            rng: np.random.Generator) -> Delivery:
+    """Apply latency + exponential jitter, drops and duplicates; convert to host time."""
+    n = len(send_time)
+    dropped = rng.random(n) < net.drop_prob
+    keep = np.flatnonzero(~dropped)
+    dup = keep[rng.random(len(keep)) < net.duplicate_prob]
+    idx = np.concatenate([keep, dup])
+    arrive = send_time[idx] + latency_s + rng.exponential(net.jitter_s, len(idx)) if net.jitter_s > 0 else \
+        send_time[idx] + latency_s
+    c = rig.clock
+    host = c.host_offset_s + (arrive + c.controller_start_s) * (1.0 + c.host_drift_ppm * 1e-6)
+    return Delivery(index=idx, host_time=host, dropped=dropped, n_duplicates=int(len(dup)))
+
+
+def livox_payloads(scan: RigScan, rig: RigConfig) -> np.ndarray:
+    """(P, L) uint8 Livox SDK v1 packets of the scan (data type `rig.data_type`)."""
+    npk = len(scan.packets.timestamp_ns)
+    pts = scan.raw.reshape(npk, livox.POINTS_PER_PACKET, 3)
+    refl = scan.intensity.reshape(npk, livox.POINTS_PER_PACKET)
+    out = np.empty((npk, livox_io.PACKET_LENGTH[rig.data_type]), np.uint8)
+    for ts_type in (0, 4):
+        sel = scan.packets.timestamp_type == ts_type
+        if sel.any():
+            out[sel] = livox_io.encode_livox_packets(scan.packets.timestamp_ns[sel], pts[sel], refl[sel],
+                                                     data_type=rig.data_type, timestamp_type=ts_type)
+    return out
+
+
+def encoder_payloads(scan: RigScan) -> np.ndarray:
+    """(E, 24) uint8 encoder packets of the scan."""
+    e = scan.encoder
+    return enc_io.encode_encoder_packets(e.seq, e.time_us, e.count, e.flags)
+
+
+@dataclasses.dataclass
+class CaptureResult:
+    """What was written and what the network did."""
+
+    livox: Delivery
+    encoder: Delivery
+    n_records: int
+
+
+def write_capture_pcap(path: str | os.PathLike, scan: RigScan, rig: RigConfig, seed: int = 0) -> CaptureResult:
+    """Write the scan's Livox and encoder packets to one pcap in host arrival order."""
+    rng = np.random.default_rng(seed + 7919)
+    net = rig.network
+    lp = livox_payloads(scan, rig)
+    ep = encoder_payloads(scan)
+    enc_send = scan.encoder.time_us.astype(np.float64) * 1e-6 - rig.clock.controller_start_s
+    dl = deliver(scan.packets.send_time, net.livox_latency_s, net, rig, rng)
+    de = deliver(enc_send, net.encoder_latency_s, net, rig, rng)
+    host = np.concatenate([dl.host_time, de.host_time])
+    order = np.argsort(host, kind="stable")
+    is_livox = order < len(dl.index)
+    payloads = [lp[dl.index[i]].tobytes() if lv else ep[de.index[i - len(dl.index)]].tobytes()
+                for i, lv in zip(order.tolist(), is_livox.tolist(), strict=True)]
+    sport = np.where(is_livox, net.livox_src_port, net.encoder_src_port)
+    dport = np.where(is_livox, net.livox_dst_port, net.encoder_dst_port)
+    n = pcap_io.write_pcap_arrays(path, host[order], sport, dport, payloads, sort=False)
+    log.info("pcap %s: %d records (%d Livox dropped, %d encoder dropped)", path, n,
+             int(dl.dropped.sum()), int(de.dropped.sum()))
+    return CaptureResult(livox=dl, encoder=de, n_records=n)
+
+
+def truth_columns(scan: RigScan, livox_dropped: np.ndarray | None = None, returns_only: bool = True) -> dict:
+    """Truth table columns: each point's true time, raw point, true angle, Livox and world point.
+
+    `packet` and `slot` locate the point in the Livox stream (packet index in send order, point
+    index within the packet); `dropped` marks points whose packet never reached the host.
+    """
+    n = len(scan)
+    packet = np.arange(n) // livox.POINTS_PER_PACKET
+    cols = {
+        "t": scan.t, "x": scan.raw[:, 0], "y": scan.raw[:, 1], "z": scan.raw[:, 2],
+        "intensity": scan.intensity.astype(np.float64), "angle": scan.theta,
+        "lx": scan.livox_truth[:, 0], "ly": scan.livox_truth[:, 1], "lz": scan.livox_truth[:, 2],
+        "wx": scan.world[:, 0], "wy": scan.world[:, 1], "wz": scan.world[:, 2],
+        "range_true": scan.range_true, "packet": packet.astype(np.int64),
+        "slot": (np.arange(n) % livox.POINTS_PER_PACKET).astype(np.int16),
+        "dropped": np.zeros(n, bool) if livox_dropped is None else np.repeat(livox_dropped, livox.POINTS_PER_PACKET),
+    }
+    if returns_only:
+        cols = {k: v[scan.hit] for k, v in cols.items()}
+    else:
+        cols["hit"] = scan.hit
+    return cols
+
+
+def default_pose(scene) -> np.ndarray:
+    """A standing pose (world-from-Livox, Livox pointing up) for a capture in `scene`."""
+    from toolkit.geometry.tait_bryan import pose_from_tait_bryan
+
+    if scene.stations:
+        return pose_from_tait_bryan(scene.stations.get("s2", next(iter(scene.stations.values()))))
+    if scene.path is not None:
+        x, y = scene.path[0]
+        return pose_from_tait_bryan([x, y, 0.9, 0.0, np.radians(-90.0), 0.0])
+    from toolkit.sim.scenes import TERRAIN_SIZE, terrain_height
+
+    c = TERRAIN_SIZE / 2
+    z = float(terrain_height(np.array(c), np.array(c)))
+    return pose_from_tait_bryan([c, c, z + 2.5, 0.0, np.radians(-90.0), 0.0])
+
+
+def simulate_capture(out_dir: str | os.PathLike, scene_name: str = "parking", seconds: float = 2.0,
+                     rpm: float = 100.0, seed: int = 0, rig: RigConfig | None = None,
+                     pose: np.ndarray | None = None) -> dict:
+    """Write DIR/capture.pcap, DIR/truth.parquet (+ encoder_truth.parquet) and DIR/manifest.json."""
+    from pathlib import Path
+
+    from toolkit.io.tables import write_table
+    from toolkit.sim.dataset import write_manifest
+    from toolkit.sim.rig import scan_rig, static_pose
+    from toolkit.sim.scenes import build_scene
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rig = rig or RigConfig()
+    rig.rpm = float(rpm)
+    scene = build_scene(scene_name, seed=seed)
+    T = default_pose(scene) if pose is None else np.asarray(pose, dtype=np.float64)
+    scan = scan_rig(scene, rig, 0.0, seconds, static_pose(T), seed=seed)
+    res = write_capture_pcap(out / "capture.pcap", scan, rig, seed=seed)
+    write_table(out / "truth.parquet", truth_columns(scan, res.livox.dropped))
+    e = scan.encoder
+    write_table(out / "encoder_truth.parquet", {
+        "t": e.time_us.astype(np.float64) * 1e-6, "angle": np.mod(e.theta, 2 * np.pi),
+        "count": e.count.astype(np.int64), "flags": e.flags.astype(np.int64),
+        "dropped": res.encoder.dropped})
+    c = rig.clock
+    params = {"scene": scene_name, "seconds": seconds, "rpm": rpm, "pose_world_from_livox": T,
+              "calibration": rig.calibration_json(), "rig": rig.as_dict(),
+              "notes": {"t": "controller seconds since the capture start; add clock.controller_start_s "
+                             "for the controller clock (time_us/1e6) used by sync",
+                        "truth.parquet": "one row per returned point, in firing order",
+                        "x y z": "raw Livox point with noise (before mm rounding)",
+                        "lx ly lz": "true point in the Livox frame", "wx wy wz": "true world point"}}
+    stats = dict(scan.stats, n_packets=len(scan.packets.send_time), n_encoder=len(e.seq),
+                 livox_dropped=int(res.livox.dropped.sum()), livox_duplicates=res.livox.n_duplicates,
+                 encoder_dropped=int(res.encoder.dropped.sum()), encoder_duplicates=res.encoder.n_duplicates,
+                 controller_start_s=c.controller_start_s, pcap_records=res.n_records)
+    params["stats"] = stats
+    write_manifest(out, "capture", params, seed, truth=["truth.parquet", "encoder_truth.parquet"],
+                   files=["capture.pcap"])
+    return stats
