@@ -1,0 +1,134 @@
+"""C2C distances against brute force, analytic planes and the CloudCompare CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from toolkit.evaluation.c2c import c2c_distances, distance_colors
+from toolkit.evaluation.stats import distance_statistics
+
+
+def _clouds(seed=0, n_ref=20000, n_cmp=4000, n_out=80):
+    rng = np.random.default_rng(seed)
+    ref = np.column_stack([rng.uniform(0, 10, n_ref), rng.uniform(0, 10, n_ref), 0.01 * rng.standard_normal(n_ref)])
+    cmp_ = np.column_stack([rng.uniform(0, 10, n_cmp), rng.uniform(0, 10, n_cmp), 0.05 * rng.standard_normal(n_cmp)])
+    cmp_[:n_out, 2] += rng.uniform(2, 6, n_out)  # outliers far from the surface
+    return ref, cmp_
+
+
+def test_nearest_equals_brute_force():
+    ref, cmp_ = _clouds(n_ref=3000, n_cmp=500, n_out=10)
+    brute = np.sqrt(((cmp_[:, None, :] - ref[None, :, :]) ** 2).sum(-1)).min(axis=1)
+    res = c2c_distances(cmp_, ref)
+    np.testing.assert_allclose(res.distances, brute, rtol=0, atol=1e-12)
+    assert res.statistics["count"] == 500
+    assert res.statistics["mean"] == pytest.approx(brute.mean(), abs=1e-12)
+    assert res.statistics["std"] == pytest.approx(brute.std(), abs=1e-12)
+    assert not res.beyond_max.any()
+
+
+def test_max_distance_clips_like_cloudcompare():
+    ref, cmp_ = _clouds(n_ref=3000, n_cmp=500, n_out=10)
+    brute = np.sqrt(((cmp_[:, None, :] - ref[None, :, :]) ** 2).sum(-1)).min(axis=1)
+    res = c2c_distances(cmp_, ref, max_distance=1.0)
+    np.testing.assert_allclose(res.distances, np.minimum(brute, 1.0), atol=1e-12)
+    np.testing.assert_array_equal(res.beyond_max, brute > 1.0)
+    assert res.summary()["n_beyond_max"] == int((brute > 1.0).sum()) == 10
+
+
+def test_local_plane_signed_distance_to_known_plane():
+    rng = np.random.default_rng(3)
+    # Reference: exact tilted plane z = 0.1 x + 0.2 y + 1; compared points offset along the normal.
+    n = np.array([-0.1, -0.2, 1.0])
+    n /= np.linalg.norm(n)
+    uv = rng.uniform(0, 5, (20000, 2))
+    ref = np.column_stack([uv, 0.1 * uv[:, 0] + 0.2 * uv[:, 1] + 1.0])
+    base = np.column_stack([rng.uniform(1, 4, (300, 2)), np.zeros(300)])
+    base[:, 2] = 0.1 * base[:, 0] + 0.2 * base[:, 1] + 1.0
+    offset = rng.uniform(-0.02, 0.02, 300)
+    cmp_ = base + offset[:, None] * n
+    # Viewpoint above the plane: positive distances are on the viewpoint's side (+n).
+    res = c2c_distances(cmp_, ref, method="local_plane", k=8, viewpoint=[0, 0, 50])
+    np.testing.assert_allclose(res.distances, offset, atol=1e-9)
+    res_below = c2c_distances(cmp_, ref, method="local_plane", k=8, viewpoint=[0, 0, -50])
+    np.testing.assert_allclose(res_below.distances, -offset, atol=1e-9)
+    # The nearest-neighbour distance of the same points is larger (sampling gaps).
+    nn = c2c_distances(cmp_, ref)
+    assert np.all(nn.distances >= np.abs(offset) - 1e-12)
+
+
+def test_statistics_share_and_percentiles():
+    rng = np.random.default_rng(5)
+    v = rng.exponential(0.05, 10001)
+    s = distance_statistics(v, percentiles=(50, 95), thresholds=(0.1,))
+    assert s["share_below"]["0.1"] == pytest.approx(np.mean(v < 0.1))
+    assert s["percentiles"]["p50"] == pytest.approx(np.sort(v)[5000])
+    assert s["median"] == pytest.approx(np.sort(v)[5000])
+    assert s["rms"] == pytest.approx(np.sqrt(np.mean(v**2)))
+    assert distance_statistics(np.array([np.nan, 1.0, 3.0]))["mean"] == 2.0
+
+
+def test_save_writes_contract_files(tmp_path):
+    ref, cmp_ = _clouds(n_ref=2000, n_cmp=300, n_out=5)
+    res = c2c_distances(cmp_, ref, max_distance=1.0)
+    paths = res.save(tmp_path)
+    js = json.loads((tmp_path / "c2c.json").read_text())
+    for key in ("count", "mean", "std", "median", "rms", "max", "percentiles"):
+        assert key in js
+    assert js["count"] == 300 and js["n_beyond_max"] == 5
+    table = pq.read_table(tmp_path / "distances.parquet")
+    assert table.column_names == ["distance"]
+    np.testing.assert_array_equal(table.column("distance").to_numpy(), res.distances)
+    assert (tmp_path / "c2c_histogram.png").stat().st_size > 1000
+    assert (tmp_path / "c2c_histogram.svg").read_text().lstrip().startswith("<?xml")
+    assert set(paths) >= {"json", "parquet", "png", "svg"}
+
+
+def test_distance_colors_ramp():
+    rgb = distance_colors(np.array([0.0, 0.5, 1.0, 7.0]), vmax=1.0)
+    assert rgb.dtype == np.uint8 and rgb.shape == (4, 3)
+    np.testing.assert_array_equal(rgb[2], rgb[3])  # clipped at vmax
+    assert not np.array_equal(rgb[0], rgb[2])
+
+
+def test_bad_input():
+    with pytest.raises(ValueError):
+        c2c_distances(np.zeros((3, 2)), np.zeros((3, 3)))
+    with pytest.raises(ValueError):
+        c2c_distances(np.zeros((3, 3)), np.zeros((3, 3)), method="m3c2x")
+    with pytest.raises(ValueError):
+        c2c_distances(np.zeros((3, 3)), np.zeros((3, 3)), max_distance=-1)
+
+
+CLOUDCOMPARE = shutil.which("CloudCompare")
+XVFB = shutil.which("xvfb-run")
+
+
+@pytest.mark.skipif(CLOUDCOMPARE is None or XVFB is None, reason="CloudCompare CLI or xvfb-run not installed")
+@pytest.mark.parametrize("max_dist", [None, 1.0])
+def test_equals_cloudcompare_cli(tmp_path, max_dist):
+    ref, cmp_ = _clouds(seed=11)
+    # CloudCompare reads text; compare on exactly the coordinates it reads.
+    np.savetxt(tmp_path / "ref.xyz", ref, fmt="%.6f")
+    np.savetxt(tmp_path / "cmp.xyz", cmp_, fmt="%.6f")
+    ref = np.loadtxt(tmp_path / "ref.xyz")
+    cmp_ = np.loadtxt(tmp_path / "cmp.xyz")
+    cmd = [XVFB, "-a", CLOUDCOMPARE, "-SILENT", "-AUTO_SAVE", "OFF", "-C_EXPORT_FMT", "ASC", "-PREC", "9",
+           "-O", "cmp.xyz", "-O", "ref.xyz", "-C2C_DIST"]
+    if max_dist is not None:
+        cmd += ["-MAX_DIST", str(max_dist)]
+    cmd += ["-SAVE_CLOUDS", "FILE", "cc_cmp.asc cc_ref.asc"]
+    subprocess.run(cmd, cwd=tmp_path, check=True, capture_output=True, timeout=300)
+    cc = np.loadtxt(tmp_path / "cc_cmp.asc")
+    assert cc.shape == (cmp_.shape[0], 4)
+    cc_d = cc[:, 3]
+    res = c2c_distances(cmp_, ref, max_distance=max_dist)
+    assert res.statistics["mean"] == pytest.approx(cc_d.mean(), abs=1e-5)
+    assert res.statistics["std"] == pytest.approx(cc_d.std(), abs=1e-5)
+    np.testing.assert_allclose(res.distances, cc_d, atol=1e-5)

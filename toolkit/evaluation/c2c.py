@@ -1,0 +1,224 @@
+"""Cloud-to-cloud distances as CloudCompare computes them (paper Fig. 12, 16, 18).
+
+``nearest`` is CloudCompare's C2C: for each compared point, the exact distance to the nearest
+reference point; with a maximum distance, points with no reference point within it get exactly
+that maximum (CloudCompare's ``-MAX_DIST`` behaviour), which also makes far outliers cheap
+because the k-d tree search is bounded. ``local_plane`` is the local-model variant: a
+least-squares (PCA) plane through the ``k`` reference neighbours of each compared point and the
+signed distance to it, the plane normal oriented towards ``viewpoint``.
+
+The search is SciPy's ``cKDTree`` over all cores; distances match CloudCompare's to float32
+precision (tests/evaluation/test_c2c.py runs the CloudCompare CLI when installed).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from toolkit.evaluation.figures import close, histogram_figure, save_figure
+from toolkit.evaluation.stats import DEFAULT_PERCENTILES, DEFAULT_THRESHOLDS_M, distance_statistics
+from toolkit.io.atomic import atomic_path, write_json_atomic
+
+log = logging.getLogger(__name__)
+
+METHODS = ("nearest", "local_plane")
+_CHUNK = 250_000
+
+
+@dataclass
+class C2CResult:
+    """Per-point distances of a compared cloud to a reference, with their statistics.
+
+    ``distances`` has one entry per compared point in input order (metres; signed for
+    ``local_plane``); ``beyond_max`` marks points with no reference point within
+    ``max_distance`` (their distance is set to ``max_distance``, as CloudCompare does).
+    """
+
+    distances: np.ndarray
+    method: str
+    max_distance: float | None
+    beyond_max: np.ndarray
+    statistics: dict
+    k: int | None = None
+    compared_xyz: np.ndarray | None = field(default=None, repr=False)
+
+    def summary(self) -> dict:
+        """The ``c2c.json`` content (DESIGN.md §4): count, mean, std, median, rms, max,
+        percentiles, plus the share below thresholds and the method's settings."""
+        s = dict(self.statistics)
+        s["method"] = self.method
+        s["max_distance"] = self.max_distance
+        s["k"] = self.k
+        s["n_beyond_max"] = int(np.count_nonzero(self.beyond_max))
+        return s
+
+    def save(self, outdir: str | os.PathLike, export: str | os.PathLike | None = None) -> dict[str, Path]:
+        """Write ``c2c.json``, ``distances.parquet`` (column ``distance``), the histogram
+        ``c2c_histogram.png/.svg`` and, when `export` is a path (.ply .las .laz .pcd),
+        the compared cloud with a ``distance`` scalar field and a colour ramp."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        out = Path(outdir)
+        out.mkdir(parents=True, exist_ok=True)
+        paths: dict[str, Path] = {}
+        paths["json"] = out / "c2c.json"
+        write_json_atomic(paths["json"], self.summary())
+        paths["parquet"] = out / "distances.parquet"
+        with atomic_path(paths["parquet"]) as tmp:
+            pq.write_table(pa.table({"distance": np.asarray(self.distances, dtype=np.float64)}), tmp)
+        fig = self.histogram()
+        png, svg = save_figure(fig, out, "c2c_histogram")
+        close(fig)
+        paths["png"], paths["svg"] = png, svg
+        if export is not None:
+            paths["cloud"] = self.export_cloud(export)
+        return paths
+
+    def histogram(self, bins: int = 100):
+        """Fig. 12/18-like histogram with a 10 cm mark."""
+        d = self.distances
+        if self.method == "nearest":
+            hi = self.max_distance if self.max_distance else float(np.nanpercentile(d, 99.5)) if d.size else 1.0
+            rng = (0.0, max(hi, 1e-9))
+            marks = (0.10,) if hi > 0.10 else ()
+        else:
+            hi = float(np.nanpercentile(np.abs(d), 99.5)) if d.size else 1.0
+            rng = (-max(hi, 1e-9), max(hi, 1e-9))
+            marks = (-0.10, 0.10) if hi > 0.10 else ()
+        share = self.statistics["share_below"].get("0.1", float("nan"))
+        title = f"C2C ({self.method}): n={self.statistics['count']}, mean={self.statistics['mean'] * 100:.2f} cm, "\
+                f"{share * 100:.1f}% < 10 cm"
+        return histogram_figure(d, "distance to reference [m]", title, bins=bins, value_range=rng, marks=marks)
+
+    def export_cloud(self, path: str | os.PathLike) -> Path:
+        """The compared cloud with a ``distance`` field and RGB from a colour ramp (Fig. 16)."""
+        if self.compared_xyz is None:
+            raise ValueError("export needs the compared points (compute with keep_points=True)")
+        from toolkit.io.clouds import write_cloud
+
+        rgb = distance_colors(self.distances, self.max_distance)
+        fields = {"distance": np.asarray(self.distances, dtype=np.float64),
+                  "red": rgb[:, 0], "green": rgb[:, 1], "blue": rgb[:, 2]}
+        path = Path(path)
+        with atomic_path(path) as tmp:
+            write_cloud(tmp, self.compared_xyz, fields)
+        return path
+
+
+def distance_colors(distances: np.ndarray, vmax: float | None = None, cmap: str = "jet") -> np.ndarray:
+    """8-bit RGB (N,3) from a colour ramp over |distance| in [0, vmax] (vmax: 99th percentile)."""
+    from matplotlib import colormaps
+
+    a = np.abs(np.asarray(distances, dtype=float))
+    if vmax is None or not np.isfinite(vmax) or vmax <= 0:
+        fin = a[np.isfinite(a)]
+        vmax = float(np.percentile(fin, 99)) if fin.size else 1.0
+        vmax = vmax if vmax > 0 else 1.0
+    rgba = colormaps[cmap](np.clip(np.nan_to_num(a / vmax, nan=1.0), 0, 1))
+    return np.round(rgba[:, :3] * 255).astype(np.uint8)
+
+
+def c2c_distances(
+    compared: np.ndarray,
+    reference: np.ndarray,
+    max_distance: float | None = None,
+    method: str = "nearest",
+    k: int = 6,
+    viewpoint: np.ndarray | None = None,
+    workers: int = -1,
+    percentiles=DEFAULT_PERCENTILES,
+    thresholds=DEFAULT_THRESHOLDS_M,
+    keep_points: bool = True,
+    tree: cKDTree | None = None,
+) -> C2CResult:
+    """Distances from each `compared` point (N,3) to the `reference` cloud (M,3).
+
+    method ``nearest``: CloudCompare C2C (unsigned, exact nearest neighbour).
+    method ``local_plane``: signed distance to the PCA plane of the `k` nearest reference
+    points, normals oriented towards `viewpoint` (default the origin of the reference frame,
+    i.e. the sensor of a single scan; Open3D's ``orient_normals_towards_camera_location``).
+    `max_distance` bounds the search; points beyond it get ``max_distance``.
+    """
+    P = _as_points(compared, "compared")
+    Q = _as_points(reference, "reference")
+    if method not in METHODS:
+        raise ValueError(f"unknown C2C method {method!r}; choose from {METHODS}")
+    if method == "local_plane" and Q.shape[0] < 3:
+        raise ValueError("local_plane needs at least 3 reference points")
+    if max_distance is not None and not (max_distance > 0):
+        raise ValueError(f"max_distance must be positive, got {max_distance}")
+    if tree is None:
+        # Unbalanced, non-compact build: ~2x faster to build, same exact answers.
+        tree = cKDTree(Q, balanced_tree=False, compact_nodes=False)
+    bound = np.inf if max_distance is None else float(max_distance)
+    n = P.shape[0]
+    dist = np.empty(n, dtype=np.float64)
+    beyond = np.zeros(n, dtype=bool)
+    vp = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=float).reshape(3)
+    kk = max(3, min(int(k), Q.shape[0]))
+    for s in range(0, n, _CHUNK):
+        sl = slice(s, min(s + _CHUNK, n))
+        if method == "nearest":
+            d, _ = tree.query(P[sl], k=1, distance_upper_bound=bound, workers=workers)
+            miss = ~np.isfinite(d)
+            d[miss] = bound
+        else:
+            d, miss = _local_plane_chunk(tree, Q, P[sl], kk, bound, vp, workers)
+        dist[sl] = d
+        beyond[sl] = miss
+    stats = distance_statistics(dist, percentiles, thresholds)
+    log.info("c2c %s: %d points, mean %.4f m, %d beyond max", method, n, stats["mean"], beyond.sum())
+    return C2CResult(distances=dist, method=method, max_distance=max_distance, beyond_max=beyond,
+                     statistics=stats, k=kk if method == "local_plane" else None,
+                     compared_xyz=P if keep_points else None)
+
+
+def local_plane_fit(neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batched PCA planes: neighbours (N,k,3) -> (centroids (N,3), unit normals (N,3)),
+    normal = eigenvector of the smallest eigenvalue of each covariance."""
+    c = neighbours.mean(axis=1)
+    X = neighbours - c[:, None, :]
+    cov = np.einsum("nki,nkj->nij", X, X)
+    _, V = np.linalg.eigh(cov)
+    return c, V[:, :, 0]
+
+
+def _local_plane_chunk(tree, Q, P, k, bound, vp, workers):
+    d, idx = tree.query(P, k=k, distance_upper_bound=bound, workers=workers)
+    # A neighbour beyond the bound comes back as index M; the local model uses the neighbours
+    # within the bound, and needs at least 3 of them.
+    valid = np.isfinite(d)
+    nvalid = valid.sum(axis=1)
+    miss = nvalid == 0
+    out = np.full(P.shape[0], bound)
+    ok = nvalid >= 3
+    if ok.any():
+        idx_ok = idx[ok]
+        v_ok = valid[ok]
+        # Replace missing neighbours by the nearest one (duplicates do not tilt a PCA plane much,
+        # but they do change it; they are only used when fewer than k lie within the bound).
+        idx_ok = np.where(v_ok, idx_ok, idx_ok[:, :1])
+        c, nrm = local_plane_fit(Q[idx_ok])
+        flip = np.einsum("ni,ni->n", vp - c, nrm) < 0
+        nrm[flip] *= -1
+        out[ok] = np.einsum("ni,ni->n", P[ok] - c, nrm)
+    few = ~ok & ~miss
+    if few.any():  # 1–2 neighbours within the bound: no plane, fall back to the nearest distance
+        out[few] = d[few, 0]
+    return out, miss
+
+
+def _as_points(a: np.ndarray, what: str) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{what} points must be (N,3), got shape {a.shape}")
+    if a.shape[0] == 0:
+        raise ValueError(f"{what} cloud is empty")
+    return a

@@ -1,0 +1,56 @@
+"""Matplotlib (Agg) helpers shared by the evaluations: every figure is saved as PNG and SVG."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg", force=False)
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from toolkit.io.atomic import atomic_path  # noqa: E402
+
+
+def new_figure(width: float = 6.4, height: float = 4.4):
+    """A figure not registered with pyplot's global state (no leaks across many saves)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=120, layout="constrained")
+    return fig
+
+
+def save_figure(fig, outdir: str | os.PathLike, stem: str) -> list[Path]:
+    """Write ``stem.png`` and ``stem.svg`` atomically into `outdir`; returns the two paths."""
+    out = []
+    for ext in ("png", "svg"):
+        path = Path(outdir) / f"{stem}.{ext}"
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format=ext)
+        out.append(path)
+    return out
+
+
+def histogram_figure(values: np.ndarray, xlabel: str, title: str, bins: int = 100,
+                     value_range: tuple[float, float] | None = None, marks: tuple[float, ...] = ()):
+    """Fig. 12/18-like histogram of distances with optional vertical marks (e.g. 10 cm)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    fig = new_figure()
+    ax = fig.add_subplot()
+    if v.size:
+        ax.hist(v, bins=bins, range=value_range, color="#3a7dc9", edgecolor="none")
+    for m in marks:
+        ax.axvline(m, color="#c0392b", lw=1, ls="--")
+        ax.text(m, ax.get_ylim()[1] * 0.95, f" {m * 100:g} cm", color="#c0392b", va="top", fontsize=8)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("points")
+    ax.set_title(title)
+    return fig
+
+
+def close(fig) -> None:
+    """Release a figure made by :func:`new_figure` (or by pyplot)."""
+    plt.close(fig)
