@@ -1,0 +1,73 @@
+"""Matplotlib (Agg) figures for the report, saved atomically as PNG; blank-figure check.
+
+Figures are made with :class:`matplotlib.figure.Figure` directly (no pyplot global state), so
+building many reports in one process leaks nothing.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg", force=False)
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from toolkit.io.atomic import atomic_path  # noqa: E402
+
+BLUE = "#3a7dc9"
+RED = "#c0392b"
+GREY = "#7f8c8d"
+
+
+def new_figure(width: float = 6.4, height: float = 3.8, ncols: int = 1, nrows: int = 1):
+    """A constrained-layout figure and its axes (an array when there is more than one)."""
+    fig = Figure(figsize=(width, height), dpi=110, layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=True)
+    return fig, axes
+
+
+def save_png(fig, path: str | os.PathLike) -> Path:
+    """Write `fig` as PNG atomically; returns the path."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    return path
+
+
+def image_variance(path: str | os.PathLike) -> float:
+    """Pixel variance of an image (all channels, 0–1 scale); 0 for a blank image."""
+    import matplotlib.image as mpimg
+
+    img = np.asarray(mpimg.imread(str(path)), dtype=float)
+    if img.dtype.kind in "ui" or img.max() > 1.0:
+        img = img / 255.0
+    if img.ndim == 3 and img.shape[2] == 4:
+        img = img[..., :3]
+    return float(img.var())
+
+
+def is_blank(path: str | os.PathLike, min_variance: float = 1e-4) -> bool:
+    """True when an image is (nearly) one colour."""
+    return image_variance(path) < min_variance
+
+
+def histogram(values: np.ndarray, path: str | os.PathLike, xlabel: str, title: str, bins: int = 100,
+              value_range: tuple[float, float] | None = None, marks: tuple[float, ...] = (),
+              scale: float = 1.0, unit: str = "m") -> Path:
+    """Histogram of finite `values` × `scale` with dashed vertical marks (in the same units)."""
+    v = np.asarray(values, dtype=float).ravel()
+    v = v[np.isfinite(v)] * scale
+    fig, ax = new_figure()
+    if v.size:
+        ax.hist(v, bins=bins, range=value_range, color=BLUE, edgecolor="none")
+    for m in marks:
+        ax.axvline(m, color=RED, lw=1, ls="--")
+        ax.annotate(f" {m:g} {unit}", (m, 1), xycoords=("data", "axes fraction"), va="top",
+                    color=RED, fontsize=8)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("points")
+    ax.set_title(title, fontsize=10)
+    return save_png(fig, path)

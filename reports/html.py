@@ -1,0 +1,96 @@
+"""Small HTML builders for sections: tables, figures, notes (escaped; numbers formatted)."""
+
+from __future__ import annotations
+
+import html
+import math
+import os
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+
+def esc(text: object) -> str:
+    return html.escape(str(text), quote=True)
+
+
+def fmt(value: object, digits: int = 4) -> str:
+    """A number for humans: fixed significant digits, NaN/None as an en dash."""
+    if value is None:
+        return "–"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int):
+        return f"{value:d}"
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            return "–"
+        if value != 0 and (abs(value) >= 1e6 or abs(value) < 1e-4):
+            return f"{value:.{digits - 1}e}"
+        return f"{value:.{digits}g}"
+    return str(value)
+
+
+def mm(value: float | None, digits: int = 1) -> str:
+    """Metres shown in millimetres."""
+    if value is None or not isinstance(value, int | float) or not math.isfinite(value):
+        return "–"
+    return f"{value * 1000:.{digits}f} mm"
+
+
+def cm(value: float | None, digits: int = 1) -> str:
+    if value is None or not isinstance(value, int | float) or not math.isfinite(value):
+        return "–"
+    return f"{value * 100:.{digits}f} cm"
+
+
+def table(header: Sequence[str], rows: Iterable[Sequence[object]], caption: str = "",
+          cls: str = "data") -> str:
+    """An HTML table; cells that are already strings are escaped, numbers formatted."""
+    out = [f'<table class="{esc(cls)}">']
+    if caption:
+        out.append(f"<caption>{esc(caption)}</caption>")
+    out.append("<thead><tr>" + "".join(f"<th>{esc(h)}</th>" for h in header) + "</tr></thead><tbody>")
+    for row in rows:
+        out.append("<tr>" + "".join(f"<td>{esc(c) if isinstance(c, str) else esc(fmt(c))}</td>"
+                                    for c in row) + "</tr>")
+    out.append("</tbody></table>")
+    return "".join(out)
+
+
+def kv_table(items: Iterable[tuple[str, object]], caption: str = "") -> str:
+    return table(("quantity", "value"), items, caption=caption, cls="kv")
+
+
+def flatten(obj: object, prefix: str = "", max_list: int = 8) -> list[tuple[str, object]]:
+    """Nested dict/list → (dotted key, scalar) rows; long lists are summarised."""
+    rows: list[tuple[str, object]] = []
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            rows += flatten(v, f"{prefix}.{k}" if prefix else str(k), max_list)
+    elif isinstance(obj, list | tuple):
+        if len(obj) <= max_list and all(not isinstance(v, dict | list) for v in obj):
+            rows.append((prefix, ", ".join(fmt(v) for v in obj)))
+        elif len(obj) <= max_list:
+            for i, v in enumerate(obj):
+                rows += flatten(v, f"{prefix}[{i}]", max_list)
+        else:
+            rows.append((prefix, f"[{len(obj)} entries]"))
+    else:
+        rows.append((prefix, obj))
+    return rows
+
+
+def figure(path: str | os.PathLike, base: str | os.PathLike, caption: str, cls: str = "") -> str:
+    """<figure> referencing `path` relative to the report's folder `base`."""
+    rel = Path(os.path.relpath(Path(path).resolve(), Path(base).resolve())).as_posix()
+    return (f'<figure class="{esc(cls)}"><img src="{esc(rel)}" alt="{esc(caption)}">'
+            f"<figcaption>{esc(caption)}</figcaption></figure>")
+
+
+def note(text: str, cls: str = "note") -> str:
+    return f'<p class="{esc(cls)}">{esc(text)}</p>'
+
+
+def reference(text: str) -> str:
+    """A labelled reference to the paper's printed values."""
+    return f'<p class="reference"><span class="label">paper</span> {esc(text)}</p>'

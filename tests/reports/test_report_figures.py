@@ -1,0 +1,44 @@
+"""Figure helpers: the blank check, histograms and off-screen cloud renders."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from reports import figures as F
+from reports.render3d import Layer, render_cloud, subsample
+
+
+def test_blank_image_detected_and_histogram_is_not(tmp_path):
+    fig, ax = F.new_figure()
+    ax.set_axis_off()
+    blank = F.save_png(fig, tmp_path / "blank.png")
+    assert F.is_blank(blank)
+    h = F.histogram(np.random.default_rng(0).normal(size=1000), tmp_path / "h.png", "x", "t", marks=(1.0,))
+    assert not F.is_blank(h)
+
+
+def test_subsample_is_deterministic_and_bounded():
+    a, b = subsample(10_000, 100, seed=3), subsample(10_000, 100, seed=3)
+    assert np.array_equal(a, b) and len(a) == 100 and np.all(np.diff(a) > 0)
+    assert len(subsample(50, 100)) == 50
+
+
+@pytest.mark.parametrize("view", ["top", "side"])
+def test_render_colours_by_scalar(tmp_path, view):
+    rng = np.random.default_rng(1)
+    xyz = rng.uniform(0, 10, (5000, 3))
+    r = render_cloud([Layer(xyz, xyz[:, 2]), Layer(xyz + 12, color="#d62728", label="other")],
+                     tmp_path / f"{view}.png", view=view, max_points=4000, window=(400, 300))
+    assert r.path.is_file() and r.n_points <= 4000
+    assert F.image_variance(r.path) > 1e-3
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(str(r.path))[..., :3]
+    # the colour map is used: many distinct colours, not one flat colour
+    assert len(np.unique((img.reshape(-1, 3) * 255).astype(int), axis=0)) > 50
+
+
+def test_render_rejects_empty(tmp_path):
+    with pytest.raises(ValueError):
+        render_cloud([Layer(np.full((10, 3), np.nan))], tmp_path / "x.png")
