@@ -1,0 +1,305 @@
+"""`mirrorlidar reproduce`: every available stage on a dataset, then the report.
+
+Each stage is a small function over a :class:`Run` that calls the toolkit's stage functions
+directly (no subprocesses), writes its artefacts under ``OUT/<stage>/`` through the result
+objects' own ``save`` methods, and returns a one-line message. A stage whose toolkit module is
+not installed, or whose inputs are not in the dataset, raises :class:`Skip`; it is recorded as
+"not available" in ``OUT/run.json`` (and so in the report's manifest), never faked. A stage
+that fails is recorded with its error and the run goes on.
+
+Dataset resolution: ``--data DIR``; else the repository's ``sample_data/`` when it holds a
+dataset; else a fresh set simulated into ``OUT/data`` by :mod:`toolkit.sim`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import os
+import shlex
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.io.atomic import write_json_atomic
+
+log = logging.getLogger(__name__)
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+class Skip(Exception):  # noqa: N818 - a control-flow signal, not an error
+    """The stage cannot run here (module not built, inputs not in the dataset)."""
+
+
+def need(module: str, *names: str):
+    """Import `module` (and get `names` from it) or raise :class:`Skip` saying what is missing."""
+    try:
+        mod = importlib.import_module(module)
+    except ImportError as exc:
+        raise Skip(f"{module} is not available ({exc})") from None
+    missing = [n for n in names if not hasattr(mod, n)]
+    if missing:
+        raise Skip(f"{module} has no {', '.join(missing)}")
+    return mod if not names else (getattr(mod, names[0]) if len(names) == 1 else
+                                  tuple(getattr(mod, n) for n in names))
+
+
+@dataclass
+class Run:
+    """State shared by the stages of one reproduce run."""
+
+    out: Path
+    data: Path | None
+    seed: int = 0
+    quick: bool = False
+    inputs: list[Path] = field(default_factory=list)
+    products: dict[str, object] = field(default_factory=dict)  # stage outputs later stages use
+
+    def find(self, name: str, under: Path | None = None) -> list[Path]:
+        """Files called `name` in the dataset (or under `under`), sorted."""
+        base = under or self.data
+        if base is None or not base.is_dir():
+            return []
+        return sorted(p for p in base.rglob(name) if p.is_file())
+
+    def first(self, name: str, what: str) -> Path:
+        found = self.find(name)
+        if not found:
+            raise Skip(f"no {name} ({what}) in {self.data}")
+        self.inputs.append(found[0])
+        return found[0]
+
+    def dir(self, *parts: str) -> Path:
+        d = self.out.joinpath(*parts)
+        d.mkdir(parents=True, exist_ok=True)
+        return d
+
+
+@dataclass
+class Stage:
+    name: str
+    sections: tuple[str, ...]
+    run: Callable[[Run], str]
+
+
+# ------------------------------------------------------------------------------------------------
+# Dataset
+
+
+def has_dataset(folder: Path) -> bool:
+    return folder.is_dir() and any(p.suffix in (".pcap", ".csv", ".yaml", ".pcd", ".tif", ".parquet")
+                                   for p in folder.rglob("*") if p.is_file())
+
+
+def simulate_dataset(run: Run) -> str:
+    """A fresh simulated dataset in OUT/data, from whatever the simulator provides."""
+    sim = need("toolkit.sim")
+    data = run.dir("data")
+    made = []
+    sample = getattr(importlib.import_module("toolkit.sim"), "simulate_sample", None)
+    if sample is None:
+        try:
+            sample = need("toolkit.sim.sample", "simulate_sample")
+        except Skip:
+            sample = None
+    if sample is not None:
+        sample(data, seed=run.seed)
+        made.append("sample")
+    else:
+        cap = need("toolkit.sim.capture", "simulate_capture")
+        cap(data / "capture", "parking", seconds=1.0 if run.quick else 2.0, rpm=200.0, seed=run.seed)
+        made.append("capture")
+    del sim
+    run.data = data
+    return f"simulated {', '.join(made)} into {data}"
+
+
+# ------------------------------------------------------------------------------------------------
+# Stages
+
+
+def stage_sync(run: Run) -> str:
+    pcap = run.first("capture.pcap", "raw capture")
+    mod = need("toolkit.sync")
+    fn = next((getattr(mod, n) for n in ("sync_capture", "sync_file", "run_sync") if hasattr(mod, n)), None)
+    if fn is None:
+        raise Skip("toolkit.sync has no sync entry point yet")
+    out = run.dir("sync")
+    res = fn(pcap, out / "points.parquet")
+    if hasattr(res, "save"):
+        res.save(out)
+    run.products["points"] = out / "points.parquet"
+    return f"synced {pcap.name}"
+
+
+def _project_world(calib, log_path: Path, pose: np.ndarray) -> np.ndarray:
+    from toolkit.geometry.se3 import transform_points
+    from toolkit.io.csvlog import read_log
+
+    cols = read_log(log_path)
+    raw = np.column_stack([cols["x"], cols["y"], cols["z"]])
+    keep = np.linalg.norm(raw, axis=1) > 0
+    pts = calib.project(raw[keep], cols["angle"][keep])
+    return transform_points(pose, pts)
+
+
+def stage_calibration(run: Run) -> str:
+    cal = need("toolkit.calibration")
+    load_config, calibrate = cal.load_config, cal.calibrate
+    cfg_path = run.first("calib.yaml", "calibration config")
+    config = load_config(cfg_path)
+    run.inputs.append(Path(config.ground_truth))
+    out = run.dir("calibration")
+    from toolkit.io.calibration_file import save_calibration
+
+    msgs = []
+    for model in ("physical", "paper"):
+        res = calibrate(config, model=model)
+        calib = res.to_calibration()
+        path = out / f"calib_{model}.json"
+        save_calibration(path, calib)
+        run.products[f"calibration_{model}"] = (path, calib, config)
+        _residuals(run, config, calib, out / f"residuals_{model}.parquet")
+        msgs.append(f"{model}: RMS {res.rms_m * 1000:.2f} mm, {res.iterations} it")
+    return "; ".join(msgs)
+
+
+def _residuals(run: Run, config, calib, path: Path) -> None:
+    """Nearest-neighbour distances of every station's projected points to the TLS cloud."""
+    import pandas as pd
+    from scipy.spatial import cKDTree
+
+    from toolkit.io.clouds import read_cloud
+
+    gt = read_cloud(config.ground_truth).xyz
+    tree = cKDTree(gt)
+    frames = []
+    for s in list(config.stations) + list(config.validation):
+        world = _project_world(calib, Path(s.log), calib.station_pose(s.name))
+        if len(world) > 100_000:
+            world = world[np.random.default_rng(0).choice(len(world), 100_000, replace=False)]
+        d, _ = tree.query(world, distance_upper_bound=0.5, workers=-1)
+        d = d[np.isfinite(d)]
+        frames.append(pd.DataFrame({"station": s.name, "residual_m": d}))
+    from toolkit.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        pd.concat(frames, ignore_index=True).to_parquet(tmp)
+
+
+def stage_planes(run: Run) -> str:
+    planes = need("toolkit.evaluation.planes")
+    feats = run.first("features.yaml", "planar features")
+    if "calibration_physical" not in run.products:
+        raise Skip("needs the calibration stage's result")
+    _, calib, config = run.products["calibration_physical"]
+    from toolkit.io.clouds import read_cloud
+
+    ref = read_cloud(config.ground_truth).xyz
+    val = list(config.validation) or list(config.stations)
+    cloud = np.concatenate([_project_world(calib, Path(s.log), calib.station_pose(s.name)) for s in val])
+    fn = next((getattr(planes, n) for n in ("evaluate_planes", "planes_table", "evaluate") if hasattr(planes, n)),
+              None)
+    if fn is None:
+        raise Skip("toolkit.evaluation.planes has no entry point yet")
+    res = fn(ref, cloud, feats)
+    res.save(run.dir("evaluation", "planes"))
+    return f"{len(val)} stations against {len(ref):,} reference points"
+
+
+def stage_c2c(run: Run) -> str:
+    c2c = need("toolkit.evaluation.c2c", "c2c_distances")
+    livox, vlp = run.products.get("map_livox"), run.products.get("map_vlp16")
+    if livox is None or vlp is None:
+        raise Skip("needs the Livox and the VLP-16 maps from the mapping stage")
+    from toolkit.io.clouds import read_cloud
+
+    a, b = read_cloud(livox).xyz, read_cloud(vlp).xyz
+    res = c2c(a, b, max_distance=1.0, keep_points=True)
+    out = run.dir("evaluation", "c2c_livox_vlp16")
+    res.save(out, export=out / "livox_distance.ply")
+    s = res.statistics
+    return f"{s['count']:,} points, mean {s['mean'] * 100:.2f} cm"
+
+
+STAGES: list[Stage] = [
+    Stage("sync", ("sync",), stage_sync),
+    Stage("calibration", ("calibration",), stage_calibration),
+    Stage("planes", ("planes",), stage_planes),
+    Stage("c2c", ("maps",), stage_c2c),
+]
+
+
+# ------------------------------------------------------------------------------------------------
+# Driver
+
+
+def resolve_data(data: str | os.PathLike | None, simulate: bool) -> Path | None:
+    if data is not None:
+        return Path(data)
+    if simulate:
+        return None
+    for cand in (Path.cwd() / "sample_data", REPO_ROOT / "sample_data"):
+        if has_dataset(cand):
+            return cand
+    return None
+
+
+def _record(name: str, sections, fn: Callable[[], str]) -> dict:
+    t0 = time.perf_counter()
+    entry = {"name": name, "sections": list(sections)}
+    try:
+        entry["message"] = fn()
+        entry["status"] = "ok"
+    except Skip as exc:
+        entry["status"], entry["message"] = "not available", str(exc)
+    except Exception as exc:  # a stage failed: record it, keep going with the others
+        log.debug("stage %s failed:\n%s", name, traceback.format_exc())
+        entry["status"], entry["message"] = "failed", f"{type(exc).__name__}: {exc}"
+    entry["seconds"] = round(time.perf_counter() - t0, 3)
+    return entry
+
+
+def reproduce(out: str | os.PathLike, data: str | os.PathLike | None = None, simulate: bool = False,
+              seed: int = 0, quick: bool = False, pdf: bool = True,
+              on_stage: Callable[[dict], None] | None = None, stages: list[Stage] | None = None):
+    """Run every available stage into `out`, then build the report; returns (run_log, ReportResult)."""
+    from reports.build import RUN_LOG, build_report
+
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    run = Run(out=out, data=resolve_data(data, simulate), seed=seed, quick=quick)
+    entries = []
+    if run.data is None:
+        entries.append(_record("simulate", (), lambda: simulate_dataset(run)))
+        if on_stage:
+            on_stage(entries[-1])
+    for st in stages if stages is not None else STAGES:
+        entries.append(_record(st.name, st.sections, lambda st=st: st.run(run)))
+        if on_stage:
+            on_stage(entries[-1])
+    inputs = []
+    for p in run.inputs:
+        p = Path(p).resolve()
+        if p not in inputs:
+            inputs.append(p)
+    run_log = {
+        "command": " ".join(["mirrorlidar"] + [shlex.quote(a) for a in sys.argv[1:]]),
+        "configuration": {"out": str(out), "data": str(run.data) if run.data else None, "seed": seed,
+                          "quick": quick, "simulated": data is None and (simulate or run.data == out / "data")},
+        "inputs": [str(p) for p in inputs],
+        "stages": entries,
+        "stages_seconds": round(time.perf_counter() - t0, 3),
+    }
+    write_json_atomic(out / RUN_LOG, run_log)
+    report = build_report(out, pdf=pdf, title="mirrorlidar reproduce: Będkowski & Pełka, Sensors 2023")
+    run_log["total_seconds"] = round(time.perf_counter() - t0, 3)
+    write_json_atomic(out / RUN_LOG, run_log)
+    return run_log, report
