@@ -1,0 +1,140 @@
+"""The iterative loop of eq. 13 (and of eq. 3 when the calibration is held fixed).
+
+Each outer iteration re-matches the decimated points against the ground truth at the current
+radius, linearises, solves the sparse normal equations (GN, or LM with a trial step that must
+lower the robust cost on the same correspondences) and updates on the manifold. A radius stage
+ends when the step or the relative RMS change falls below the tolerances; then the next, smaller
+radius starts. The total number of iterations is capped by `solver.iterations`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from toolkit.calibration.config import SolverConfig
+from toolkit.calibration.correspondences import GroundTruth, match
+from toolkit.calibration.linearise import Pairs, StationBlocks, linearise, robust_cost
+from toolkit.calibration.parameters import MirrorParams, retract_pose
+from toolkit.calibration.result import IterationRecord
+from toolkit.calibration.solver import NormalEquations, assemble, solve_step
+from toolkit.geometry.mirror import project
+from toolkit.geometry.se3 import transform_points
+
+log = logging.getLogger(__name__)
+
+MIN_CORRESPONDENCES = 30
+
+
+@dataclass
+class Observations:
+    """Decimated raw rows of one station: raw Livox points and encoder angles."""
+
+    raw: np.ndarray
+    theta: np.ndarray
+
+
+@dataclass
+class OptimiseOutcome:
+    """Final state, per-station blocks at the last linearisation and the history."""
+
+    params: MirrorParams
+    poses: list[np.ndarray]
+    normal_equations: NormalEquations
+    blocks: list[StationBlocks]
+    history: list[IterationRecord]
+    iterations: int
+    converged: bool
+
+
+def make_pairs(gt: GroundTruth, obs: Observations, params: MirrorParams, pose: np.ndarray,
+               model: str, radius: float, solver: SolverConfig) -> Pairs:
+    """Project, transform and match one station (steps 2 of eq. 13)."""
+    W = transform_points(pose, project(obs.raw, obs.theta, params.plane, params.axis_T, model))
+    finite = np.flatnonzero(np.all(np.isfinite(W), axis=1))
+    plane = solver.residual == "point_to_plane"
+    m = match(gt, W[finite], radius, solver.max_variation if plane else None)
+    rows = finite[m.query]
+    return Pairs(raw=obs.raw[rows], theta=obs.theta[rows], target=gt.points[m.target], normal=m.normal)
+
+
+def _apply(params: MirrorParams, poses: list[np.ndarray], ne: NormalEquations,
+           delta: np.ndarray) -> tuple[MirrorParams, list[np.ndarray]]:
+    d_calib, d_poses = ne.split(delta)
+    new_params = params.retract(d_calib) if d_calib is not None else params
+    return new_params, [retract_pose(T, xi) for T, xi in zip(poses, d_poses, strict=True)]
+
+
+def optimise(gt: GroundTruth, observations: list[Observations], params: MirrorParams,
+             poses: list[np.ndarray], model: str, solver: SolverConfig, calib_free: bool = True,
+             stage: str = "calibration",
+             callback: Callable[[IterationRecord], None] | None = None) -> OptimiseOutcome:
+    """Minimise eq. 13 (calib_free) or eq. 3 (poses only) over the radius schedule."""
+    poses = [np.asarray(T, dtype=float).copy() for T in poses]
+    radii = list(solver.radius_m)
+    history: list[IterationRecord] = []
+    lam = 1e-4 if solver.method == "lm" else 0.0
+    it = 0
+    converged = False
+    ne: NormalEquations | None = None
+    blocks: list[StationBlocks] = []
+    for k, radius in enumerate(radii):
+        last = k == len(radii) - 1
+        remaining = solver.iterations - it
+        budget = remaining if last else max(1, math.ceil(remaining / (len(radii) - k)))
+        scale = solver.robust_scale * radius
+        prev_rms = None
+        converged = False
+        for _ in range(budget):
+            pairs = [make_pairs(gt, o, params, T, model, radius, solver)
+                     for o, T in zip(observations, poses, strict=True)]
+            blocks = [linearise(p, params, T, model, solver.robust, scale)
+                      for p, T in zip(pairs, poses, strict=True)]
+            ne = assemble(blocks, calib_free)
+            if ne.n < MIN_CORRESPONDENCES:
+                raise RuntimeError(f"{stage}: only {ne.n} correspondences within {radius} m; "
+                                   "the initial poses or mirror are too far off")
+            rms = math.sqrt(ne.sq / max(ne.n_res, 1))
+            accepted = True
+            for _trial in range(12):
+                delta = solve_step(ne, lam)
+                cand_params, cand_poses = _apply(params, poses, ne, delta)
+                if solver.method == "gn":
+                    break
+                new_cost = sum(robust_cost(p, cand_params, T, model, solver.robust, scale)
+                               for p, T in zip(pairs, cand_poses, strict=True))
+                if new_cost <= ne.cost:
+                    lam = max(lam / 3.0, 1e-9)
+                    break
+                lam = min(lam * 4.0, 1e8)
+            else:
+                accepted = False
+            step = float(np.max(np.abs(delta))) if accepted else 0.0
+            if accepted:
+                params, poses = cand_params, cand_poses
+            it += 1
+            rec = IterationRecord(iteration=it, stage=stage, radius_m=float(radius), cost=float(ne.cost),
+                                  rms_m=rms, n_correspondences=int(ne.n), step=step, damping=float(lam),
+                                  accepted=accepted)
+            history.append(rec)
+            log.debug("%s it %d r=%.2f rms=%.4f n=%d step=%.2e", stage, it, radius, rms, ne.n, step)
+            if callback is not None:
+                callback(rec)
+            rel = abs(prev_rms - rms) / max(rms, 1e-12) if prev_rms is not None else math.inf
+            prev_rms = rms
+            if not accepted or step < solver.step_tolerance or rel < solver.cost_tolerance:
+                converged = True
+                break
+        if it >= solver.iterations:
+            break
+    # Final linearisation at the solution for the statistics and the covariance.
+    radius = radii[-1]
+    scale = solver.robust_scale * radius
+    pairs = [make_pairs(gt, o, params, T, model, radius, solver) for o, T in zip(observations, poses, strict=True)]
+    blocks = [linearise(p, params, T, model, solver.robust, scale) for p, T in zip(pairs, poses, strict=True)]
+    ne = assemble(blocks, calib_free)
+    return OptimiseOutcome(params, poses, ne, blocks, history, it, converged)

@@ -1,0 +1,104 @@
+"""Result of a calibration run: the same content as the calibration JSON (DESIGN.md §4)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from toolkit.calibration.parameters import CALIB_NAMES
+from toolkit.geometry.tait_bryan import tait_bryan_from_pose
+from toolkit.io.calibration_file import MirrorCalibration
+
+
+@dataclass
+class IterationRecord:
+    """One outer iteration: re-match, linearise, solve, update."""
+
+    iteration: int
+    stage: str  # "calibration" or "validation:<name>"
+    radius_m: float
+    cost: float
+    rms_m: float
+    n_correspondences: int
+    step: float  # max |δ| (m, rad)
+    damping: float
+    accepted: bool
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass
+class StationResult:
+    """Pose (Livox → world) and fit statistics of one station."""
+
+    name: str
+    role: str  # "calibration" or "validation"
+    pose: np.ndarray
+    rms_m: float
+    n_correspondences: int
+    covariance: np.ndarray | None = None  # (6,6) of the left se(3) perturbation (v, w)
+    converged: bool = True
+    iterations: int = 0
+
+    @property
+    def pose_tait_bryan(self) -> np.ndarray:
+        return tait_bryan_from_pose(self.pose)
+
+
+@dataclass
+class CalibrationResult:
+    """Mirror plane + axis, station poses, statistics, covariance and per-iteration history."""
+
+    model: str
+    mirror_plane: np.ndarray
+    axis: np.ndarray  # (py, pz, fi, ka)
+    counts_per_rev: int
+    stations: dict[str, StationResult]
+    rms_m: float
+    n_correspondences: int
+    iterations: int
+    converged: bool
+    covariance: np.ndarray  # (8,8) over (a, b, c, d, py, pz, fi, ka)
+    residual: str
+    robust: str
+    history: list[IterationRecord] = field(default_factory=list)
+    initial_azimuth_rad: float | None = None
+    seconds: float = 0.0
+
+    def calibration_stations(self) -> list[StationResult]:
+        return [s for s in self.stations.values() if s.role == "calibration"]
+
+    def validation_stations(self) -> list[StationResult]:
+        return [s for s in self.stations.values() if s.role == "validation"]
+
+    def to_calibration(self) -> MirrorCalibration:
+        """The calibration file model (JSON of DESIGN.md §4) with the extra statistics."""
+        stations = {}
+        for s in self.stations.values():
+            entry: dict = {"pose_tait_bryan": [float(v) for v in s.pose_tait_bryan], "role": s.role,
+                           "rms_m": float(s.rms_m), "n_correspondences": int(s.n_correspondences),
+                           "converged": bool(s.converged), "iterations": int(s.iterations)}
+            if s.covariance is not None:
+                entry["covariance_se3"] = np.asarray(s.covariance).tolist()
+            stations[s.name] = entry
+        return MirrorCalibration.model_validate({
+            "model": self.model,
+            "mirror_plane": [float(v) for v in self.mirror_plane],
+            "axis": dict(zip(("py", "pz", "fi", "ka"), (float(v) for v in self.axis), strict=True)),
+            "counts_per_rev": int(self.counts_per_rev),
+            "stations": stations,
+            "rms_m": float(self.rms_m),
+            "n_correspondences": int(self.n_correspondences),
+            "iterations": int(self.iterations),
+            "covariance": np.asarray(self.covariance).tolist(),
+            "covariance_parameters": list(CALIB_NAMES),
+            "converged": bool(self.converged),
+            "residual": self.residual,
+            "robust": self.robust,
+            "initial_azimuth_deg": (None if self.initial_azimuth_rad is None
+                                    else float(np.rad2deg(self.initial_azimuth_rad))),
+            "seconds": float(self.seconds),
+            "history": [h.as_dict() for h in self.history],
+        })
