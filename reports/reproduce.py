@@ -195,6 +195,7 @@ def _residuals(run: Run, config, calib, path: Path) -> None:
 
 def stage_planes(run: Run) -> str:
     planes = need("toolkit.evaluation.planes")
+    need("toolkit.evaluation.planes", "evaluate_planes", "features_from_config")
     feats = run.first("features.yaml", "planar features")
     if "calibration_physical" not in run.products:
         raise Skip("needs the calibration stage's result")
@@ -204,11 +205,13 @@ def stage_planes(run: Run) -> str:
     ref = read_cloud(config.ground_truth).xyz
     val = list(config.validation) or list(config.stations)
     cloud = np.concatenate([_project_world(calib, Path(s.log), calib.station_pose(s.name)) for s in val])
-    fn = next((getattr(planes, n) for n in ("evaluate_planes", "planes_table", "evaluate") if hasattr(planes, n)),
-              None)
-    if fn is None:
-        raise Skip("toolkit.evaluation.planes has no entry point yet")
-    res = fn(ref, cloud, feats)
+    import yaml
+
+    with open(feats, encoding="utf-8") as fh:
+        features, sensor = planes.features_from_config(yaml.safe_load(fh), source=str(feats))
+    if sensor is None and len(val) == 1:
+        sensor = calib.station_pose(val[0].name)[:3, 3]
+    res = planes.evaluate_planes(ref, cloud, features, sensor=sensor)
     res.save(run.dir("evaluation", "planes"))
     return f"{len(val)} stations against {len(ref):,} reference points"
 

@@ -60,6 +60,18 @@ def _compared_cloud(ctx: Context, c2c_path: Path, s: dict) -> Path | None:
     return None
 
 
+def _distance_cloud(folder: Path):
+    """(xyz, distance, path) of a cloud with a ``distance`` field saved beside c2c.json."""
+    from toolkit.io.clouds import read_cloud
+
+    for p in sorted(folder.iterdir()):
+        if p.suffix.lower() in (".ply", ".las", ".laz", ".pcd"):
+            c = read_cloud(p)
+            if "distance" in c.fields:
+                return c.xyz, np.asarray(c.fields["distance"], dtype=float), p
+    return None
+
+
 def _c2c(ctx: Context, path: Path, sec: Section, idx: int) -> str:
     import pandas as pd
 
@@ -72,6 +84,7 @@ def _c2c(ctx: Context, path: Path, sec: Section, idx: int) -> str:
     parts.append(H.kv_table(_stats_rows(s), caption="Nearest-neighbour distances (this run)"))
     dist_path = path.parent / "distances.parquet"
     d = None
+    stage_hist = any("hist" in p.name for p in path.parent.glob("*.png"))
     if dist_path.is_file():
         sec.artefacts.append(dist_path)
         d = pd.read_parquet(dist_path, columns=["distance"])["distance"].to_numpy(dtype=float)
@@ -79,23 +92,29 @@ def _c2c(ctx: Context, path: Path, sec: Section, idx: int) -> str:
         if fin.size:
             below = float(np.mean(np.abs(fin) < 0.10))
             parts.append(H.note(f"This run: {below * 100:.1f} % of {fin.size:,} distances are below 10 cm."))
-            hi = float(np.percentile(np.abs(fin), 99.5))
-            f = F.histogram(fin, ctx.fig(f"c2c_hist_{idx}"), "distance to reference (cm)",
-                            "Distances to the reference cloud (Fig. 12/18-like)", scale=100.0,
-                            value_range=(min(0.0, float(fin.min()) * 100), max(hi * 100, 12.0)), marks=(10.0,),
-                            unit="cm")
-            sec.figures.append(f)
-            parts.append(ctx.figure(f, "Histogram of distances (from distances.parquet)"))
+            if not stage_hist:  # the evaluation saved none: draw it from the saved distances
+                hi = float(np.percentile(np.abs(fin), 99.5))
+                f = F.histogram(fin, ctx.fig(f"c2c_hist_{idx}"), "distance to reference (cm)",
+                                "Distances to the reference cloud (Fig. 12/18-like)", scale=100.0,
+                                value_range=(min(0.0, float(fin.min()) * 100), max(hi * 100, 12.0)),
+                                marks=(10.0,), unit="cm")
+                sec.figures.append(f)
+                parts.append(ctx.figure(f, "Histogram of distances (from distances.parquet)"))
     parts.append(H.reference(CLAIMS["c2c"]))
-    cloud = _compared_cloud(ctx, path, s)
-    if cloud is not None and d is not None:
-        xyz = _read_xyz(cloud)
-        if len(xyz) == len(d):
-            sec.artefacts.append(cloud)
-            parts.append(_render(ctx, sec, [Layer(xyz, np.abs(d))], f"c2c_render_{idx}", "top",
-                                 "Compared cloud coloured by distance to the reference (Figs. 11/16-like)",
-                                 scalar_label="distance (m)", cmap="jet",
-                                 clim=(0.0, float(np.nanpercentile(np.abs(d), 98)))))
+    xyz = None
+    exported = _distance_cloud(path.parent)
+    if exported is not None:  # the evaluation's export: compared points with a distance field
+        xyz, d, cloud = exported[0], exported[1], exported[2]
+    else:
+        cloud = _compared_cloud(ctx, path, s)
+        if cloud is not None and d is not None:
+            xyz = _read_xyz(cloud)
+    if xyz is not None and d is not None and len(xyz) == len(d):
+        sec.artefacts.append(cloud)
+        parts.append(_render(ctx, sec, [Layer(xyz, np.abs(d))], f"c2c_render_{idx}", "top",
+                             "Compared cloud coloured by distance to the reference (Figs. 11/16-like)",
+                             scalar_label="distance (m)", cmap="jet",
+                             clim=(0.0, float(np.nanpercentile(np.abs(d), 98)))))
     parts.append(stage_figures(ctx, path.parent, sec))
     return "".join(parts)
 

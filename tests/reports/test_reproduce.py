@@ -1,0 +1,86 @@
+"""The reproduce driver: stages run over toolkit functions, statuses recorded, report built."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from reports.reproduce import Run, Skip, Stage, need, reproduce, stage_c2c
+from toolkit.io.clouds import write_cloud
+
+
+def _planes_stage(run: Run) -> str:
+    from toolkit.evaluation.planes import PlanarFeature, evaluate_planes
+
+    rng = np.random.default_rng(0)
+    ref = np.column_stack([rng.uniform(0, 2, 4000), rng.uniform(0, 2, 4000), rng.normal(0, 0.002, 4000)])
+    sys_ = np.column_stack([rng.uniform(0, 2, 900), rng.uniform(0, 2, 900), 0.01 + rng.normal(0, 0.02, 900)])
+    feats = [PlanarFeature("A", box=np.array([0, 0, -1, 1, 1, 1.0])),
+             PlanarFeature("B", box=np.array([1, 1, -1, 2, 2, 1.0]))]
+    evaluate_planes(ref, sys_, feats, sensor=np.array([1, 1, 5.0])).save(run.dir("evaluation", "planes"))
+    return "planes ok"
+
+
+def _skip_stage(run: Run) -> str:
+    need("toolkit.no_such_module")
+    return "unreachable"
+
+
+def _failing_stage(run: Run) -> str:
+    raise RuntimeError("boom")
+
+
+def test_need_reports_what_is_missing():
+    with pytest.raises(Skip, match="toolkit.no_such_module is not available"):
+        need("toolkit.no_such_module")
+    with pytest.raises(Skip, match="has no nope"):
+        need("toolkit.errors", "nope")
+    assert need("toolkit.errors", "InputError").__name__ == "InputError"
+
+
+def test_reproduce_records_every_stage_and_builds_the_report(tmp_path):
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "notes.csv").write_text("x\n1\n")
+    stages = [Stage("planes", ("planes",), _planes_stage), Stage("dem", ("dem",), _skip_stage),
+              Stage("mapping", ("mapping",), _failing_stage)]
+    seen = []
+    run_log, report = reproduce(tmp_path / "out", data=data, pdf=False, stages=stages, on_stage=seen.append)
+    assert [e["name"] for e in seen] == ["planes", "dem", "mapping"]
+    status = {e["name"]: (e["status"], e["message"]) for e in run_log["stages"]}
+    assert status["planes"] == ("ok", "planes ok")
+    assert status["dem"][0] == "not available" and "toolkit.no_such_module" in status["dem"][1]
+    assert status["mapping"] == ("failed", "RuntimeError: boom")
+    saved = json.loads((tmp_path / "out" / "run.json").read_text())
+    assert saved["total_seconds"] >= saved["stages_seconds"] > 0
+    assert [s.id for s in report.sections] == ["planes"]
+    reasons = {n["id"]: n["reason"] for n in report.not_run}
+    assert "not available" in reasons["dem"] and "RuntimeError: boom" in reasons["mapping"]
+    assert reasons["sync"] == "no artefacts found"
+    html = report.html.read_text(encoding="utf-8")
+    assert "feature_A.png" in html and "paper μ_livox" in html
+
+
+def test_c2c_stage_on_two_maps(tmp_path):
+    rng = np.random.default_rng(2)
+    ref = rng.uniform(0, 10, (20000, 3))
+    ref[:, 2] = 0.0
+    cmp_ = ref[:5000] + np.array([0, 0, 0.03])
+    write_cloud(tmp_path / "livox.ply", cmp_)
+    write_cloud(tmp_path / "vlp.ply", ref)
+    run = Run(out=tmp_path / "out", data=None)
+    with pytest.raises(Skip):
+        stage_c2c(run)
+    run.products.update(map_livox=tmp_path / "livox.ply", map_vlp16=tmp_path / "vlp.ply")
+    msg = stage_c2c(run)
+    assert "5,000 points" in msg
+    s = json.loads((tmp_path / "out" / "evaluation" / "c2c_livox_vlp16" / "c2c.json").read_text())
+    assert s["mean"] == pytest.approx(0.03, abs=1e-6)
+    from reports.build import build_report
+
+    rep = build_report(tmp_path / "out", pdf=False, max_render_points=5000)
+    assert [x.id for x in rep.sections] == ["maps"]
+    html = rep.html.read_text(encoding="utf-8")
+    assert "3.00 cm" in html and "c2c_histogram.png" in html and "c2c_render_0.png" in html
