@@ -96,6 +96,46 @@ def capture_cmd(scene: str, seconds: float, rpm: float, seed: int, data_type: st
     echo_table([(k, v) for k, v in stats.items()], title=f"capture written to {out}")
 
 
+def _stepper(total: int, desc: str):
+    """A callback advancing a progress bar by one step per call."""
+    from cli.common import progress
+
+    it = progress(range(total), total=total, desc=desc, unit="step")
+    return lambda _msg=None: next(it, None)
+
+
+@command.command(name="calibration")
+@click.option("--seconds", type=float, default=5.0, show_default=True, help="Capture length per station.")
+@click.option("--decimate", type=int, default=1, show_default=True, help="Keep every k-th point in the logs.")
+@click.option("--tls-step-deg", type=float, default=0.2, show_default=True, help="TLS angular step.")
+@click.option("--gt-voxel", type=float, default=0.03, show_default=True, help="Ground-truth voxel size (m).")
+@click.option("--rpm", type=float, default=100.0, show_default=True)
+@click.option("--pcap/--no-pcap", default=False, show_default=True, help="Also write each station's raw pcap.")
+@click.option("--e57/--no-e57", default=True, show_default=True, help="Also write the ground truth as E57.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")
+def calibration_cmd(seconds: float, decimate: int, tls_step_deg: float, gt_voxel: float, rpm: float, pcap: bool,
+                    e57: bool, seed: int, out: str) -> None:
+    """The 5-station calibration experiment: station CSV logs, gt.pcd, calib.yaml, features.yaml, truth.json."""
+    from cli.common import echo_table
+    from toolkit.sim.calibration_dataset import CalibrationDatasetConfig, simulate_calibration
+
+    _check_seconds(seconds, limit=600.0)
+    if decimate < 1:
+        raise InputError(f"--decimate: must be >= 1, got {decimate}")
+    if not 0.01 <= tls_step_deg <= 2.0:
+        raise InputError(f"--tls-step-deg: must be in [0.01, 2], got {tls_step_deg}")
+    if gt_voxel < 0:
+        raise InputError(f"--gt-voxel: must be >= 0, got {gt_voxel}")
+    if not 1.0 <= rpm <= 200.0:
+        raise InputError(f"--rpm: must be in [1, 200], got {rpm}")
+    cfg = CalibrationDatasetConfig(seconds_per_station=seconds, decimate=decimate, tls_step_deg=tls_step_deg,
+                                   gt_voxel_m=gt_voxel, write_pcap=pcap, write_e57=e57, rpm=rpm)
+    res = simulate_calibration(out, seed=seed, cfg=cfg, progress=_stepper(6, "calibration"))
+    rows = [(f"{k} points", v["points"]) for k, v in res["stations"].items()] + [("gt points", res["gt_points"])]
+    echo_table(rows, title=f"calibration experiment written to {out}")
+
+
 def _register_extensions() -> None:
     for info in pkgutil.iter_modules([str(Path(cli.__file__).parent)]):
         if info.name.startswith("simulate_"):

@@ -335,7 +335,7 @@ def scan_rig(scene: Scene, rig: RigConfig, t0: float, t1: float,
             stats[k] += out[k]
     stats["n_firings"] = n
     stats["n_returns"] = int(hit.sum())
-    enc = encoder_stream(rig, t0, t1, rng)
+    enc = encoder_stream(rig, t0 - 0.005, t1 + 0.005, rng)  # the controller runs on both sides
     packets = livox_packet_stream(rig, t, tau, t0 + rig.clock.pps_lock_s)
     log.info("rig scan %.2f-%.2f s: %d firings, %d returns", t0, t1, n, stats["n_returns"])
     return RigScan(t=t, hit=hit, raw=raw, intensity=inten, theta=np.mod(theta, 2 * np.pi), livox_truth=lt,

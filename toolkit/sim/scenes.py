@@ -170,18 +170,19 @@ PARKING_SIZE = (70.0, 30.0, 3.0)
 #: station Tait-Bryan poses (px, py, pz, om, fi, ka) of the rig's Livox frame, Livox pointing up
 #: (fi ≈ −90° maps the Livox X axis onto world Z; om and ka then both tilt it about world X)
 PARKING_STATIONS = {
-    "s1": [11.0, 5.0, 1.05, np.radians(1.2), np.radians(-90.0), np.radians(-0.8)],
+    "s1": [11.0, 5.2, 1.05, np.radians(1.2), np.radians(-89.6), np.radians(-0.8)],
     "s2": [13.5, 6.5, 1.10, np.radians(2.0), np.radians(-88.0), np.radians(0.5)],
     "s3": [16.5, 6.0, 0.95, np.radians(-1.5), np.radians(-91.5), np.radians(1.0)],
     "s4": [19.0, 7.0, 1.15, np.radians(0.6), np.radians(-89.0), np.radians(-1.4)],
     "s5": [15.0, 8.5, 1.00, np.radians(-0.7), np.radians(-90.5), np.radians(0.9)],
 }
-#: planar features like the paper's Table 1 (boxes in the world frame)
+#: planar features like the paper's Table 1 (boxes in the world frame; distances from the
+#: calibration stations s2/s3)
 PARKING_FEATURES = [
     {"name": "A", "kind": "wall, far", "box": [69.7, 5.5, 0.3, 70.05, 10.5, 2.7], "distance_m": 55.0},
     {"name": "B", "kind": "wall, close", "box": [13.0, -0.05, 0.3, 17.0, 0.3, 2.7], "distance_m": 6.0},
     {"name": "C", "kind": "floor, close", "box": [17.5, 6.8, -0.05, 19.5, 8.8, 0.05], "distance_m": 4.0},
-    {"name": "D", "kind": "wall, close", "box": [10.9, 2.3, 0.3, 11.25, 4.7, 2.7], "distance_m": 4.0},
+    {"name": "D", "kind": "wall, close", "box": [11.95, 2.2, 0.3, 12.3, 4.3, 2.7], "distance_m": 4.0},
     {"name": "E", "kind": "wall, middle", "box": [-0.05, 8.5, 0.3, 0.3, 11.5, 2.7], "distance_m": 16.0},
     {"name": "F", "kind": "wall, middle", "box": [49.7, 0.5, 0.3, 50.05, 3.0, 2.7], "distance_m": 35.0},
 ]
@@ -198,7 +199,7 @@ def _parking(seed: int) -> Scene:
     b.box([-1, -0.4, 0], [L + 1, 0.0, H], 0.5, WALL)  # side wall (B)
     b.box([-1, W, 0], [L + 1, W + 0.4, H], 0.5, WALL)
     b.box([50.0, 0.0, 0], [54.0, 3.5, H], 0.55, WALL)  # elevator core (F on its x=50 face)
-    b.box([10.8, 2.0, 0], [11.0, 5.0, H], 0.6, WALL)  # partition wall (D on its x=11 face)
+    b.box([11.8, 2.0, 0], [12.0, 4.5, H], 0.6, WALL)  # partition wall (D on its x=12 face)
     for x in np.arange(6.0, L - 2, 8.0):  # two rows of pillars
         for y in (13.0, 21.0):
             b.box([x - 0.3, y - 0.3, 0], [x + 0.3, y + 0.3, H], 0.5, WALL)
