@@ -1,0 +1,295 @@
+"""Capture readers behind one contract, so `toolkit.sync` does not care where data came from.
+
+``open_capture(path, encoder_log=None, ...)`` picks a reader from the registry by file type
+and returns an object with ``iter_chunks() -> Iterator[CaptureChunk]``; each chunk holds the
+Livox packets (``LidarPackets``: host arrival time, timestamp type, raw stamp and decoded
+points) and the encoder samples (``toolkit.io.encoder.EncoderSamples`` with host times) that
+arrived in one block of the recording, in arrival order.
+
+==============  =================================================================================
+reader          source
+==============  =================================================================================
+``pcap``        ``.pcap`` / ``.pcapng``: Livox and encoder UDP streams demultiplexed by port
+``lvx``         ``.lvx`` (v1.0/v1.1) + an encoder log (pcap of encoder packets or a raw ``.enc``
+                log); LVX has no host clock, so its frame times are placed at ``lvx_start``
+                (default: the first encoder sample), good to ±0.3 s, enough to resolve seconds
+``bag``         ROS1 ``.bag`` / ROS2 bag directory with livox CustomMsg (header stamp = host
+                time, timebase + offset_time = Livox stamp) + an encoder log as above
+==============  =================================================================================
+
+``register_reader(name, suffixes, factory)`` adds a reader.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.errors import InputError
+from toolkit.io import encoder as enc_io
+from toolkit.io import livox as livox_io
+from toolkit.io import pcap as pcap_io
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class LidarPackets:
+    """Livox packets (or packet-like groups of points) in arrival order.
+
+    ``xyz`` (P, N, 3) metres and ``reflectivity`` (P, N); point k of packet p is
+    ``point_offset_ns[k]`` (Livox clock) after ``stamp_ns[p]``. ``packet_interval_ns`` is the
+    spacing of consecutive packets in the Livox clock (None when the source does not keep the
+    packet grid, e.g. bags), used to measure the Livox clock rate at PPS wraps.
+    """
+
+    host_time: np.ndarray
+    timestamp_type: np.ndarray
+    stamp_ns: np.ndarray  # int64
+    xyz: np.ndarray
+    reflectivity: np.ndarray
+    point_offset_ns: np.ndarray
+    packet_interval_ns: float | None
+    file_offset: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return int(self.host_time.shape[0])
+
+    @property
+    def points_per_packet(self) -> int:
+        """Points in each packet."""
+        return int(self.xyz.shape[1])
+
+    def select(self, mask) -> LidarPackets:
+        """Packets where `mask` is true (or at the given indices)."""
+        return LidarPackets(self.host_time[mask], self.timestamp_type[mask], self.stamp_ns[mask], self.xyz[mask],
+                            self.reflectivity[mask], self.point_offset_ns, self.packet_interval_ns,
+                            None if self.file_offset is None else self.file_offset[mask])
+
+    @staticmethod
+    def concatenate(parts: list[LidarPackets]) -> LidarPackets:
+        """Join packet sets of the same layout."""
+        parts = [p for p in parts if p is not None]
+        if len(parts) == 1:
+            return parts[0]
+        fo = None if any(p.file_offset is None for p in parts) else np.concatenate([p.file_offset for p in parts])
+        return LidarPackets(np.concatenate([p.host_time for p in parts]),
+                            np.concatenate([p.timestamp_type for p in parts]),
+                            np.concatenate([p.stamp_ns for p in parts]), np.concatenate([p.xyz for p in parts]),
+                            np.concatenate([p.reflectivity for p in parts]), parts[0].point_offset_ns,
+                            parts[0].packet_interval_ns, fo)
+
+
+@dataclass
+class CaptureChunk:
+    """What arrived in one block of the recording."""
+
+    lidar: LidarPackets | None
+    encoder: enc_io.EncoderSamples | None
+    n_foreign: int = 0  # lidar-port datagrams that are not Livox packets of the capture's data type
+
+
+def lidar_packets_from_rows(rows: np.ndarray, host_time: np.ndarray, file_offset: np.ndarray | None = None
+                            ) -> LidarPackets:
+    """Decode (P, L) Livox payload rows of one data type into LidarPackets."""
+    dec = livox_io.decode_livox_packets(rows)
+    n = livox_io.POINTS_PER_PACKET[dec.data_type]
+    interval = n * livox_io.point_interval_ns(dec.data_type)
+    return LidarPackets(np.asarray(host_time, np.float64), dec.timestamp_type, dec.stamp_ns(), dec.points_xyz(),
+                        dec.reflectivity(), dec.point_offsets_ns(), interval, file_offset)
+
+
+class _LivoxDecoder:
+    """Keeps the data type of the first Livox packets and decodes batches of that type."""
+
+    def __init__(self, path):
+        self.path = path
+        self.length: int | None = None
+
+    def __call__(self, batch: pcap_io.UdpBatch) -> tuple[LidarPackets | None, int]:
+        if len(batch) == 0:
+            return None, 0
+        if self.length is None:
+            lengths, counts = np.unique(batch.payload_length, return_counts=True)
+            cand = [(c, ln) for ln, c in zip(lengths, counts, strict=True) if livox_io.data_types_for_length(ln)]
+            if not cand:
+                raise InputError(f"{self.path}: byte offset {int(batch.file_offset[0])}: the Livox port carries no "
+                                 f"Livox SDK v1 packets (payload lengths {lengths.tolist()[:5]})")
+            self.length = int(max(cand)[1])
+        mask, rows = batch.rows(self.length)
+        foreign = int((~mask).sum())
+        if rows.shape[0] == 0:
+            return None, foreign
+        good = rows[:, 0] == 5  # SDK v1 protocol version
+        bad_type = ~np.isin(rows[:, 9], livox_io.data_types_for_length(self.length))
+        good &= ~bad_type
+        if not np.all(good):
+            foreign += int((~good).sum())
+            rows = rows[good]
+            mask = np.flatnonzero(mask)[good]
+        types = np.unique(rows[:, 9])
+        if types.size > 1:  # 1362 B is types 2 and 4: keep the first one seen
+            keep = rows[:, 9] == rows[0, 9]
+            foreign += int((~keep).sum())
+            rows, mask = rows[keep], np.flatnonzero(mask)[keep]
+        if rows.shape[0] == 0:
+            return None, foreign
+        return lidar_packets_from_rows(rows, batch.host_time[mask], batch.file_offset[mask]), foreign
+
+
+class PcapCapture:
+    """pcap/pcapng with the Livox and encoder streams (DESIGN.md §4 ports by default)."""
+
+    kind = "pcap"
+
+    def __init__(self, path: str | os.PathLike, livox_port: int = 56001, encoder_port: int = 10001,
+                 by: str = "dst", chunk_bytes: int = 32 << 20, **_):
+        self.path = Path(path)
+        self.ports = {"livox": int(livox_port), "encoder": int(encoder_port)}
+        self.by = by
+        self.chunk_bytes = chunk_bytes
+
+    def iter_chunks(self) -> Iterator[CaptureChunk]:
+        """Chunks in file (arrival) order."""
+        dec = _LivoxDecoder(self.path)
+        seen = False
+        for block in pcap_io.iter_streams(self.path, self.ports, self.by, self.chunk_bytes):
+            lid, foreign = dec(block["livox"])
+            e = block["encoder"]
+            enc = None
+            if len(e):
+                mask, rows = e.rows(enc_io.PACKET_SIZE)
+                enc = enc_io.decode_encoder_packets(rows, e.host_time[mask])
+                enc.n_malformed += int((~mask).sum())
+            seen |= lid is not None or enc is not None
+            yield CaptureChunk(lid, enc, foreign)
+        if not seen:
+            raise InputError(f"{self.path}: no Livox (UDP port {self.ports['livox']}) or encoder (UDP port "
+                             f"{self.ports['encoder']}) packets; set the ports")
+
+
+def _encoder_chunks(path: str | os.PathLike, encoder_port: int = 10001, by: str = "dst"
+                    ) -> Iterator[enc_io.EncoderSamples]:
+    """Encoder samples from a pcap (with host times) or a raw .enc log (host time = controller time)."""
+    p = Path(path)
+    if p.suffix.lower() in (".pcap", ".pcapng", ".cap"):
+        for block in pcap_io.iter_streams(p, {"encoder": encoder_port}, by):
+            e = block["encoder"]
+            mask, rows = e.rows(enc_io.PACKET_SIZE)
+            if rows.shape[0]:
+                yield enc_io.decode_encoder_packets(rows, e.host_time[mask])
+        return
+    s = enc_io.read_encoder_log(p)
+    s.host_time = s.time_us.astype(np.float64) * 1e-6
+    yield s
+
+
+class LvxCapture:
+    """LVX file + encoder log; see the module docstring for the time base."""
+
+    kind = "lvx"
+
+    def __init__(self, path: str | os.PathLike, encoder_log: str | os.PathLike | None = None,
+                 lvx_start: float | None = None, encoder_port: int = 10001, chunk_frames: int = 100, **_):
+        if encoder_log is None:
+            raise InputError(f"{path}: an LVX capture needs the encoder log (--encoder FILE)")
+        self.path, self.encoder_log = Path(path), Path(encoder_log)
+        self.lvx_start, self.encoder_port, self.chunk_frames = lvx_start, encoder_port, chunk_frames
+
+    def iter_chunks(self) -> Iterator[CaptureChunk]:
+        """Encoder samples first (bounded: 1 kHz × 24 B), then the LVX frames in order."""
+        from toolkit.io.lvx import iter_lvx
+
+        enc = enc_io.EncoderSamples.concatenate(list(_encoder_chunks(self.encoder_log, self.encoder_port)))
+        start = self.lvx_start
+        if start is None:
+            start = float(enc.host_time[0]) if len(enc) else 0.0
+        dec = _LivoxDecoder(self.path)
+        lids = [None]
+        for batch in iter_lvx(self.path, self.chunk_frames):
+            batch.host_time = batch.host_time + start
+            lid, foreign = dec(batch)
+            lids.append(lid)
+            t1 = batch.host_time.max()
+            take = enc.host_time <= t1 + 1.0
+            yield CaptureChunk(lid, enc.select(take), foreign)
+            enc = enc.select(~take)
+        if len(enc):
+            yield CaptureChunk(None, enc)
+
+
+class BagCapture:
+    """ROS bag with livox CustomMsg + encoder log (pseudo-packets: one per point)."""
+
+    kind = "bag"
+
+    def __init__(self, path: str | os.PathLike, encoder_log: str | os.PathLike | None = None,
+                 topic: str | None = None, encoder_port: int = 10001, timestamp_type: int = 4, **_):
+        if encoder_log is None:
+            raise InputError(f"{path}: a bag capture needs the encoder log (--encoder FILE)")
+        self.path, self.encoder_log, self.topic = Path(path), Path(encoder_log), topic
+        self.encoder_port, self.timestamp_type = encoder_port, timestamp_type
+
+    def iter_chunks(self) -> Iterator[CaptureChunk]:
+        """One chunk per CustomMsg, with the encoder samples up to its stamp + 1 s."""
+        from toolkit.io.rosbag import iter_livox_custom
+
+        enc = enc_io.EncoderSamples.concatenate(list(_encoder_chunks(self.encoder_log, self.encoder_port)))
+        for msg in iter_livox_custom(self.path, self.topic):
+            n = msg.xyz.shape[0]
+            t_ns = msg.t_ns.copy()
+            wrapped = (t_ns - msg.timebase_ns) >= (1 << 31)  # offset_time of points after a PPS reset
+            t_ns[wrapped] -= 1 << 32
+            host = np.full(n, msg.stamp_ns * 1e-9)
+            lid = LidarPackets(host, np.full(n, self.timestamp_type, np.uint8), t_ns, msg.xyz[:, None, :],
+                               msg.reflectivity[:, None], np.zeros(1), None)
+            take = enc.host_time <= msg.stamp_ns * 1e-9 + 1.0
+            yield CaptureChunk(lid, enc.select(take))
+            enc = enc.select(~take)
+        if len(enc):
+            yield CaptureChunk(None, enc)
+
+
+_REGISTRY: dict[str, tuple[tuple[str, ...], Callable[..., object]]] = {}
+
+
+def register_reader(name: str, suffixes: tuple[str, ...], factory: Callable[..., object]) -> None:
+    """Register a capture reader for file suffixes (lower case, with the dot)."""
+    _REGISTRY[name] = (suffixes, factory)
+
+
+register_reader("pcap", (".pcap", ".pcapng", ".cap"), PcapCapture)
+register_reader("lvx", (".lvx",), LvxCapture)
+register_reader("bag", (".bag",), BagCapture)
+
+
+def open_capture(path: str | os.PathLike, kind: str | None = None, **options):
+    """The reader for `path` (by `kind` or by suffix; a directory with metadata.yaml is a ROS2 bag)."""
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{p}: no such capture")
+    if kind is None:
+        if p.is_dir() and (p / "metadata.yaml").exists():
+            kind = "bag"
+        else:
+            kind = next((k for k, (suf, _) in _REGISTRY.items() if p.suffix.lower() in suf), None)
+        if kind is None:
+            with open(p, "rb") as fh:
+                head = fh.read(16)
+            if head[:4] in (b"\xd4\xc3\xb2\xa1", b"\xa1\xb2\xc3\xd4", b"\x4d\x3c\xb2\xa1", b"\xa1\xb2\x3c\x4d",
+                            b"\x0a\x0d\x0d\x0a"):
+                kind = "pcap"
+            elif head.startswith(b"livox_tech"):
+                kind = "lvx"
+            elif head.startswith(b"#ROSBAG"):
+                kind = "bag"
+            else:
+                raise InputError(f"{p}: byte offset 0: unknown capture type (expected pcap, pcapng, LVX or bag)")
+    if kind not in _REGISTRY:
+        raise InputError(f"unknown capture kind {kind!r} (choose from {', '.join(_REGISTRY)})")
+    return _REGISTRY[kind][1](p, **options)

@@ -1,0 +1,284 @@
+"""Mirror angle of every point from the encoder stream (paper §4, improved).
+
+The paper attaches the encoder sample closest in time; at 200 RPM one 1 kHz sample period is
+1.2°, so that alone costs up to 0.6°. Here each point gets the angle at its own time by linear
+interpolation between the two bracketing samples of the count unwrapped across the zero pulse,
+after an optional local quadratic fit over a few samples that removes most of the count
+quantisation (one count is 0.0237°). The count is the floor of the continuous position, so
+the unbiased angle of a count c is ``2π (c + count_offset) / N`` with ``count_offset = 0.5``.
+Points without bracketing samples closer than ``max_gap_s`` (or across a homing jump) get NaN
+and a flag; nothing is guessed.
+
+``EncoderTrack`` holds a sliding window of samples (sorted, de-duplicated by ``time_us``),
+so captures of any length stream in bounded memory.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from toolkit.io.encoder import COUNTS_PER_REV, FLAG_HOMED, FLAG_PPS, EncoderSamples
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class EncoderStats:
+    """Encoder stream health, over finalised samples."""
+
+    received: int = 0
+    malformed: int = 0
+    duplicates: int = 0
+    reorders: int = 0
+    drops: int = 0
+    seq_anomalies: int = 0
+    gaps: int = 0  # intervals longer than max_gap
+    longest_gap_s: float = 0.0
+    unhomed: int = 0
+    pps_edges: int = 0
+    pps_gaps: int = 0  # whole seconds without a PPS rising edge (set by pps_summary)
+    rpm: list = field(default_factory=list)  # (t, rpm) decimated series
+
+
+def local_quadratic(t: np.ndarray, y: np.ndarray, window: int) -> np.ndarray:
+    """Value at each t of a least-squares quadratic fitted over `window` neighbouring samples."""
+    n = t.shape[0]
+    if window < 3 or n < window:
+        return y.copy()
+    h = window // 2
+    centre = np.clip(np.arange(n), h, n - 1 - h)  # windows stay inside the array at the ends
+    idx = centre[:, None] + np.arange(-h, window - h)[None, :]
+    tw = t[idx] - t[:, None]
+    yw = y[idx] - y[:, None]
+    s = [np.sum(tw**k, axis=1) for k in range(5)]
+    b = [np.sum(yw * tw**k, axis=1) for k in range(3)]
+    a = np.stack([np.stack([s[0], s[1], s[2]], -1), np.stack([s[1], s[2], s[3]], -1),
+                  np.stack([s[2], s[3], s[4]], -1)], -2)
+    rhs = np.stack(b, -1)
+    det = np.linalg.det(a)
+    out = y.copy()
+    ok = np.abs(det) > 1e-300
+    coef = np.linalg.solve(a[ok], rhs[ok][..., None])[..., 0]
+    out[ok] = y[ok] + coef[:, 0]
+    return out
+
+
+class EncoderTrack:
+    """Sliding window of encoder samples with unwrapped, optionally smoothed counts."""
+
+    def __init__(self, counts_per_rev: int = COUNTS_PER_REV, rate_hz: float = 1000.0, max_gap_s: float = 0.005,
+                 smooth_window: int = 9, count_offset: float = 0.5, reorder_window_s: float = 0.2) -> None:
+        self.n = int(counts_per_rev)
+        self.period_us = 1e6 / rate_hz
+        self.max_gap_us = max_gap_s * 1e6
+        self.window = int(smooth_window)
+        self.count_offset = float(count_offset)
+        self.reorder_us = reorder_window_s * 1e6
+        self.time_us = np.zeros(0, np.int64)
+        self.count = np.zeros(0, np.int64)
+        self.flags = np.zeros(0, np.uint8)
+        self.seq = np.zeros(0, np.int64)
+        self.host = np.zeros(0, np.float64)
+        self.stats = EncoderStats()
+        self._arrival_max = -1
+        self._final_upto = -(1 << 62)  # samples up to this time have entered the statistics
+        self._last_final: tuple[int, int] | None = None  # (time_us, seq) of the last finalised sample
+        self._unwrap_base: tuple[int, int, float] | None = None  # (time_us, raw count, unwrapped) anchor
+        self._y: np.ndarray | None = None
+        self._seg: np.ndarray | None = None
+        self._rpm_next = -np.inf
+
+    # ----------------------------------------------------------------------------- ingest
+    def add(self, s: EncoderSamples) -> None:
+        """Add samples in arrival order (duplicates and reordering are handled here)."""
+        self.stats.received += len(s)
+        self.stats.malformed += s.n_malformed
+        if len(s) == 0:
+            return
+        t = s.time_us.astype(np.int64)
+        runmax = np.maximum.accumulate(np.r_[self._arrival_max, t])[:-1]
+        self.stats.reorders += int(np.sum(t < runmax))
+        self._arrival_max = int(max(self._arrival_max, t.max()))
+        late = t <= self._final_upto
+        if np.any(late):  # behind the finalised part: duplicate or too late to use
+            self.stats.duplicates += int(np.isin(t[late], self.time_us).sum())
+            keep = ~late
+            s = s.select(keep)
+            t = t[keep]
+        allt = np.concatenate([self.time_us, t])
+        order = np.argsort(allt, kind="stable")
+        ut, first = np.unique(allt[order], return_index=True)
+        self.stats.duplicates += int(allt.size - ut.size)
+        sel = order[first]
+        cat = lambda a, b: np.concatenate([a, b])[sel]  # noqa: E731
+        self.count = cat(self.count, s.count.astype(np.int64))
+        self.flags = cat(self.flags, s.flags.astype(np.uint8))
+        self.seq = cat(self.seq, s.seq.astype(np.int64))
+        host = s.host_time if s.host_time is not None else np.full(len(s), np.nan)
+        self.host = cat(self.host, host)
+        self.time_us = ut
+        self._y = None
+
+    @property
+    def max_time_s(self) -> float:
+        """Latest sample time (controller s), −inf when empty."""
+        return float(self.time_us[-1]) * 1e-6 if self.time_us.size else -np.inf
+
+    # ----------------------------------------------------------------------------- unwrap
+    def _unwrapped(self) -> tuple[np.ndarray, np.ndarray]:
+        """Unwrapped counts and segment ids (a new segment after a gap or a homing change)."""
+        if self._y is not None:
+            return self._y, self._seg
+        t, c, n = self.time_us, self.count, self.n
+        if t.size == 0:
+            self._y, self._seg = np.zeros(0), np.zeros(0, np.int64)
+            return self._y, self._seg
+        d = np.diff(c)
+        dt = np.diff(t).astype(np.float64)
+        d = np.mod(d + n // 2, n) - n // 2
+        rate = np.median(d[dt <= 1.5 * self.period_us] / dt[dt <= 1.5 * self.period_us]) if np.any(
+            dt <= 1.5 * self.period_us) else 0.0
+        d = d + n * np.rint((rate * dt - d) / n)  # whole revolutions lost in a long gap
+        y = np.concatenate([[0.0], np.cumsum(d)]) + c[0]
+        if self._unwrap_base is not None:  # keep the unwrapped count continuous across calls
+            bt, bc, by = self._unwrap_base
+            j = np.searchsorted(t, bt)
+            if j < t.size and t[j] == bt:
+                y += by - y[j]
+        homed = (self.flags & FLAG_HOMED) != 0
+        brk = (dt > self.max_gap_us) | (homed[1:] != homed[:-1])
+        seg = np.concatenate([[0], np.cumsum(brk)])
+        self._y, self._seg = y, seg
+        return y, seg
+
+    def _smoothed(self) -> np.ndarray:
+        y, seg = self._unwrapped()
+        if self.window < 3 or y.size == 0:
+            return y
+        ts = self.time_us.astype(np.float64) * 1e-6
+        out = y.copy()
+        bounds = np.flatnonzero(np.diff(seg)) + 1
+        for a, b in zip(np.r_[0, bounds], np.r_[bounds, y.size], strict=True):  # one fit per segment
+            if b - a >= self.window:
+                t0 = ts[a]
+                out[a:b] = local_quadratic((ts[a:b] - t0) * 1e3, y[a:b], self.window)
+        return out
+
+    # ----------------------------------------------------------------------------- query
+    def angle_at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(angle rad in [0, 2π) or NaN, ok mask, homed mask) at controller times `t_s`."""
+        t_s = np.asarray(t_s, np.float64)
+        y, seg = self._unwrapped()
+        ys = self._smoothed()
+        if y.size < 2:
+            return np.full(t_s.shape, np.nan), np.zeros(t_s.shape, bool), np.zeros(t_s.shape, bool)
+        ts = self.time_us.astype(np.float64) * 1e-6
+        i = np.searchsorted(ts, t_s, side="right") - 1
+        inside = (i >= 0) & (i < ts.size - 1)
+        exact = (i == ts.size - 1) & (t_s == ts[-1])
+        i = np.where(exact, ts.size - 2, i)
+        inside |= exact
+        ic = np.clip(i, 0, ts.size - 2)
+        t0, t1 = ts[ic], ts[ic + 1]
+        ok = inside & ((t1 - t0) * 1e6 <= self.max_gap_us) & (seg[ic] == seg[ic + 1])
+        w = (t_s - t0) / (t1 - t0)
+        val = ys[ic] + w * (ys[ic + 1] - ys[ic])
+        ang = np.mod(2 * np.pi * (val + self.count_offset) / self.n, 2 * np.pi)
+        ang = np.where(ok, ang, np.nan)
+        homed = ((self.flags[ic] & FLAG_HOMED) != 0) & ((self.flags[np.minimum(ic + 1, ts.size - 1)] & FLAG_HOMED) != 0)
+        return ang, ok, homed
+
+    # ----------------------------------------------------------------------------- housekeeping
+    def finalise(self, upto_s: float | None = None) -> None:
+        """Enter samples older than `upto_s` (default: latest − reorder window) into the statistics."""
+        if self.time_us.size == 0:
+            return
+        lim = (self.time_us[-1] - self.reorder_us) if upto_s is None else upto_s * 1e6
+        j = int(np.searchsorted(self.time_us, lim, side="right"))
+        a = int(np.searchsorted(self.time_us, self._final_upto, side="right"))
+        if j <= a:
+            return
+        t = self.time_us[a:j]
+        seq = self.seq[a:j]
+        if self._last_final is not None:
+            t = np.r_[self._last_final[0], t]
+            seq = np.r_[self._last_final[1], seq]
+        if t.size >= 2:
+            dt = np.diff(t)
+            exp = np.rint(dt / self.period_us).astype(np.int64)
+            dseq = np.mod(np.diff(seq), 1 << 32)
+            self.stats.drops += int(np.sum(np.maximum(exp - 1, 0)))
+            self.stats.seq_anomalies += int(np.sum(dseq != exp))
+            g = dt > self.max_gap_us
+            self.stats.gaps += int(g.sum())
+            if dt.size:
+                self.stats.longest_gap_s = max(self.stats.longest_gap_s, float(dt.max()) * 1e-6)
+        fl = self.flags[a:j]
+        self.stats.unhomed += int(np.sum((fl & FLAG_HOMED) == 0))
+        # PPS: rising edges of the PPS-high flag; a whole second without one is a PPS gap
+        pps = (self.flags[max(a - 1, 0):j] & FLAG_PPS) != 0
+        if a == 0:
+            pps = np.r_[False, pps]
+        edges = np.flatnonzero(pps[1:] & ~pps[:-1])
+        self.stats.pps_edges += int(edges.size)
+        tsec = self.time_us[a:j] // 1_000_000
+        if tsec.size:
+            first_sec = getattr(self, "_pps_first", None)
+            if first_sec is None:
+                self._pps_first = int(tsec[0]) + 1
+            self._pps_last = int(tsec[-1])
+        y, _ = self._unwrapped()
+        tt = self.time_us[a:j]
+        self._rpm_series(tt, y[a:j])
+        self._final_upto = int(self.time_us[j - 1])
+        self._last_final = (int(self.time_us[j - 1]), int(self.seq[j - 1]))
+
+    def _rpm_series(self, t_us: np.ndarray, y: np.ndarray) -> None:
+        if t_us.size < 2:
+            return
+        dt = np.diff(t_us) * 1e-6
+        rpm = np.diff(y) / self.n / dt * 60.0
+        mid = (t_us[1:] + t_us[:-1]) * 0.5e-6
+        good = dt < 1.5 * self.period_us * 1e-6
+        for tm, r in zip(mid[good][:: max(1, int(0.1 / (self.period_us * 1e-6)))].tolist(),
+                         rpm[good][:: max(1, int(0.1 / (self.period_us * 1e-6)))].tolist(), strict=True):
+            self.stats.rpm.append((tm, r))
+        if len(self.stats.rpm) > 20000:
+            self.stats.rpm = self.stats.rpm[::2]
+        self._rpm_acc = getattr(self, "_rpm_acc", [])
+        self._rpm_acc.append((float(np.sum(rpm[good])), float(np.sum(rpm[good] ** 2)), int(good.sum()),
+                              float(rpm[good].min()) if good.any() else np.inf,
+                              float(rpm[good].max()) if good.any() else -np.inf))
+
+    def pps_summary(self) -> dict:
+        """PPS rising edges seen in the encoder flags and whole seconds that lack one."""
+        first, last = getattr(self, "_pps_first", None), getattr(self, "_pps_last", None)
+        expected = 0 if first is None or last is None else max(0, last - first + 1)
+        self.stats.pps_gaps = max(0, expected - self.stats.pps_edges)
+        return {"edges": self.stats.pps_edges, "expected": expected, "gaps": self.stats.pps_gaps}
+
+    def rpm_summary(self) -> dict:
+        """Mean, std, min, max of the rotation speed (RPM) over finalised samples."""
+        acc = getattr(self, "_rpm_acc", [])
+        n = sum(a[2] for a in acc)
+        if n == 0:
+            return {"mean": None, "std": None, "min": None, "max": None}
+        s1, s2 = sum(a[0] for a in acc), sum(a[1] for a in acc)
+        mean = s1 / n
+        return {"mean": mean, "std": float(np.sqrt(max(s2 / n - mean**2, 0.0))), "min": min(a[3] for a in acc),
+                "max": max(a[4] for a in acc)}
+
+    def trim(self, before_s: float) -> None:
+        """Forget finalised samples older than `before_s` (keeps one anchor for unwrapping)."""
+        lim = min(before_s * 1e6, self._final_upto)
+        j = int(np.searchsorted(self.time_us, lim, side="left")) - max(self.window, 2)
+        if j <= 0:
+            return
+        y, _ = self._unwrapped()
+        self._unwrap_base = (int(self.time_us[j]), int(self.count[j]), float(y[j]))
+        for name in ("time_us", "count", "flags", "seq", "host"):
+            setattr(self, name, getattr(self, name)[j:])
+        self._y = None

@@ -1,0 +1,104 @@
+"""`sync_capture`: capture file in, point table + health JSON + timing series out (paper §4).
+
+The one place where the sync stage meets files: readers from ``toolkit.io.capture``, the
+streamed Parquet writer ``toolkit.io.tables.PointTableWriter`` (atomic, row groups), and the
+JSON/series writers. ``POINTS.parquet`` gets ``POINTS.health.json`` and
+``POINTS.timing.parquet`` (Fig. 7 series: one row per arrival, signals held between samples)
+beside it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from toolkit.io.atomic import write_json_atomic
+from toolkit.io.capture import CaptureChunk, open_capture
+from toolkit.io.tables import PointTableWriter, write_table
+from toolkit.sync.pipeline import SyncConfig, Synchronizer
+
+log = logging.getLogger(__name__)
+
+POINT_SCHEMA = pa.schema([("t", pa.float64()), ("x", pa.float64()), ("y", pa.float64()), ("z", pa.float64()),
+                          ("intensity", pa.float32()), ("angle", pa.float64()), ("flags", pa.uint16())])
+
+
+@dataclass
+class SyncResult:
+    """What a sync run wrote and its health summary."""
+
+    points: Path
+    health_path: Path
+    timing_path: Path
+    health: dict
+
+
+def sidecar_paths(out: str | os.PathLike) -> tuple[Path, Path]:
+    """(health JSON, timing series) paths beside a point table."""
+    out = Path(out)
+    stem = out.name[: -len(out.suffix)] if out.suffix else out.name
+    return out.with_name(stem + ".health.json"), out.with_name(stem + ".timing.parquet")
+
+
+def timing_series(h: dict) -> dict[str, np.ndarray]:
+    """Merge the Fig. 7 series of both streams in arrival order, holding each signal between samples."""
+    lv, en = h["fig7"]["livox"], h["fig7"]["encoder"]
+    lh, eh = np.asarray(lv["host"], float), np.asarray(en["host"], float)
+    if lh.size == 0 and eh.size == 0:
+        return {k: np.zeros(0) for k in ("t_host", "controller_time_s", "pps", "livox_fraction_s",
+                                         "helper_register_s", "robust_second_s")}
+    host = np.concatenate([lh, eh])
+    order = np.argsort(host, kind="stable")
+    host = host[order]
+    is_l = order < lh.size
+
+    def held(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        idx = np.maximum.accumulate(np.where(mask, np.arange(mask.size), -1))
+        src = np.full(mask.size, np.nan)
+        src[mask] = values
+        return np.where(idx >= 0, src[np.maximum(idx, 0)], np.nan)
+
+    def f(v):
+        return np.array([np.nan if x is None else x for x in v], float)
+
+    n_l = is_l.sum()
+    return {"t_host": host - host[0],
+            "controller_time_s": held(np.asarray(en["time"], float), ~is_l),
+            "pps": held(np.asarray(en["pps"], float), ~is_l),
+            "livox_fraction_s": held(np.asarray(lv["frac"], float)[:n_l], is_l),
+            "helper_register_s": held(f(lv["helper"])[:n_l], is_l),
+            "robust_second_s": held(f(lv["robust"])[:n_l], is_l)}
+
+
+def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: SyncConfig | None = None,
+                 encoder_log: str | os.PathLike | None = None,
+                 progress: Callable[[Iterable[CaptureChunk]], Iterator[CaptureChunk]] | None = None,
+                 **reader_options) -> SyncResult:
+    """Run ingest + timestamp repair + angle association on a capture file (streamed, atomic)."""
+    opts = dict(reader_options)
+    if encoder_log is not None:
+        opts["encoder_log"] = encoder_log
+    reader = open_capture(capture, **opts)
+    sync = Synchronizer(config)
+    chunks = reader.iter_chunks()
+    if progress is not None:
+        chunks = progress(chunks)
+    health_path, timing_path = sidecar_paths(out)
+    with PointTableWriter(out, schema=POINT_SCHEMA, metadata={"capture": str(capture), "stage": "sync"}) as w:
+        for chunk in chunks:
+            for tab in sync.feed(chunk):
+                w.write(tab)
+        for tab in sync.finish():
+            w.write(tab)
+    h = sync.health()
+    write_table(timing_path, timing_series(h))
+    h = {"capture": str(capture), "points": str(out), "timing_series": timing_path.name, **h}
+    h.pop("fig7")
+    write_json_atomic(health_path, h)
+    return SyncResult(Path(out), health_path, timing_path, h)
