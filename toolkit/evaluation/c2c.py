@@ -107,8 +107,7 @@ class C2CResult:
         fields = {"distance": np.asarray(self.distances, dtype=np.float64),
                   "red": rgb[:, 0], "green": rgb[:, 1], "blue": rgb[:, 2]}
         path = Path(path)
-        with atomic_path(path) as tmp:
-            write_cloud(tmp, self.compared_xyz, fields)
+        write_cloud(path, self.compared_xyz, fields)  # atomic, format from the extension
         return path
 
 

@@ -1,0 +1,122 @@
+"""Digital elevation models: GeoTIFF and Esri ASCII grid read/write through rasterio.
+
+A :class:`DEM` holds heights as float64 with NaN where the file has nodata, the affine
+transform of the raster (GeoTIFF pixel-is-area: the transform maps the corner of a cell, cell
+centres are at +0.5), and the CRS (a :class:`pyproj.CRS`, or None when the file has none).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.errors import InputError
+from toolkit.io.atomic import atomic_path
+
+log = logging.getLogger(__name__)
+
+DEM_EXTENSIONS = (".tif", ".tiff", ".asc")
+
+
+@dataclass
+class DEM:
+    """Heights `z` (rows, cols) float64, NaN = nodata; `transform` an ``affine.Affine``."""
+
+    z: np.ndarray
+    transform: object
+    crs: object | None = None  # pyproj.CRS
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.z.shape
+
+    @property
+    def cell_size(self) -> tuple[float, float]:
+        """Cell size (x, y) in CRS units (absolute values)."""
+        t = self.transform
+        return float(np.hypot(t.a, t.d)), float(np.hypot(t.b, t.e))
+
+    def fractional_index(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Fractional (row, col) of points relative to cell *centres* (centre of cell (0,0) is (0,0))."""
+        inv = ~self.transform
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        col = inv.a * x + inv.b * y + inv.c
+        row = inv.d * x + inv.e * y + inv.f
+        return row - 0.5, col - 0.5
+
+    def cell_centers(self) -> tuple[np.ndarray, np.ndarray]:
+        """World x, y of every cell centre, each (rows, cols)."""
+        r, c = np.mgrid[0 : self.z.shape[0], 0 : self.z.shape[1]]
+        t = self.transform
+        cc, rr = c + 0.5, r + 0.5
+        return t.a * cc + t.b * rr + t.c, t.d * cc + t.e * rr + t.f
+
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax) of the raster's outer cell edges."""
+        t = self.transform
+        h, w = self.z.shape
+        xs = np.array([0, w, 0, w]) * t.a + np.array([0, 0, h, h]) * t.b + t.c
+        ys = np.array([0, w, 0, w]) * t.d + np.array([0, 0, h, h]) * t.e + t.f
+        return float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max())
+
+
+def read_dem(path: str | os.PathLike, band: int = 1) -> DEM:
+    """Read one band of a GeoTIFF or ASC grid; nodata (and non-finite) cells become NaN."""
+    import rasterio
+    from pyproj import CRS
+
+    p = Path(path)
+    if p.suffix.lower() not in DEM_EXTENSIONS:
+        raise InputError(f"{p}: unknown DEM extension {p.suffix!r} (known: {' '.join(DEM_EXTENSIONS)})")
+    if not p.is_file():
+        raise InputError(f"{p}: file not found")
+    try:
+        # AAIGRID_DATATYPE: read text grids as float64, not GDAL's default float32.
+        with rasterio.Env(AAIGRID_DATATYPE="Float64"), rasterio.open(p) as ds:
+            if band < 1 or band > ds.count:
+                raise InputError(f"{p}: band {band} requested, file has {ds.count}")
+            raw = ds.read(band, masked=True)
+            transform = ds.transform
+            crs = CRS.from_wkt(ds.crs.to_wkt()) if ds.crs is not None else None
+    except rasterio.errors.RasterioIOError as exc:
+        raise InputError(f"{p}: not a readable raster ({str(exc).splitlines()[0]})") from None
+    z = np.asarray(raw.filled(np.nan) if np.ma.is_masked(raw) else raw.data, dtype=np.float64)
+    z[~np.isfinite(z)] = np.nan
+    if transform.is_identity:
+        log.warning("%s: no georeferencing (identity transform); using pixel coordinates", p)
+    if z.shape[0] < 2 or z.shape[1] < 2:
+        raise InputError(f"{p}: DEM must have at least 2 x 2 cells, has {z.shape[0]} x {z.shape[1]}")
+    return DEM(z=z, transform=transform, crs=crs)
+
+
+def write_dem(path: str | os.PathLike, dem: DEM, nodata: float = -9999.0, dtype: str = "float32") -> Path:
+    """Write a DEM atomically as GeoTIFF (.tif, deflate) or Esri ASCII grid (.asc); NaN -> `nodata`."""
+    import rasterio
+    from rasterio.crs import CRS as RioCRS
+
+    p = Path(path)
+    ext = p.suffix.lower()
+    if ext not in DEM_EXTENSIONS:
+        raise InputError(f"{p}: unknown DEM extension {p.suffix!r} (known: {' '.join(DEM_EXTENSIONS)})")
+    z = np.where(np.isfinite(dem.z), dem.z, nodata).astype(dtype)
+    profile = {"driver": "AAIGrid" if ext == ".asc" else "GTiff", "width": z.shape[1], "height": z.shape[0],
+               "count": 1, "dtype": dtype, "nodata": nodata, "transform": dem.transform}
+    if dem.crs is not None:
+        profile["crs"] = RioCRS.from_wkt(dem.crs.to_wkt())
+    if ext != ".asc":
+        profile["compress"] = "deflate"
+    else:  # keep the full precision of the dtype in the text grid
+        profile["significant_digits"] = 17 if np.dtype(dtype).itemsize == 8 else 9
+    with atomic_path(p) as tmp:
+        with rasterio.open(tmp, "w", **profile) as ds:
+            ds.write(z, 1)
+        if ext == ".asc":  # GDAL writes a .prj (and .aux.xml) beside the temporary name
+            for side in tmp.parent.glob(tmp.stem + ".*"):
+                if side != tmp:
+                    side.replace(p.parent / (p.stem + side.name[len(tmp.stem):]))
+    return p
