@@ -136,6 +136,27 @@ def calibration_cmd(seconds: float, decimate: int, tls_step_deg: float, gt_voxel
     echo_table(rows, title=f"calibration experiment written to {out}")
 
 
+@command.command(name="dem")
+@click.option("--cell", type=float, default=1.0, show_default=True, help="DEM cell size (m).")
+@click.option("--als-density", type=float, default=2.0, show_default=True, help="ALS points per m².")
+@click.option("--rig-seconds", type=float, default=3.0, show_default=True, help="Rig capture length.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")
+def dem_cmd(cell: float, als_density: float, rig_seconds: float, seed: int, out: str) -> None:
+    """Terrain DEM (1 m GeoTIFF, EPSG:2180, gaps under roofs/trees), ALS-like cloud, rig cloud."""
+    from cli.common import echo_table
+    from toolkit.sim.dem import DemDatasetConfig, simulate_dem
+
+    if not 0.25 <= cell <= 10.0:
+        raise InputError(f"--cell: must be in [0.25, 10] m, got {cell}")
+    if not 0.0 < als_density <= 20.0:
+        raise InputError(f"--als-density: must be in (0, 20], got {als_density}")
+    _check_seconds(rig_seconds, "--rig-seconds", 120.0)
+    res = simulate_dem(out, seed=seed, cfg=DemDatasetConfig(cell_m=cell, als_density_per_m2=als_density,
+                                                            rig_seconds=rig_seconds))
+    echo_table(list(res.items()), title=f"DEM data set written to {out}")
+
+
 def _register_extensions() -> None:
     for info in pkgutil.iter_modules([str(Path(cli.__file__).parent)]):
         if info.name.startswith("simulate_"):

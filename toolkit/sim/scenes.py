@@ -302,6 +302,11 @@ def _terrain(seed: int) -> Scene:
         z0 = float(terrain_height(np.array(cx), np.array(cy), seed)) - 1.0
         b.box([cx - w / 2, cy - d / 2, z0], [cx + w / 2, cy + d / 2, z0 + 1.0 + h], float(rng.uniform(0.3, 0.7)), BUILDING)
         buildings.append([cx - w / 2, cy - d / 2, cx + w / 2, cy + d / 2])
+    # bright warehouses far from the centre (the > 150 m range claim)
+    for cx, cy, w, d in ((375.0, 200.0, 12.0, 50.0), (200.0, 22.0, 50.0, 12.0), (70.0, 335.0, 30.0, 30.0)):
+        z0 = float(terrain_height(np.array(cx), np.array(cy), seed)) - 1.0
+        b.box([cx - w / 2, cy - d / 2, z0], [cx + w / 2, cy + d / 2, z0 + 16.0], 0.8, BUILDING)
+        buildings.append([cx - w / 2, cy - d / 2, cx + w / 2, cy + d / 2])
     trees = []
     for _ in range(60):
         cx, cy = rng.uniform(10, S - 10, 2)
