@@ -17,6 +17,7 @@ import importlib
 import logging
 import os
 import shlex
+import shutil
 import sys
 import time
 import traceback
@@ -154,8 +155,11 @@ def stage_calibration(run: Run) -> str:
     load_config, calibrate = cal.load_config, cal.calibrate
     cfg_path = run.first("calib.yaml", "calibration config")
     config = load_config(cfg_path)
-    run.inputs.append(Path(config.ground_truth))
+    run.inputs += [Path(config.ground_truth)] + [Path(s.log) for s in list(config.stations) + list(config.validation)]
     out = run.dir("calibration")
+    truth = cfg_path.parent / "truth.json"
+    if truth.is_file():  # simulated data: the truth travels with the run, for the report
+        shutil.copyfile(truth, out / "truth.json")
     from toolkit.io.calibration_file import save_calibration
 
     msgs = []
@@ -171,24 +175,28 @@ def stage_calibration(run: Run) -> str:
 
 
 def _residuals(run: Run, config, calib, path: Path) -> None:
-    """Nearest-neighbour distances of every station's projected points to the TLS cloud."""
+    """Signed point-to-plane residuals of every station's projected points against the TLS
+    cloud (partner within the last matching radius, planar neighbourhood), as the solver uses."""
     import pandas as pd
-    from scipy.spatial import cKDTree
 
+    from toolkit.calibration.correspondences import GroundTruth, match
+    from toolkit.io.atomic import atomic_path
     from toolkit.io.clouds import read_cloud
 
-    gt = read_cloud(config.ground_truth).xyz
-    tree = cKDTree(gt)
+    solver = config.solver
+    gt = run.products.get("gt_tree")
+    if gt is None:
+        gt = GroundTruth.build(read_cloud(config.ground_truth).xyz, normal_knn=solver.normal_knn)
+        run.products["gt_tree"] = gt
     frames = []
     for s in list(config.stations) + list(config.validation):
         world = _project_world(calib, Path(s.log), calib.station_pose(s.name))
         if len(world) > 100_000:
             world = world[np.random.default_rng(0).choice(len(world), 100_000, replace=False)]
-        d, _ = tree.query(world, distance_upper_bound=0.5, workers=-1)
-        d = d[np.isfinite(d)]
-        frames.append(pd.DataFrame({"station": s.name, "residual_m": d}))
-    from toolkit.io.atomic import atomic_path
-
+        m = match(gt, world, radius_m=min(solver.radius_m), max_variation=solver.max_variation)
+        r = np.einsum("ij,ij->i", world[m.query] - gt.points[m.target], m.normal)
+        role = "calibration" if s in config.stations else "validation"
+        frames.append(pd.DataFrame({"station": f"{s.name} ({role})", "residual_m": r}))
     with atomic_path(path) as tmp:
         pd.concat(frames, ignore_index=True).to_parquet(tmp)
 
@@ -209,8 +217,16 @@ def stage_planes(run: Run) -> str:
 
     with open(feats, encoding="utf-8") as fh:
         features, sensor = planes.features_from_config(yaml.safe_load(fh), source=str(feats))
-    if sensor is None and len(val) == 1:
-        sensor = calib.station_pose(val[0].name)[:3, 3]
+    if sensor is None:  # each feature seen from the nearest station whose points are evaluated
+        import dataclasses
+
+        pos = np.array([calib.station_pose(s.name)[:3, 3] for s in val])
+
+        def centre(f):
+            return f.center if f.center is not None else (f.box[:3] + f.box[3:]) / 2
+
+        features = [f if f.sensor is not None else dataclasses.replace(
+            f, sensor=pos[np.argmin(np.linalg.norm(pos - centre(f), axis=1))]) for f in features]
     res = planes.evaluate_planes(ref, cloud, features, sensor=sensor)
     res.save(run.dir("evaluation", "planes"))
     return f"{len(val)} stations against {len(ref):,} reference points"

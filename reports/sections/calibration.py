@@ -31,7 +31,8 @@ def find_calibrations(ctx: Context) -> list[tuple[Path, dict]]:
             continue
         if isinstance(d, dict) and "mirror_plane" in d and "axis" in d and "rms_m" in d:
             out.append((p, d))
-    return out
+    order = {"physical": 0, "paper": 1}
+    return sorted(out, key=lambda pd_: (order.get(pd_[1].get("model"), 2), str(pd_[0])))
 
 
 def _params(d: dict) -> np.ndarray:
@@ -45,6 +46,17 @@ def _param_cell(name: str, v: float, unit_angle: bool) -> str:
     if name in ("d", "py", "pz"):
         return f"{v * 1000:.2f} mm"
     return f"{v:.6f}"
+
+
+def _truth_stations(path: Path) -> dict[str, np.ndarray]:
+    d = read_json(path)
+    st = d.get("stations") if isinstance(d, dict) else None
+    out = {}
+    for name, s in (st or {}).items():
+        tb = s.get("pose_tait_bryan") if isinstance(s, dict) else None
+        if isinstance(tb, list) and len(tb) == 6:
+            out[name] = np.asarray(tb[:3], dtype=float)
+    return out
 
 
 def _truth_params(ctx: Context) -> tuple[Path, np.ndarray] | None:
@@ -65,6 +77,8 @@ def _truth_params(ctx: Context) -> tuple[Path, np.ndarray] | None:
 def _one(ctx: Context, path: Path, d: dict, sec: Section, truth) -> str:
     parts = [f"<h3>{H.esc(d.get('model', '?'))} model — {H.esc(ctx.rel(path))}</h3>"]
     p = _params(d)
+    if truth is not None and np.dot(p[:3], truth[1][:3]) < 0:  # [n d] and [-n -d] are the same plane
+        truth = (truth[0], np.r_[-truth[1][:4], truth[1][4:]])
     cov = np.asarray(d.get("covariance") or [], dtype=float)
     sig = np.sqrt(np.clip(np.diag(cov), 0, None)) if cov.shape == (8, 8) else np.full(8, np.nan)
     header = ["parameter", "estimate", "σ (covariance)"]
@@ -86,15 +100,19 @@ def _one(ctx: Context, path: Path, d: dict, sec: Section, truth) -> str:
                ("solve time", "–" if d.get("seconds") is None else f"{d['seconds']:.2f} s")]
     parts.append(H.kv_table(summary))
     st = d.get("stations") or {}
+    tst = _truth_stations(truth[0]) if truth is not None else {}
     if st:
         rows = []
         for name, s in st.items():
             tb = s.get("pose_tait_bryan") or [math.nan] * 6
-            rows.append([name, s.get("role", "–"), *(f"{v:.4f}" for v in tb[:3]),
-                         *(f"{math.degrees(v):.3f}" for v in tb[3:6]), H.mm(s.get("rms_m"), 2),
-                         s.get("n_correspondences", "–")])
+            row = [name, s.get("role", "–"), *(f"{v:.4f}" for v in tb[:3]),
+                   *(f"{math.degrees(v):.3f}" for v in tb[3:6]), H.mm(s.get("rms_m"), 2),
+                   s.get("n_correspondences", "–")]
+            if tst:
+                row.append(H.mm(float(np.linalg.norm(np.asarray(tb[:3]) - tst[name])), 1) if name in tst else "–")
+            rows.append(row)
         parts.append(H.table(["station", "role", "px (m)", "py (m)", "pz (m)", "om (°)", "fi (°)", "ka (°)",
-                              "RMS", "corr."], rows,
+                              "RMS", "corr."] + (["|position − truth|"] if tst else []), rows,
                              caption="Station poses (Livox → world); validation stations are registered "
                                      "with the calibration fixed (eq. 3)"))
     stem = path.stem + "_" + str(d.get("model", "model"))
@@ -160,7 +178,7 @@ def _residuals(ctx: Context, path: Path, stem: str, sec: Section) -> str:
             if v.size:
                 lim = np.percentile(np.abs(v), 99.5)
                 ax.hist(v, bins=80, range=(-lim if v.min() < 0 else 0, lim), histtype="step", label=str(name))
-        ax.set_xlabel("residual (mm)")
+        ax.set_xlabel("signed point-to-plane residual (mm)" if v.min() < 0 else "residual (mm)")
         ax.set_ylabel("correspondences")
         ax.legend(fontsize=7)
         ax.set_title(f"Residuals per station ({t.name})", fontsize=10)

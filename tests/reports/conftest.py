@@ -22,7 +22,7 @@ def _room(rng, n, z_top=3.0):
     return np.column_stack([x, y, z])
 
 
-def make_run(root: Path, seed: int = 1) -> Path:
+def make_run(root: Path, seed: int = 1, n_map: int = 30000) -> Path:
     rng = np.random.default_rng(seed)
     run = root / "run"
     # sync: health JSON + timing series
@@ -72,8 +72,8 @@ def make_run(root: Path, seed: int = 1) -> Path:
                             np.zeros_like(ts), np.zeros_like(ts), np.sin(ts / 20), np.cos(ts / 20)])
     (run / "data").mkdir()
     np.savetxt(run / "data" / "truth_tum.txt", traj)
-    livox = _room(rng, 30000)
-    vlp = _room(rng, 20000)
+    livox = _room(rng, n_map)
+    vlp = _room(rng, n_map * 2 // 3)
     for name, xyz in (("mapping/livox", livox), ("mapping/vlp16", vlp)):
         d = run / name
         d.mkdir(parents=True)
