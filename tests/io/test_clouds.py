@@ -1,0 +1,304 @@
+"""Cloud file I/O: round trips for every format, the real Livox PCD, malformed input."""
+
+from __future__ import annotations
+
+import struct
+import warnings
+
+import numpy as np
+import pytest
+
+from toolkit.errors import InputError, PartialInputWarning
+from toolkit.io.clouds import (
+    CLOUD_EXTENSIONS,
+    Cloud,
+    iter_cloud_chunks,
+    lzf_compress,
+    lzf_decompress,
+    read_cloud,
+    write_cloud,
+)
+
+
+@pytest.fixture(scope="module")
+def sample():
+    rng = np.random.default_rng(7)
+    n = 5000
+    xyz = rng.normal(size=(n, 3)) * 40.0 + [512.25, -1300.5, 87.0]
+    fields = {
+        "intensity": rng.integers(0, 256, n).astype(np.float64),
+        "distance": rng.random(n) * 80.0,
+        "submap_id": rng.integers(0, 12, n).astype(np.int32),
+        "t": 1000.0 + np.sort(rng.random(n)) * 10.0,
+    }
+    return xyz, fields
+
+
+def _xyz_tol(ext: str, xyz: np.ndarray) -> float:
+    if ext in (".las", ".laz"):
+        return 0.5e-4 + 1e-9  # default LAS resolution 0.1 mm
+    if ext == ".pcd":  # float32 coordinates by default (PCL convention)
+        return float(np.abs(xyz).max()) * 2.0**-24
+    if ext == ".e57":  # pye57 stores float32 coordinates relative to the scan pose
+        span = np.abs(xyz - (xyz.min(0) + xyz.max(0)) / 2).max()
+        return float(span) * 2.0**-23 * 2
+    return 0.0
+
+
+@pytest.mark.parametrize("ext", CLOUD_EXTENSIONS)
+def test_round_trip_every_format(tmp_path, sample, ext):
+    xyz, fields = sample
+    path = tmp_path / f"cloud{ext}"
+    crs = "EPSG:32633" if ext in (".las", ".laz") else None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        write_cloud(path, xyz, fields, crs=crs)
+    c = read_cloud(path)
+    assert len(c) == len(xyz)
+    assert c.xyz.dtype == np.float64
+    np.testing.assert_allclose(c.xyz, xyz, rtol=0, atol=_xyz_tol(ext, xyz))
+    kept = ["intensity"] if ext == ".e57" else list(fields)
+    for k in kept:
+        assert k in c.fields, f"{ext} lost field {k}"
+        np.testing.assert_array_equal(np.asarray(c.fields[k], dtype=np.float64), fields[k])
+    if ext in (".las", ".laz"):
+        assert c.crs == "EPSG:32633"
+    assert [p.name for p in tmp_path.iterdir()] == [path.name]  # no temporary left behind
+
+
+@pytest.mark.parametrize("kind", ["ascii", "binary", "binary_compressed"])
+def test_pcd_data_kinds_keep_types_and_vector_fields(tmp_path, sample, kind):
+    xyz, fields = sample
+    n = len(xyz)
+    extra = {
+        **fields,
+        "ring": (np.arange(n) % 16).astype(np.uint8),
+        "normal": np.random.default_rng(3).normal(size=(n, 3)).astype(np.float32),
+        "zeros": np.zeros(n, dtype=np.float32),
+    }
+    path = tmp_path / f"{kind}.pcd"
+    write_cloud(path, xyz, extra, pcd_data=kind, pcd_xyz_dtype="float64")
+    assert f"DATA {kind}" in path.read_bytes()[:600].decode("ascii", "replace")
+    c = read_cloud(path)
+    np.testing.assert_array_equal(c.xyz, xyz)
+    for k, v in extra.items():
+        assert c.fields[k].dtype == v.dtype
+        np.testing.assert_array_equal(c.fields[k], v)
+
+
+def _hand_pcd(header_lines: list[str], body: bytes) -> bytes:
+    return ("\n".join(header_lines) + "\n").encode() + body
+
+
+def test_pcd_reader_against_handmade_binary(tmp_path):
+    """Independent file built with struct: padding field, COUNT 2, WIDTH/HEIGHT inconsistent."""
+    rows = [
+        (1.5, -2.25, 3.0, 7, 0, 0.5, 0.25),
+        (4.0, 5.0, -6.5, 255, 0, -1.0, 2.0),
+        (0.0, 0.0, 1e3, 3, 0, 9.0, 8.0),
+    ]
+    body = b"".join(struct.pack("<fffB3xff", *r[:4], *r[5:]) for r in rows)
+    hdr = [
+        "# .PCD v0.7",
+        "VERSION .7",
+        "FIELDS x y z intensity _ uv",
+        "SIZE 4 4 4 1 1 4",
+        "TYPE F F F U U F",
+        "COUNT 1 1 1 1 3 2",
+        "WIDTH 0",
+        "HEIGHT 0",
+        "VIEWPOINT 0 0 0 1 0 0 0",
+        "POINTS 3",
+        "DATA binary",
+    ]
+    p = tmp_path / "hand.pcd"
+    p.write_bytes(_hand_pcd(hdr, body))
+    c = read_cloud(p)
+    np.testing.assert_array_equal(c.xyz, [r[:3] for r in rows])
+    np.testing.assert_array_equal(c.fields["intensity"], [r[3] for r in rows])
+    np.testing.assert_array_equal(c.fields["uv"], [r[5:] for r in rows])
+    assert set(c.fields) == {"intensity", "uv"}  # padding dropped
+
+
+def test_lzf_known_stream_and_round_trip():
+    # literal 'a' + back reference (length 9, distance 1) → ten 'a', then literal "bc"
+    stream = bytes([0x00]) + b"a" + bytes([0xE0, 0x00, 0x00]) + bytes([0x01]) + b"bc"
+    assert lzf_decompress(stream, 12) == b"a" * 10 + b"bc"
+    rng = np.random.default_rng(0)
+    raw = (
+        b"\x00" * 1000
+        + rng.bytes(77)
+        + b"\x07" * 265
+        + b"xy" * 40
+        + b"\x01" * 3
+        + b"\x02" * 8
+        + rng.bytes(5)
+        + b"z" * 4
+    )
+    comp = lzf_compress(raw)
+    assert lzf_decompress(comp, len(raw)) == raw
+    assert len(comp) < len(raw)
+    with pytest.raises(ValueError):
+        lzf_decompress(bytes([0x20, 0x05]), 10)  # reference before the start
+
+
+def test_real_livox_mid40_pcd(realdata):
+    path = realdata / "livox-mid40" / "mid40_static_scene2.pcd"
+    head = path.read_bytes()[:400].decode("ascii", "replace")
+    assert "WIDTH 0" in head and "HEIGHT 0" in head and "POINTS 240887" in head  # the malformed header
+    c = read_cloud(path)
+    assert len(c) == 240887
+    assert set(c.fields) == {"intensity"}
+    assert np.all(c.fields["intensity"] == 0)
+    x = c.xyz
+    assert np.isfinite(x).all() and (x[:, 0] > 0).all()
+    off_axis = np.degrees(np.arctan2(np.hypot(x[:, 1], x[:, 2]), x[:, 0]))
+    assert 19.0 < off_axis.max() < 19.9  # the 38.4° circular field of view
+    # independent decode of the first and last point straight from the bytes
+    raw = path.read_bytes()
+    off = raw.index(b"DATA binary\n") + len(b"DATA binary\n")
+    first = struct.unpack_from("<ffff", raw, off)
+    last = struct.unpack_from("<ffff", raw, off + 16 * (240887 - 1))
+    np.testing.assert_array_equal(c.xyz[0], first[:3])
+    np.testing.assert_array_equal(c.xyz[-1], last[:3])
+
+
+def test_real_registration_pcds(realdata):
+    for name, n in (("251370668.pcd", 69088), ("251371071.pcd", 69792)):
+        c = read_cloud(realdata / "registration" / name)
+        assert len(c) == n and "intensity" in c.fields
+
+
+def test_real_laz_classes(realdata):
+    c = read_cloud(realdata / "dem" / "Topography_2016.laz")
+    assert len(c) == 52146
+    assert set(np.unique(c.fields["classification"]).tolist()) == {1, 2}
+    chunks = list(iter_cloud_chunks(realdata / "dem" / "Topography_2016.laz", 20000))
+    assert [len(k) for k in chunks] == [20000, 20000, 12146]
+    np.testing.assert_array_equal(np.concatenate([k.xyz for k in chunks]), c.xyz)
+
+
+def test_open3d_reads_our_pcd_and_ply(tmp_path, sample):
+    o3d = pytest.importorskip(
+        "open3d", reason="open3d not importable (libusb missing?)", exc_type=ImportError
+    )
+    xyz, fields = sample
+    for name, kw in (("a.pcd", {"pcd_data": "binary_compressed"}), ("b.ply", {})):
+        write_cloud(tmp_path / name, xyz, fields, **kw)
+        pc = o3d.io.read_point_cloud(str(tmp_path / name))
+        tol = float(np.abs(xyz).max()) * 2.0**-24 if name.endswith(".pcd") else 1e-9
+        np.testing.assert_allclose(np.asarray(pc.points), xyz, rtol=0, atol=tol)
+    o3d.io.write_point_cloud(str(tmp_path / "o3d.pcd"), pc, compressed=True)
+    c = read_cloud(tmp_path / "o3d.pcd")
+    np.testing.assert_allclose(c.xyz, xyz, rtol=0, atol=float(np.abs(xyz).max()) * 2.0**-24)
+
+
+def test_las_extra_dims_visible_to_laspy_and_scale_coarsened(tmp_path):
+    import laspy
+
+    xyz = np.array([[0.0, 0.0, 0.0], [5e5, 1.0, 2.0], [1.0, 2.0, 3.0]])  # 500 km extent
+    write_cloud(tmp_path / "big.las", xyz, {"distance": np.array([1.0, 2.0, 3.0])}, crs="EPSG:2180")
+    las = laspy.read(tmp_path / "big.las")
+    assert "distance" in las.point_format.extra_dimension_names
+    assert las.header.parse_crs().to_epsg() == 2180
+    assert las.header.scales[0] >= 1e-3  # 0.1 mm would overflow int32 over 500 km
+    np.testing.assert_allclose(np.column_stack([las.x, las.y, las.z]), xyz, atol=las.header.scales[0])
+
+
+@pytest.mark.parametrize("ext", [".las", ".parquet", ".csv", ".xyz"])
+def test_iter_cloud_chunks_streams(tmp_path, sample, ext):
+    xyz, fields = sample
+    path = tmp_path / f"c{ext}"
+    write_cloud(path, xyz, fields)
+    chunks = list(iter_cloud_chunks(path, 1200))
+    assert [len(c) for c in chunks] == [1200] * 4 + [200]
+    whole = read_cloud(path)
+    np.testing.assert_array_equal(np.concatenate([c.xyz for c in chunks]), whole.xyz)
+    np.testing.assert_array_equal(np.concatenate([c.fields["t"] for c in chunks]), whole.fields["t"])
+
+
+def test_text_headerless_and_cloudcompare_header(tmp_path):
+    p = tmp_path / "plain.xyz"
+    p.write_text("1 2 3 10\n4 5 6 20\n\n7 8 9 30\n")
+    c = read_cloud(p)
+    np.testing.assert_array_equal(c.xyz, [[1, 2, 3], [4, 5, 6], [7, 8, 9]])
+    np.testing.assert_array_equal(c.fields["intensity"], [10, 20, 30])
+    q = tmp_path / "cc.txt"
+    q.write_text("//X Y Z Scalar_field\n1.5 2 3 0.25\n")
+    c = read_cloud(q)
+    np.testing.assert_array_equal(c.xyz, [[1.5, 2, 3]])
+    assert c.fields["Scalar_field"].tolist() == [0.25]
+
+
+def test_nonfinite_points(tmp_path):
+    xyz = np.array([[1.0, 2, 3], [np.nan, 0, 0], [4, 5, 6], [0, np.inf, 0]])
+    write_cloud(tmp_path / "n.pcd", xyz, {"i": np.arange(4.0)})
+    with pytest.warns(PartialInputWarning, match="dropped 2 of 4"):
+        c = read_cloud(tmp_path / "n.pcd")
+    np.testing.assert_array_equal(c.fields["i"], [0, 2])
+    with pytest.raises(InputError, match="point 1 has non-finite"):
+        read_cloud(tmp_path / "n.pcd", nonfinite="error")
+    assert len(read_cloud(tmp_path / "n.pcd", nonfinite="keep")) == 4
+
+
+def test_malformed_clouds(tmp_path, sample):
+    xyz, fields = sample
+    good = tmp_path / "good.pcd"
+    write_cloud(good, xyz[:100], fields={"intensity": fields["intensity"][:100]})
+    raw = good.read_bytes()
+    cases = {
+        "trunc.pcd": (raw[:-7], r"truncated PCD.*offset \d+"),
+        "nodata.pcd": (raw[: raw.index(b"DATA")], "no DATA line"),
+        "notpcd.pcd": (b"hello world\n" + raw, "not a PCD file"),
+        "badtype.pcd": (raw.replace(b"TYPE F", b"TYPE Q", 1), "unsupported TYPE"),
+        "empty.ply": (b"", "empty file"),
+        "magic.ply": (b"plx\nformat ascii 1.0\nend_header\n", "not a PLY"),
+        "trunc.ply": (b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\n"
+                      b"property float y\nproperty float z\nend_header\n" + b"\0" * 50, "truncated PLY"),
+        "junk.csv": (b"x,y,z\n1,2,3\n4,five,6\n", "line 3"),
+        "short.xyz": (b"1 2 3\n4 5\n", "line 2"),
+        "garbage.las": (b"LASF" + b"\x01" * 300, "point data offset"),
+        "notlas.las": (b"PK\x03\x04" + b"\x00" * 400, "not a LAS/LAZ file"),
+        "garbage.e57": (b"ASTM-E57" + b"\x00" * 100, "not a readable E57"),
+        "garbage.parquet": (b"PAR1 nonsense", "not a readable Parquet"),
+    }  # fmt: skip
+    for name, (content, pattern) in cases.items():
+        p = tmp_path / name
+        p.write_bytes(content)
+        with pytest.raises(InputError, match=pattern) as ei:
+            read_cloud(p)
+        assert name in str(ei.value), f"{name}: message must name the file: {ei.value}"
+        assert "\n" not in str(ei.value)
+    las = tmp_path / "t.las"
+    write_cloud(las, xyz, fields)
+    las.write_bytes(las.read_bytes()[:-100])
+    with pytest.raises(InputError, match="truncated LAS"):
+        read_cloud(las)
+    ascii_pcd = tmp_path / "a.pcd"
+    write_cloud(ascii_pcd, xyz[:5], pcd_data="ascii")
+    lines = ascii_pcd.read_text().splitlines()
+    lines[13] = "1.0 2.0 oops"  # header is 11 lines + 2 good rows → line 14
+    ascii_pcd.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError, match="line 14"):
+        read_cloud(ascii_pcd)
+    with pytest.raises(InputError, match="unknown point-cloud extension"):
+        read_cloud(tmp_path / "x.obj")
+    with pytest.raises(InputError, match="not found"):
+        read_cloud(tmp_path / "missing.ply")
+
+
+def test_failed_write_leaves_nothing(tmp_path):
+    old = tmp_path / "out.ply"
+    write_cloud(old, np.zeros((2, 3)))
+    before = old.read_bytes()
+    with pytest.raises(ValueError):
+        write_cloud(old, np.ones((3, 3)), {"label": np.array(["a", "b", "c"])})
+    assert old.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.ply"]
+
+
+def test_cloud_dataclass_checks():
+    c = Cloud(np.arange(6.0).reshape(2, 3), {"a": np.array([1, 2])})
+    assert len(c.subset(np.array([True, False]))) == 1
+    with pytest.raises(ValueError):
+        Cloud(np.zeros((2, 3)), {"a": np.array([1])})

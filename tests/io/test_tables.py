@@ -1,0 +1,91 @@
+"""Parquet point tables: schema order, row groups, atomic streaming writes, metadata."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from toolkit.errors import InputError
+from toolkit.io.tables import (
+    PointTableWriter,
+    iter_table_chunks,
+    read_table,
+    read_table_metadata,
+    table_num_rows,
+    write_table,
+)
+
+
+def _chunk(i0: int, n: int) -> dict[str, np.ndarray]:
+    idx = np.arange(i0, i0 + n)
+    return {
+        "flags": (idx % 4).astype(np.uint8),
+        "x": idx * 0.001,
+        "angle": idx * 1e-4,
+        "t": idx * 1e-5,
+        "y": -idx * 0.002,
+        "z": np.sin(idx),
+        "intensity": (idx % 256).astype(np.float32),
+    }
+
+
+def test_streaming_writer_row_groups_order_and_metadata(tmp_path):
+    p = tmp_path / "points.parquet"
+    with PointTableWriter(p, row_group_rows=1000, metadata={"input_sha256": "ab12"}) as w:
+        for i0 in range(0, 2500, 700):
+            w.write(_chunk(i0, min(700, 2500 - i0)))
+    assert w.rows_written == 2500
+    pf = pq.ParquetFile(p)
+    assert pf.schema_arrow.names == ["t", "x", "y", "z", "intensity", "angle", "flags"]
+    assert [pf.metadata.row_group(i).num_rows for i in range(pf.num_row_groups)] == [1000, 1000, 500]
+    assert read_table_metadata(p) == {"input_sha256": "ab12"}
+    assert table_num_rows(p) == 2500
+    back = read_table(p)
+    truth = _chunk(0, 2500)
+    for k, v in truth.items():
+        assert back[k].dtype == v.dtype
+        np.testing.assert_array_equal(back[k], v)
+    groups = list(iter_table_chunks(p))
+    assert [len(g["t"]) for g in groups] == [1000, 1000, 500]
+    parts = list(iter_table_chunks(p, columns=["x", "t"], chunk_rows=600))
+    assert set(parts[0]) == {"x", "t"}
+    np.testing.assert_array_equal(np.concatenate([q["x"] for q in parts]), truth["x"])
+
+
+def test_failed_write_leaves_earlier_output_intact(tmp_path):
+    p = tmp_path / "out.parquet"
+    write_table(p, _chunk(0, 10))
+    with pytest.raises(RuntimeError), PointTableWriter(p, row_group_rows=5) as w:
+        w.write(_chunk(0, 12))  # row groups already flushed to the temporary file
+        raise RuntimeError("interrupted")
+    assert table_num_rows(p) == 10
+    assert [q.name for q in tmp_path.iterdir()] == ["out.parquet"]
+    with pytest.raises(ValueError, match="missing"), PointTableWriter(tmp_path / "bad.parquet") as w:
+        w.write(_chunk(0, 3))
+        w.write({"x": np.zeros(3)})
+    assert not (tmp_path / "bad.parquet").exists()
+
+
+def test_empty_table(tmp_path):
+    p = tmp_path / "empty.parquet"
+    write_table(p, {k: v[:0] for k, v in _chunk(0, 1).items()})
+    back = read_table(p)
+    assert set(back) == set(_chunk(0, 1)) and all(len(v) == 0 for v in back.values())
+
+
+def test_bad_inputs(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        read_table(tmp_path / "nope.parquet")
+    g = tmp_path / "garbage.parquet"
+    g.write_bytes(b"PAR1" + b"\x00" * 64)
+    with pytest.raises(InputError, match="garbage.parquet"):
+        read_table(g)
+    p = tmp_path / "ok.parquet"
+    write_table(p, _chunk(0, 4))
+    with pytest.raises(InputError, match="no column"):
+        read_table(p, columns=["x", "distance"])
+    trunc = tmp_path / "trunc.parquet"
+    trunc.write_bytes(p.read_bytes()[:-20])
+    with pytest.raises(InputError, match="trunc.parquet"):
+        list(iter_table_chunks(trunc))

@@ -1,0 +1,226 @@
+"""Parquet point tables (DESIGN.md §4): one row per point, written in row groups.
+
+Standard columns come first in this order when present: ``t x y z intensity angle``
+(float64 seconds, metres, reflectivity, radians), then stage-specific columns in the order
+they were given. Writing is streamed (`PointTableWriter`) and atomic: rows go to a temporary
+file beside the target, renamed onto it only when the writer closes without error.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from types import TracebackType
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from toolkit.errors import InputError
+from toolkit.io.atomic import atomic_path
+
+#: The standard point-table columns, in file order.
+STANDARD_COLUMNS = ("t", "x", "y", "z", "intensity", "angle")
+#: Default number of rows per Parquet row group.
+ROW_GROUP_ROWS = 1_000_000
+
+
+def _ordered(names: Sequence[str]) -> list[str]:
+    std = [c for c in STANDARD_COLUMNS if c in names]
+    return std + [c for c in names if c not in STANDARD_COLUMNS]
+
+
+def _to_arrow(a: np.ndarray) -> pa.Array:
+    a = np.asarray(a)
+    if a.ndim != 1:
+        raise ValueError(f"point-table columns must be 1-D, got shape {a.shape}")
+    return pa.array(a)
+
+
+class PointTableWriter:
+    """Streaming, atomic Parquet writer for point tables.
+
+    >>> with PointTableWriter("points.parquet") as w:   # doctest: +SKIP
+    ...     for chunk in chunks:
+    ...         w.write(chunk)            # dict of 1-D arrays, same columns every time
+
+    The schema is fixed by the first chunk (or by `schema=`); later chunks are cast to it.
+    `metadata` (str → str, e.g. input hashes) is stored in the file's key-value metadata.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        schema: pa.Schema | None = None,
+        row_group_rows: int = ROW_GROUP_ROWS,
+        metadata: Mapping[str, str] | None = None,
+        compression: str = "zstd",
+    ) -> None:
+        self.path = Path(path)
+        self.row_group_rows = int(row_group_rows)
+        self.metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
+        self.compression = compression
+        self.rows_written = 0
+        self._schema = schema
+        self._writer: pq.ParquetWriter | None = None
+        self._ctx: contextlib.AbstractContextManager[Path] | None = None
+        self._tmp: Path | None = None
+        self._buf: list[pa.Table] = []
+        self._buf_rows = 0
+
+    def __enter__(self) -> PointTableWriter:
+        self._ctx = atomic_path(self.path)
+        self._tmp = self._ctx.__enter__()
+        return self
+
+    def write(self, columns: Mapping[str, np.ndarray]) -> None:
+        """Append rows: a dict of equally long 1-D arrays."""
+        if self._tmp is None:
+            raise RuntimeError("PointTableWriter.write() outside its `with` block")
+        if self._schema is None:
+            names = _ordered(list(columns))
+            table = pa.table({n: _to_arrow(columns[n]) for n in names})
+            schema = table.schema
+            if self.metadata:
+                schema = schema.with_metadata(self.metadata)
+            self._schema = schema
+        else:
+            missing = [n for n in self._schema.names if n not in columns]
+            extra = [n for n in columns if n not in self._schema.names]
+            if missing or extra:
+                raise ValueError(
+                    f"chunk columns differ from the table schema: missing {missing}, extra {extra}"
+                )
+            table = pa.table({n: _to_arrow(columns[n]) for n in self._schema.names})
+            if self.metadata and not self._schema.metadata:
+                self._schema = self._schema.with_metadata(self.metadata)
+        table = table.cast(self._schema)
+        self._buf.append(table)
+        self._buf_rows += table.num_rows
+        while self._buf_rows >= self.row_group_rows:
+            self._flush(self.row_group_rows)
+
+    def _flush(self, rows: int | None = None) -> None:
+        if not self._buf:
+            return
+        table = pa.concat_tables(self._buf)
+        rows = table.num_rows if rows is None else rows
+        head, rest = table.slice(0, rows), table.slice(rows)
+        if self._writer is None:
+            self._writer = pq.ParquetWriter(self._tmp, self._schema, compression=self.compression)
+        self._writer.write_table(head, row_group_size=max(rows, 1))
+        self.rows_written += head.num_rows
+        self._buf = [rest] if rest.num_rows else []
+        self._buf_rows = rest.num_rows
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        assert self._ctx is not None
+        try:
+            if exc_type is None:
+                self._flush()
+                if self._writer is None:  # no rows at all: still a valid, empty table
+                    schema = self._schema if self._schema is not None else pa.schema([])
+                    if self.metadata and not schema.metadata:
+                        schema = schema.with_metadata(self.metadata)
+                    self._writer = pq.ParquetWriter(self._tmp, schema, compression=self.compression)
+            if self._writer is not None:
+                self._writer.close()
+        except BaseException as err:
+            self._ctx.__exit__(type(err), err, err.__traceback__)
+            raise
+        self._ctx.__exit__(exc_type, exc, tb)
+
+
+def write_table(
+    path: str | os.PathLike,
+    columns: Mapping[str, np.ndarray],
+    *,
+    row_group_rows: int = ROW_GROUP_ROWS,
+    metadata: Mapping[str, str] | None = None,
+) -> None:
+    """Write one dict of columns as a point table (atomic)."""
+    with PointTableWriter(path, row_group_rows=row_group_rows, metadata=metadata) as w:
+        w.write(columns)
+
+
+def _open(path: str | os.PathLike) -> pq.ParquetFile:
+    p = Path(path)
+    try:
+        return pq.ParquetFile(p)
+    except FileNotFoundError as exc:
+        raise InputError(f"{p}: file not found") from exc
+    except (pa.ArrowInvalid, pa.ArrowIOError, OSError) as exc:
+        raise InputError(f"{p}: not a readable Parquet table ({exc})") from exc
+
+
+def _check_columns(pf: pq.ParquetFile, path: str | os.PathLike, columns: Sequence[str] | None) -> None:
+    if columns is None:
+        return
+    missing = [c for c in columns if c not in pf.schema_arrow.names]
+    if missing:
+        raise InputError(
+            f"{path}: point table has no column(s) {', '.join(missing)} (has {pf.schema_arrow.names})"
+        )
+
+
+def _numpy(batch: pa.RecordBatch | pa.Table) -> dict[str, np.ndarray]:
+    return {n: batch.column(i).to_numpy(zero_copy_only=False) for i, n in enumerate(batch.schema.names)}
+
+
+def iter_table_chunks(
+    path: str | os.PathLike, *, columns: Sequence[str] | None = None, chunk_rows: int | None = None
+) -> Iterator[dict[str, np.ndarray]]:
+    """Stream a point table as dicts of numpy columns: one per row group, or `chunk_rows` rows."""
+    pf = _open(path)
+    _check_columns(pf, path, columns)
+    try:
+        if chunk_rows is None:
+            for i in range(pf.num_row_groups):
+                yield _numpy(pf.read_row_group(i, columns=list(columns) if columns else None))
+        else:
+            for batch in pf.iter_batches(
+                batch_size=int(chunk_rows), columns=list(columns) if columns else None
+            ):
+                yield _numpy(batch)
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise InputError(f"{path}: corrupt Parquet data ({exc})") from exc
+
+
+def read_table(path: str | os.PathLike, *, columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    """Read a whole point table into a dict of numpy columns."""
+    pf = _open(path)
+    _check_columns(pf, path, columns)
+    try:
+        table = pf.read(columns=list(columns) if columns else None)
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise InputError(f"{path}: corrupt Parquet data ({exc})") from exc
+    return _numpy(table)
+
+
+def table_num_rows(path: str | os.PathLike) -> int:
+    """Row count from the Parquet footer (no data read)."""
+    return int(_open(path).metadata.num_rows)
+
+
+def read_table_metadata(path: str | os.PathLike) -> dict[str, str]:
+    """The key-value metadata stored by `PointTableWriter(metadata=...)` (pandas/arrow keys removed)."""
+    md = _open(path).schema_arrow.metadata or {}
+    out = {k.decode(): v.decode() for k, v in md.items()}
+    return {k: v for k, v in out.items() if k not in ("pandas", "ARROW:schema")}
+
+
+__all__ = [
+    "ROW_GROUP_ROWS",
+    "STANDARD_COLUMNS",
+    "PointTableWriter",
+    "iter_table_chunks",
+    "read_table",
+    "read_table_metadata",
+    "table_num_rows",
+    "write_table",
+]
