@@ -22,10 +22,10 @@ RED = "#c0392b"
 GREY = "#7f8c8d"
 
 
-def new_figure(width: float = 6.4, height: float = 3.8, ncols: int = 1, nrows: int = 1):
+def new_figure(width: float = 6.4, height: float = 3.8, ncols: int = 1, nrows: int = 1, **subplot_kw):
     """A constrained-layout figure and its axes (an array when there is more than one)."""
     fig = Figure(figsize=(width, height), dpi=110, layout="constrained")
-    axes = fig.subplots(nrows, ncols, squeeze=True)
+    axes = fig.subplots(nrows, ncols, squeeze=True, **subplot_kw)
     return fig, axes
 
 

@@ -127,16 +127,15 @@ def simulate_dataset(run: Run) -> str:
 
 def stage_sync(run: Run) -> str:
     pcap = run.first("capture.pcap", "raw capture")
-    mod = need("toolkit.sync")
-    fn = next((getattr(mod, n) for n in ("sync_capture", "sync_file", "run_sync") if hasattr(mod, n)), None)
-    if fn is None:
-        raise Skip("toolkit.sync has no sync entry point yet")
+    SyncConfig, sync_capture = need("toolkit.sync", "SyncConfig", "sync_capture")
     out = run.dir("sync")
-    res = fn(pcap, out / "points.parquet")
-    if hasattr(res, "save"):
-        res.save(out)
+    res = sync_capture(pcap, out / "points.parquet", SyncConfig())
     run.products["points"] = out / "points.parquet"
-    return f"synced {pcap.name}"
+    truth = pcap.parent / "manifest.json"
+    if truth.is_file():  # simulated capture: its parameters travel with the run
+        shutil.copyfile(truth, out / "capture_manifest.json")
+    lv = res.health["livox"]
+    return f"{pcap.name}: {lv['points_written']:,} points, {lv['drops']} drops, {lv['reorders']} reorders"
 
 
 def _project_world(calib, log_path: Path, pose: np.ndarray) -> np.ndarray:
@@ -247,11 +246,42 @@ def stage_c2c(run: Run) -> str:
     return f"{s['count']:,} points, mean {s['mean'] * 100:.2f} cm"
 
 
+def stage_dem(run: Run) -> str:
+    dem_differences, fill_gaps = need("toolkit.evaluation.dem", "dem_differences", "fill_gaps")
+    read_dem = need("toolkit.io.dem", "read_dem")
+    dem_path = run.first("dem.tif", "DEM GeoTIFF")
+    clouds = run.find("rig_cloud.laz", dem_path.parent) or run.find("rig_cloud.las", dem_path.parent)
+    if not clouds:
+        raise Skip(f"no rig_cloud.laz (the system's cloud) beside {dem_path}")
+    run.inputs.append(clouds[0])
+    from toolkit.io.clouds import read_cloud
+
+    dem = read_dem(dem_path)
+    cloud = read_cloud(clouds[0])
+    xyz = cloud.xyz
+    # Two cross sections (Figs. 20-21) through the middle of the cloud, east-west and north-south,
+    # spanning 99 % of its extent (the rig's points thin out with range).
+    lo, hi = np.percentile(xyz[:, :2], [0.5, 99.5], axis=0)
+    c = np.median(xyz[:, :2], axis=0)
+    lines = [np.array([[lo[0], c[1]], [hi[0], c[1]]]), np.array([[c[0], lo[1]], [c[0], hi[1]]])]
+    res = dem_differences(xyz, dem, cloud_crs=cloud.crs, polylines=lines, corridor_width=2.0,
+                                  names=["east-west", "north-south"])
+    out = run.dir("evaluation", "dem")
+    res.save(out)
+    fill_gaps(dem, xyz, cloud_crs=cloud.crs).save(out)
+    truth = dem_path.parent / "truth.json"
+    if truth.is_file():
+        shutil.copyfile(truth, out / "dem_truth.json")
+    st = res.statistics
+    return f"{st['count']:,} points, median dz {st['median'] * 100:.1f} cm, rms {st['rms'] * 100:.1f} cm"
+
+
 STAGES: list[Stage] = [
     Stage("sync", ("sync",), stage_sync),
     Stage("calibration", ("calibration",), stage_calibration),
     Stage("planes", ("planes",), stage_planes),
     Stage("c2c", ("maps",), stage_c2c),
+    Stage("dem", ("dem",), stage_dem),
 ]
 
 

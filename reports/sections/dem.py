@@ -47,6 +47,18 @@ def build(ctx: Context) -> Section | None:
                                 unit="cm")
                 sec.figures.append(f)
                 parts.append(ctx.figure(f, "Histogram of vertical differences (from differences.parquet)"))
+        gap = p.parent / "gap_fill.json"
+        if gap.is_file():
+            g = read_json(gap)
+            sec.artefacts.append(gap)
+            parts.append(H.kv_table([(k.replace("_", " "), v) for k, v in g.items()],
+                                    caption="DEM gap filling with the system's points (Fig. 22)"))
+        for c in s.get("cross_sections") or []:
+            dzs = c.get("dz") or {}
+            parts.append(H.note(f"Cross section {c.get('name')}: {c.get('n_points', 0):,} points within "
+                                f"±{(c.get('width_m') or 0) / 2:g} m over {c.get('length_m', 0):.0f} m; "
+                                + ", ".join(f"{k} dz {H.cm(v, 1)}" for k, v in dzs.items()
+                                            if isinstance(v, int | float) and k != "count")))
         parts.append(H.reference(CLAIMS["dem"]))
         parts.append(stage_figures(ctx, p.parent, sec))
     sec.html = "".join(parts)

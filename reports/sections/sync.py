@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from reports import figures as F
-from reports.sections import Context, Section, stage_figures
+from reports import html as H
+from reports.sections import Context, Section, read_json, stage_figures
 from reports.sections.generic import json_summary
 
 
@@ -27,7 +28,7 @@ def _timing_figure(ctx: Context, sec: Section, path: Path, k: int) -> str:
     xcol = next((c for c in ("sample", "index", "t_host", "time_s", "t") if c in cols), None)
     ys = [c for c in cols if c != xcol][:6]
     x = df[xcol].to_numpy() if xcol else np.arange(len(df))
-    fig, axes = F.new_figure(7.0, 1.3 * len(ys) + 0.6, nrows=len(ys))
+    fig, axes = F.new_figure(7.0, 1.3 * len(ys) + 0.6, nrows=len(ys), sharex=True)
     axes = np.atleast_1d(axes)
     for ax, c in zip(axes, ys, strict=True):
         ax.step(x, df[c].to_numpy(dtype=float), where="post", lw=0.9, color=F.BLUE)
@@ -40,6 +41,31 @@ def _timing_figure(ctx: Context, sec: Section, path: Path, k: int) -> str:
     return ctx.figure(f, f"Timing diagram from {ctx.rel(path)}")
 
 
+def _health(ctx: Context, sec: Section, path: Path) -> str:
+    """The sync stage's own summary rows when it provides them, else every field."""
+    d = read_json(path)
+    try:
+        from toolkit.sync.health import health_rows
+
+        rows = health_rows(d)
+    except (ImportError, KeyError, TypeError):
+        return json_summary(ctx, sec, path, caption="Capture health (this run)")
+    sec.artefacts.append(path)
+    out = [f"<h3>{H.esc(ctx.rel(path))}</h3>",
+           H.kv_table([(k.strip(), v) for k, v in rows], caption="Capture health (this run)")]
+    m = d.get("methods") or {}
+    ranges = m.get("disagreement_ranges_s") or []
+    if ranges:
+        out.append(H.note(f"The paper's helper register and the robust estimator disagree on the whole second "
+                          f"in {len(ranges)} interval(s): "
+                          + ", ".join(f"{a:.3f}–{b:.3f} s" for a, b in ranges[:10])
+                          + (" …" if len(ranges) > 10 else "")))
+    else:
+        out.append(H.note(f"Helper register (paper) and robust estimator agree on every packet "
+                          f"(method used: {m.get('selected', '?')})."))
+    return "".join(out)
+
+
 def build(ctx: Context) -> Section | None:
     health = [p for p in ctx.find(suffix=".json") if "health" in p.name]
     timing = [p for p in ctx.files() if "timing" in p.name and p.suffix in (".csv", ".parquet")]
@@ -48,7 +74,7 @@ def build(ctx: Context) -> Section | None:
     sec = Section("sync", "", "")
     parts = []
     for p in health:
-        parts.append(json_summary(ctx, sec, p, caption="Capture health (this run)"))
+        parts.append(_health(ctx, sec, p))
     for k, p in enumerate(timing):
         parts.append(_timing_figure(ctx, sec, p, k))
     for folder in sorted({p.parent for p in health + timing}):
