@@ -16,7 +16,7 @@ import pytest
 
 from toolkit.geometry.mirror import axis_pose, mirror_plane_at, nominal_mirror_plane
 from toolkit.geometry.se3 import invert_pose, transform_points
-from toolkit.geometry.tait_bryan import pose_from_tait_bryan, rot_x, rot_y, rot_z
+from toolkit.geometry.tait_bryan import pose_from_tait_bryan, rot_x, rot_y, rot_z, tait_bryan_from_pose
 from toolkit.sim.livox import livox_pattern
 
 RPM = 120.0
@@ -123,10 +123,19 @@ def scene() -> Scene:
     return build_scene()
 
 
+def upright_pose(x: float, y: float, z: float, heading: float, tilt: float = 0.0) -> list[float]:
+    """Tait-Bryan pose of a rig with the Livox axis pointing up (fi ≈ −90°), turned by `heading`
+    about the vertical and tipped by `tilt` (rad)."""
+    T = np.eye(4)
+    T[:3, :3] = rot_z(heading) @ rot_x(tilt) @ rot_y(-np.pi / 2)
+    T[:3, 3] = (x, y, z)
+    return [float(v) for v in tait_bryan_from_pose(T)]
+
+
 STATION_POSES = {
-    "s1": [-6.0, -1.5, 1.2, 0.05, -np.pi / 2, 0.0],
-    "s2": [4.0, 2.0, 1.0, 1.2, -np.pi / 2, 0.0],
-    "s3": [0.0, -4.0, 1.4, -0.7, np.pi / 2 - 0.05, 0.3],
+    "s1": upright_pose(-6.0, -1.5, 1.2, 0.4),
+    "s2": upright_pose(4.0, 2.0, 1.0, 2.0, 0.03),
+    "s3": upright_pose(0.0, -4.0, 1.4, -1.1, -0.05),
 }
 
 

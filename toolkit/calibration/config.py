@@ -79,6 +79,7 @@ class SolverConfig(_Strict):
     robust: Literal["cauchy", "huber", "none"] = "cauchy"
     robust_scale: float = Field(0.3, gt=0.0, description="kernel width as a fraction of the current radius")
     method: Literal["lm", "gn"] = "lm"
+    initial_damping: float = Field(1e-4, ge=0.0, description="LM λ at the start (H + λ·diag H)")
     max_points_per_station: int = Field(60000, ge=100)
     normal_knn: int = Field(20, ge=5, le=200)
     azimuth_step_deg: float = Field(10.0, gt=0.0, le=90.0)

@@ -70,14 +70,14 @@ def _apply(params: MirrorParams, poses: list[np.ndarray], ne: NormalEquations,
 
 
 def optimise(gt: GroundTruth, observations: list[Observations], params: MirrorParams,
-             poses: list[np.ndarray], model: str, solver: SolverConfig, calib_free: bool = True,
+             poses: list[np.ndarray], model: str, solver: SolverConfig, calib_free: bool | np.ndarray = True,
              stage: str = "calibration",
              callback: Callable[[IterationRecord], None] | None = None) -> OptimiseOutcome:
     """Minimise eq. 13 (calib_free) or eq. 3 (poses only) over the radius schedule."""
     poses = [np.asarray(T, dtype=float).copy() for T in poses]
     radii = list(solver.radius_m)
     history: list[IterationRecord] = []
-    lam = 1e-4 if solver.method == "lm" else 0.0
+    lam = solver.initial_damping if solver.method == "lm" else 0.0
     it = 0
     converged = False
     ne: NormalEquations | None = None

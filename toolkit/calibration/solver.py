@@ -24,7 +24,7 @@ class NormalEquations:
 
     H: sp.csc_matrix
     g: np.ndarray
-    calib_free: bool
+    calib_index: np.ndarray  # which of the 7 reduced calibration unknowns are free
     n_stations: int
     cost: float
     wrr: float
@@ -36,10 +36,17 @@ class NormalEquations:
     def n_params(self) -> int:
         return self.H.shape[0]
 
+    @property
+    def calib_free(self) -> bool:
+        return len(self.calib_index) > 0
+
     def split(self, delta: np.ndarray) -> tuple[np.ndarray | None, list[np.ndarray]]:
-        """Split a step into (calibration part or None, per-station parts)."""
-        off = N_CALIB if self.calib_free else 0
-        calib = delta[:N_CALIB] if self.calib_free else None
+        """Split a step into (7-vector calibration part or None, per-station parts)."""
+        off = len(self.calib_index)
+        calib = None
+        if self.calib_free:
+            calib = np.zeros(N_CALIB)
+            calib[self.calib_index] = delta[:off]
         poses = [delta[off + N_POSE * i: off + N_POSE * (i + 1)] for i in range(self.n_stations)]
         return calib, poses
 
@@ -54,23 +61,33 @@ class NormalEquations:
         return self.sigma2() * np.linalg.pinv(H, hermitian=True)
 
 
-def assemble(blocks: list[StationBlocks], calib_free: bool = True) -> NormalEquations:
-    """Arrowhead sparse H and gradient g from per-station blocks."""
+def assemble(blocks: list[StationBlocks], calib_free: bool | np.ndarray = True) -> NormalEquations:
+    """Arrowhead sparse H and gradient g from per-station blocks.
+
+    `calib_free`: True (all 7 calibration unknowns), False (poses only, eq. 3) or a boolean
+    mask (7,) of the calibration unknowns to solve for.
+    """
     S = len(blocks)
+    if calib_free is True:
+        idx = np.arange(N_CALIB)
+    elif calib_free is False:
+        idx = np.arange(0)
+    else:
+        idx = np.flatnonzero(np.asarray(calib_free, dtype=bool))
     rows: list[list] = []
     g_parts: list[np.ndarray] = []
-    if calib_free:
-        H_cc = sum((b.H_cc for b in blocks), np.zeros((N_CALIB, N_CALIB)))
-        rows.append([sp.csr_matrix(H_cc)] + [sp.csr_matrix(b.H_cs) for b in blocks])
-        g_parts.append(sum((b.g_c for b in blocks), np.zeros(N_CALIB)))
+    if len(idx):
+        H_cc = sum((b.H_cc for b in blocks), np.zeros((N_CALIB, N_CALIB)))[np.ix_(idx, idx)]
+        rows.append([sp.csr_matrix(H_cc)] + [sp.csr_matrix(b.H_cs[idx]) for b in blocks])
+        g_parts.append(sum((b.g_c for b in blocks), np.zeros(N_CALIB))[idx])
     for i, b in enumerate(blocks):
         row: list = [None] * S
         row[i] = sp.csr_matrix(b.H_ss)
-        rows.append(([sp.csr_matrix(b.H_cs.T)] if calib_free else []) + row)
+        rows.append(([sp.csr_matrix(b.H_cs[idx].T)] if len(idx) else []) + row)
         g_parts.append(b.g_s)
     H = sp.bmat(rows, format="csc")
     return NormalEquations(
-        H=H, g=np.concatenate(g_parts), calib_free=calib_free, n_stations=S,
+        H=H, g=np.concatenate(g_parts), calib_index=idx, n_stations=S,
         cost=sum(b.cost for b in blocks), wrr=sum(b.wrr for b in blocks), sq=sum(b.sq for b in blocks),
         n=sum(b.n for b in blocks), n_res=sum(b.n_res for b in blocks),
     )
