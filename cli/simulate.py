@@ -157,6 +157,18 @@ def dem_cmd(cell: float, als_density: float, rig_seconds: float, seed: int, out:
     echo_table(list(res.items()), title=f"DEM data set written to {out}")
 
 
+@command.command(name="sample")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--out", "out", default="sample_data", show_default=True, type=click.Path(file_okay=False),
+              help="Output folder.")
+def sample_cmd(seed: int, out: str) -> None:
+    """Regenerate the small committed sample data set (same seed, same bytes)."""
+    from toolkit.sim.sample import simulate_sample
+
+    simulate_sample(out, seed=seed, progress=_stepper(4, "sample"))
+    click.echo(f"sample data written to {out}")
+
+
 def _register_extensions() -> None:
     for info in pkgutil.iter_modules([str(Path(cli.__file__).parent)]):
         if info.name.startswith("simulate_"):

@@ -26,3 +26,10 @@ API for other simulators (e.g. the robot / mapping dataset):
 CLI: ``cli/simulate.py`` holds the ``simulate`` group; a module ``cli/simulate_<name>.py``
 exposing a click ``command`` is added to the group automatically (``simulate mapping``).
 """
+
+
+def simulate_sample(out_dir="sample_data", seed: int = 0, progress=None) -> dict:
+    """Regenerate the committed sample data set (see `toolkit.sim.sample`)."""
+    from toolkit.sim.sample import simulate_sample as _simulate_sample
+
+    return _simulate_sample(out_dir, seed=seed, progress=progress)

@@ -36,12 +36,14 @@ class CalibrationDatasetConfig:
 
     seconds_per_station: float = 5.0
     decimate: int = 1  # keep every k-th returned point in the logs
+    exact_decimate: int = 1  # keep every k-th logged point in the noise-free logs
     tls_step_deg: float = 0.2
     gt_voxel_m: float = 0.03
     initial_offset_m: float = 0.05
     initial_offset_deg: float = 0.5
     write_pcap: bool = False
     write_e57: bool = True
+    write_truth_tables: bool = True  # truth/stationN.parquet (per point truth)
     rpm: float = 100.0
 
 
@@ -113,7 +115,8 @@ def simulate_calibration(out_dir: str | os.PathLike, seed: int = 0, cfg: Calibra
     rig.rpm = cfg.rpm
     out = Path(out_dir)
     (out / "exact").mkdir(parents=True, exist_ok=True)
-    (out / "truth").mkdir(parents=True, exist_ok=True)
+    if cfg.write_truth_tables:
+        (out / "truth").mkdir(parents=True, exist_ok=True)
     scene = build_scene("parking", seed=seed)
     rng = np.random.default_rng(seed + 555)
     files, truth_files, summary = [], ["truth.json"], {}
@@ -132,13 +135,17 @@ def simulate_calibration(out_dir: str | os.PathLike, seed: int = 0, cfg: Calibra
         write_log(out / log_name, {"x": raw_mm[:, 0], "y": raw_mm[:, 1], "z": raw_mm[:, 2],
                                    "angle": encoder_angle_at(scan, t_ctrl, srig.counts_per_rev),
                                    "intensity": scan.intensity[sel].astype(np.float64), "t": t_ctrl})
-        ex = exact_raw(scan, srig)[sel]
-        write_log(out / "exact" / log_name, {"x": ex[:, 0], "y": ex[:, 1], "z": ex[:, 2], "angle": scan.theta[sel],
-                                             "intensity": scan.intensity[sel].astype(np.float64), "t": t_ctrl})
-        tc = truth_columns(scan, returns_only=False)
-        write_table(out / "truth" / f"station{name[1:]}.parquet", {c: v[sel] for c, v in tc.items()})
+        xs = sel[:: max(1, cfg.exact_decimate)]
+        ex = exact_raw(scan, srig)[xs]
+        write_log(out / "exact" / log_name, {"x": ex[:, 0], "y": ex[:, 1], "z": ex[:, 2], "angle": scan.theta[xs],
+                                             "intensity": scan.intensity[xs].astype(np.float64),
+                                             "t": scan.t[xs] + srig.clock.controller_start_s})
         files.append(log_name)
-        truth_files += [f"exact/{log_name}", f"truth/station{name[1:]}.parquet"]
+        truth_files.append(f"exact/{log_name}")
+        if cfg.write_truth_tables:
+            tc = truth_columns(scan, returns_only=False)
+            write_table(out / "truth" / f"station{name[1:]}.parquet", {c: v[sel] for c, v in tc.items()})
+            truth_files.append(f"truth/station{name[1:]}.parquet")
         if cfg.write_pcap:
             write_capture_pcap(out / f"station{name[1:]}.pcap", scan, srig, seed=seed * 100 + k)
             files.append(f"station{name[1:]}.pcap")

@@ -259,16 +259,22 @@ def ahrs(truth: DriveTruth, noise: RobotNoise = RobotNoise(), seed: int = 0) -> 
 
 @dataclasses.dataclass(frozen=True)
 class EkfConfig:
-    """Measurement and process noise of the EKF (1σ; process noises per √s)."""
+    """Measurement and process noise of the EKF (1σ; process noises per √s).
+
+    The AHRS attitude error is correlated over about a second, so treating every 100 Hz sample
+    as independent would let it leak into the filter within a few samples; its variance is
+    inflated to the white-noise equivalent σ·√(2τ·rate) (0.5° → about 7°), which leaves the
+    short-term attitude to the gyro and the long-term one to the AHRS (a complementary filter).
+    """
 
     odom_v_sigma: float = 0.02
     odom_w_sigma: float = 0.03
-    imu_rp_sigma: float = math.radians(0.5)
-    imu_yaw_sigma: float = math.radians(0.5)
-    gyro_sigma: float = 0.005
+    imu_rp_sigma: float = math.radians(7.0)
+    imu_yaw_sigma: float = math.radians(3.0)
+    gyro_sigma: float = 0.003
     accel_noise: float = 0.5
-    rate_noise: float = 2.0
-    attitude_noise: float = math.radians(0.01)
+    rate_noise: float = 0.3
+    attitude_noise: float = math.radians(0.001)
 
 
 # state layout: position 0:3, attitude (roll, pitch, yaw) 3:6, forward speed 6, body rates 7:10

@@ -107,6 +107,8 @@ def simulate_tls(scene: Scene, stations, cfg: TlsConfig | None = None, voxel_m: 
         down = pc.voxel_down_sample(voxel_m)
         xyz = np.asarray(down.points)
         col = np.asarray(down.colors)
+        order = np.lexsort((xyz[:, 2], xyz[:, 1], xyz[:, 0]))  # a stable order, whatever the hashing
+        xyz, col = xyz[order], col[order]
         refl, station = col[:, 0], np.rint(col[:, 1] * 255.0).astype(np.int16)
     log.info("TLS: %d stations, %d points after %.3f m voxels", len(stations), len(xyz), voxel_m)
     return TlsCloud(xyz=xyz, intensity=refl, station=station, registration_errors=errors)

@@ -1,0 +1,71 @@
+"""The committed sample data set (`mirrorlidar simulate sample`), small and deterministic.
+
+Layout under the output folder:
+
+* ``capture/`` — a short raw capture in the parking garage (capture.pcap with a pre-lock
+  segment, drops, duplicates and overtaking; truth.parquet; encoder_truth.parquet).
+* ``calibration/`` — the five-station experiment, decimated (station CSV logs, exact logs,
+  gt.pcd, calib.yaml, features.yaml, truth.json).
+* ``dem/`` — the terrain DEM (GeoTIFF), a thin ALS cloud and a rig cloud.
+* ``mapping/`` — only when the mapping simulator (``toolkit.sim.mapping_dataset``) provides
+  ``simulate_mapping_sample(out_dir, seed)``.
+
+The same seed gives the same bytes (E57, whose writer stamps random GUIDs, is left out; LAS
+headers carry the day they were written).
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+from toolkit.sim.calibration_dataset import CalibrationDatasetConfig, simulate_calibration
+from toolkit.sim.capture import simulate_capture
+from toolkit.sim.dataset import write_manifest
+from toolkit.sim.dem import DemDatasetConfig, simulate_dem
+from toolkit.sim.rig import RigConfig
+
+log = logging.getLogger(__name__)
+
+SAMPLE_CALIBRATION = CalibrationDatasetConfig(seconds_per_station=1.2, decimate=6, exact_decimate=4,
+                                              tls_step_deg=0.3, gt_voxel_m=0.12, write_e57=False,
+                                              write_truth_tables=False, rpm=100.0)
+SAMPLE_DEM = DemDatasetConfig(als_density_per_m2=0.3, rig_seconds=1.2, rpm=60.0)
+SAMPLE_CAPTURE = {"scene_name": "parking", "seconds": 0.4, "rpm": 200.0}
+
+
+def simulate_sample(out_dir: str | os.PathLike = "sample_data", seed: int = 0,
+                    progress: Callable[[str], None] | None = None) -> dict:
+    """Regenerate the sample data set into `out_dir`; returns a per-part summary."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    summary: dict = {}
+    if progress:
+        progress("capture")
+    rig = RigConfig()
+    rig.clock.pps_lock_s = 0.1
+    summary["capture"] = simulate_capture(out / "capture", seed=seed, rig=rig, **SAMPLE_CAPTURE)
+    if progress:
+        progress("calibration")
+    summary["calibration"] = simulate_calibration(out / "calibration", seed=seed, cfg=SAMPLE_CALIBRATION)
+    if progress:
+        progress("dem")
+    summary["dem"] = simulate_dem(out / "dem", seed=seed, cfg=SAMPLE_DEM)
+    parts = ["capture", "calibration", "dem"]
+    try:
+        mapping = importlib.import_module("toolkit.sim.mapping_dataset")
+    except ImportError:
+        mapping = None
+    fn = getattr(mapping, "simulate_mapping_sample", None) if mapping is not None else None
+    if fn is not None:
+        if progress:
+            progress("mapping")
+        summary["mapping"] = fn(out / "mapping", seed=seed)
+        parts.append("mapping")
+    write_manifest(out, "sample", {"parts": parts, "capture": SAMPLE_CAPTURE,
+                                   "regenerate": "mirrorlidar simulate sample --out <dir>"}, seed,
+                   truth=[f"{p}/manifest.json" for p in parts])
+    return summary
