@@ -361,6 +361,8 @@ def _parse_numeric_block(
     with open(path, "rb") as f:
         f.seek(offset)
         text = f.read()
+    if n == 0:
+        return np.empty((0, ncols))
     try:
         df = pd.read_csv(io.BytesIO(text), sep=r"\s+", header=None, nrows=n, dtype=np.float64, engine="c")
         ok = df.shape == (n, ncols)

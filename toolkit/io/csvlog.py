@@ -237,18 +237,13 @@ def _stream_numeric(
 def _arrow_segment(path: Path, names: list[str], offset: int) -> Iterator[list[pa.Array]]:
     """Stream columns from byte `offset` of `path` with pyarrow; raise _BadRow on any parse error."""
 
-    def on_invalid(row: object) -> str:
-        return "error"
-
     f = open(path, "rb")
     try:
         f.seek(offset)
         reader = pacsv.open_csv(
             f,
             read_options=pacsv.ReadOptions(column_names=names, block_size=8 << 20),
-            parse_options=pacsv.ParseOptions(
-                invalid_row_handler=on_invalid, ignore_empty_lines=False, newlines_in_values=False
-            ),
+            parse_options=pacsv.ParseOptions(ignore_empty_lines=False, newlines_in_values=False),
             convert_options=pacsv.ConvertOptions(
                 column_types={n: pa.float64() for n in names},
                 strings_can_be_null=False,
