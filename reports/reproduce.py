@@ -276,12 +276,32 @@ def stage_dem(run: Run) -> str:
     return f"{st['count']:,} points, median dz {st['median'] * 100:.1f} cm, rms {st['rms'] * 100:.1f} cm"
 
 
+def stage_trajectory(run: Run) -> str:
+    """APE/RPE of every trajectory the run produced (mapping, odometry) against the truth."""
+    evaluate_trajectory = need("toolkit.evaluation.trajectory", "evaluate_trajectory")
+    read_tum = need("toolkit.io.trajectory", "read_tum")
+    estimates: dict[str, Path] = run.products.get("trajectories", {})  # name -> TUM file
+    if not estimates:
+        raise Skip("no trajectory was estimated in this run (mapping stage)")
+    truth = run.products.get("truth_tum") or next(iter(run.find("truth_tum.txt")), None)
+    if truth is None:
+        raise Skip("no reference trajectory (truth_tum.txt) in the dataset")
+    ref = read_tum(truth)
+    msgs = []
+    for name, path in estimates.items():
+        res = evaluate_trajectory(ref, read_tum(path), align="se3", max_diff=0.05)
+        res.save(run.dir("evaluation", f"trajectory_{name}"))
+        msgs.append(f"{name}: APE RMSE {res.ape.statistics['rmse'] * 100:.1f} cm")
+    return "; ".join(msgs)
+
+
 STAGES: list[Stage] = [
     Stage("sync", ("sync",), stage_sync),
     Stage("calibration", ("calibration",), stage_calibration),
     Stage("planes", ("planes",), stage_planes),
     Stage("c2c", ("maps",), stage_c2c),
     Stage("dem", ("dem",), stage_dem),
+    Stage("trajectory", ("trajectory",), stage_trajectory),
 ]
 
 

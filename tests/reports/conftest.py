@@ -106,8 +106,13 @@ def make_run(root: Path, seed: int = 1, n_map: int = 30000) -> Path:
                                                "std": float(fin.std()), "median": float(np.median(fin)),
                                                "rms": float(np.sqrt((fin ** 2).mean()))}))
     # trajectory + coverage summaries
-    (run / "evaluation" / "trajectory").mkdir(parents=True)
-    (run / "evaluation" / "trajectory" / "ape.json").write_text(json.dumps({"rmse": 0.031, "mean": 0.027}))
+    from toolkit.evaluation.trajectory import evaluate_trajectory
+    from toolkit.io.trajectory import read_tum
+
+    ref = read_tum(run / "data" / "truth_tum.txt")
+    for name in ("livox", "vlp16"):
+        evaluate_trajectory(ref, read_tum(run / "mapping" / name / "trajectory_tum.txt")).save(
+            run / "evaluation" / f"trajectory_{name}")
     (run / "evaluation" / "coverage").mkdir(parents=True)
     (run / "evaluation" / "coverage" / "coverage.json").write_text(json.dumps({"mirror": {"1.0": 0.42}}))
     (run / "run.json").write_text(json.dumps({

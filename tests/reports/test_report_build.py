@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 from pypdf import PdfReader
 
+from reports import html as H
 from reports.build import build_report
 from reports.figures import image_variance
 from reports.manifest import sha256
@@ -61,6 +62,8 @@ def test_numbers_come_from_the_artefacts(built, run_dir):
     assert "paper σ_livox" in html and "2.8 cm" in html
     # physical vs paper model comparison uses both files' RMS: 8.5 / 2.1
     assert "4.05" in html
+    tr = json.loads((run_dir / "evaluation" / "trajectory_livox" / "trajectory.json").read_text())
+    assert H.fmt(tr["ape"]["rmse"]) in html and "trajectory_xy.png" in html
 
 
 def test_manifest_lists_versions_hashes_and_sections(built, run_dir):
