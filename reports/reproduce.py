@@ -99,24 +99,43 @@ def has_dataset(folder: Path) -> bool:
 
 
 def simulate_dataset(run: Run) -> str:
-    """A fresh simulated dataset in OUT/data, from whatever the simulator provides."""
-    sim = need("toolkit.sim")
+    """A fresh simulated dataset in OUT/data, larger than sample_data/ (``quick``: sample size)."""
     data = run.dir("data")
+    if run.quick:
+        simulate_sample = need("toolkit.sim.sample", "simulate_sample")
+        simulate_sample(data, seed=run.seed)
+        run.data = data
+        return f"simulated the sample-size set into {data}"
     made = []
-    sample = getattr(importlib.import_module("toolkit.sim"), "simulate_sample", None)
-    if sample is None:
+    simulate_capture = need("toolkit.sim.capture", "simulate_capture")
+    from toolkit.sim.rig import RigConfig
+
+    rig = RigConfig()
+    rig.clock.pps_lock_s = 0.3  # a pre-lock segment, as a real power-up
+    simulate_capture(data / "capture", "parking", seconds=3.0, rpm=200.0, seed=run.seed, rig=rig)
+    made.append("capture (3 s)")
+    try:
+        mod = need("toolkit.sim.calibration_dataset")
+        cfg = mod.CalibrationDatasetConfig(seconds_per_station=2.0, decimate=2, tls_step_deg=0.2, gt_voxel_m=0.06,
+                                           write_e57=False)
+        mod.simulate_calibration(data / "calibration", seed=run.seed, cfg=cfg)
+        made.append("calibration (5 stations × 2 s)")
+    except Skip as exc:
+        log.info("no calibration dataset: %s", exc)
+    try:
+        mod = need("toolkit.sim.dem")
+        mod.simulate_dem(data / "dem", seed=run.seed, cfg=mod.DemDatasetConfig(rig_seconds=3.0))
+        made.append("DEM (3 s rig cloud)")
+    except Skip as exc:
+        log.info("no DEM dataset: %s", exc)
+    for name in ("simulate_mapping", "simulate_mapping_sample"):
         try:
-            sample = need("toolkit.sim.sample", "simulate_sample")
+            fn = need("toolkit.sim.mapping_dataset", name)
         except Skip:
-            sample = None
-    if sample is not None:
-        sample(data, seed=run.seed)
-        made.append("sample")
-    else:
-        cap = need("toolkit.sim.capture", "simulate_capture")
-        cap(data / "capture", "parking", seconds=1.0 if run.quick else 2.0, rpm=200.0, seed=run.seed)
-        made.append("capture")
-    del sim
+            continue
+        fn(data / "mapping", seed=run.seed)
+        made.append("mapping")
+        break
     run.data = data
     return f"simulated {', '.join(made)} into {data}"
 
@@ -272,6 +291,8 @@ def stage_dem(run: Run) -> str:
     truth = dem_path.parent / "truth.json"
     if truth.is_file():
         shutil.copyfile(truth, out / "dem_truth.json")
+        run.products["dem_truth"] = truth
+    run.products["dem_cloud"] = xyz
     st = res.statistics
     return f"{st['count']:,} points, median dz {st['median'] * 100:.1f} cm, rms {st['rms'] * 100:.1f} cm"
 
@@ -295,6 +316,36 @@ def stage_trajectory(run: Run) -> str:
     return "; ".join(msgs)
 
 
+def stage_coverage(run: Run) -> str:
+    """Angular coverage vs integration time of the bare Livox, the rig and a VLP-16; ranges."""
+    coverage_comparison, pattern_directions = need("toolkit.evaluation.coverage", "coverage_comparison",
+                                                   "pattern_directions")
+    seconds = 0.5 if run.quick else 2.0
+    sensors = {}
+    for name, rpm in (("livox", None), ("rig", 100.0), ("vlp16", 600.0)):
+        t, d, fov = pattern_directions(name, seconds, rpm=rpm)
+        sensors[name] = (d, t, fov)
+    ranges = {}
+    points = run.products.get("points")
+    if points is not None:  # measured Livox ranges of the synced capture (|raw point| = L)
+        from toolkit.io.tables import read_table
+
+        cols = read_table(points, columns=["x", "y", "z"])
+        ranges["rig capture (Livox L)"] = np.sqrt(cols["x"] ** 2 + cols["y"] ** 2 + cols["z"] ** 2)
+    dem_cloud, dem_truth = run.products.get("dem_cloud"), run.products.get("dem_truth")
+    if dem_cloud is not None and dem_truth is not None:  # distance of the rig's points from its position
+        import json
+
+        truth = json.loads(Path(dem_truth).read_text())
+        T = np.asarray(truth["rig_pose_world_from_livox"], dtype=float)
+        origin = T[:3, 3] + np.array(list(truth.get("origin_en", [0.0, 0.0])) + [0.0])  # scene → EPSG:2180
+        ranges["rig terrain cloud"] = np.linalg.norm(dem_cloud - origin, axis=1)
+    res = coverage_comparison(sensors, resolution_deg=0.5, ranges=ranges)
+    res.save(run.dir("evaluation", "coverage"))
+    cov = {k: v.coverage[-1] for k, v in res.sensors.items()}
+    return f"{seconds:g} s: " + ", ".join(f"{k} {v * 100:.1f} %" for k, v in cov.items())
+
+
 STAGES: list[Stage] = [
     Stage("sync", ("sync",), stage_sync),
     Stage("calibration", ("calibration",), stage_calibration),
@@ -302,6 +353,7 @@ STAGES: list[Stage] = [
     Stage("c2c", ("maps",), stage_c2c),
     Stage("dem", ("dem",), stage_dem),
     Stage("trajectory", ("trajectory",), stage_trajectory),
+    Stage("coverage", ("coverage",), stage_coverage),
 ]
 
 
