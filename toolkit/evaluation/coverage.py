@@ -331,3 +331,37 @@ def coverage_map(sc: SensorCoverage):
 
 def _safe(name: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name)
+
+
+SENSORS = ("livox", "rig", "vlp16")
+
+
+def pattern_directions(sensor: str, seconds: float, rpm: float | None = None) -> tuple[np.ndarray, np.ndarray, FieldOfView]:
+    """Simulated ray directions of a sensor in its own frame: (times, directions, nominal FOV).
+
+    ``livox``: the bare Mid-40 (:func:`toolkit.sim.livox.livox_pattern`); ``rig``: the same rays
+    reflected by the nominal mirror spinning at `rpm` (default 100) — r = b − 2(b·n_θ)n_θ,
+    DESIGN.md §3; ``vlp16``: 16 lasers, 55.296 µs firing sequences, head at `rpm` (default 600).
+    """
+    from toolkit.sim import livox
+
+    if sensor not in SENSORS:
+        raise ValueError(f"unknown sensor {sensor!r}; choose from {SENSORS}")
+    if sensor in ("livox", "rig"):
+        t, b = livox.livox_pattern(seconds)
+        if sensor == "livox":
+            return t, b, LIVOX_MID40
+        from toolkit.geometry.mirror import axis_pose, mirror_plane_at, nominal_mirror_plane
+
+        theta = 2 * np.pi * (100.0 if rpm is None else rpm) / 60.0 * t
+        planes = mirror_plane_at(nominal_mirror_plane(), axis_pose(), theta)
+        n = planes[:, :3]
+        r = b - 2.0 * np.einsum("ij,ij->i", b, n)[:, None] * n
+        return t, r, MIRROR_RIG
+    from toolkit.sim import vlp16
+
+    n_seq = int(seconds * 1e6 / vlp16.SEQUENCE_US)
+    t = (np.arange(n_seq)[:, None] * vlp16.SEQUENCE_US + np.arange(16)[None, :] * vlp16.LASER_US) * 1e-6
+    az = (360.0 * (600.0 if rpm is None else rpm) / 60.0 * t) % 360.0
+    d = vlp16.firing_directions(az, np.broadcast_to(np.arange(16), t.shape))
+    return t.ravel(), d.reshape(-1, 3), VLP16
