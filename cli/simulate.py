@@ -71,9 +71,12 @@ def _check_seconds(seconds: float, name: str = "--seconds", limit: float = 3600.
 @click.option("--duplicate", type=float, default=1e-4, show_default=True, help="Packet duplicate probability.")
 @click.option("--jitter-us", type=float, default=250.0, show_default=True, help="Mean extra network delay.")
 @click.option("--unhomed", is_flag=True, help="Start before homing (counts arbitrary until the zero pulse).")
+@click.option("--lvx", is_flag=True, help="Also write capture.lvx (LVX v1.1, Livox packets only).")
+@click.option("--csv", "csv_log", is_flag=True, help="Also write capture.csv (reference CSV log).")
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")
 def capture_cmd(scene: str, seconds: float, rpm: float, seed: int, data_type: str, pre_lock: float,
-                drift_ppm: float, drop: float, duplicate: float, jitter_us: float, unhomed: bool, out: str) -> None:
+                drift_ppm: float, drop: float, duplicate: float, jitter_us: float, unhomed: bool, lvx: bool,
+                csv_log: bool, out: str) -> None:
     """A raw rig capture: capture.pcap (Livox + encoder UDP) + truth.parquet + manifest.json."""
     from cli.common import echo_table
     from toolkit.sim.capture import simulate_capture
@@ -92,7 +95,19 @@ def capture_cmd(scene: str, seconds: float, rpm: float, seed: int, data_type: st
     rig.clock.livox_drift_ppm = drift_ppm
     rig.network.drop_prob, rig.network.duplicate_prob = drop, duplicate
     rig.network.jitter_s = jitter_us * 1e-6
-    stats = simulate_capture(out, scene, seconds, rpm, seed, rig)
+    import sys
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=int(seconds * 100_000), desc="capture", unit="pt", disable=not sys.stderr.isatty(),
+               leave=False, dynamic_ncols=True)
+
+    def step(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.n)
+
+    stats = simulate_capture(out, scene, seconds, rpm, seed, rig, lvx=lvx, csv=csv_log, progress=step)
+    bar.close()
     echo_table([(k, v) for k, v in stats.items()], title=f"capture written to {out}")
 
 

@@ -128,3 +128,63 @@ def test_manifest_lists_truth_and_parameters(capture):
     assert "truth.parquet" in m["truth"] and "capture.pcap" in m["files"]
     assert m["parameters"]["calibration"]["mirror_plane"] == list(rig.mirror_plane)
     assert "numpy" in m["versions"]
+
+
+def test_spherical_packets_lvx_and_csv(tmp_path):
+    from toolkit.io.csvlog import read_log
+    from toolkit.io.lvx import iter_lvx, read_lvx_header
+
+    rig = RigConfig(data_type=1)
+    simulate_capture(tmp_path, "npp", seconds=0.2, rpm=150.0, seed=8, rig=rig, lvx=True, csv=True)
+    truth = read_table(tmp_path / "truth.parquet")
+    rows = []
+    for batch in pcap_io.iter_streams(tmp_path / "capture.pcap"):
+        rows.append(batch["livox"].rows(918)[1])
+    lp = livox_io.decode_livox_packets(np.concatenate(rows))
+    assert lp.data_type == 1
+    xyz = lp.points_xyz().reshape(-1, 3)
+    xyz = xyz[np.linalg.norm(xyz, axis=1) > 0]
+    raw = np.column_stack([truth["x"], truth["y"], truth["z"]])[~truth["dropped"]]
+    # 1 mm depth and 0.01° angles: within 1 mm + r·1.3e-4 of the truth's raw points
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(raw).query(xyz)
+    assert np.all(d < 0.001 + np.linalg.norm(xyz, axis=1) * 1.3e-4)
+    assert tuple(read_lvx_header(tmp_path / "capture.lvx").version)[:2] == (1, 1)
+    lvx_rows = np.concatenate([b.rows(918)[1] for b in iter_lvx(tmp_path / "capture.lvx")])
+    assert len(lvx_rows) == len(lp)
+    log = read_log(tmp_path / "capture.csv")
+    assert len(log["x"]) == len(truth["x"])
+    np.testing.assert_allclose(log["t"], truth["t_controller"], atol=1e-9)
+    dth = (log["angle"] - truth["angle"] + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(dth).max() < 2.5 * 2 * np.pi / 15200
+
+
+def test_homing_before_the_first_zero_pulse():
+    from toolkit.sim.rig import encoder_stream
+
+    rig = RigConfig(rpm=30.0, homed=False, theta0=0.5)
+    e = encoder_stream(rig, 0.0, 3.0, np.random.default_rng(0))
+    homed = (e.flags & 1) > 0
+    first = np.argmax(homed)
+    assert not homed[:first].any() and homed[first:].all()
+    assert e.flags[first] & 2  # homed at the zero pulse
+    # the mirror needed (2π − 0.5) / (π rad/s) to reach it
+    t_first = e.time_us[first] * 1e-6 - rig.clock.controller_start_s
+    assert t_first == pytest.approx((2 * np.pi - 0.5) / np.pi, abs=2e-3)
+    assert e.count[first] < 10
+
+
+def test_cli_rejects_bad_input(tmp_path):
+    from click.testing import CliRunner
+
+    from cli.main import app
+
+    runner = CliRunner()
+    for args in (["simulate", "capture", "--rpm", "500", "--out", str(tmp_path)],
+                 ["simulate", "capture", "--seconds", "-1", "--out", str(tmp_path)],
+                 ["simulate", "livox-pattern", "-o", str(tmp_path / "x.csv")],
+                 ["simulate", "calibration", "--decimate", "0", "--out", str(tmp_path)]):
+        res = runner.invoke(app, args)
+        assert res.exit_code == 2, (args, res.output)
+        assert "Error:" in res.output and len(res.output.strip().splitlines()) == 1

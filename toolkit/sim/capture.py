@@ -100,16 +100,22 @@ def write_capture_pcap(path: str | os.PathLike, scan: RigScan, rig: RigConfig, s
     return CaptureResult(livox=dl, encoder=de, n_records=n)
 
 
-def truth_columns(scan: RigScan, livox_dropped: np.ndarray | None = None, returns_only: bool = True) -> dict:
+def truth_columns(scan: RigScan, livox_dropped: np.ndarray | None = None, returns_only: bool = True,
+                  controller_start_s: float | None = None) -> dict:
     """Truth table columns: each point's true time, raw point, true angle, Livox and world point.
 
+    `t` is seconds from the capture start; `t_controller` (when `controller_start_s` is given)
+    the same instant on the controller clock (time_us / 1e6, the time base of `sync`).
     `packet` and `slot` locate the point in the Livox stream (packet index in send order, point
     index within the packet); `dropped` marks points whose packet never reached the host.
     """
     n = len(scan)
     packet = np.arange(n) // livox.POINTS_PER_PACKET
-    cols = {
-        "t": scan.t, "x": scan.raw[:, 0], "y": scan.raw[:, 1], "z": scan.raw[:, 2],
+    cols = {"t": scan.t}
+    if controller_start_s is not None:
+        cols["t_controller"] = scan.t + controller_start_s
+    cols |= {
+        "x": scan.raw[:, 0], "y": scan.raw[:, 1], "z": scan.raw[:, 2],
         "intensity": scan.intensity.astype(np.float64), "angle": scan.theta,
         "lx": scan.livox_truth[:, 0], "ly": scan.livox_truth[:, 1], "lz": scan.livox_truth[:, 2],
         "wx": scan.world[:, 0], "wy": scan.world[:, 1], "wz": scan.world[:, 2],
@@ -140,10 +146,37 @@ def default_pose(scene) -> np.ndarray:
     return pose_from_tait_bryan([c, c, z + 2.5, 0.0, np.radians(-90.0), 0.0])
 
 
+def write_capture_lvx(path: str | os.PathLike, scan: RigScan, rig: RigConfig, seed: int = 0) -> int:
+    """Write the scan's Livox packets (as delivered to the host) into an LVX v1.1 file."""
+    from toolkit.io.lvx import write_lvx
+
+    rng = np.random.default_rng(seed + 7919)
+    dl = deliver(scan.packets.send_time, rig.network.livox_latency_s, rig.network, rig, rng)
+    order = np.argsort(dl.host_time, kind="stable")
+    write_lvx(path, livox_payloads(scan, rig)[dl.index[order]], dl.host_time[order])
+    return int(len(order))
+
+
+def reference_log_columns(scan: RigScan, rig: RigConfig) -> dict:
+    """Reference CSV log columns of the returned points: raw point at the packet's 1 mm, the
+    encoder angle a host attaches (counts interpolated between 1 kHz samples), time on the
+    controller clock."""
+    from toolkit.sim.calibration_dataset import encoder_angle_at
+
+    h = scan.hit
+    t_ctrl = scan.t[h] + rig.clock.controller_start_s
+    raw = np.rint(scan.raw[h] * 1000.0) / 1000.0
+    return {"x": raw[:, 0], "y": raw[:, 1], "z": raw[:, 2],
+            "angle": encoder_angle_at(scan, t_ctrl, rig.counts_per_rev),
+            "intensity": scan.intensity[h].astype(np.float64), "t": t_ctrl}
+
+
 def simulate_capture(out_dir: str | os.PathLike, scene_name: str = "parking", seconds: float = 2.0,
                      rpm: float = 100.0, seed: int = 0, rig: RigConfig | None = None,
-                     pose: np.ndarray | None = None) -> dict:
-    """Write DIR/capture.pcap, DIR/truth.parquet (+ encoder_truth.parquet) and DIR/manifest.json."""
+                     pose: np.ndarray | None = None, lvx: bool = False, csv: bool = False,
+                     progress=None) -> dict:
+    """Write DIR/capture.pcap, DIR/truth.parquet (+ encoder_truth.parquet) and DIR/manifest.json;
+    optionally DIR/capture.lvx (LVX v1.1) and DIR/capture.csv (reference log)."""
     from pathlib import Path
 
     from toolkit.io.tables import write_table
@@ -157,9 +190,19 @@ def simulate_capture(out_dir: str | os.PathLike, scene_name: str = "parking", se
     rig.rpm = float(rpm)
     scene = build_scene(scene_name, seed=seed)
     T = default_pose(scene) if pose is None else np.asarray(pose, dtype=np.float64)
-    scan = scan_rig(scene, rig, 0.0, seconds, static_pose(T), seed=seed)
+    scan = scan_rig(scene, rig, 0.0, seconds, static_pose(T), seed=seed, progress=progress)
     res = write_capture_pcap(out / "capture.pcap", scan, rig, seed=seed)
-    write_table(out / "truth.parquet", truth_columns(scan, res.livox.dropped))
+    files = ["capture.pcap"]
+    if lvx:
+        write_capture_lvx(out / "capture.lvx", scan, rig, seed=seed)
+        files.append("capture.lvx")
+    if csv:
+        from toolkit.io.csvlog import write_log
+
+        write_log(out / "capture.csv", reference_log_columns(scan, rig))
+        files.append("capture.csv")
+    write_table(out / "truth.parquet", truth_columns(scan, res.livox.dropped,
+                                                     controller_start_s=rig.clock.controller_start_s))
     e = scan.encoder
     write_table(out / "encoder_truth.parquet", {
         "t": e.time_us.astype(np.float64) * 1e-6, "angle": np.mod(e.theta, 2 * np.pi),
@@ -170,7 +213,8 @@ def simulate_capture(out_dir: str | os.PathLike, scene_name: str = "parking", se
               "calibration": rig.calibration_json(), "rig": rig.as_dict(),
               "notes": {"t": "controller seconds since the capture start; add clock.controller_start_s "
                              "for the controller clock (time_us/1e6) used by sync",
-                        "truth.parquet": "one row per returned point, in firing order",
+                        "truth.parquet": "one row per returned point, in firing order; t_controller = "
+                                         "t + controller_start_s",
                         "x y z": "raw Livox point with noise (before mm rounding)",
                         "lx ly lz": "true point in the Livox frame", "wx wy wz": "true world point"}}
     stats = dict(scan.stats, n_packets=len(scan.packets.send_time), n_encoder=len(e.seq),
@@ -178,6 +222,5 @@ def simulate_capture(out_dir: str | os.PathLike, scene_name: str = "parking", se
                  encoder_dropped=int(res.encoder.dropped.sum()), encoder_duplicates=res.encoder.n_duplicates,
                  controller_start_s=c.controller_start_s, pcap_records=res.n_records)
     params["stats"] = stats
-    write_manifest(out, "capture", params, seed, truth=["truth.parquet", "encoder_truth.parquet"],
-                   files=["capture.pcap"])
+    write_manifest(out, "capture", params, seed, truth=["truth.parquet", "encoder_truth.parquet"], files=files)
     return stats

@@ -309,10 +309,12 @@ def livox_packet_stream(rig: RigConfig, t: np.ndarray, tau: np.ndarray, lock_tim
 
 
 def scan_rig(scene: Scene, rig: RigConfig, t0: float, t1: float,
-             pose_fn: Callable[[np.ndarray], np.ndarray], seed: int = 0, chunk: int = 200_000) -> RigScan:
+             pose_fn: Callable[[np.ndarray], np.ndarray], seed: int = 0, chunk: int = 200_000,
+             progress: Callable[[int, int], None] | None = None) -> RigScan:
     """Simulate the rig in controller time [t0, t1) (s from the capture start).
 
     `pose_fn(t)` gives the world-from-Livox pose(s) at controller times t ((N,4,4) or one (4,4)).
+    `progress(done, total)` is called after each chunk of firings.
     """
     rng = np.random.default_rng(seed)
     t, tau = firing_times(rig, t0, t1)
@@ -333,6 +335,8 @@ def scan_rig(scene: Scene, rig: RigConfig, t0: float, t1: float,
         inten[s:e], rtrue[s:e] = out["intensity"], out["range_true"]
         for k in stats:
             stats[k] += out[k]
+        if progress:
+            progress(e, n)
     stats["n_firings"] = n
     stats["n_returns"] = int(hit.sum())
     enc = encoder_stream(rig, t0 - 0.005, t1 + 0.005, rng)  # the controller runs on both sides
