@@ -58,11 +58,13 @@ class PointTableWriter:
         row_group_rows: int = ROW_GROUP_ROWS,
         metadata: Mapping[str, str] | None = None,
         compression: str = "zstd",
+        writer_options: Mapping[str, object] | None = None,
     ) -> None:
         self.path = Path(path)
         self.row_group_rows = int(row_group_rows)
         self.metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
         self.compression = compression
+        self.writer_options = dict(writer_options or {})  # extra pyarrow.parquet.ParquetWriter options
         self.rows_written = 0
         self._schema = schema
         self._writer: pq.ParquetWriter | None = None
@@ -110,7 +112,9 @@ class PointTableWriter:
         rows = table.num_rows if rows is None else rows
         head, rest = table.slice(0, rows), table.slice(rows)
         if self._writer is None:
-            self._writer = pq.ParquetWriter(self._tmp, self._schema, compression=self.compression)
+            self._writer = pq.ParquetWriter(
+                self._tmp, self._schema, compression=self.compression, **self.writer_options
+            )
         self._writer.write_table(head, row_group_size=max(rows, 1))
         self.rows_written += head.num_rows
         self._buf = [rest] if rest.num_rows else []
@@ -127,7 +131,9 @@ class PointTableWriter:
                     schema = self._schema if self._schema is not None else pa.schema([])
                     if self.metadata and not schema.metadata:
                         schema = schema.with_metadata(self.metadata)
-                    self._writer = pq.ParquetWriter(self._tmp, schema, compression=self.compression)
+                    self._writer = pq.ParquetWriter(
+                        self._tmp, schema, compression=self.compression, **self.writer_options
+                    )
             if self._writer is not None:
                 self._writer.close()
         except BaseException as err:
@@ -214,10 +220,31 @@ def read_table_metadata(path: str | os.PathLike) -> dict[str, str]:
     return {k: v for k, v in out.items() if k not in ("pandas", "ARROW:schema")}
 
 
+def file_sha256(path: str | os.PathLike, block: int = 1 << 22) -> str:
+    """Hex SHA-256 of a file (streamed), for recording an output's inputs."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(block):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def input_fingerprints(paths: Mapping[str, str | os.PathLike]) -> dict[str, str]:
+    """Metadata entries ``input.<role>`` = ``<sha256> <path>`` for `PointTableWriter(metadata=...)`.
+
+    A later run compares them with `file_sha256` of the current inputs to detect stale results.
+    """
+    return {f"input.{role}": f"{file_sha256(p)} {p}" for role, p in paths.items()}
+
+
 __all__ = [
     "ROW_GROUP_ROWS",
     "STANDARD_COLUMNS",
     "PointTableWriter",
+    "file_sha256",
+    "input_fingerprints",
     "iter_table_chunks",
     "read_table",
     "read_table_metadata",
