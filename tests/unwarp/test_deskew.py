@@ -90,3 +90,11 @@ def test_distort_is_inverse(stream):
     world, t, sensor, ext, traj = stream
     back = distort(world, t, traj, extrinsic=ext)
     np.testing.assert_allclose(unwarp(back, t, traj, extrinsic=ext), world, atol=1e-9)
+
+
+def test_closed_form_slerp_matches_scipy(stream):
+    _, t, _, _, traj = stream
+    ours = traj.rotation_translation_at(t[:20000])[0]
+    ref = traj.slerp_reference(t[:20000])
+    ang = (ours * ref.inv()).magnitude()
+    assert ang.max() < 1e-9
