@@ -153,3 +153,13 @@ def perturb(tb: list[float], rng: np.random.Generator, dt: float, da_deg: float)
     out[:3, :3] = R @ T[:3, :3]
     out[:3, 3] = T[:3, 3] + xi[:3]
     return out
+
+
+@pytest.fixture(scope="session")
+def station_poses() -> dict[str, list[float]]:
+    return STATION_POSES
+
+
+@pytest.fixture(scope="session")
+def perturbed():
+    return perturb

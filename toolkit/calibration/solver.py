@@ -96,6 +96,7 @@ def assemble(blocks: list[StationBlocks], calib_free: bool | np.ndarray = True) 
 def solve_step(ne: NormalEquations, damping: float = 0.0) -> np.ndarray:
     """Solve (H + λ·diag(H)) δ = −g (Gauss-Newton for λ = 0, Levenberg–Marquardt otherwise)."""
     diag = ne.H.diagonal()
-    floor = 1e-9 * max(float(diag.max()), 1e-12)
-    reg = sp.diags(damping * np.maximum(diag, floor) + floor, format="csc")
+    floor = 1e-12 * max(float(diag.max()), 1e-12)
+    # unknowns without any information (e.g. a station with no matches) get a unit diagonal
+    reg = sp.diags(damping * np.maximum(diag, floor) + np.where(diag < floor, 1.0, 0.0), format="csc")
     return -splu((ne.H + reg).tocsc()).solve(ne.g)
