@@ -24,6 +24,29 @@ from toolkit.sim.scenes import build_scene  # noqa: E402
 SECONDS = 10.0
 
 
+def pattern_accuracy() -> str:
+    """Off-axis-angle agreement of the simulated Mid-40 pattern with the real recording."""
+    from scipy import stats
+
+    from toolkit.io.clouds import read_cloud
+
+    real_pcd = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "livox-mid40" / "mid40_static_scene2.pcd"
+    if not real_pcd.exists():
+        return "Livox pattern accuracy: real recording not available, not measured."
+    xyz = read_cloud(real_pcd).xyz
+    real = livox.off_axis_deg(xyz[np.linalg.norm(xyz, axis=1) > 0.1])
+    fitted, _ = livox.fit_wedge_angles(real, seconds=0.5)
+    t = livox.point_times(1.0)
+    lines = ["### Livox Mid-40 pattern vs the real recording (1 s, 100 000 rays)", "",
+             "| parameters | wedge angles | KS statistic (≤ 0.08) | max off-axis (real "
+             f"{real.max():.2f}°, within 0.7°) |", "|---|---|---|---|"]
+    for name, p in (("published (HELIOS++)", livox.RisleyParams()), ("fitted to the recording", fitted)):
+        off = livox.off_axis_deg(livox.risley_directions(t, p))
+        ks = stats.ks_2samp(off, real).statistic
+        lines.append(f"| {name} | {p.wedge1_deg:.4f}°, {p.wedge2_deg:.4f}° | {ks:.4f} | {off.max():.2f}° |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     scene = build_scene("parking")
     rig = RigConfig()
@@ -69,6 +92,7 @@ def main() -> None:
         f"{len(scan):,} Livox firings, {int(scan.hit.sum()):,} returns, {len(scan.encoder.seq):,} encoder packets, "
         f"pcap {(tmp / 'capture.pcap').stat().st_size / 1e6:.1f} MB. Single process; the machine is shared "
         "with other jobs, so the spread is wide.")
+    body += "\n\n" + pattern_accuracy()
     path = write_results("sim", "Rig simulator speed (`scan_rig` + `write_capture_pcap`)", body)
     print(path.read_text())
 
