@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import csv
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -158,3 +161,36 @@ def test_write_log_is_atomic(tmp_path):
     with pytest.raises(ValueError, match="missing column"):
         write_log(tmp_path / "x.csv", {"x": np.zeros(2)})
     assert not (tmp_path / "x.csv").exists()
+
+
+_STREAM_PROBE = """
+import sys
+from toolkit.io.csvlog import iter_log_chunks
+def rss_mb():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * 4096 / 2**20
+base = peak = rss_mb()
+n = 0
+for c in iter_log_chunks(sys.argv[1], chunk_rows=200_000):
+    n += len(c["x"])
+    peak = max(peak, rss_mb())
+print(n, peak - base)
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/statm").exists(), reason="needs /proc to measure memory")
+def test_streaming_memory_is_bounded(tmp_path):
+    """RSS while streaming does not grow with the log: 8x more rows, (almost) no more memory."""
+    row = b"12.345678,-2.250000,3.125000,0.500000000,7,1700000000.000125000\n"
+    peaks = {}
+    for n in (500_000, 4_000_000):
+        p = tmp_path / f"log{n}.csv"
+        p.write_bytes(",".join(LOG_HEADER).encode() + b"\n" + row * n)
+        out = subprocess.run([sys.executable, "-c", _STREAM_PROBE, str(p)], capture_output=True, text=True,
+                             check=True, cwd=Path(__file__).resolve().parents[2], timeout=300)  # fmt: skip
+        rows, peak = out.stdout.split()
+        assert int(rows) == n
+        peaks[n] = float(peak)
+        p.unlink()
+    data_growth_mb = (4_000_000 - 500_000) * 6 * 8 / 2**20  # the float64 columns of the extra rows: 160 MiB
+    assert peaks[4_000_000] - peaks[500_000] < 0.25 * data_growth_mb, peaks

@@ -242,7 +242,7 @@ def _arrow_segment(path: Path, names: list[str], offset: int) -> Iterator[list[p
         f.seek(offset)
         reader = pacsv.open_csv(
             f,
-            read_options=pacsv.ReadOptions(column_names=names, block_size=8 << 20),
+            read_options=pacsv.ReadOptions(column_names=names, block_size=1 << 20),
             parse_options=pacsv.ParseOptions(ignore_empty_lines=False, newlines_in_values=False),
             convert_options=pacsv.ConvertOptions(
                 column_types={n: pa.float64() for n in names},
