@@ -320,7 +320,7 @@ def stage_coverage(run: Run) -> str:
     """Angular coverage vs integration time of the bare Livox, the rig and a VLP-16; ranges."""
     coverage_comparison, pattern_directions = need("toolkit.evaluation.coverage", "coverage_comparison",
                                                    "pattern_directions")
-    seconds = 0.5 if run.quick else 2.0
+    seconds = 0.5 if run.quick else 5.0
     sensors = {}
     for name, rpm in (("livox", None), ("rig", 100.0), ("vlp16", 600.0)):
         t, d, fov = pattern_directions(name, seconds, rpm=rpm)

@@ -66,8 +66,8 @@ class Context:
         self.fig_dir.mkdir(parents=True, exist_ok=True)
         return self.fig_dir / f"{stem}.png"
 
-    def figure(self, path: Path, caption: str) -> str:
-        return H.figure(path, self.out_dir, caption)
+    def figure(self, path: Path, caption: str, cls: str = "") -> str:
+        return H.figure(path, self.out_dir, caption, cls=cls)
 
     def rel(self, path: Path) -> str:
         try:
@@ -92,13 +92,13 @@ def caption_from_stem(path: Path) -> str:
 
 def stage_figures(ctx: Context, folder: Path, sec: Section, skip: set[str] | None = None) -> str:
     """HTML of every PNG a stage left in `folder`; records them in `sec.figures`."""
+    figs = [p for p in pngs_in(folder) if not (skip and p.name in skip)]
+    cls = "half" if len(figs) > 2 else ""  # many figures (one per feature, ...): two per row
     parts = []
-    for p in pngs_in(folder):
-        if skip and p.name in skip:
-            continue
-        parts.append(ctx.figure(p, f"{caption_from_stem(p)} ({ctx.rel(p)})"))
+    for p in figs:
+        parts.append(ctx.figure(p, f"{caption_from_stem(p)} ({ctx.rel(p)})", cls=cls))
         sec.figures.append(p)
-    return "".join(parts)
+    return '<div class="figures">' + "".join(parts) + "</div>" if parts else ""
 
 
 def _registry() -> list[tuple[str, str, Callable[[Context], Section | None]]]:

@@ -1,19 +1,65 @@
 """Coverage section: angular coverage of the field of view against integration time, ranges.
 
-Artefacts: JSON files whose name starts with ``coverage`` and the figures beside them.
+Artefacts: the evaluation's ``coverage.json`` (``sensors``: per-sensor FOV, cells, final
+coverage, times to 50/90/99 %, observed extent; ``ranges``: range statistics per source) and its
+figures (coverage curve, coverage maps). Other ``coverage*.json`` files are listed as they are.
 """
 
 from __future__ import annotations
 
+import math
+
 from reports import html as H
 from reports.paper import CLAIMS
-from reports.sections import Context, Section
-from reports.sections.generic import json_sections
+from reports.sections import Context, Section, read_json, stage_figures
+from reports.sections.generic import json_summary
+
+
+def _s(v) -> str:
+    return "never" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.3g} s"
+
+
+def _extent(s: dict) -> str:
+    if "observed_apex_deg" in s:
+        return f"apex {s['observed_apex_deg']:.1f}°"
+    if "observed_el_min_deg" in s:
+        return (f"{s['observed_el_min_deg']:.1f}°..{s['observed_el_max_deg']:.1f}° "
+                f"({s['observed_el_span_deg']:.1f}°) × {s.get('azimuth_sectors_hit', 0) * 360:.0f}°")
+    return "–"
 
 
 def build(ctx: Context) -> Section | None:
     paths = [p for p in ctx.find(suffix=".json") if p.name.startswith("coverage")]
-    sec = json_sections(ctx, "coverage", paths, caption="Coverage and range statistics (this run)")
-    if sec is not None:
-        sec.html += H.reference(CLAIMS["fov"])
+    if not paths:
+        return None
+    sec = Section("coverage", "", "")
+    parts = []
+    for p in paths:
+        d = read_json(p)
+        if not isinstance(d, dict) or "sensors" not in d:
+            parts.append(json_summary(ctx, sec, p, caption="Coverage (this run)"))
+            continue
+        sec.artefacts.append(p)
+        parts.append(f"<h3>{H.esc(ctx.rel(p))}</h3>")
+        rows = [[k, s.get("fov", "–"), s.get("n_rays"), f"{s.get('duration_s', 0):.2f} s",
+                 f"{s.get('final_coverage', 0) * 100:.1f} %", _s(s.get("time_to_50pct_s")),
+                 _s(s.get("time_to_90pct_s")), _s(s.get("time_to_99pct_s")), _extent(s)]
+                for k, s in d["sensors"].items()]
+        res = {s.get("resolution_deg") for s in d["sensors"].values()}
+        parts.append(H.table(["sensor", "nominal field of view", "rays", "integration", "covered",
+                              "50 % after", "90 % after", "99 % after", "observed extent"], rows,
+                             caption="Share of equal-area cells ("
+                                     + "/".join(f"{r:g}°" for r in sorted(x for x in res if x))
+                                     + ") of the nominal field of view hit (this run)"))
+        rr = []
+        for k, r in (d.get("ranges") or {}).items():
+            beyond = r.get("share_beyond") or {}
+            rr.append([k, r.get("count"), H.fmt(r.get("median_m")), H.fmt(r.get("p99_m")), H.fmt(r.get("max_m")),
+                       *(f"{float(beyond[t]) * 100:.2f} %" if t in beyond else "–" for t in ("50", "100", "150"))])
+        if rr:
+            parts.append(H.table(["source", "points", "median (m)", "p99 (m)", "max (m)", "> 50 m", "> 100 m",
+                                  "> 150 m"], rr, caption="Measured ranges (this run)"))
+        parts.append(stage_figures(ctx, p.parent, sec))
+    parts.append(H.reference(CLAIMS["fov"] + "; range beyond 150 m (abstract)"))
+    sec.html = "".join(parts)
     return sec

@@ -23,39 +23,78 @@ def read_tum(path: Path) -> np.ndarray:
 
 
 def _graph_rows(g: dict) -> list[tuple[str, object]]:
+    """Summary rows of graph.json: nodes, factors by type, NDT candidates, optimiser."""
     rows: list[tuple[str, object]] = []
-    for key in ("nodes", "factors", "ndt", "loop_closures"):
-        v = g.get(key)
-        if isinstance(v, list):
-            rows.append((key, len(v)))
-            types: dict[str, int] = {}
-            for item in v:
-                if isinstance(item, dict):
-                    t = item.get("type") or item.get("kind")
-                    if t is not None:
-                        status = item.get("accepted")
-                        name = str(t) + ("" if status is None else (" (accepted)" if status else " (rejected)"))
-                        types[name] = types.get(name, 0) + 1
-            rows += [(f"{key}: {k}", n) for k, n in sorted(types.items())]
-        elif isinstance(v, dict):
-            rows += [(f"{key}.{k}", x) for k, x in H.flatten(v)]
-    for k, v in g.items():
-        if k not in ("nodes", "factors", "ndt", "loop_closures") and not isinstance(v, dict | list):
-            rows.append((k, v))
+    nodes = g.get("nodes")
+    if isinstance(nodes, list):
+        rows.append(("nodes (submaps)", len(nodes)))
+    factors = g.get("factors")
+    if isinstance(factors, dict):
+        rows += [(f"factors: {k}", v) for k, v in factors.items()]
+    elif isinstance(factors, list):
+        kinds: dict[str, int] = {}
+        for f in factors:
+            if isinstance(f, dict):
+                k = str(f.get("type") or f.get("kind") or "?")
+                kinds[k] = kinds.get(k, 0) + 1
+        rows += [(f"factors: {k}", n) for k, n in sorted(kinds.items())]
+    ndt = g.get("ndt")
+    if isinstance(ndt, dict):
+        rows.append(("NDT candidates", ndt.get("candidates")))
+        for key in ("accepted", "rejected"):
+            items = ndt.get(key) or []
+            kinds: dict[str, int] = {}
+            for m in items:
+                kinds[str(m.get("kind", "?"))] = kinds.get(str(m.get("kind", "?")), 0) + 1
+            rows.append((f"NDT {key}", f"{len(items)} (" + ", ".join(f"{k}: {n}" for k, n in sorted(kinds.items()))
+                         + ")" if items else "0"))
+    for key in ("optimizer", "seconds"):
+        if isinstance(g.get(key), dict):
+            rows += [(f"{key}: {k}", v) for k, v in H.flatten(g[key])]
     return rows
 
 
-def _edges(g: dict):
-    """(i, j, accepted, type) of the graph's between-node factors, when listed."""
+def _node_positions(g: dict) -> dict[int, list[float]]:
+    pos = {}
+    for i, n in enumerate(g.get("nodes") or []):
+        if not isinstance(n, dict):
+            continue
+        p = n.get("position") or n.get("xyz")
+        for key in ("optimized", "pose"):
+            T = n.get(key)
+            if p is None and isinstance(T, list) and len(T) == 4:
+                p = [row[3] for row in T[:3]]
+        if isinstance(p, list) and len(p) >= 2:
+            pos[int(n.get("id", i))] = p
+    return pos
+
+
+def _edges(g: dict) -> list[tuple[int, int, bool, str]]:
+    """(i, j, accepted, kind) of NDT candidates (graph.json's ``ndt``) or listed factors."""
     out = []
-    for key in ("factors", "ndt"):
-        for f in g.get(key) or []:
-            if not isinstance(f, dict):
-                continue
-            keys = f.get("keys") or f.get("nodes") or [f.get("from", f.get("i")), f.get("to", f.get("j"))]
+    ndt = g.get("ndt")
+    if isinstance(ndt, dict):
+        for key, ok in (("accepted", True), ("rejected", False)):
+            for m in ndt.get(key) or []:
+                if isinstance(m, dict) and isinstance(m.get("i"), int) and isinstance(m.get("j"), int):
+                    out.append((m["i"], m["j"], ok, str(m.get("kind", "ndt"))))
+    for f in g.get("factors") if isinstance(g.get("factors"), list) else []:
+        if isinstance(f, dict):
+            keys = f.get("keys") or [f.get("i"), f.get("j")]
             if isinstance(keys, list) and len(keys) == 2 and all(isinstance(k, int) for k in keys):
-                out.append((keys[0], keys[1], f.get("accepted", True), str(f.get("type", key))))
+                out.append((keys[0], keys[1], bool(f.get("accepted", True)), str(f.get("type", "factor"))))
     return out
+
+
+def _rejected_table(g: dict) -> str:
+    ndt = g.get("ndt")
+    rej = [m for m in (ndt.get("rejected") or [])] if isinstance(ndt, dict) else []
+    if not rej:
+        return ""
+    rows = [[m.get("i"), m.get("j"), m.get("kind", "–"), m.get("reason", "–"), m.get("fitness"),
+             m.get("inlier_rmse")] for m in rej[:30]]
+    return H.table(["i", "j", "kind", "reason", "fitness", "inlier RMSE (m)"], rows,
+                   caption=f"Rejected NDT candidates (missing edges, as in Fig. 13){' — first 30' if len(rej) > 30 else ''}")
 
 
 def build(ctx: Context) -> Section | None:
@@ -77,6 +116,7 @@ def build(ctx: Context) -> Section | None:
             g = read_json(folder / "graph.json")
             sec.artefacts.append(folder / "graph.json")
             parts.append(H.kv_table(_graph_rows(g), caption="Factor graph (graph.json)"))
+            parts.append(_rejected_table(g))
         if (folder / "trajectory_tum.txt").is_file():
             tr = read_tum(folder / "trajectory_tum.txt")
             sec.artefacts.append(folder / "trajectory_tum.txt")
@@ -86,26 +126,22 @@ def build(ctx: Context) -> Section | None:
             if truth_a is not None:
                 ax.plot(truth_a[:, 1], truth_a[:, 2], color=F.GREY, lw=2.5, alpha=0.6, label="truth")
             ax.plot(tr[:, 1], tr[:, 2], color=F.BLUE, lw=1.0, label="estimate")
-            nodes = [n for n in (g or {}).get("nodes") or [] if isinstance(n, dict)]
-            pos = {}
-            for i, n in enumerate(nodes):
-                p = n.get("position") or n.get("t") or n.get("xyz")
-                if p is None and isinstance(n.get("pose"), list) and len(n["pose"]) == 4:
-                    p = [row[3] for row in n["pose"][:3]]
-                if isinstance(p, list) and len(p) >= 2:
-                    pos[n.get("id", i)] = p
+            pos = _node_positions(g or {})
             if pos:
+                for i, j, ok, kind in _edges(g or {}):
+                    if i in pos and j in pos:
+                        loop = kind.startswith("loop") or abs(i - j) > 3
+                        ax.plot([pos[i][0], pos[j][0]], [pos[i][1], pos[j][1]],
+                                color=("g" if loop else "#999999") if ok else F.RED, lw=1.0 if loop else 0.6,
+                                ls="-" if ok else ":", zorder=1)
                 xy = np.array([v[:2] for v in pos.values()], dtype=float)
-                ax.plot(xy[:, 0], xy[:, 1], "o", ms=3, color="k", label="nodes")
-                for i, j, ok, _t in _edges(g or {}):
-                    if i in pos and j in pos and abs(i - j) > 1:
-                        ax.plot([pos[i][0], pos[j][0]], [pos[i][1], pos[j][1]], color="g" if ok else F.RED,
-                                lw=0.8, ls="-" if ok else ":")
+                ax.plot(xy[:, 0], xy[:, 1], "o", ms=2.5, color="k", label="nodes", zorder=3)
             ax.set_aspect("equal", adjustable="datalim")
             ax.set_xlabel("x (m)")
             ax.set_ylabel("y (m)")
             ax.legend(fontsize=7)
-            ax.set_title("Trajectory (top view); green/red: accepted/rejected loop closures", fontsize=9)
+            ax.set_title("Trajectory and graph (top view): NDT edges grey, loop closures green, rejected red dotted",
+                         fontsize=8)
             f = F.save_png(fig, ctx.fig(f"mapping_trajectory_{k}"))
             sec.figures.append(f)
             parts.append(ctx.figure(f, f"Estimated trajectory ({ctx.rel(folder / 'trajectory_tum.txt')})"))

@@ -81,11 +81,21 @@ def make_run(root: Path, seed: int = 1, n_map: int = 30000) -> Path:
         t2 = traj.copy()
         t2[:, 1:3] += rng.normal(0, 0.02, (len(t2), 2))
         np.savetxt(d / "trajectory_tum.txt", t2)
-        nodes = [{"id": i, "position": t2[i * 10, 1:4].tolist()} for i in range(12)]
-        factors = [{"type": "odometry", "keys": [i, i + 1]} for i in range(11)]
-        factors += [{"type": "ndt", "keys": [0, 11], "accepted": True}, {"type": "ndt", "keys": [2, 9],
-                                                                          "accepted": False}]
-        (d / "graph.json").write_text(json.dumps({"nodes": nodes, "factors": factors}))
+        nodes = []
+        for i in range(12):
+            T = np.eye(4)
+            T[:3, 3] = t2[i * 10, 1:4]
+            nodes.append({"id": i, "t": float(t2[i * 10, 0]), "initial": T.tolist(), "optimized": T.tolist()})
+        ndt = {"candidates": 13,
+               "accepted": [{"i": i, "j": i + 1, "kind": "consecutive", "accepted": True, "reason": "ok",
+                             "fitness": 0.9, "inlier_rmse": 0.02} for i in range(11)]
+               + [{"i": 0, "j": 11, "kind": "loop", "accepted": True, "reason": "ok", "fitness": 0.8,
+                   "inlier_rmse": 0.03}],
+               "rejected": [{"i": 2, "j": 9, "kind": "loop", "accepted": False, "reason": "fitness 0.12 < 0.5",
+                             "fitness": 0.12, "inlier_rmse": 0.2}]}
+        factors = {"odometry": 11, "ahrs_prior": 12, "ndt": 12}
+        (d / "graph.json").write_text(json.dumps({"nodes": nodes, "factors": factors, "ndt": ndt,
+                                                    "optimizer": {"initial_error": 12.5, "final_error": 0.4}}))
     # c2c: Livox map against the VLP-16 map
     c2c = run / "evaluation" / "c2c_livox_vlp16"
     c2c.mkdir(parents=True)

@@ -64,6 +64,8 @@ def test_numbers_come_from_the_artefacts(built, run_dir):
     assert "4.05" in html
     tr = json.loads((run_dir / "evaluation" / "trajectory_livox" / "trajectory.json").read_text())
     assert H.fmt(tr["ape"]["rmse"]) in html and "trajectory_xy.png" in html
+    # the graph: factors by type and the rejected NDT candidate (Fig. 13's missing edge)
+    assert "factors: ahrs_prior" in html and "fitness 0.12 &lt; 0.5" in html
 
 
 def test_manifest_lists_versions_hashes_and_sections(built, run_dir):
