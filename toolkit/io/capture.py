@@ -42,19 +42,22 @@ log = logging.getLogger(__name__)
 class LidarPackets:
     """Livox packets (or packet-like groups of points) in arrival order.
 
-    ``xyz`` (P, N, 3) metres and ``reflectivity`` (P, N); point k of packet p is
-    ``point_offset_ns[k]`` (Livox clock) after ``stamp_ns[p]``. ``packet_interval_ns`` is the
-    spacing of consecutive packets in the Livox clock (None when the source does not keep the
-    packet grid, e.g. bags), used to measure the Livox clock rate at PPS wraps.
+    Points are kept either as the packets' structured point records (``points`` (P, N),
+    ``data_type``; decoded only when written) or as ``xyz`` (P, N, 3) metres + ``reflectivity``
+    (P, N). Point k of packet p is ``point_offset_ns[k]`` (Livox clock) after ``stamp_ns[p]``.
+    ``packet_interval_ns`` is the spacing of consecutive packets in the Livox clock (None when the
+    source does not keep the packet grid, e.g. bags), used to measure the Livox clock rate.
     """
 
     host_time: np.ndarray
     timestamp_type: np.ndarray
     stamp_ns: np.ndarray  # int64
-    xyz: np.ndarray
-    reflectivity: np.ndarray
     point_offset_ns: np.ndarray
     packet_interval_ns: float | None
+    points: np.ndarray | None = None
+    data_type: int | None = None
+    xyz: np.ndarray | None = None
+    reflectivity: np.ndarray | None = None
     file_offset: np.ndarray | None = None
 
     def __len__(self) -> int:
@@ -62,14 +65,22 @@ class LidarPackets:
 
     @property
     def points_per_packet(self) -> int:
-        """Points in each packet."""
-        return int(self.xyz.shape[1])
+        """Points in each packet (dual returns counted twice)."""
+        return int(self.point_offset_ns.shape[0])
 
     def select(self, mask) -> LidarPackets:
         """Packets where `mask` is true (or at the given indices)."""
-        return LidarPackets(self.host_time[mask], self.timestamp_type[mask], self.stamp_ns[mask], self.xyz[mask],
-                            self.reflectivity[mask], self.point_offset_ns, self.packet_interval_ns,
-                            None if self.file_offset is None else self.file_offset[mask])
+        def sub(a):
+            if a is None:
+                return None
+            if a.dtype.names:  # structured records: select raw byte rows (much faster)
+                return np.ascontiguousarray(a).view(np.uint8).reshape(a.shape[0], -1)[mask].view(a.dtype).reshape(
+                    (-1,) + a.shape[1:])
+            return a[mask]
+
+        return LidarPackets(self.host_time[mask], self.timestamp_type[mask], self.stamp_ns[mask],
+                            self.point_offset_ns, self.packet_interval_ns, sub(self.points), self.data_type,
+                            sub(self.xyz), sub(self.reflectivity), sub(self.file_offset))
 
     @staticmethod
     def concatenate(parts: list[LidarPackets]) -> LidarPackets:
@@ -77,12 +88,62 @@ class LidarPackets:
         parts = [p for p in parts if p is not None]
         if len(parts) == 1:
             return parts[0]
-        fo = None if any(p.file_offset is None for p in parts) else np.concatenate([p.file_offset for p in parts])
-        return LidarPackets(np.concatenate([p.host_time for p in parts]),
-                            np.concatenate([p.timestamp_type for p in parts]),
-                            np.concatenate([p.stamp_ns for p in parts]), np.concatenate([p.xyz for p in parts]),
-                            np.concatenate([p.reflectivity for p in parts]), parts[0].point_offset_ns,
-                            parts[0].packet_interval_ns, fo)
+
+        def cat(name):
+            vals = [getattr(p, name) for p in parts]
+            return None if any(v is None for v in vals) else np.concatenate(vals)
+
+        p0 = parts[0]
+        return LidarPackets(cat("host_time"), cat("timestamp_type"), cat("stamp_ns"), p0.point_offset_ns,
+                            p0.packet_interval_ns, cat("points"), p0.data_type, cat("xyz"), cat("reflectivity"),
+                            cat("file_offset"))
+
+    @staticmethod
+    def take(parts: list[LidarPackets], idx: np.ndarray) -> LidarPackets:
+        """Packets at global indices `idx` (in that order) of the concatenation of `parts`, one copy."""
+        if len(parts) == 1:
+            p = parts[0]
+            if idx.size == len(p) and np.array_equal(idx, np.arange(len(p))):
+                return p
+            return p.select(idx)
+        offs = np.cumsum([0] + [len(p) for p in parts])
+        pid = np.searchsorted(offs[1:], idx, side="right")
+        local = idx - offs[pid]
+
+        def gather(name):
+            vals = [getattr(p, name) for p in parts]
+            if any(v is None for v in vals):
+                return None
+            dt = vals[0].dtype
+            raw = [np.ascontiguousarray(v).view(np.uint8).reshape(v.shape[0], -1) if dt.names else v for v in vals]
+            out = np.empty((idx.size,) + raw[0].shape[1:], raw[0].dtype)
+            for k, v in enumerate(raw):  # row copies of plain bytes (structured copies are slow)
+                pos = np.flatnonzero(pid == k)
+                if pos.size:
+                    out[pos] = v[local[pos]]
+            return out.view(dt).reshape((idx.size,) + vals[0].shape[1:]) if dt.names else out
+
+        p0 = parts[0]
+        return LidarPackets(gather("host_time"), gather("timestamp_type"), gather("stamp_ns"), p0.point_offset_ns,
+                            p0.packet_interval_ns, gather("points"), p0.data_type, gather("xyz"),
+                            gather("reflectivity"), gather("file_offset"))
+
+    def flat_columns(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(x, y, z metres float64, reflectivity u8, empty mask) flattened over packets and points."""
+        if self.points is not None and self.data_type in (0, 2):
+            b = self.points.reshape(-1)
+            xi, yi, zi = b["x"], b["y"], b["z"]
+            empty = (xi | yi | zi) == 0
+            return xi * 1e-3, yi * 1e-3, zi * 1e-3, b["reflectivity"], empty
+        if self.points is not None:
+            dec = livox_io.LivoxPackets(*(np.zeros(len(self), np.uint8),) * 3, np.zeros(len(self), np.uint32),
+                                        self.timestamp_type, self.data_type, np.zeros((len(self), 8), np.uint8),
+                                        self.points)
+            xyz, refl = dec.points_xyz().reshape(-1, 3), dec.reflectivity().reshape(-1)
+        else:
+            xyz, refl = self.xyz.reshape(-1, 3), self.reflectivity.reshape(-1)
+        empty = ~np.any(xyz != 0.0, axis=1)
+        return xyz[:, 0].copy(), xyz[:, 1].copy(), xyz[:, 2].copy(), refl, empty
 
 
 @dataclass
@@ -100,8 +161,8 @@ def lidar_packets_from_rows(rows: np.ndarray, host_time: np.ndarray, file_offset
     dec = livox_io.decode_livox_packets(rows)
     n = livox_io.POINTS_PER_PACKET[dec.data_type]
     interval = n * livox_io.point_interval_ns(dec.data_type)
-    return LidarPackets(np.asarray(host_time, np.float64), dec.timestamp_type, dec.stamp_ns(), dec.points_xyz(),
-                        dec.reflectivity(), dec.point_offsets_ns(), interval, file_offset)
+    return LidarPackets(np.asarray(host_time, np.float64), dec.timestamp_type, dec.stamp_ns(), dec.point_offsets_ns(),
+                        interval, points=dec.points, data_type=dec.data_type, file_offset=file_offset)
 
 
 class _LivoxDecoder:
@@ -148,7 +209,7 @@ class PcapCapture:
     kind = "pcap"
 
     def __init__(self, path: str | os.PathLike, livox_port: int = 56001, encoder_port: int = 10001,
-                 by: str = "dst", chunk_bytes: int = 32 << 20, **_):
+                 by: str = "dst", chunk_bytes: int = 8 << 20, **_):
         self.path = Path(path)
         self.ports = {"livox": int(livox_port), "encoder": int(encoder_port)}
         self.by = by
@@ -246,8 +307,8 @@ class BagCapture:
             wrapped = (t_ns - msg.timebase_ns) >= (1 << 31)  # offset_time of points after a PPS reset
             t_ns[wrapped] -= 1 << 32
             host = np.full(n, msg.stamp_ns * 1e-9)
-            lid = LidarPackets(host, np.full(n, self.timestamp_type, np.uint8), t_ns, msg.xyz[:, None, :],
-                               msg.reflectivity[:, None], np.zeros(1), None)
+            lid = LidarPackets(host, np.full(n, self.timestamp_type, np.uint8), t_ns, np.zeros(1), None,
+                               xyz=msg.xyz[:, None, :], reflectivity=msg.reflectivity[:, None])
             take = enc.host_time <= msg.stamp_ns * 1e-9 + 1.0
             yield CaptureChunk(lid, enc.select(take))
             enc = enc.select(~take)

@@ -224,7 +224,11 @@ class UdpBatch:
         """(mask, (n, length) uint8 matrix) of the datagrams whose payload has `length` bytes."""
         mask = self.payload_length == length
         start = self.payload_offset[mask]
-        return mask, self.buffer[start[:, None] + np.arange(length)]
+        if start.size == 0:
+            return mask, np.zeros((0, length), np.uint8)
+        # rows of a sliding-window view: one contiguous copy per row, no (n, length) index array
+        view = np.lib.stride_tricks.sliding_window_view(self.buffer, length)
+        return mask, view[start]
 
     def payload(self, i: int) -> bytes:
         """Payload of datagram `i` as bytes."""

@@ -53,16 +53,16 @@ def local_quadratic(t: np.ndarray, y: np.ndarray, window: int) -> np.ndarray:
     idx = centre[:, None] + np.arange(-h, window - h)[None, :]
     tw = t[idx] - t[:, None]
     yw = y[idx] - y[:, None]
-    s = [np.sum(tw**k, axis=1) for k in range(5)]
-    b = [np.sum(yw * tw**k, axis=1) for k in range(3)]
-    a = np.stack([np.stack([s[0], s[1], s[2]], -1), np.stack([s[1], s[2], s[3]], -1),
-                  np.stack([s[2], s[3], s[4]], -1)], -2)
-    rhs = np.stack(b, -1)
-    det = np.linalg.det(a)
+    t2 = tw * tw
+    s0 = float(window)
+    s1, s2, s3, s4 = tw.sum(1), t2.sum(1), (t2 * tw).sum(1), (t2 * t2).sum(1)
+    b0, b1, b2 = yw.sum(1), (yw * tw).sum(1), (yw * t2).sum(1)
+    # Cramer's rule for the constant term of [s0 s1 s2; s1 s2 s3; s2 s3 s4] c = [b0 b1 b2]
+    det = s0 * (s2 * s4 - s3 * s3) - s1 * (s1 * s4 - s3 * s2) + s2 * (s1 * s3 - s2 * s2)
+    num = b0 * (s2 * s4 - s3 * s3) - s1 * (b1 * s4 - s3 * b2) + s2 * (b1 * s3 - s2 * b2)
     out = y.copy()
-    ok = np.abs(det) > 1e-300
-    coef = np.linalg.solve(a[ok], rhs[ok][..., None])[..., 0]
-    out[ok] = y[ok] + coef[:, 0]
+    ok = np.abs(det) > 1e-12 * np.maximum(s4, 1e-300) ** 1.5
+    out[ok] = y[ok] + num[ok] / det[ok]
     return out
 
 
@@ -89,6 +89,7 @@ class EncoderTrack:
         self._unwrap_base: tuple[int, int, float] | None = None  # (time_us, raw count, unwrapped) anchor
         self._y: np.ndarray | None = None
         self._seg: np.ndarray | None = None
+        self._tab = None
         self._rpm_next = -np.inf
 
     # ----------------------------------------------------------------------------- ingest
@@ -121,6 +122,7 @@ class EncoderTrack:
         self.host = cat(self.host, host)
         self.time_us = ut
         self._y = None
+        self._tab = None
 
     @property
     def max_time_s(self) -> float:
@@ -168,28 +170,38 @@ class EncoderTrack:
         return out
 
     # ----------------------------------------------------------------------------- query
+    def _intervals(self):
+        """Interpolation tables: sample times, smoothed counts, unusable intervals, all homed?"""
+        if self._tab is not None:
+            return self._tab
+        _, seg = self._unwrapped()
+        ys = self._smoothed()
+        ts = self.time_us.astype(np.float64) * 1e-6
+        bad = np.flatnonzero((np.diff(self.time_us) > self.max_gap_us) | (seg[1:] != seg[:-1]))
+        homed = (self.flags & FLAG_HOMED) != 0
+        self._tab = (ts, ys + self.count_offset, bad, bool(homed.all()), homed)
+        return self._tab
+
     def angle_at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(angle rad in [0, 2π) or NaN, ok mask, homed mask) at controller times `t_s`."""
         t_s = np.asarray(t_s, np.float64)
-        y, seg = self._unwrapped()
-        ys = self._smoothed()
-        if y.size < 2:
+        if self.time_us.size < 2:
             return np.full(t_s.shape, np.nan), np.zeros(t_s.shape, bool), np.zeros(t_s.shape, bool)
-        ts = self.time_us.astype(np.float64) * 1e-6
-        i = np.searchsorted(ts, t_s, side="right") - 1
-        inside = (i >= 0) & (i < ts.size - 1)
-        exact = (i == ts.size - 1) & (t_s == ts[-1])
-        i = np.where(exact, ts.size - 2, i)
-        inside |= exact
-        ic = np.clip(i, 0, ts.size - 2)
-        t0, t1 = ts[ic], ts[ic + 1]
-        ok = inside & ((t1 - t0) * 1e6 <= self.max_gap_us) & (seg[ic] == seg[ic + 1])
-        w = (t_s - t0) / (t1 - t0)
-        val = ys[ic] + w * (ys[ic + 1] - ys[ic])
-        ang = np.mod(2 * np.pi * (val + self.count_offset) / self.n, 2 * np.pi)
-        ang = np.where(ok, ang, np.nan)
-        homed = ((self.flags[ic] & FLAG_HOMED) != 0) & ((self.flags[np.minimum(ic + 1, ts.size - 1)] & FLAG_HOMED) != 0)
-        return ang, ok, homed
+        ts, yc, bad, all_homed, homed = self._intervals()
+        ang = np.interp(t_s, ts, yc)  # linear between the bracketing samples
+        ang *= 2 * np.pi / self.n
+        np.mod(ang, 2 * np.pi, out=ang)
+        ok = (t_s >= ts[0]) & (t_s <= ts[-1])
+        if bad.size:  # intervals too long or across a homing jump: no angle there
+            i = np.searchsorted(ts, t_s, side="right") - 1
+            ok &= ~np.isin(i, bad)
+        ang[~ok] = np.nan
+        if all_homed:
+            h = np.ones(t_s.shape, bool)
+        else:
+            i = np.clip(np.searchsorted(ts, t_s, side="right") - 1, 0, ts.size - 2)
+            h = homed[i] & homed[i + 1]
+        return ang, ok, h
 
     # ----------------------------------------------------------------------------- housekeeping
     def finalise(self, upto_s: float | None = None) -> None:
@@ -282,3 +294,4 @@ class EncoderTrack:
         for name in ("time_us", "count", "flags", "seq", "host"):
             setattr(self, name, getattr(self, name)[j:])
         self._y = None
+        self._tab = None

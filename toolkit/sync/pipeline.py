@@ -101,7 +101,8 @@ class Synchronizer:
         self.rate: LidarRate | None = None
         self.lag: float | None = None
         self._last_enc_sec: int | None = None
-        self._pend: dict | None = None  # pending locked packets
+        self._pend: dict | None = None  # per-packet state of the pending locked packets
+        self._pend_pk: list[LidarPackets] = []  # their point records, in arrival-order parts
         self._pre: list[LidarPackets] = []  # free-running-clock packets
         self._recent_keys = np.zeros(0, np.int64)
         self._last_t0 = -np.inf
@@ -175,16 +176,16 @@ class Synchronizer:
         resid = np.full(n, np.nan)
         if self.clock.ready:
             s_rob, resid = self._robust(lid.host_time, frac)
-        new = {"pk": lid, "frac": frac, "s_rob": s_rob, "s_help": s_help, "falls": falls, "resid": resid}
+        new = {"frac": frac, "s_rob": s_rob, "s_help": s_help, "falls": falls, "resid": resid,
+               "host": lid.host_time}
         self._series_lidar(lid.host_time, frac, s_help, s_rob)
-        self._pend = new if self._pend is None else {
-            k: (LidarPackets.concatenate([self._pend[k], v]) if k == "pk" else np.concatenate([self._pend[k], v]))
-            for k, v in new.items()}
+        self._pend = new if self._pend is None else {k: np.concatenate([self._pend[k], v]) for k, v in new.items()}
+        self._pend_pk.append(lid)  # the point records stay in their parts until written
         p = self._pend
         # late resolutions: robust seconds before the clock map was ready; helper before its first load
         miss = p["s_rob"] == UNKNOWN
         if np.any(miss) and self.clock.ready:
-            p["s_rob"][miss], p["resid"][miss] = self._robust(p["pk"].host_time[miss], p["frac"][miss])
+            p["s_rob"][miss], p["resid"][miss] = self._robust(p["host"][miss], p["frac"][miss])
         miss = p["s_help"] == UNKNOWN
         if np.any(miss):
             p["s_help"][miss] = self.helper.backfill(p["falls"][miss])
@@ -243,7 +244,9 @@ class Synchronizer:
                 if tab is not None:
                     out.append(tab)
                 keep = ~ready
-                self._pend = {k: (v.select(keep) if k == "pk" else v[keep]) for k, v in p.items()}
+                self._pend = {k: v[keep] for k, v in p.items()}
+                rest = np.flatnonzero(keep)
+                self._pend_pk = [LidarPackets.take(self._pend_pk, rest)] if rest.size else []
         if final:
             if self._pre and self.cfg.prelock == "fit":
                 out.extend(self._emit_prelock(None, None, None))
@@ -253,27 +256,24 @@ class Synchronizer:
         return out
 
     def _emit(self, p: dict, sel: np.ndarray, ready: np.ndarray) -> dict | None:
-        pk: LidarPackets = p["pk"].select(ready)
-        s = sel[ready]
-        frac = p["frac"][ready]
-        s_help, s_rob = p["s_help"][ready], p["s_rob"][ready]
+        idx = np.flatnonzero(ready)
+        s = sel[idx]
         unresolved = s == UNKNOWN
         if np.any(unresolved):
             self.c["unresolved_packets"] += int(unresolved.sum())
-            keep = ~unresolved
-            pk, s, frac, s_help, s_rob = pk.select(keep), s[keep], frac[keep], s_help[keep], s_rob[keep]
-        self.resid.add(p["resid"][ready][~unresolved][np.isfinite(p["resid"][ready][~unresolved])])
-        if len(pk) == 0:
+            idx, s = idx[~unresolved], s[~unresolved]
+        r = p["resid"][idx]
+        self.resid.add(r[np.isfinite(r)])
+        if idx.size == 0:
             return None
+        frac = p["frac"][idx]
         # duplicates: same whole second and fraction as a packet already written or in this batch
         key = s * (4 * NS) + frac
         uk, first = np.unique(key, return_index=True)
-        dup_recent = np.isin(uk, self._recent_keys)
-        first = first[~dup_recent]
-        self.c["livox_duplicates"] += int(len(key) - first.size)
+        first = first[~np.isin(uk, self._recent_keys)]
+        self.c["livox_duplicates"] += int(key.size - first.size)
         first.sort()
-        pk, s, frac, s_help, s_rob, key = pk.select(first), s[first], frac[first], s_help[first], s_rob[first], \
-            key[first]
+        idx, s, frac, key = idx[first], s[first], frac[first], key[first]
         # arrival-order inversions (reorders) among the packets written
         runmax = np.maximum.accumulate(np.r_[self._arrival_max_key, key])[:-1]
         self.c["livox_reorders"] += int(np.sum(key < runmax))
@@ -282,8 +282,9 @@ class Synchronizer:
         rate, measured = self.rate.rate_for(s)
         t0 = s + frac / (rate * 1e9)
         order = np.argsort(t0, kind="stable")
-        pk, s, frac, s_help, s_rob, rate, measured, t0 = pk.select(order), s[order], frac[order], s_help[order], \
-            s_rob[order], rate[order], measured[order], t0[order]
+        idx, s, frac, rate, measured, t0 = idx[order], s[order], frac[order], rate[order], measured[order], t0[order]
+        s_help, s_rob = p["s_help"][idx], p["s_rob"][idx]
+        pk = LidarPackets.take(self._pend_pk, idx)
         if self._first_locked_t0 is None:
             self._first_locked_t0, self._first_locked_stamp = float(t0[0]), int(frac[0])
         late = t0 < self._last_t0
@@ -328,29 +329,31 @@ class Synchronizer:
 
     def _points(self, pk: LidarPackets, t0: np.ndarray, rate: np.ndarray, pflags: np.ndarray) -> dict | None:
         n = pk.points_per_packet
-        xyz = pk.xyz.reshape(-1, 3)
+        x, y, z, refl, empty = pk.flat_columns()
         t = (t0[:, None] + pk.point_offset_ns[None, :] / (rate[:, None] * 1e9)).reshape(-1)
         flags = np.repeat(pflags, n)
-        refl = pk.reflectivity.reshape(-1)
-        empty = ~np.any(xyz != 0.0, axis=1)
-        self.c["points_delivered"] += int((~empty).sum())
-        self.c["points_empty"] += int(empty.sum())
+        n_empty = int(np.count_nonzero(empty))
+        self.c["points_delivered"] += int(t.size - n_empty)
+        self.c["points_empty"] += n_empty
         if not self.cfg.keep_empty:
-            keep = ~empty
-            xyz, t, flags, refl = xyz[keep], t[keep], flags[keep], refl[keep]
+            if n_empty:
+                keep = ~empty
+                x, y, z, t, flags, refl = x[keep], y[keep], z[keep], t[keep], flags[keep], refl[keep]
         else:
-            flags = flags | np.where(empty, FLAG_EMPTY, 0).astype(np.uint16)
+            flags |= np.where(empty, FLAG_EMPTY, 0).astype(np.uint16)
         if t.size == 0:
             return None
         ang, ok, homed = self.track.angle_at(t)
-        flags = flags | np.where(ok, 0, FLAG_NO_ANGLE).astype(np.uint16) | \
-            np.where(ok & ~homed, FLAG_UNHOMED, 0).astype(np.uint16)
+        bad = ~ok
+        unhomed = ok & ~homed
+        if bad.any() or unhomed.any():
+            flags |= np.where(bad, FLAG_NO_ANGLE, 0).astype(np.uint16) | \
+                np.where(unhomed, FLAG_UNHOMED, 0).astype(np.uint16)
         self.c["points_written"] += int(t.size)
-        self.c["points_no_angle"] += int((~ok).sum())
-        self.c["points_unhomed"] += int((ok & ~homed).sum())
-        self.c["points_nominal_rate"] += int(((flags & FLAG_NOMINAL_RATE) != 0).sum())
-        return {"t": t, "x": xyz[:, 0].copy(), "y": xyz[:, 1].copy(), "z": xyz[:, 2].copy(),
-                "intensity": refl.astype(np.float32), "angle": ang, "flags": flags}
+        self.c["points_no_angle"] += int(np.count_nonzero(bad))
+        self.c["points_unhomed"] += int(np.count_nonzero(unhomed))
+        self.c["points_nominal_rate"] += int(np.count_nonzero(flags & FLAG_NOMINAL_RATE))
+        return {"t": t, "x": x, "y": y, "z": z, "intensity": refl.astype(np.float32), "angle": ang, "flags": flags}
 
     def _emit_prelock(self, p, sel, ready) -> list[dict]:
         """Map free-running-clock packets onto controller time by a fit (flagged FLAG_PRELOCK)."""

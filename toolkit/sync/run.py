@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import logging
 import os
+import queue
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +39,43 @@ class SyncResult:
     health_path: Path
     timing_path: Path
     health: dict
+
+
+class _BackgroundWriter:
+    """Hand tables to the Parquet writer in a thread (encoding releases the GIL), bounded queue."""
+
+    def __init__(self, writer: PointTableWriter, depth: int = 2) -> None:
+        self.writer = writer
+        self.q: queue.Queue = queue.Queue(maxsize=depth)
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._run, name="sync-parquet-writer", daemon=True)
+
+    def _run(self) -> None:
+        while True:
+            tab = self.q.get()
+            if tab is None:
+                return
+            if self.error is None:
+                try:
+                    self.writer.write(tab)
+                except BaseException as exc:  # re-raised in the producer thread
+                    self.error = exc
+
+    def put(self, tab: dict) -> None:
+        if self.error is not None:
+            raise self.error
+        self.q.put(tab)
+
+    def __enter__(self) -> _BackgroundWriter:
+        self.thread.start()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        self.q.put(None)
+        self.thread.join()
+        if self.error is not None and exc_type is None:
+            raise self.error
+        return False
 
 
 def sidecar_paths(out: str | os.PathLike) -> tuple[Path, Path]:
@@ -79,8 +118,11 @@ def timing_series(h: dict) -> dict[str, np.ndarray]:
 def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: SyncConfig | None = None,
                  encoder_log: str | os.PathLike | None = None,
                  progress: Callable[[Iterable[CaptureChunk]], Iterator[CaptureChunk]] | None = None,
-                 **reader_options) -> SyncResult:
-    """Run ingest + timestamp repair + angle association on a capture file (streamed, atomic)."""
+                 compression: str = "lz4", **reader_options) -> SyncResult:
+    """Run ingest + timestamp repair + angle association on a capture file (streamed, atomic).
+
+    `compression` is the Parquet codec (lz4 by default: fast; "zstd" for smaller files, "none").
+    """
     opts = dict(reader_options)
     if encoder_log is not None:
         opts["encoder_log"] = encoder_log
@@ -90,12 +132,15 @@ def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: Syn
     if progress is not None:
         chunks = progress(chunks)
     health_path, timing_path = sidecar_paths(out)
-    with PointTableWriter(out, schema=POINT_SCHEMA, metadata={"capture": str(capture), "stage": "sync"}) as w:
+    with PointTableWriter(out, schema=POINT_SCHEMA, metadata={"capture": str(capture), "stage": "sync"},
+                          compression=compression, writer_options={"use_dictionary": ["flags"],
+                                                                   "write_statistics": ["t"]}) as w, \
+            _BackgroundWriter(w) as bw:
         for chunk in chunks:
             for tab in sync.feed(chunk):
-                w.write(tab)
+                bw.put(tab)
         for tab in sync.finish():
-            w.write(tab)
+            bw.put(tab)
     h = sync.health()
     write_table(timing_path, timing_series(h))
     h = {"capture": str(capture), "points": str(out), "timing_series": timing_path.name, **h}
