@@ -145,3 +145,19 @@ def test_scan_is_deterministic(parking):
     np.testing.assert_array_equal(a.raw, b.raw)
     c = rigmod.scan_rig(parking, dataclasses.replace(rigmod.RigConfig()), 0.0, 0.02, rigmod.static_pose(T), seed=10)
     assert not np.array_equal(a.raw, c.raw)
+
+
+def test_consecutive_windows_partition_the_streams(parking):
+    """A long run simulated window by window gives the same packets and encoder samples."""
+    T = pose_from_tait_bryan(parking.stations["s2"])
+    rig = rigmod.RigConfig()
+    rig.clock.pps_lock_s = 0.05
+    whole = rigmod.scan_rig(parking, rig, 0.0, 0.12, rigmod.static_pose(T), seed=1, encoder_margin_s=0.0)
+    parts = [rigmod.scan_rig(parking, rig, a, b, rigmod.static_pose(T), seed=2 + i, encoder_margin_s=0.0)
+             for i, (a, b) in enumerate(((0.0, 0.037), (0.037, 0.081), (0.081, 0.12)))]
+    np.testing.assert_array_equal(np.concatenate([p.t for p in parts]), whole.t)
+    for f in ("timestamp_type", "timestamp_ns", "send_time"):
+        np.testing.assert_array_equal(np.concatenate([getattr(p.packets, f) for p in parts]), getattr(whole.packets, f))
+    for f in ("seq", "time_us", "count", "flags"):
+        np.testing.assert_array_equal(np.concatenate([getattr(p.encoder, f) for p in parts]), getattr(whole.encoder, f))
+    assert set(np.unique(whole.packets.timestamp_type)) == {0, 4}

@@ -15,8 +15,12 @@ API for other simulators (e.g. the robot / mapping dataset):
   ``raw`` (N,3) raw Livox point L·b with noise (0 where no return), ``intensity`` (u8),
   ``theta`` (true mirror angle), ``livox_truth`` (N,3) true point in the Livox frame,
   ``world`` (N,3); plus the streams ``encoder`` (``EncoderStream``: time_us, count, flags, seq)
-  and ``packets`` (``LivoxPackets``: per packet timestamp type / value and the controller
-  send time).
+  and ``packets`` (``LivoxPacketStream``: per packet timestamp type / value and the controller
+  send time). A long run can be simulated window by window (bounded memory): call
+  ``scan_rig`` on consecutive [t0, t1) with ``encoder_margin_s=0`` and a different ``seed`` per
+  window; packets and encoder samples then partition exactly (stamps and sequence numbers
+  continue across windows). Times are seconds from the capture start; add
+  ``rig.clock.controller_start_s`` for the controller clock (time_us / 1e6).
 * ``toolkit.sim.rig.write_capture_pcap(path, scan, rig, seed)`` — Livox + encoder UDP packets
   with host arrival times (latency jitter, overtaking, drops, duplicates) into one pcap.
 * ``toolkit.sim.vlp16.scan_vlp16(scene, t0, t1, pose_fn, seed) -> Vlp16Scan`` and

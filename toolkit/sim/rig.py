@@ -43,7 +43,7 @@ class ClockConfig:
     pps_high_s: float = 0.050  # PPS pulse width
     livox_drift_ppm: float = 25.0  # Livox oscillator runs fast by this much
     livox_boot_s: float = 9.731  # Livox clock reading (s since power-up) at controller time 0
-    pps_lock_s: float = 0.0  # seconds after the capture start before the Livox sees PPS
+    pps_lock_s: float = 0.0  # capture time (s) before which the Livox has not seen PPS (type 0 stamps)
     encoder_rate_hz: float = 1000.0
     host_offset_s: float = 1_765_000_000.0  # host clock (Unix time) minus controller time
     host_drift_ppm: float = -8.0
@@ -75,7 +75,9 @@ class RigConfig:
     ripple_per_rev: float = 3.0  # ripple cycles per revolution (cogging of the disc motor)
     theta0: float = 1.234  # true mirror angle at controller time 0 (rad from the zero pulse)
     counts_per_rev: int = COUNTS_PER_REV
-    homed: bool = True  # False: counts run from an arbitrary origin until the first zero pulse
+    homed: bool = True  # False: counts run from the power-up position until the first zero pulse
+    power_up_count: int = 4711  # where the count's origin was at power-up (when not homed)
+    encoder_seq0: int = 3_000_000_000  # encoder packet sequence number at controller time 0
     mirror_reflectance: float = 0.92
     mirror_radius_m: float = 0.08
     occluded_sectors_deg: tuple = ((30.0, 7.0), (150.0, 7.0), (270.0, 7.0))  # (centre, width) of pillars
@@ -116,15 +118,19 @@ def firing_times(rig: RigConfig, t0: float, t1: float) -> tuple[np.ndarray, np.n
     """Controller times of the Livox firings in [t0, t1) and their Livox-clock readings (s).
 
     The Livox fires every 10 µs of its own clock, which runs (1 + drift) faster than the
-    controller's; the grid is aligned on whole packets of the Livox clock.
+    controller's; the window holds the whole packets whose first firing falls in [t0, t1), so
+    consecutive windows partition the stream.
     """
     c = rig.clock
     rate = 1.0 + c.livox_drift_ppm * 1e-6
-    tau0 = c.livox_boot_s + t0 * rate
-    k0 = int(np.ceil(tau0 / livox.POINT_PERIOD_S / livox.POINTS_PER_PACKET)) * livox.POINTS_PER_PACKET
-    n = int(np.floor((t1 - t0) * rate / livox.POINT_PERIOD_S))
-    n -= n % livox.POINTS_PER_PACKET
-    tau = (k0 + np.arange(n, dtype=np.float64)) * livox.POINT_PERIOD_S
+    packet_s = livox.POINT_PERIOD_S * livox.POINTS_PER_PACKET
+
+    def first_packet(t: float) -> int:
+        return int(np.ceil(round((c.livox_boot_s + t * rate) / packet_s, 9)))
+
+    k0, k1 = first_packet(t0), first_packet(t1)
+    tau = (k0 * livox.POINTS_PER_PACKET + np.arange((k1 - k0) * livox.POINTS_PER_PACKET, dtype=np.float64)) \
+        * livox.POINT_PERIOD_S
     return (tau - c.livox_boot_s) / rate, tau
 
 
@@ -278,12 +284,11 @@ def encoder_stream(rig: RigConfig, t0: float, t1: float, rng: np.random.Generato
         first = np.flatnonzero(zero)
         end = first[0] if first.size else len(t)
         homed[:end] = False
-        origin = int(rng.integers(0, rig.counts_per_rev))
+        origin = int(rig.power_up_count)
         count[:end] = np.mod(pos[:end] - origin, rig.counts_per_rev)
     pps = np.mod(time_us, 1_000_000) < int(round(c.pps_high_s * 1e6))
     flags = (homed * 1 | zero * 2 | pps * 4).astype(np.uint8)
-    seq0 = int(rng.integers(0, 2**32 - 1))
-    seq = ((seq0 + np.arange(k0, k1, dtype=np.int64)) % 2**32).astype(np.uint32)
+    seq = ((rig.encoder_seq0 + np.arange(k0, k1, dtype=np.int64)) % 2**32).astype(np.uint32)
     return EncoderStream(seq=seq, time_us=time_us.astype(np.uint64), count=count.astype(np.uint32),
                          flags=flags, theta=theta)
 
@@ -310,11 +315,14 @@ def livox_packet_stream(rig: RigConfig, t: np.ndarray, tau: np.ndarray, lock_tim
 
 def scan_rig(scene: Scene, rig: RigConfig, t0: float, t1: float,
              pose_fn: Callable[[np.ndarray], np.ndarray], seed: int = 0, chunk: int = 200_000,
-             progress: Callable[[int, int], None] | None = None) -> RigScan:
+             progress: Callable[[int, int], None] | None = None, encoder_margin_s: float = 0.005) -> RigScan:
     """Simulate the rig in controller time [t0, t1) (s from the capture start).
 
     `pose_fn(t)` gives the world-from-Livox pose(s) at controller times t ((N,4,4) or one (4,4)).
-    `progress(done, total)` is called after each chunk of firings.
+    `progress(done, total)` is called after each chunk of firings. The encoder stream runs
+    `encoder_margin_s` beyond both ends (the controller streams all the time); to simulate a
+    long run as consecutive windows, pass `encoder_margin_s=0` and a different `seed` per window:
+    packets and encoder samples then partition exactly and their stamps/sequence numbers continue.
     """
     rng = np.random.default_rng(seed)
     t, tau = firing_times(rig, t0, t1)
@@ -339,8 +347,8 @@ def scan_rig(scene: Scene, rig: RigConfig, t0: float, t1: float,
             progress(e, n)
     stats["n_firings"] = n
     stats["n_returns"] = int(hit.sum())
-    enc = encoder_stream(rig, t0 - 0.005, t1 + 0.005, rng)  # the controller runs on both sides
-    packets = livox_packet_stream(rig, t, tau, t0 + rig.clock.pps_lock_s)
+    enc = encoder_stream(rig, t0 - encoder_margin_s, t1 + encoder_margin_s, rng)
+    packets = livox_packet_stream(rig, t, tau, rig.clock.pps_lock_s)
     log.info("rig scan %.2f-%.2f s: %d firings, %d returns", t0, t1, n, stats["n_returns"])
     return RigScan(t=t, hit=hit, raw=raw, intensity=inten, theta=np.mod(theta, 2 * np.pi), livox_truth=lt,
                    world=world, range_true=rtrue, packets=packets, encoder=enc, stats=stats)
