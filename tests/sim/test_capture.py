@@ -188,3 +188,26 @@ def test_cli_rejects_bad_input(tmp_path):
         res = runner.invoke(app, args)
         assert res.exit_code == 2, (args, res.output)
         assert "Error:" in res.output and len(res.output.strip().splitlines()) == 1
+
+
+def test_windowed_capture_writer_keeps_arrival_order(tmp_path):
+    from toolkit.geometry.tait_bryan import pose_from_tait_bryan
+    from toolkit.sim.capture import CapturePcapWriter
+    from toolkit.sim.rig import scan_rig, static_pose
+    from toolkit.sim.scenes import build_scene
+
+    scene = build_scene("parking")
+    rig = RigConfig()
+    rig.network.jitter_s = 0.002  # large jitter: packets overtake across window boundaries
+    T = pose_from_tait_bryan(scene.stations["s2"])
+    n = 0
+    with CapturePcapWriter(tmp_path / "w.pcap", rig) as w:
+        for i, (a, b) in enumerate(((0.0, 0.05), (0.05, 0.1), (0.1, 0.15))):
+            scan = scan_rig(scene, rig, a, b, static_pose(T), seed=i, encoder_margin_s=0.0)
+            n += w.add(scan, seed=i).n_records
+    lt, lp, es = _read(tmp_path / "w.pcap")
+    assert len(lt) + len(es) == n == w.n_records
+    assert np.all(np.diff(np.sort(np.concatenate([lt, es.host_time]))) >= 0)
+    assert np.all(np.diff(lt) >= 0) and np.all(np.diff(es.host_time) >= 0)
+    seq = np.unique(es.seq.astype(np.int64))
+    assert len(seq) >= 148 and np.all(np.diff(seq) >= 1)

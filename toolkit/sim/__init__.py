@@ -21,10 +21,17 @@ API for other simulators (e.g. the robot / mapping dataset):
   window; packets and encoder samples then partition exactly (stamps and sequence numbers
   continue across windows). Times are seconds from the capture start; add
   ``rig.clock.controller_start_s`` for the controller clock (time_us / 1e6).
-* ``toolkit.sim.rig.write_capture_pcap(path, scan, rig, seed)`` — Livox + encoder UDP packets
-  with host arrival times (latency jitter, overtaking, drops, duplicates) into one pcap.
-* ``toolkit.sim.vlp16.scan_vlp16(scene, t0, t1, pose_fn, seed) -> Vlp16Scan`` and
-  ``vlp16_packets(scan) -> list[bytes]`` (1206-byte data packets).
+* ``toolkit.sim.capture.write_capture_pcap(path, scan, rig, seed)`` — Livox + encoder UDP
+  packets with host arrival times (latency jitter, overtaking, drops, duplicates) into one pcap;
+  ``CapturePcapWriter(path, rig)`` (context manager, ``.add(scan, seed)`` per window) streams
+  consecutive windows into one pcap in arrival order. ``truth_columns(scan, ...)`` gives the
+  truth-table columns; ``write_capture_lvx`` / ``reference_log_columns`` the LVX / CSV forms.
+* ``toolkit.sim.vlp16.scan_vlp16(scene, t0, t1, pose_fn, seed, cfg) -> Vlp16Scan``,
+  ``vlp16_packets(scan) -> (P, 1206) uint8`` and ``write_vlp16_pcap(path, scan, seed)``.
+* ``toolkit.sim.tls.simulate_tls(scene, stations, cfg, voxel_m, seed) -> TlsCloud`` (Z+F-like).
+* Datasets: ``capture.simulate_capture``, ``calibration_dataset.simulate_calibration``,
+  ``dem.simulate_dem``, ``sample.simulate_sample``; each writes a ``manifest.json``
+  (``dataset.write_manifest``).
 * ``toolkit.sim.livox.livox_pattern(seconds)`` — bare Livox Risley pattern.
 
 CLI: ``cli/simulate.py`` holds the ``simulate`` group; a module ``cli/simulate_<name>.py``

@@ -78,26 +78,74 @@ class CaptureResult:
     n_records: int
 
 
+class CapturePcapWriter:
+    """Streams rig scans (consecutive windows of `scan_rig`) into one pcap in arrival order.
+
+    Packets that arrive late can overtake the next window's first packets, so records are held
+    back until no later window can deliver anything earlier (its packets are sent after this
+    window's end and need at least the base latency).
+    """
+
+    def __init__(self, path: str | os.PathLike, rig: RigConfig):
+        self.rig = rig
+        self._writer = pcap_io.PcapWriter(path)
+        self._pending: list[tuple[np.ndarray, np.ndarray, list[bytes]]] = []
+        self.n_records = 0
+
+    def __enter__(self) -> CapturePcapWriter:
+        self._writer.__enter__()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None:
+            self._flush(np.inf)
+        return bool(self._writer.__exit__(exc_type, exc, tb))
+
+    def add(self, scan: RigScan, seed: int = 0) -> CaptureResult:
+        """Deliver one window's Livox and encoder packets (network effects drawn with `seed`)."""
+        rng = np.random.default_rng(seed + 7919)
+        net, rig = self.rig.network, self.rig
+        lp = livox_payloads(scan, rig)
+        ep = encoder_payloads(scan)
+        enc_send = scan.encoder.time_us.astype(np.float64) * 1e-6 - rig.clock.controller_start_s
+        dl = deliver(scan.packets.send_time, net.livox_latency_s, net, rig, rng)
+        de = deliver(enc_send, net.encoder_latency_s, net, rig, rng)
+        host = np.concatenate([dl.host_time, de.host_time])
+        is_livox = np.arange(len(host)) < len(dl.index)
+        payloads = [lp[i].tobytes() for i in dl.index.tolist()] + [ep[i].tobytes() for i in de.index.tolist()]
+        self._pending.append((host, is_livox, payloads))
+        last_send = max([scan.packets.send_time.max(initial=-np.inf), enc_send.max(initial=-np.inf)])
+        horizon = deliver(np.array([last_send]), min(net.livox_latency_s, net.encoder_latency_s),
+                          dataclasses.replace(net, jitter_s=0.0, drop_prob=0.0, duplicate_prob=0.0), rig,
+                          np.random.default_rng(0)).host_time[0]
+        self._flush(horizon)
+        return CaptureResult(livox=dl, encoder=de, n_records=len(host))
+
+    def _flush(self, horizon: float) -> None:
+        if not self._pending:
+            return
+        host = np.concatenate([h for h, _, _ in self._pending])
+        lv = np.concatenate([m for _, m, _ in self._pending])
+        pays = [p for _, _, ps in self._pending for p in ps]
+        order = np.argsort(host, kind="stable")
+        now = order[host[order] < horizon]
+        later = order[host[order] >= horizon]
+        net = self.rig.network
+        if len(now):
+            self._writer.write_batch(host[now], np.where(lv[now], net.livox_src_port, net.encoder_src_port),
+                                     np.where(lv[now], net.livox_dst_port, net.encoder_dst_port),
+                                     [pays[i] for i in now.tolist()])
+            self.n_records += len(now)
+        self._pending = [(host[later], lv[later], [pays[i] for i in later.tolist()])] if len(later) else []
+
+
 def write_capture_pcap(path: str | os.PathLike, scan: RigScan, rig: RigConfig, seed: int = 0) -> CaptureResult:
     """Write the scan's Livox and encoder packets to one pcap in host arrival order."""
-    rng = np.random.default_rng(seed + 7919)
-    net = rig.network
-    lp = livox_payloads(scan, rig)
-    ep = encoder_payloads(scan)
-    enc_send = scan.encoder.time_us.astype(np.float64) * 1e-6 - rig.clock.controller_start_s
-    dl = deliver(scan.packets.send_time, net.livox_latency_s, net, rig, rng)
-    de = deliver(enc_send, net.encoder_latency_s, net, rig, rng)
-    host = np.concatenate([dl.host_time, de.host_time])
-    order = np.argsort(host, kind="stable")
-    is_livox = order < len(dl.index)
-    payloads = [lp[dl.index[i]].tobytes() if lv else ep[de.index[i - len(dl.index)]].tobytes()
-                for i, lv in zip(order.tolist(), is_livox.tolist(), strict=True)]
-    sport = np.where(is_livox, net.livox_src_port, net.encoder_src_port)
-    dport = np.where(is_livox, net.livox_dst_port, net.encoder_dst_port)
-    n = pcap_io.write_pcap_arrays(path, host[order], sport, dport, payloads, sort=False)
-    log.info("pcap %s: %d records (%d Livox dropped, %d encoder dropped)", path, n,
-             int(dl.dropped.sum()), int(de.dropped.sum()))
-    return CaptureResult(livox=dl, encoder=de, n_records=n)
+    with CapturePcapWriter(path, rig) as w:
+        res = w.add(scan, seed)
+    log.info("pcap %s: %d records (%d Livox dropped, %d encoder dropped)", path, w.n_records,
+             int(res.livox.dropped.sum()), int(res.encoder.dropped.sum()))
+    return CaptureResult(livox=res.livox, encoder=res.encoder, n_records=w.n_records)
 
 
 def truth_columns(scan: RigScan, livox_dropped: np.ndarray | None = None, returns_only: bool = True,
