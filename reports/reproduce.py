@@ -372,6 +372,35 @@ def resolve_data(data: str | os.PathLike | None, simulate: bool) -> Path | None:
     return None
 
 
+OWNED = ("data", "sync", "calibration", "evaluation", "mapping", "report_figures", "run.json", "report.html",
+         "report.pdf", "report_manifest.json")
+
+
+def prepare_out(out: Path, data: Path | None) -> None:
+    """Empty the artefacts of an earlier reproduce run in `out` so no stale result is reported.
+
+    A folder that holds other files and no ``run.json`` is refused rather than cleaned.
+    """
+    from toolkit.errors import InputError
+
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    entries = [p for p in out.iterdir() if not p.name.startswith(".")]
+    if entries and not (out / "run.json").is_file():
+        raise InputError(f"--out {out}: folder is not empty and holds no earlier reproduce run (run.json); "
+                         "choose an empty or new folder")
+    keep = data.resolve() if data is not None else None
+    for name in OWNED:
+        p = out / name
+        if keep is not None and (p.resolve() == keep or p.resolve() in keep.parents):
+            continue  # the user's --data inside the output folder is never removed
+        if p.is_dir():
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()
+
+
 def _record(name: str, sections, fn: Callable[[], str]) -> dict:
     t0 = time.perf_counter()
     entry = {"name": name, "sections": list(sections)}
@@ -395,8 +424,8 @@ def reproduce(out: str | os.PathLike, data: str | os.PathLike | None = None, sim
 
     t0 = time.perf_counter()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     run = Run(out=out, data=resolve_data(data, simulate), seed=seed, quick=quick)
+    prepare_out(out, run.data)
     entries = []
     if run.data is None:
         entries.append(_record("simulate", (), lambda: simulate_dataset(run)))
