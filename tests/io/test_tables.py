@@ -9,9 +9,11 @@ import pytest
 from toolkit.errors import InputError
 from toolkit.io.tables import (
     PointTableWriter,
+    file_sha256,
     iter_table_chunks,
     read_table,
     read_table_metadata,
+    stale_inputs,
     table_num_rows,
     write_table,
 )
@@ -89,3 +91,23 @@ def test_bad_inputs(tmp_path):
     trunc.write_bytes(p.read_bytes()[:-20])
     with pytest.raises(InputError, match="trunc.parquet"):
         list(iter_table_chunks(trunc))
+
+
+def test_input_fingerprints_detect_stale_results(tmp_path):
+    import hashlib
+
+    src = tmp_path / "capture.pcap"
+    src.write_bytes(b"\x01\x02" * 1000)
+    cal = tmp_path / "calib.json"
+    cal.write_text("{}")
+    out = tmp_path / "out.parquet"
+    with PointTableWriter(out, inputs={"capture": src, "calibration": cal}, metadata={"stage": "sync"}) as w:
+        w.write(_chunk(0, 5))
+    md = read_table_metadata(out)
+    assert md["stage"] == "sync"
+    assert md["input.capture"] == f"{hashlib.sha256(src.read_bytes()).hexdigest()} {src}"
+    assert file_sha256(cal) == hashlib.sha256(b"{}").hexdigest()
+    assert stale_inputs(out) == []
+    src.write_bytes(b"\x01\x02" * 999 + b"\x01\x03")  # same size, one byte changed
+    cal.unlink()
+    assert sorted(stale_inputs(out)) == ["calibration", "capture"]

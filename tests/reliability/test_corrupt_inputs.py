@@ -437,7 +437,7 @@ def test_internal_failure_exits_1_with_one_line(tmp_path, calib_json, monkeypatc
 
 
 @pytest.mark.xfail(strict=True, reason="owners cli/project.py and toolkit/sync/run.py: outputs do not yet record "
-                   "their inputs' hashes (toolkit.io.tables.input_fingerprints exists for that)")  # fmt: skip
+                   "their inputs' hashes (PointTableWriter(inputs=...) records them)")  # fmt: skip
 def test_outputs_record_input_hashes(tmp_path, calib_json, good_capture):
     from toolkit.io.tables import file_sha256, read_table_metadata
 

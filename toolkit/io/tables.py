@@ -47,7 +47,9 @@ class PointTableWriter:
     ...         w.write(chunk)            # dict of 1-D arrays, same columns every time
 
     The schema is fixed by the first chunk (or by `schema=`); later chunks are cast to it.
-    `metadata` (str → str, e.g. input hashes) is stored in the file's key-value metadata.
+    `metadata` (str → str) is stored in the file's key-value metadata; `inputs` (role → path)
+    adds their SHA-256 (`input_fingerprints`) so `stale_inputs` can detect outdated results.
+    `writer_options` are passed on to `pyarrow.parquet.ParquetWriter`.
     """
 
     def __init__(
@@ -59,10 +61,13 @@ class PointTableWriter:
         metadata: Mapping[str, str] | None = None,
         compression: str = "zstd",
         writer_options: Mapping[str, object] | None = None,
+        inputs: Mapping[str, str | os.PathLike] | None = None,
     ) -> None:
         self.path = Path(path)
         self.row_group_rows = int(row_group_rows)
         self.metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
+        if inputs:
+            self.metadata.update(input_fingerprints(inputs))
         self.compression = compression
         self.writer_options = dict(writer_options or {})  # extra pyarrow.parquet.ParquetWriter options
         self.rows_written = 0
@@ -239,6 +244,18 @@ def input_fingerprints(paths: Mapping[str, str | os.PathLike]) -> dict[str, str]
     return {f"input.{role}": f"{file_sha256(p)} {p}" for role, p in paths.items()}
 
 
+def stale_inputs(path: str | os.PathLike) -> list[str]:
+    """Roles of the recorded inputs of a table that changed or vanished since it was written."""
+    stale = []
+    for key, value in read_table_metadata(path).items():
+        if not key.startswith("input."):
+            continue
+        digest, _, src = value.partition(" ")
+        if not Path(src).is_file() or file_sha256(src) != digest:
+            stale.append(key[len("input.") :])
+    return stale
+
+
 __all__ = [
     "ROW_GROUP_ROWS",
     "STANDARD_COLUMNS",
@@ -248,6 +265,7 @@ __all__ = [
     "iter_table_chunks",
     "read_table",
     "read_table_metadata",
+    "stale_inputs",
     "table_num_rows",
     "write_table",
 ]
