@@ -171,10 +171,16 @@ class _LivoxDecoder:
     def __init__(self, path):
         self.path = path
         self.length: int | None = None
+        self.datagrams = 0
+        self.valid = 0
+        self.first_offset: int | None = None
 
     def __call__(self, batch: pcap_io.UdpBatch) -> tuple[LidarPackets | None, int]:
         if len(batch) == 0:
             return None, 0
+        self.datagrams += len(batch)
+        if self.first_offset is None:
+            self.first_offset = int(batch.file_offset[0])
         if self.length is None:
             lengths, counts = np.unique(batch.payload_length, return_counts=True)
             cand = [(c, ln) for ln, c in zip(lengths, counts, strict=True) if livox_io.data_types_for_length(ln)]
@@ -200,7 +206,14 @@ class _LivoxDecoder:
             rows, mask = rows[keep], np.flatnonzero(mask)[keep]
         if rows.shape[0] == 0:
             return None, foreign
+        self.valid += rows.shape[0]
         return lidar_packets_from_rows(rows, batch.host_time[mask], batch.file_offset[mask]), foreign
+
+    def check(self) -> None:
+        """Raise when the Livox stream carried datagrams but none was a usable Livox packet."""
+        if self.datagrams and not self.valid:
+            raise InputError(f"{self.path}: byte offset {self.first_offset}: none of the {self.datagrams} datagrams "
+                             f"on the Livox port is a Livox SDK v1 point packet (unknown data type or length)")
 
 
 class PcapCapture:
@@ -214,12 +227,13 @@ class PcapCapture:
         self.ports = {"livox": int(livox_port), "encoder": int(encoder_port)}
         self.by = by
         self.chunk_bytes = chunk_bytes
+        self.stats: dict = {}  # reader counters (records, truncated_records, ...), filled while reading
 
     def iter_chunks(self) -> Iterator[CaptureChunk]:
         """Chunks in file (arrival) order."""
         dec = _LivoxDecoder(self.path)
         seen = False
-        for block in pcap_io.iter_streams(self.path, self.ports, self.by, self.chunk_bytes):
+        for block in pcap_io.iter_streams(self.path, self.ports, self.by, self.chunk_bytes, self.stats):
             lid, foreign = dec(block["livox"])
             e = block["encoder"]
             enc = None
@@ -229,6 +243,7 @@ class PcapCapture:
                 enc.n_malformed += int((~mask).sum())
             seen |= lid is not None or enc is not None
             yield CaptureChunk(lid, enc, foreign)
+        dec.check()
         if not seen:
             raise InputError(f"{self.path}: no Livox (UDP port {self.ports['livox']}) or encoder (UDP port "
                              f"{self.ports['encoder']}) packets; set the ports")
@@ -280,6 +295,7 @@ class LvxCapture:
             take = enc.host_time <= t1 + 1.0
             yield CaptureChunk(lid, enc.select(take), foreign)
             enc = enc.select(~take)
+        dec.check()
         if len(enc):
             yield CaptureChunk(None, enc)
 

@@ -17,7 +17,9 @@ Public API
   ``(host_time_s, src_port, dst_port, payload_bytes)``.
 - ``write_pcap_arrays(path, host_time_s, src_port, dst_port, payloads, sort=True)``: bulk
   variant; with ``sort`` records are written in stable order of host time (arrival order).
-- ``iter_udp_batches(path, chunk_bytes=...) -> Iterator[UdpBatch]``: every UDP datagram.
+- ``iter_udp_batches(path, chunk_bytes=..., stats=None) -> Iterator[UdpBatch]``: every UDP datagram;
+  ``stats`` (dict) receives records / skipped_non_udp / truncated_records / truncated_bytes. A record
+  length beyond 256 KiB is a corrupt file: ``InputError`` naming its byte offset.
 - ``iter_streams(path, ports={"livox": 56001, "encoder": 10001}, by="dst")`` ->
   ``Iterator[dict[str, UdpBatch]]``: the same batches demultiplexed by UDP port.
 - ``UdpBatch``: ``host_time`` (s), ``src_port``, ``dst_port``, ``payload_length``,
@@ -297,7 +299,11 @@ def _classic_header(path, head: bytes):
     return None
 
 
-def _iter_classic(path, fh, endian: str, scale: float, linktype: int, chunk_bytes: int) -> Iterator[UdpBatch]:
+_MAX_RECORD = 262144  # larger than any snaplen a capture tool writes
+
+
+def _iter_classic(path, fh, endian: str, scale: float, linktype: int, chunk_bytes: int,
+                  stats: dict) -> Iterator[UdpBatch]:
     hdr = struct.Struct(endian + "I")
     u32 = np.dtype(endian + "u4")
     file_pos = 24
@@ -314,7 +320,10 @@ def _iter_classic(path, fh, endian: str, scale: float, linktype: int, chunk_byte
         unpack = hdr.unpack_from
         pos = 0
         while pos + 16 <= size:  # record framing: the only per-packet loop
-            nxt = pos + 16 + unpack(data, pos + 8)[0]
+            incl = unpack(data, pos + 8)[0]
+            if incl > _MAX_RECORD:
+                raise InputError(f"{path}: byte offset {file_pos + pos}: corrupt pcap record length {incl}")
+            nxt = pos + 16 + incl
             if nxt > size:
                 break
             append(pos)
@@ -322,6 +331,8 @@ def _iter_classic(path, fh, endian: str, scale: float, linktype: int, chunk_byte
         if not block and pos < size:
             log.warning("%s: byte offset %d: truncated last record (%d bytes) ignored", path, file_pos + pos,
                         size - pos)
+            stats["truncated_records"] = stats.get("truncated_records", 0) + 1
+            stats["truncated_bytes"] = stats.get("truncated_bytes", 0) + size - pos
             pos = size
         buf = np.frombuffer(data, np.uint8)
         if starts:
@@ -329,11 +340,10 @@ def _iter_classic(path, fh, endian: str, scale: float, linktype: int, chunk_byte
             words = buf[st[:, None] + np.arange(16)].copy().view(u32).reshape(-1, 4).astype(np.int64)
             ht = words[:, 0] + words[:, 1] * scale
             incl = words[:, 2]
-            if np.any(incl > 262144):
-                bad = int(st[np.argmax(incl > 262144)])
-                raise InputError(f"{path}: byte offset {file_pos + bad}: corrupt pcap record length")
             batch, skipped = _parse_frames(buf, st + 16, incl, ht, file_pos + st, linktype, path)
             skipped_total += skipped
+            stats["records"] = stats.get("records", 0) + int(st.size)
+            stats["skipped_non_udp"] = stats.get("skipped_non_udp", 0) + skipped
             yield batch
         tail = data[pos:]
         file_pos += pos
@@ -343,7 +353,7 @@ def _iter_classic(path, fh, endian: str, scale: float, linktype: int, chunk_byte
         log.info("%s: %d non-UDP/IPv4 frames skipped", path, skipped_total)
 
 
-def _iter_pcapng(path, fh, chunk_records: int) -> Iterator[UdpBatch]:
+def _iter_pcapng(path, fh, chunk_records: int, stats: dict) -> Iterator[UdpBatch]:
     import dpkt
 
     try:
@@ -358,8 +368,10 @@ def _iter_pcapng(path, fh, chunk_records: int) -> Iterator[UdpBatch]:
         lens = np.fromiter((len(f) for f in frames), np.int64, count=len(frames))
         starts = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
         buf = np.frombuffer(b"".join(frames), np.uint8)
-        batch, _ = _parse_frames(buf, starts, lens, np.asarray(times, np.float64), np.full(len(frames), -1),
-                                 linktype, path)
+        batch, skipped = _parse_frames(buf, starts, lens, np.asarray(times, np.float64),
+                                       np.full(len(frames), -1), linktype, path)
+        stats["records"] = stats.get("records", 0) + len(frames)
+        stats["skipped_non_udp"] = stats.get("skipped_non_udp", 0) + skipped
         times.clear()
         frames.clear()
         return batch
@@ -372,12 +384,18 @@ def _iter_pcapng(path, fh, chunk_records: int) -> Iterator[UdpBatch]:
                 yield flush()
     except (ValueError, struct.error) as exc:
         log.warning("%s: pcapng read stopped early: %s", path, exc)
+        stats["truncated_records"] = stats.get("truncated_records", 0) + 1
     if frames:
         yield flush()
 
 
-def iter_udp_batches(path: str | os.PathLike, chunk_bytes: int = _DEFAULT_CHUNK) -> Iterator[UdpBatch]:
-    """Every UDP/IPv4 datagram of a pcap or pcapng file, in file order, in blocks."""
+def iter_udp_batches(path: str | os.PathLike, chunk_bytes: int = _DEFAULT_CHUNK,
+                     stats: dict | None = None) -> Iterator[UdpBatch]:
+    """Every UDP/IPv4 datagram of a pcap or pcapng file, in file order, in blocks.
+
+    `stats` (a dict) receives counters: records, skipped_non_udp, truncated_records, truncated_bytes.
+    """
+    stats = {} if stats is None else stats
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such capture file")
@@ -385,21 +403,21 @@ def iter_udp_batches(path: str | os.PathLike, chunk_bytes: int = _DEFAULT_CHUNK)
         head = fh.read(24)
         classic = _classic_header(path, head)
         if classic is not None:
-            yield from _iter_classic(path, fh, *classic, chunk_bytes)
+            yield from _iter_classic(path, fh, *classic, chunk_bytes, stats)
             return
         if head[:4] == b"\x0a\x0d\x0d\x0a":
             fh.seek(0)
-            yield from _iter_pcapng(path, fh, max(1024, chunk_bytes // 1024))
+            yield from _iter_pcapng(path, fh, max(1024, chunk_bytes // 1024), stats)
             return
         raise InputError(f"{path}: byte offset 0: not a pcap or pcapng file (magic {head[:4].hex()})")
 
 
 def iter_streams(path: str | os.PathLike, ports: dict[str, int] | None = None, by: str = "dst",
-                 chunk_bytes: int = _DEFAULT_CHUNK) -> Iterator[dict[str, UdpBatch]]:
+                 chunk_bytes: int = _DEFAULT_CHUNK, stats: dict | None = None) -> Iterator[dict[str, UdpBatch]]:
     """Blocks of a capture demultiplexed into named streams by UDP port (`by` = "dst" or "src")."""
     ports = dict(DEFAULT_PORTS if ports is None else ports)
     if by not in ("dst", "src"):
         raise ValueError("by must be 'dst' or 'src'")
-    for batch in iter_udp_batches(path, chunk_bytes):
+    for batch in iter_udp_batches(path, chunk_bytes, stats):
         key = batch.dst_port if by == "dst" else batch.src_port
         yield {name: batch.select(key == port) for name, port in ports.items()}

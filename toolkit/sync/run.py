@@ -22,7 +22,7 @@ import pyarrow as pa
 
 from toolkit.io.atomic import write_json_atomic
 from toolkit.io.capture import CaptureChunk, open_capture
-from toolkit.io.tables import PointTableWriter, write_table
+from toolkit.io.tables import PointTableWriter, input_fingerprints, write_table
 from toolkit.sync.pipeline import SyncConfig, Synchronizer
 
 log = logging.getLogger(__name__)
@@ -44,8 +44,10 @@ class SyncResult:
 class _BackgroundWriter:
     """Hand tables to the Parquet writer in a thread (encoding releases the GIL), bounded queue."""
 
-    def __init__(self, writer: PointTableWriter, depth: int = 2) -> None:
+    def __init__(self, writer: PointTableWriter, depth: int = 2, before_first: Callable[[], None] | None = None
+                 ) -> None:
         self.writer = writer
+        self.before_first = before_first
         self.q: queue.Queue = queue.Queue(maxsize=depth)
         self.error: BaseException | None = None
         self.thread = threading.Thread(target=self._run, name="sync-parquet-writer", daemon=True)
@@ -57,6 +59,9 @@ class _BackgroundWriter:
                 return
             if self.error is None:
                 try:
+                    if self.before_first is not None:
+                        self.before_first()
+                        self.before_first = None
                     self.writer.write(tab)
                 except BaseException as exc:  # re-raised in the producer thread
                     self.error = exc
@@ -73,6 +78,8 @@ class _BackgroundWriter:
     def __exit__(self, exc_type, exc, tb) -> bool:
         self.q.put(None)
         self.thread.join()
+        if self.before_first is not None and self.error is None and exc_type is None:
+            self.before_first()  # no rows at all: metadata still goes into the (empty) table
         if self.error is not None and exc_type is None:
             raise self.error
         return False
@@ -132,16 +139,23 @@ def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: Syn
     if progress is not None:
         chunks = progress(chunks)
     health_path, timing_path = sidecar_paths(out)
+    inputs = {"capture": capture} if Path(capture).is_file() else {}
+    if encoder_log is not None:
+        inputs["encoder"] = encoder_log
+    fingerprint: dict = {}
+    hasher = threading.Thread(target=lambda: fingerprint.update(input_fingerprints(inputs)), daemon=True)
+    hasher.start()  # hashing the inputs overlaps the processing (hashlib releases the GIL)
     with PointTableWriter(out, schema=POINT_SCHEMA, metadata={"capture": str(capture), "stage": "sync"},
                           compression=compression, writer_options={"use_dictionary": ["flags"],
                                                                    "write_statistics": ["t"]}) as w, \
-            _BackgroundWriter(w) as bw:
+            _BackgroundWriter(w, before_first=lambda: (hasher.join(), w.metadata.update(fingerprint))) as bw:
         for chunk in chunks:
             for tab in sync.feed(chunk):
                 bw.put(tab)
         for tab in sync.finish():
             bw.put(tab)
     h = sync.health()
+    h["reader"] = dict(getattr(reader, "stats", {}))
     write_table(timing_path, timing_series(h))
     h = {"capture": str(capture), "points": str(out), "timing_series": timing_path.name, **h}
     h.pop("fig7")
