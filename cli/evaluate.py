@@ -90,15 +90,19 @@ def planes_cmd(reference: str, cloud: str, features: str | None, auto: bool, sen
 @click.argument("reference", type=click.Path(dir_okay=False))
 @click.option("--max-distance", type=float, default=None,
               help="Search bound (m); farther points get this distance (CloudCompare -MAX_DIST).")
-@click.option("--method", type=click.Choice(["nearest", "local_plane"]), default="nearest", show_default=True,
-              help="nearest = CloudCompare C2C; local_plane = signed distance to a k-NN least-squares plane.")
+@click.option("--method", type=click.Choice(["nearest", "local_plane", "m3c2"]), default="nearest",
+              show_default=True, help="nearest = CloudCompare C2C; local_plane = signed distance to a k-NN "
+              "least-squares plane; m3c2 = M3C2 via py4dgeo (optional dependency).")
+@click.option("--normal-radius", type=float, default=0.5, show_default=True, help="M3C2 normal radius (m).")
+@click.option("--cylinder-radius", type=float, default=0.25, show_default=True, help="M3C2 cylinder radius (m).")
 @click.option("-k", "--neighbours", "k", type=int, default=6, show_default=True, help="k for local_plane.")
-@click.option("--viewpoint", default=None, help="x,y,z the local-plane normals face [default 0,0,0].")
+@click.option("--viewpoint", default=None,
+              help="local_plane: x,y,z the normals face [default 0,0,0]; m3c2: orientation vector [0,0,1].")
 @click.option("--export", type=click.Path(dir_okay=False), default=None,
               help="Also write the compared cloud with a distance field (.ply .las .laz .pcd).")
 @click.option("-o", "--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")
-def c2c_cmd(compared: str, reference: str, max_distance: float | None, method: str, k: int,
-            viewpoint: str | None, export: str | None, out: str) -> None:
+def c2c_cmd(compared: str, reference: str, max_distance: float | None, method: str, normal_radius: float,
+            cylinder_radius: float, k: int, viewpoint: str | None, export: str | None, out: str) -> None:
     """Cloud-to-cloud distances of COMPARED to REFERENCE, CloudCompare style (Fig 12, 18)."""
     from toolkit.evaluation.c2c import c2c_distances
 
@@ -110,8 +114,20 @@ def c2c_cmd(compared: str, reference: str, max_distance: float | None, method: s
         raise InputError(f"--export {export}: use .ply, .las, .laz or .pcd")
     c = _read(compared, "compared").xyz
     r = _read(reference, "reference").xyz
-    res = c2c_distances(c, r, max_distance=max_distance, method=method, k=k,
-                        viewpoint=_vec3(viewpoint, "--viewpoint"), keep_points=export is not None)
+    if method == "m3c2":
+        from toolkit.evaluation.c2c import m3c2_distances
+
+        if normal_radius <= 0 or cylinder_radius <= 0:
+            raise InputError("--normal-radius and --cylinder-radius must be positive")
+        try:
+            res = m3c2_distances(c, r, normal_radius=normal_radius, cylinder_radius=cylinder_radius,
+                                 max_distance=max_distance or 1.0, orientation=_vec3(viewpoint, "--viewpoint"),
+                                 keep_points=export is not None)
+        except ImportError as exc:
+            raise InputError(str(exc)) from None
+    else:
+        res = c2c_distances(c, r, max_distance=max_distance, method=method, k=k,
+                            viewpoint=_vec3(viewpoint, "--viewpoint"), keep_points=export is not None)
     res.save(out, export=export)
     s = res.summary()
     echo_table([("count", s["count"]), ("mean [m]", s["mean"]), ("std [m]", s["std"]),

@@ -132,3 +132,21 @@ def test_equals_cloudcompare_cli(tmp_path, max_dist):
     assert res.statistics["mean"] == pytest.approx(cc_d.mean(), abs=1e-5)
     assert res.statistics["std"] == pytest.approx(cc_d.std(), abs=1e-5)
     np.testing.assert_allclose(res.distances, cc_d, atol=1e-5)
+
+
+def test_m3c2_offset_between_parallel_planes(tmp_path):
+    pytest.importorskip("py4dgeo")
+    from toolkit.evaluation.c2c import m3c2_distances
+
+    rng = np.random.default_rng(7)
+    ref = np.column_stack([rng.uniform(0, 10, (40000, 2)), rng.normal(0, 0.004, 40000)])
+    cmp_ = np.column_stack([rng.uniform(1, 9, (3000, 2)), 0.05 + rng.normal(0, 0.004, 3000)])
+    res = m3c2_distances(cmp_, ref, normal_radius=0.5, cylinder_radius=0.3, max_distance=1.0)
+    assert res.distances.shape == (3000,) and np.isfinite(res.distances).mean() > 0.98
+    # M3C2 averages the cylinder: the offset (+5 cm along +Z) to well under the noise.
+    assert res.statistics["mean"] == pytest.approx(0.05, abs=0.001)
+    assert res.summary()["share_significant"] > 0.95
+    down = m3c2_distances(cmp_, ref, orientation=[0, 0, -1])
+    assert down.statistics["mean"] == pytest.approx(-0.05, abs=0.001)
+    res.save(tmp_path)
+    assert pq.read_table(tmp_path / "distances.parquet").column_names == ["distance", "level_of_detection"]

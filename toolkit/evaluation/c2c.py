@@ -5,7 +5,8 @@ reference point; with a maximum distance, points with no reference point within 
 that maximum (CloudCompare's ``-MAX_DIST`` behaviour), which also makes far outliers cheap
 because the k-d tree search is bounded. ``local_plane`` is the local-model variant: a
 least-squares (PCA) plane through the ``k`` reference neighbours of each compared point and the
-signed distance to it, the plane normal oriented towards ``viewpoint``.
+signed distance to it, the plane normal oriented towards ``viewpoint``. :func:`m3c2_distances`
+is M3C2 (Lague et al. 2013) through py4dgeo, an optional dependency (``pip install py4dgeo``).
 
 The search is SciPy's ``cKDTree`` over all cores; distances match CloudCompare's to float32
 precision (tests/evaluation/test_c2c.py runs the CloudCompare CLI when installed).
@@ -28,6 +29,7 @@ from toolkit.io.atomic import atomic_path, write_json_atomic
 log = logging.getLogger(__name__)
 
 METHODS = ("nearest", "local_plane")
+ALL_METHODS = METHODS + ("m3c2",)
 _CHUNK = 250_000
 
 
@@ -47,6 +49,7 @@ class C2CResult:
     statistics: dict
     k: int | None = None
     compared_xyz: np.ndarray | None = field(default=None, repr=False)
+    level_of_detection: np.ndarray | None = field(default=None, repr=False)  # M3C2 only, metres
 
     def summary(self) -> dict:
         """The ``c2c.json`` content (DESIGN.md §4): count, mean, std, median, rms, max,
@@ -56,6 +59,13 @@ class C2CResult:
         s["max_distance"] = self.max_distance
         s["k"] = self.k
         s["n_beyond_max"] = int(np.count_nonzero(self.beyond_max))
+        s["n_undefined"] = int(np.count_nonzero(~np.isfinite(self.distances)))
+        if self.level_of_detection is not None:
+            lod = self.level_of_detection[np.isfinite(self.level_of_detection)]
+            s["level_of_detection_median"] = float(np.median(lod)) if lod.size else float("nan")
+            ok = np.isfinite(self.distances) & np.isfinite(self.level_of_detection)
+            s["share_significant"] = float(np.mean(np.abs(self.distances[ok]) > self.level_of_detection[ok])) \
+                if ok.any() else float("nan")
         return s
 
     def save(self, outdir: str | os.PathLike, export: str | os.PathLike | None = None) -> dict[str, Path]:
@@ -72,7 +82,10 @@ class C2CResult:
         write_json_atomic(paths["json"], self.summary())
         paths["parquet"] = out / "distances.parquet"
         with atomic_path(paths["parquet"]) as tmp:
-            pq.write_table(pa.table({"distance": np.asarray(self.distances, dtype=np.float64)}), tmp)
+            cols = {"distance": np.asarray(self.distances, dtype=np.float64)}
+            if self.level_of_detection is not None:
+                cols["level_of_detection"] = np.asarray(self.level_of_detection, dtype=np.float64)
+            pq.write_table(pa.table(cols), tmp)
         fig = self.histogram()
         png, svg = save_figure(fig, out, "c2c_histogram")
         close(fig)
@@ -177,6 +190,42 @@ def c2c_distances(
     return C2CResult(distances=dist, method=method, max_distance=max_distance, beyond_max=beyond,
                      statistics=stats, k=kk if method == "local_plane" else None,
                      compared_xyz=P if keep_points else None)
+
+
+def m3c2_distances(
+    compared: np.ndarray,
+    reference: np.ndarray,
+    normal_radius: float = 0.5,
+    cylinder_radius: float = 0.25,
+    max_distance: float = 1.0,
+    orientation: np.ndarray | None = None,
+    registration_error: float = 0.0,
+    percentiles=DEFAULT_PERCENTILES,
+    thresholds=DEFAULT_THRESHOLDS_M,
+    keep_points: bool = True,
+) -> C2CResult:
+    """M3C2 distances (py4dgeo) from the `reference` epoch to the `compared` epoch, with every
+    compared point a core point (one signed distance per compared point, in order; NaN where
+    M3C2 finds no points in the cylinder). Normals from the reference over `normal_radius`,
+    oriented towards `orientation` (default +Z); the cylinder reaches ±`max_distance`."""
+    try:
+        import py4dgeo
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise ImportError("M3C2 needs py4dgeo: pip install 'mirrorlidar[m3c2]'") from exc
+    P = _as_points(compared, "compared")
+    Q = _as_points(reference, "reference")
+    if not (normal_radius > 0 and cylinder_radius > 0 and max_distance > 0):
+        raise ValueError("normal_radius, cylinder_radius and max_distance must be positive")
+    ori = np.array([0.0, 0.0, 1.0]) if orientation is None else np.asarray(orientation, dtype=float).reshape(3)
+    m = py4dgeo.M3C2(epochs=(py4dgeo.Epoch(Q), py4dgeo.Epoch(P)), corepoints=P, normal_radii=(float(normal_radius),),
+                     cyl_radius=float(cylinder_radius), max_distance=float(max_distance),
+                     registration_error=float(registration_error), orientation_vector=ori)
+    d, unc = m.run()
+    d = np.asarray(d, dtype=np.float64)
+    stats = distance_statistics(d, percentiles, thresholds)
+    return C2CResult(distances=d, method="m3c2", max_distance=float(max_distance), beyond_max=np.zeros(len(d), bool),
+                     statistics=stats, compared_xyz=P if keep_points else None,
+                     level_of_detection=np.asarray(unc["lodetection"], dtype=np.float64))
 
 
 def local_plane_fit(neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
