@@ -64,7 +64,7 @@ class HelperRegister:
         fall = prev - f > NS // 2  # the sawtooth's falling edge (a small decrease is only reordering)
         c = self.falls + np.cumsum(fall)
         half = NS // 2
-        load = (prev < half) & (f >= half)
+        load = (prev < half) & (f >= half) & (f - prev < half)  # the fraction moving forward through 0.5 s
         if self.prev_frac is None and f[0] >= half:
             load[0] = False
         idx = np.flatnonzero(load)
