@@ -129,8 +129,6 @@ def test_sync_truncated_capture_processes_good_part(good_capture, good_sync, tmp
     assert 0 < n < good_sync[1]["livox"]["points_written"]
 
 
-@pytest.mark.xfail(strict=True, reason="owner toolkit/io/pcap.py + toolkit/sync: a truncated last record is only "
-                   "logged, not counted in the health JSON")  # fmt: skip
 def test_sync_truncated_capture_counted_in_health(good_capture, tmp_path):
     data = good_capture.read_bytes()
     off, length = _records(data)[-1]
@@ -141,9 +139,6 @@ def test_sync_truncated_capture_counted_in_health(good_capture, tmp_path):
     assert any(v for k, v in _counts(h) if "truncat" in k), h
 
 
-@pytest.mark.xfail(strict=True, reason="owner toolkit/io/pcap.py: a corrupt record length in the middle of a capture "
-                   "is taken for a truncated last record; the rest (90 % here) is dropped with only a warning, and the "
-                   "reader keeps growing its tail buffer up to the file end")  # fmt: skip
 def test_sync_corrupt_record_length(good_capture, tmp_path):
     data = bytearray(good_capture.read_bytes())
     off, _ = _records(bytes(data))[500]
@@ -179,8 +174,6 @@ def test_sync_wrong_packet_lengths_and_unknown_types_are_counted(good_sync, tmp_
     assert len(read_table(tmp_path / "out.parquet", columns=["t"])["t"]) == h["livox"]["points_written"]
 
 
-@pytest.mark.xfail(strict=True, reason="owner toolkit/io/capture.py: when every Livox packet has an unknown data "
-                   "type, sync writes an empty table and exits 0 instead of a one-line error")  # fmt: skip
 def test_sync_all_unknown_data_types_is_an_error(tmp_path):
     lv, _ = rigdata.livox_packets()
     bad = lv.copy()
@@ -436,14 +429,21 @@ def test_internal_failure_exits_1_with_one_line(tmp_path, calib_json, monkeypatc
     assert outputs(tmp_path) == []
 
 
-@pytest.mark.xfail(strict=True, reason="owners cli/project.py and toolkit/sync/run.py: outputs do not yet record "
-                   "their inputs' hashes (PointTableWriter(inputs=...) records them)")  # fmt: skip
-def test_outputs_record_input_hashes(tmp_path, calib_json, good_capture):
+def test_sync_output_records_input_hashes(tmp_path, good_capture):
+    from toolkit.io.tables import file_sha256, read_table_metadata, stale_inputs
+
+    out = tmp_path / "s.parquet"
+    assert run("sync", good_capture, "-o", out).exit_code == 0
+    assert file_sha256(good_capture) in json.dumps(read_table_metadata(out))
+    assert stale_inputs(out) == []
+
+
+@pytest.mark.xfail(strict=True, reason="owner cli/project.py: project outputs do not yet record their inputs' "
+                   "hashes (PointTableWriter(inputs=...) records them)")  # fmt: skip
+def test_project_output_records_input_hashes(tmp_path, calib_json):
     from toolkit.io.tables import file_sha256, read_table_metadata
 
     log = _log(tmp_path / "station.csv")
     assert run("project", log, "--calibration", calib_json, "-o", tmp_path / "p.parquet").exit_code == 0
     md = json.dumps(read_table_metadata(tmp_path / "p.parquet"))
     assert file_sha256(log) in md and file_sha256(calib_json) in md
-    assert run("sync", good_capture, "-o", tmp_path / "s.parquet").exit_code == 0
-    assert file_sha256(good_capture) in json.dumps(read_table_metadata(tmp_path / "s.parquet"))
