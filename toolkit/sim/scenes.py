@@ -179,7 +179,7 @@ PARKING_STATIONS = {
 #: planar features like the paper's Table 1 (boxes in the world frame; distances from the
 #: calibration stations s2/s3)
 PARKING_FEATURES = [
-    {"name": "A", "kind": "wall, far", "box": [69.7, 5.5, 0.3, 70.05, 10.5, 2.7], "distance_m": 55.0},
+    {"name": "A", "kind": "wall, far", "box": [69.7, 3.0, 0.3, 70.05, 21.0, 2.7], "distance_m": 55.0},
     {"name": "B", "kind": "wall, close", "box": [13.0, -0.05, 0.3, 17.0, 0.3, 2.7], "distance_m": 6.0},
     {"name": "C", "kind": "floor, close", "box": [17.5, 6.8, -0.05, 19.5, 8.8, 0.05], "distance_m": 4.0},
     {"name": "D", "kind": "wall, close", "box": [11.95, 2.2, 0.3, 12.3, 4.3, 2.7], "distance_m": 4.0},
