@@ -302,3 +302,73 @@ def test_cloud_dataclass_checks():
     assert len(c.subset(np.array([True, False]))) == 1
     with pytest.raises(ValueError):
         Cloud(np.zeros((2, 3)), {"a": np.array([1])})
+
+
+def test_ply_ascii_big_endian_and_cloudcompare_names(tmp_path):
+    ascii_ply = tmp_path / "a.ply"
+    ascii_ply.write_text(
+        "ply\nformat ascii 1.0\ncomment made by hand\nelement vertex 3\nproperty float x\nproperty float y\n"
+        "property float z\nproperty uchar red\nproperty float scalar_Intensity\nelement face 1\n"
+        "property list uchar int vertex_indices\nend_header\n"
+        "1 2 3 255 0.5\n4 5 6 0 1.5\n\n7 8 9 10 2.5\n3 0 1 2\n"
+    )
+    c = read_cloud(ascii_ply)
+    np.testing.assert_array_equal(c.xyz, [[1, 2, 3], [4, 5, 6], [7, 8, 9]])
+    assert c.fields["red"].dtype == np.uint8 and c.fields["red"].tolist() == [255, 0, 10]
+    assert c.fields["Intensity"].tolist() == [0.5, 1.5, 2.5]  # CloudCompare's scalar_ prefix removed
+    be = tmp_path / "be.ply"
+    body = b"".join(struct.pack(">dddi", *r) for r in [(1.5, -2.0, 3.25, -7), (0.0, 1e6, -1e-6, 2**30)])
+    be.write_bytes(
+        b"ply\nformat binary_big_endian 1.0\nelement vertex 2\nproperty double x\nproperty double y\n"
+        b"property double z\nproperty int label\nend_header\n" + body
+    )
+    c = read_cloud(be)
+    np.testing.assert_array_equal(c.xyz, [[1.5, -2.0, 3.25], [0.0, 1e6, -1e-6]])
+    assert c.fields["label"].tolist() == [-7, 2**30]
+    bad = tmp_path / "bad.ply"
+    bad.write_text(ascii_ply.read_text().replace("4 5 6 0 1.5", "4 5 six 0 1.5"))
+    with pytest.raises(InputError, match="bad.ply: line 14"):
+        read_cloud(bad)
+
+
+def test_las_written_by_laspy_point_format_3(tmp_path):
+    import laspy
+
+    hdr = laspy.LasHeader(point_format=3, version="1.2")
+    hdr.scales = [0.001] * 3
+    hdr.offsets = [500000.0, 5700000.0, 0.0]
+    las = laspy.LasData(hdr)
+    las.x = np.array([500001.001, 500002.5])
+    las.y = np.array([5700003.25, 5700004.0])
+    las.z = np.array([101.5, 99.999])
+    las.intensity = np.array([10, 65535], dtype=np.uint16)
+    las.gps_time = np.array([12.5, 13.75])
+    las.red, las.green, las.blue = (np.array([1, 2], dtype=np.uint16),) * 3
+    las.classification = np.array([2, 5], dtype=np.uint8)
+    las.write(tmp_path / "pf3.las")
+    c = read_cloud(tmp_path / "pf3.las")
+    np.testing.assert_allclose(
+        c.xyz, [[500001.001, 5700003.25, 101.5], [500002.5, 5700004.0, 99.999]], atol=1e-9
+    )
+    assert c.fields["intensity"].tolist() == [10, 65535] and c.fields["t"].tolist() == [12.5, 13.75]
+    assert c.fields["classification"].tolist() == [2, 5] and c.fields["red"].tolist() == [1, 2]
+    assert c.crs is None
+
+
+def test_e57_two_scans_with_poses_written_by_pye57(tmp_path):
+    import pye57
+
+    p = tmp_path / "two.e57"
+    e = pye57.E57(str(p), mode="w")
+    a = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    for shift in (0.0, 10.0):
+        data = {"cartesianX": a[:, 0].copy(), "cartesianY": a[:, 1].copy(), "cartesianZ": a[:, 2].copy(),
+                "intensity": np.array([0.25, 0.75])}  # fmt: skip
+        # 90° about z, then the shift along x
+        e.write_scan_raw(data, rotation=np.array([np.sqrt(0.5), 0, 0, np.sqrt(0.5)]),
+                         translation=np.array([shift, 0.0, 0.0]))  # fmt: skip
+    e.close()
+    c = read_cloud(p)
+    np.testing.assert_allclose(c.xyz, [[0, 1, 0], [-1, 0, 0], [10, 1, 0], [9, 0, 0]], atol=1e-6)
+    assert c.fields["scan_index"].tolist() == [0, 0, 1, 1]
+    np.testing.assert_allclose(c.fields["intensity"], [0.25, 0.75, 0.25, 0.75])
