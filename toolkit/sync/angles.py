@@ -242,28 +242,33 @@ class EncoderTrack:
             if first_sec is None:
                 self._pps_first = int(tsec[0]) + 1
             self._pps_last = int(tsec[-1])
-        y, _ = self._unwrapped()
-        tt = self.time_us[a:j]
-        self._rpm_series(tt, y[a:j])
+        self._rpm_series(a, j)
         self._final_upto = int(self.time_us[j - 1])
         self._last_final = (int(self.time_us[j - 1]), int(self.seq[j - 1]))
 
-    def _rpm_series(self, t_us: np.ndarray, y: np.ndarray) -> None:
-        if t_us.size < 2:
+    def _rpm_series(self, a: int, j: int) -> None:
+        """Rotation speed over 10-sample baselines of the smoothed count (quantisation averaged out)."""
+        k = 10
+        lo = max(a - k, 0)
+        if j - lo <= k:
             return
-        dt = np.diff(t_us) * 1e-6
-        rpm = np.diff(y) / self.n / dt * 60.0
-        mid = (t_us[1:] + t_us[:-1]) * 0.5e-6
-        good = dt < 1.5 * self.period_us * 1e-6
-        for tm, r in zip(mid[good][:: max(1, int(0.1 / (self.period_us * 1e-6)))].tolist(),
-                         rpm[good][:: max(1, int(0.1 / (self.period_us * 1e-6)))].tolist(), strict=True):
-            self.stats.rpm.append((tm, r))
+        ys = self._smoothed()[lo:j]
+        t_us = self.time_us[lo:j]
+        _, seg = self._unwrapped()
+        seg = seg[lo:j]
+        dt = (t_us[k:] - t_us[:-k]) * 1e-6
+        rpm = (ys[k:] - ys[:-k]) / self.n / dt * 60.0
+        mid = (t_us[k:] + t_us[:-k]) * 0.5e-6
+        good = (seg[k:] == seg[:-k]) & (dt < (k + 2) * self.period_us * 1e-6) & (t_us[k:] > self._final_upto)
+        rpm, mid = rpm[good], mid[good]
+        step = max(1, int(0.1 / (self.period_us * 1e-6)))
+        self.stats.rpm.extend(zip(mid[::step].tolist(), rpm[::step].tolist(), strict=True))
         if len(self.stats.rpm) > 20000:
             self.stats.rpm = self.stats.rpm[::2]
-        self._rpm_acc = getattr(self, "_rpm_acc", [])
-        self._rpm_acc.append((float(np.sum(rpm[good])), float(np.sum(rpm[good] ** 2)), int(good.sum()),
-                              float(rpm[good].min()) if good.any() else np.inf,
-                              float(rpm[good].max()) if good.any() else -np.inf))
+        if rpm.size:
+            self._rpm_acc = getattr(self, "_rpm_acc", [])
+            self._rpm_acc.append((float(np.sum(rpm)), float(np.sum(rpm**2)), int(rpm.size), float(rpm.min()),
+                                  float(rpm.max())))
 
     def pps_summary(self) -> dict:
         """PPS rising edges seen in the encoder flags and whole seconds that lack one."""

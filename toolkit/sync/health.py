@@ -20,8 +20,11 @@ def build_health(sync) -> dict:
     ppm = (rates - 1.0) * 1e6
     delivered = c["points_delivered"]
     kept = c["points_written"] - (c["points_empty"] if sync.cfg.keep_empty else 0)
+    from toolkit.sync.pipeline import FLAG_NAMES
+
     return {
         "method": sync.cfg.method,
+        "flags": {str(bit): name for bit, name in FLAG_NAMES.items()},
         "livox": {
             "packets": c["livox_packets"], "foreign_datagrams": c["livox_foreign"],
             "duplicates": c["livox_duplicates"], "reorders": c["livox_reorders"], "drops": c["livox_drops"],
