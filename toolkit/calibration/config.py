@@ -81,9 +81,11 @@ class SolverConfig(_Strict):
     method: Literal["lm", "gn"] = "lm"
     initial_damping: float = Field(1e-4, ge=0.0, description="LM λ at the start (H + λ·diag H)")
     max_points_per_station: int = Field(60000, ge=100)
+    rematch_tolerance_m: float = Field(0.005, ge=0.0, description="point-to-plane: re-query partners of points that moved more than this (0: always)")
+    coarse_points_per_station: int = Field(8000, ge=100, description="points per station at all but the last radius")
     normal_knn: int = Field(20, ge=5, le=200)
     azimuth_step_deg: float = Field(10.0, gt=0.0, le=90.0)
-    search_points: int = Field(4000, ge=100)
+    search_points: int = Field(2000, ge=100)
     step_tolerance: float = Field(1e-5, gt=0.0, description="stage converged when max |step| (m, rad) is below this")
     cost_tolerance: float = Field(1e-5, gt=0.0, description="... or when the relative change of the RMS is below this")
     max_variation: float = Field(0.05, gt=0.0, le=1.0 / 3.0, description="point-to-plane: drop non-planar partners")

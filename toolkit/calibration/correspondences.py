@@ -67,14 +67,54 @@ class Matches:
         return len(self.query)
 
 
+@dataclass
+class NearestCache:
+    """Nearest reference points of a fixed set of query points across iterations.
+
+    Only points that moved more than `tolerance_m` since their last KD-tree query are queried
+    again; the others keep their partner (its distance is recomputed). Late iterations move
+    points by far less than the reference spacing, so most of them skip the tree. Meant for
+    point-to-plane residuals, where a neighbouring partner lies on the same plane.
+    """
+
+    tolerance_m: float
+    at: np.ndarray | None = None
+    index: np.ndarray | None = None
+    bound: float = 0.0
+
+    def nearest(self, gt: GroundTruth, points: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
+        """(distance, index) like cKDTree.query(k=1, distance_upper_bound=bound)."""
+        M = len(gt.points)
+        if self.at is None or len(self.at) != len(points) or bound > self.bound:
+            todo = np.arange(len(points))
+            self.at, self.index = points.copy(), np.full(len(points), M)
+        else:
+            todo = np.flatnonzero(~(np.linalg.norm(points - self.at, axis=1) <= self.tolerance_m))
+        self.bound = bound
+        if len(todo):
+            _, j = gt.tree.query(points[todo], k=1, distance_upper_bound=bound, workers=-1)
+            self.index[todo] = j
+            self.at[todo] = points[todo]
+        d = np.full(len(points), np.inf)
+        ok = self.index < M
+        d[ok] = np.linalg.norm(points[ok] - gt.points[self.index[ok]], axis=1)
+        d[d > bound] = np.inf
+        return d, np.where(ok, self.index, M)
+
+
 def match(gt: GroundTruth, points: np.ndarray, radius_m: float,
-          max_variation: float | None = None) -> Matches:
+          max_variation: float | None = None, cache: NearestCache | None = None) -> Matches:
     """Nearest reference point of each of `points` (N,3) within `radius_m`.
 
     With `max_variation` (point-to-plane), partners whose neighbourhood is not planar
-    (surface variation above the bound, e.g. edges and clutter) are dropped.
+    (surface variation above the bound, e.g. edges and clutter) are dropped. With `cache`,
+    points that barely moved since the last call keep their partner (see `NearestCache`).
     """
-    d, j = gt.tree.query(np.asarray(points, dtype=float), k=1, distance_upper_bound=radius_m, workers=-1)
+    points = np.asarray(points, dtype=float)
+    if cache is not None:
+        d, j = cache.nearest(gt, points, radius_m)
+    else:
+        d, j = gt.tree.query(points, k=1, distance_upper_bound=radius_m, workers=-1)
     q = np.flatnonzero(np.isfinite(d))
     normal = None
     if max_variation is not None:

@@ -30,8 +30,14 @@ def voxel_rows(points: np.ndarray, voxel_m: float, rows: np.ndarray | None = Non
     if len(points) == 0:
         return idx[:0]
     order = rng.permutation(len(points)) if rng is not None else np.arange(len(points))
-    keys = np.floor(points[order] / voxel_m).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
+    cells = np.floor(points[order] / voxel_m).astype(np.int64)
+    cells -= cells.min(axis=0)
+    span = cells.max(axis=0) + 1
+    if float(np.prod(span.astype(float))) < 2.0**62:  # pack (i, j, k) into one int64: a 1-D unique
+        keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
+        _, first = np.unique(keys, return_index=True)
+    else:
+        _, first = np.unique(cells, axis=0, return_index=True)
     return np.sort(idx[order[first]])
 
 

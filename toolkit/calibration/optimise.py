@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from toolkit.calibration.config import SolverConfig
-from toolkit.calibration.correspondences import GroundTruth, match
+from toolkit.calibration.correspondences import GroundTruth, NearestCache, match
 from toolkit.calibration.linearise import Pairs, StationBlocks, linearise, robust_cost
 from toolkit.calibration.parameters import MirrorParams, retract_pose
 from toolkit.calibration.result import IterationRecord
@@ -37,6 +38,13 @@ class Observations:
     raw: np.ndarray
     theta: np.ndarray
 
+    def subset(self, max_rows: int, rng: np.random.Generator) -> Observations:
+        """At most `max_rows` of these rows, drawn at random."""
+        if len(self.raw) <= max_rows:
+            return self
+        rows = np.sort(rng.choice(len(self.raw), size=max_rows, replace=False))
+        return Observations(self.raw[rows], self.theta[rows])
+
 
 @dataclass
 class OptimiseOutcome:
@@ -52,12 +60,17 @@ class OptimiseOutcome:
 
 
 def make_pairs(gt: GroundTruth, obs: Observations, params: MirrorParams, pose: np.ndarray,
-               model: str, radius: float, solver: SolverConfig) -> Pairs:
+               model: str, radius: float, solver: SolverConfig, cache: NearestCache | None = None) -> Pairs:
     """Project, transform and match one station (steps 2 of eq. 13)."""
     W = transform_points(pose, project(obs.raw, obs.theta, params.plane, params.axis_T, model))
-    finite = np.flatnonzero(np.all(np.isfinite(W), axis=1))
+    ok = np.all(np.isfinite(W), axis=1)
     plane = solver.residual == "point_to_plane"
-    m = match(gt, W[finite], radius, solver.max_variation if plane else None)
+    if cache is not None:  # keep the query set fixed; non-finite points are simply never matched
+        W = np.where(ok[:, None], W, 1e12)
+        finite = np.arange(len(W))
+    else:
+        finite = np.flatnonzero(ok)
+    m = match(gt, W[finite], radius, solver.max_variation if plane else None, cache)
     rows = finite[m.query]
     return Pairs(raw=obs.raw[rows], theta=obs.theta[rows], target=gt.points[m.target], normal=m.normal)
 
@@ -82,16 +95,24 @@ def optimise(gt: GroundTruth, observations: list[Observations], params: MirrorPa
     converged = False
     ne: NormalEquations | None = None
     blocks: list[StationBlocks] = []
+    rng = np.random.default_rng(solver.seed)
+    coarse = [o.subset(solver.coarse_points_per_station, rng) for o in observations]
     for k, radius in enumerate(radii):
         last = k == len(radii) - 1
+        # coarse radii move the state a long way and need few points; the last one all of them
+        stage_obs = observations if last else coarse
+        caches = [NearestCache(solver.rematch_tolerance_m)
+                  if solver.residual == "point_to_plane" and solver.rematch_tolerance_m > 0 else None
+                  for _ in stage_obs]
         remaining = solver.iterations - it
         budget = remaining if last else max(1, math.ceil(remaining / (len(radii) - k)))
         scale = solver.robust_scale * radius
         prev_rms = None
         converged = False
         for _ in range(budget):
-            pairs = [make_pairs(gt, o, params, T, model, radius, solver)
-                     for o, T in zip(observations, poses, strict=True)]
+            t_it = time.perf_counter()
+            pairs = [make_pairs(gt, o, params, T, model, radius, solver, c)
+                     for o, T, c in zip(stage_obs, poses, caches, strict=True)]
             blocks = [linearise(p, params, T, model, solver.robust, scale)
                       for p, T in zip(pairs, poses, strict=True)]
             ne = assemble(blocks, calib_free)
@@ -119,7 +140,7 @@ def optimise(gt: GroundTruth, observations: list[Observations], params: MirrorPa
             it += 1
             rec = IterationRecord(iteration=it, stage=stage, radius_m=float(radius), cost=float(ne.cost),
                                   rms_m=rms, n_correspondences=int(ne.n), step=step, damping=float(lam),
-                                  accepted=accepted)
+                                  accepted=accepted, seconds=time.perf_counter() - t_it)
             history.append(rec)
             log.debug("%s it %d r=%.2f rms=%.4f n=%d step=%.2e", stage, it, radius, rms, ne.n, step)
             if callback is not None:

@@ -118,15 +118,26 @@ def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None =
     """Solve eq. 13 for mirror plane, axis and calibration-station poses; then eq. 3 for the rest."""
     solver = solver or SolverConfig()
     t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    def lap(name: str, start: float) -> float:
+        now = time.perf_counter()
+        timings[name] = now - start
+        return now
+
     rng = np.random.default_rng(solver.seed)
     gt = ground_truth or GroundTruth.build(problem.ground_truth, solver.normal_knn)
+    t = lap("ground_truth", t0)
     # 0. initialise
     params, azimuth = _initial_params(problem, gt, solver, rng)
+    t = lap("initialise", t)
     # 1. decimate (raw rows kept)
     observations = [decimate_station(st, params, problem.model, solver, rng) for st in problem.stations]
+    t = lap("decimate", t)
     # 2–5. match, linearise, solve, update until converged
     out = optimise(gt, observations, params, [st.pose for st in problem.stations], problem.model,
                    solver, calib_free=True, callback=callback)
+    t = lap("optimise", t)
     params = out.params
     cov_red = out.normal_equations.covariance()
     G = params.full_from_reduced()
@@ -144,13 +155,15 @@ def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None =
         res, hist = register_station(gt, st, params, problem.model, solver, rng, callback)
         stations[st.name] = res
         history.extend(hist)
+    lap("validation", t)
+    log.info("calibration %s", ", ".join(f"{k} {v:.2f} s" for k, v in timings.items()))
     return CalibrationResult(
         model=problem.model, mirror_plane=params.plane, axis=params.axis,
         counts_per_rev=problem.counts_per_rev, stations=stations,
         rms_m=math.sqrt(ne.sq / max(ne.n_res, 1)), n_correspondences=int(ne.n),
         iterations=out.iterations, converged=out.converged, covariance=cov_full,
         residual=solver.residual, robust=solver.robust, history=history,
-        initial_azimuth_rad=azimuth, seconds=time.perf_counter() - t0,
+        initial_azimuth_rad=azimuth, seconds=time.perf_counter() - t0, timings=timings,
     )
 
 

@@ -24,6 +24,7 @@ class IterationRecord:
     step: float  # max |δ| (m, rad)
     damping: float
     accepted: bool
+    seconds: float = 0.0  # wall time of this iteration (match + linearise + solve + update)
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -66,6 +67,7 @@ class CalibrationResult:
     history: list[IterationRecord] = field(default_factory=list)
     initial_azimuth_rad: float | None = None
     seconds: float = 0.0
+    timings: dict[str, float] = field(default_factory=dict)  # seconds per step of eq. 13
 
     def calibration_stations(self) -> list[StationResult]:
         return [s for s in self.stations.values() if s.role == "calibration"]
@@ -100,5 +102,6 @@ class CalibrationResult:
             "initial_azimuth_deg": (None if self.initial_azimuth_rad is None
                                     else float(np.rad2deg(self.initial_azimuth_rad))),
             "seconds": float(self.seconds),
+            "timings_s": {k: float(v) for k, v in self.timings.items()},
             "history": [h.as_dict() for h in self.history],
         })
