@@ -29,10 +29,12 @@ from toolkit.errors import InputError
 @click.option("--prelock", type=click.Choice(["exclude", "fit"]), default="exclude", show_default=True,
               help="Packets before PPS lock (timestamp type 0): drop, or map onto controller time by a fit.")
 @click.option("--keep-empty", is_flag=True, help="Keep zero (no-return) points, flagged.")
+@click.option("--livox-drift-ppm", type=float, default=0.0, show_default=True,
+              help="Livox clock drift assumed until one is measured at a PPS wrap (or for bags).")
 @click.option("--lvx-start", type=float, default=None, help="Host time (s) of the first LVX frame.")
 @click.option("--topic", default=None, help="CustomMsg topic of a bag capture.")
 def command(capture, output, encoder_log, method, livox_port, encoder_port, by, counts_per_rev, encoder_rate_hz,
-            max_gap_ms, smooth_window, prelock, keep_empty, lvx_start, topic):
+            max_gap_ms, smooth_window, prelock, keep_empty, livox_drift_ppm, lvx_start, topic):
     """Turn a raw CAPTURE (pcap/pcapng, LVX + --encoder, or bag + --encoder) into a point table.
 
     Writes OUTPUT (.parquet, columns t x y z intensity angle flags; t in controller seconds,
@@ -46,7 +48,7 @@ def command(capture, output, encoder_log, method, livox_port, encoder_port, by, 
         raise InputError(f"{output}: the sync output must be a .parquet point table")
     cfg = SyncConfig(method=method, counts_per_rev=counts_per_rev, encoder_rate_hz=encoder_rate_hz,
                      max_gap_s=max_gap_ms * 1e-3, smooth_window=smooth_window, prelock=prelock,
-                     keep_empty=keep_empty)
+                     keep_empty=keep_empty, livox_drift_ppm=livox_drift_ppm)
     opts = {"livox_port": livox_port, "encoder_port": encoder_port, "by": by}
     if lvx_start is not None:
         opts["lvx_start"] = lvx_start

@@ -60,6 +60,7 @@ class SyncConfig(BaseModel):
     keep_empty: bool = False
     reorder_window_s: float = Field(0.2, gt=0)
     max_livox_drift_ppm: float = Field(1000.0, gt=0)
+    livox_drift_ppm: float = 0.0  # assumed Livox clock drift until one is measured at a PPS wrap
     series_packets: int = Field(3000, ge=0)  # arrival-order samples kept for the Fig. 7 diagram
 
 
@@ -155,7 +156,7 @@ class Synchronizer:
 
     def _feed_lidar(self, lid: LidarPackets, enc: EncoderSamples | None) -> None:
         if self.rate is None:
-            self.rate = LidarRate(lid.packet_interval_ns, self.cfg.max_livox_drift_ppm)
+            self.rate = LidarRate(lid.packet_interval_ns, self.cfg.max_livox_drift_ppm, self.cfg.livox_drift_ppm)
         self.c["livox_packets"] += len(lid)
         locked = lid.timestamp_type == 4
         if not np.all(locked):

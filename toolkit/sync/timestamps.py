@@ -168,6 +168,7 @@ class LidarRate:
 
     packet_interval_ns: float | None
     max_ppm: float = 1000.0
+    prior_ppm: float = 0.0  # assumed drift until a wrap has been measured
     rates: dict[int, float] = field(default_factory=dict)  # second S -> rate valid for [S, S')
     span: dict[int, int] = field(default_factory=dict)  # second S -> S' (next second with packets)
     rejected: int = 0
@@ -186,9 +187,9 @@ class LidarRate:
             self.first_last[s] = (a, b) if old is None else (min(a, old[0]), max(b, old[1]))
 
     def prior(self) -> float:
-        """Median of the recent measured rates (1.0 before any)."""
+        """Median of the recent measured rates (1 + prior_ppm before any)."""
         if not self.rates:
-            return 1.0
+            return 1.0 + self.prior_ppm * 1e-6
         keys = sorted(self.rates)[-20:]
         return float(np.median([self.rates[k] for k in keys]))
 
