@@ -22,19 +22,19 @@ RPM = 180.0
 CPR = 15200
 
 
-def livox_packets(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def livox_packets(seed: int = 0, t1: float = T1) -> tuple[np.ndarray, np.ndarray]:
     """(packets (P, 1318) uint8, controller time of each packet's first point)."""
     rng = np.random.default_rng(seed)
-    t_pk = T0 + 1e-3 * np.arange(int((T1 - T0) / 1e-3))
+    t_pk = T0 + 1e-3 * np.arange(int((t1 - T0) / 1e-3))
     stamp_ns = np.rint((t_pk - np.floor(t_pk)) * 1e9).astype(np.int64)
     d = rng.normal(size=(len(t_pk), 100, 3)) * [0.05, 0.15, 0.15] + [1.0, 0, 0]
     pts = d / np.linalg.norm(d, axis=-1, keepdims=True) * rng.uniform(2, 30, size=(len(t_pk), 100, 1))
     return encode_livox_packets(stamp_ns, pts, rng.integers(0, 256, size=(len(t_pk), 100)), 0, 4), t_pk
 
 
-def encoder_packets() -> tuple[np.ndarray, np.ndarray]:
+def encoder_packets(t1: float = T1) -> tuple[np.ndarray, np.ndarray]:
     """(packets (E, 24) uint8, controller time of each sample)."""
-    t = T0 - 0.05 + 1e-3 * np.arange(int((T1 - T0 + 0.1) / 1e-3))
+    t = T0 - 0.05 + 1e-3 * np.arange(int((t1 - T0 + 0.1) / 1e-3))
     turns = RPM / 60.0 * t
     count = np.floor(np.mod(turns, 1.0) * CPR).astype(np.int64)
     wrapped = np.concatenate([[False], np.floor(turns[1:]) > np.floor(turns[:-1])])
@@ -43,10 +43,10 @@ def encoder_packets() -> tuple[np.ndarray, np.ndarray]:
     return encode_encoder_packets(np.arange(len(t)) + 7, time_us, count, flags), t
 
 
-def write_capture(path: Path, livox: np.ndarray | list | None = None, seed: int = 0) -> Path:
-    """The good capture (or one with replaced Livox payloads, same count and times)."""
-    lv, t_lv = livox_packets(seed)
-    enc, t_enc = encoder_packets()
+def write_capture(path: Path, livox: np.ndarray | list | None = None, seed: int = 0, t1: float = T1) -> Path:
+    """The good capture (or one with replaced Livox payloads, same count and times); ends at `t1`."""
+    lv, t_lv = livox_packets(seed, t1)
+    enc, t_enc = encoder_packets(t1)
     payloads = list(lv) if livox is None else list(livox)
     payloads = [bytes(p) for p in payloads] + [bytes(e) for e in enc]
     host = np.concatenate([t_lv[: len(payloads) - len(enc)] + 3e-4, t_enc + 2e-4]) + HOST_OFFSET

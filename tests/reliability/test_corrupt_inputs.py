@@ -447,3 +447,28 @@ def test_project_output_records_input_hashes(tmp_path, calib_json):
     assert run("project", log, "--calibration", calib_json, "-o", tmp_path / "p.parquet").exit_code == 0
     md = json.dumps(read_table_metadata(tmp_path / "p.parquet"))
     assert file_sha256(log) in md and file_sha256(calib_json) in md
+
+
+def test_interrupted_sync_leaves_no_partial_output_and_keeps_the_old_one(tmp_path):
+    """SIGINT in the middle of a real `mirrorlidar sync` run: exit 130, old output intact, no temporaries."""
+    import signal
+    import time
+
+    cap = rigdata.write_capture(tmp_path / "long.pcap", t1=25.2)
+    out = tmp_path / "out.parquet"
+    out.write_bytes(b"earlier result")
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen([sys.executable, "-m", "cli.main", "sync", str(cap), "-o", str(out)], cwd=tmp_path,
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.monotonic() + 120
+    while not any(p.name.startswith(".out.") for p in tmp_path.iterdir()):  # the temporary output exists
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert out.read_bytes() == b"earlier result"
+    assert outputs(tmp_path) == ["out.parquet"]
