@@ -98,7 +98,7 @@ def command(log: Path, calibration_path: Path, station: str | None, pose: str | 
     if ext == ".parquet":
         from toolkit.io.tables import PointTableWriter
 
-        with PointTableWriter(output, metadata={"calibration": str(calibration_path)}) as writer:
+        with PointTableWriter(output, inputs={"log": log, "calibration": calibration_path}) as writer:
             for chunk in bar:
                 n_in += len(chunk["x"])
                 out = project_chunk(chunk, calib, T, min_range_m)

@@ -438,8 +438,6 @@ def test_sync_output_records_input_hashes(tmp_path, good_capture):
     assert stale_inputs(out) == []
 
 
-@pytest.mark.xfail(strict=True, reason="owner cli/project.py: project outputs do not yet record their inputs' "
-                   "hashes (PointTableWriter(inputs=...) records them)")  # fmt: skip
 def test_project_output_records_input_hashes(tmp_path, calib_json):
     from toolkit.io.tables import file_sha256, read_table_metadata
 
