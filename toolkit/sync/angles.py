@@ -191,11 +191,15 @@ class EncoderTrack:
         ang = np.interp(t_s, ts, yc)  # linear between the bracketing samples
         ang *= 2 * np.pi / self.n
         np.mod(ang, 2 * np.pi, out=ang)
-        ok = (t_s >= ts[0]) & (t_s <= ts[-1])
+        if t_s.size and t_s.min() >= ts[0] and t_s.max() <= ts[-1]:
+            ok = np.ones(t_s.shape, bool)
+        else:
+            ok = (t_s >= ts[0]) & (t_s <= ts[-1])
         if bad.size:  # intervals too long or across a homing jump: no angle there
             i = np.searchsorted(ts, t_s, side="right") - 1
             ok &= ~np.isin(i, bad)
-        ang[~ok] = np.nan
+        if not ok.all():
+            ang[~ok] = np.nan
         if all_homed:
             h = np.ones(t_s.shape, bool)
         else:

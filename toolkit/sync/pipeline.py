@@ -347,13 +347,15 @@ class Synchronizer:
         ang, ok, homed = self.track.angle_at(t)
         bad = ~ok
         unhomed = ok & ~homed
-        if bad.any() or unhomed.any():
+        n_bad, n_unhomed = int(np.count_nonzero(bad)), int(np.count_nonzero(unhomed))
+        if n_bad or n_unhomed:
             flags |= np.where(bad, FLAG_NO_ANGLE, 0).astype(np.uint16) | \
                 np.where(unhomed, FLAG_UNHOMED, 0).astype(np.uint16)
         self.c["points_written"] += int(t.size)
-        self.c["points_no_angle"] += int(np.count_nonzero(bad))
-        self.c["points_unhomed"] += int(np.count_nonzero(unhomed))
-        self.c["points_nominal_rate"] += int(np.count_nonzero(flags & FLAG_NOMINAL_RATE))
+        self.c["points_no_angle"] += n_bad
+        self.c["points_unhomed"] += n_unhomed
+        if np.any(pflags & FLAG_NOMINAL_RATE):
+            self.c["points_nominal_rate"] += int(np.count_nonzero(flags & FLAG_NOMINAL_RATE))
         return {"t": t, "x": x, "y": y, "z": z, "intensity": refl.astype(np.float32), "angle": ang, "flags": flags}
 
     def _emit_prelock(self, p, sel, ready) -> list[dict]:
