@@ -72,3 +72,32 @@ def test_pose_only_and_masked_systems():
     cov = ne.covariance()
     np.testing.assert_allclose(cov, cov.T, atol=1e-15)
     assert np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def test_covariance_matches_monte_carlo_spread():
+    """σ²·H⁻¹ predicts the spread of the solution under point-to-plane noise (eq. 13 linearised)."""
+    from toolkit.geometry.mirror import project_jacobians as pj
+
+    rng = np.random.default_rng(7)
+    params = MirrorParams(nominal_mirror_plane(0.8), [0.001, -0.002, 0.003, 0.001])
+    poses = [pose_from_tait_bryan([1, 2, 1, 0.1, -1.5, 0.2]), pose_from_tait_bryan([-3, 0, 1, 0, -1.6, 0])]
+    base = []
+    for T in poses:
+        p = _station(rng, T, n=400)
+        W = pj(p.raw, p.theta, params.plane, params.axis, T, "physical").points
+        base.append((p, W))
+    sigma = 0.01
+    steps, predicted = [], None
+    for _ in range(150):
+        blocks = []
+        for (p, W), T in zip(base, poses, strict=True):
+            noisy = Pairs(p.raw, p.theta, W + sigma * rng.normal(size=(len(W), 1)) * p.normal, p.normal)
+            blocks.append(linearise(noisy, params, T, "physical", "none", 1.0))
+        ne = assemble(blocks)
+        steps.append(solve_step(ne))
+        if predicted is None:
+            predicted = ne.covariance()
+            assert abs(ne.sigma2() / sigma**2 - 1) < 0.15
+    empirical = np.cov(np.array(steps).T)
+    ratio = np.diag(empirical) / np.diag(predicted)
+    assert np.all((ratio > 0.6) & (ratio < 1.5)), ratio  # 150 draws: ±12 % per variance (1σ)
