@@ -132,7 +132,7 @@ def write_cloud(
         elif ext in (".las", ".laz"):
             _write_las(tmp, xyz, flds, crs, las_scale)
         elif ext == ".e57":
-            _write_e57(tmp, xyz, flds)
+            _write_e57(tmp, xyz, flds, p)
         elif ext == ".parquet":
             _write_parquet(tmp, xyz, flds)
         else:
@@ -244,11 +244,11 @@ def _read_pcd_header(path: Path) -> tuple[dict[str, list[str]], int, int]:
                 ) from None
             if not line or line.startswith("#"):
                 continue
-            key, *vals = line.split()
-            key = key.upper()
+            token, *vals = line.split()
+            key = token.upper()
             if key not in _PCD_KEYS:
                 if lineno == 1:
-                    raise InputError(f"{path}: not a PCD file (line 1 starts with {key[:20]!r})")
+                    raise InputError(f"{path}: not a PCD file (line 1 starts with {token[:20]!r})")
                 log.debug("%s: line %d: unknown PCD header key %s ignored", path, lineno, key)
                 continue
             header[key] = vals
@@ -926,7 +926,7 @@ def _read_e57(path: Path) -> Cloud:
     return Cloud(np.concatenate(xyzs).astype(np.float64), fields)
 
 
-def _write_e57(path: Path, xyz: np.ndarray, fields: dict[str, np.ndarray]) -> None:
+def _write_e57(path: Path, xyz: np.ndarray, fields: dict[str, np.ndarray], final: Path) -> None:
     import pye57
 
     if len(xyz) == 0:
@@ -948,7 +948,7 @@ def _write_e57(path: Path, xyz: np.ndarray, fields: dict[str, np.ndarray]) -> No
             dropped.append(k)
     if dropped:
         log.warning(
-            "%s: E57 holds only intensity and colour; fields not written: %s", path, ", ".join(dropped)
+            "%s: E57 holds only intensity and colour; fields not written: %s", final, ", ".join(dropped)
         )
     e57 = pye57.E57(str(path), mode="w")
     try:
