@@ -16,7 +16,7 @@ def build_health(sync) -> dict:
     """Summarise a ``toolkit.sync.pipeline.Synchronizer`` after (or during) a run."""
     c = sync.c
     st = sync.track.stats
-    rates = np.array(list(sync.rate.rates.values())) if sync.rate is not None and sync.rate.rates else np.zeros(0)
+    rates = np.array(sync.rate.history) if sync.rate is not None and sync.rate.history else np.zeros(0)
     ppm = (rates - 1.0) * 1e6
     delivered = c["points_delivered"]
     kept = c["points_written"] - (c["points_empty"] if sync.cfg.keep_empty else 0)

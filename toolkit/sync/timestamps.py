@@ -172,6 +172,7 @@ class LidarRate:
     rates: dict[int, float] = field(default_factory=dict)  # second S -> rate valid for [S, S')
     span: dict[int, int] = field(default_factory=dict)  # second S -> S' (next second with packets)
     rejected: int = 0
+    history: list = field(default_factory=list)  # every measured rate (one float per second)
     first_last: dict[int, tuple[int, int]] = field(default_factory=dict)  # S -> (min frac, max frac)
 
     def observe(self, seconds: np.ndarray, frac_ns: np.ndarray) -> None:
@@ -212,13 +213,17 @@ class LidarRate:
             if ok:
                 self.rates[s] = float(rate)
                 self.span[s] = s2
+                self.history.append(float(rate))
             else:
                 self.rejected += 1
                 log.debug("Livox rate at second %d rejected: %.1f ppm", s, (rate - 1) * 1e6)
         for s in secs:
             if s < upto_second - 30:
                 self.first_last.pop(s, None)
-                self.rates.pop(s, None) if len(self.rates) > 40 else None
+        if len(self.rates) > 60:  # keep the recent ones (written packets are never older)
+            for s in sorted(self.rates)[:-60]:
+                self.rates.pop(s)
+                self.span.pop(s, None)
 
     def rate_for(self, seconds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(rate per packet, measured?) — seconds without their own rate get the median of the
