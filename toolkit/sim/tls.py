@@ -4,7 +4,7 @@ Each station scans a spherical grid (360° horizontally, −60°…+90° vertica
 Range noise is 1 mm + 10 ppm of the range (the manufacturer's figure), growing for dark
 surfaces; both beam angles carry 0.007° noise; the maximum range is 187 m. The stations are
 merged into one world-frame cloud through slightly wrong registrations (the paper's TLS map
-was aligned by hand, which is part of its σ_tls), then evened out on a voxel grid.
+was aligned by hand, which is part of its σ_tls), then thinned to one point per voxel.
 """
 
 from __future__ import annotations
@@ -82,9 +82,7 @@ def scan_station(scene: Scene, centre, cfg: TlsConfig, rng: np.random.Generator)
 
 def simulate_tls(scene: Scene, stations, cfg: TlsConfig | None = None, voxel_m: float = 0.02,
                  seed: int = 0) -> TlsCloud:
-    """Scan from every station, merge through slightly wrong registrations, voxel-average."""
-    import open3d as o3d
-
+    """Scan from every station, merge through slightly wrong registrations, one point per voxel."""
     cfg = cfg or TlsConfig()
     rng = np.random.default_rng(seed + 31337)
     parts, refls, idx, errors = [], [], [], []
@@ -101,14 +99,15 @@ def simulate_tls(scene: Scene, stations, cfg: TlsConfig | None = None, voxel_m: 
     refl = np.concatenate(refls)
     station = np.concatenate(idx)
     if voxel_m > 0:
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
-        pc.colors = o3d.utility.Vector3dVector(np.column_stack([refl, station.astype(np.float64) / 255.0,
-                                                                np.zeros_like(refl)]))
-        down = pc.voxel_down_sample(voxel_m)
-        xyz = np.asarray(down.points)
-        col = np.asarray(down.colors)
-        order = np.lexsort((xyz[:, 2], xyz[:, 1], xyz[:, 0]))  # a stable order, whatever the hashing
-        xyz, col = xyz[order], col[order]
-        refl, station = col[:, 0], np.rint(col[:, 1] * 255.0).astype(np.int16)
+        # one measured point per voxel (not an average: the cloud keeps the scanner's noise, as a
+        # subsampled TLS map does); which one is drawn from a seeded random order
+        order = rng.permutation(len(xyz))
+        keys = np.floor(xyz[order] / voxel_m).astype(np.int64)
+        keys -= keys.min(axis=0)
+        span = keys.max(axis=0) + 1
+        flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+        _, first = np.unique(flat, return_index=True)
+        keep = np.sort(order[first])
+        xyz, refl, station = xyz[keep], refl[keep], station[keep]
     log.info("TLS: %d stations, %d points after %.3f m voxels", len(stations), len(xyz), voxel_m)
     return TlsCloud(xyz=xyz, intensity=refl, station=station, registration_errors=errors)
