@@ -69,3 +69,14 @@ def test_world_points_lie_on_surfaces(sim):
     ok = np.isfinite(W[:, 0])
     np.testing.assert_allclose(S[ok] @ T[:3, :3].T + T[:3, 3], W[ok], atol=1e-9)
     assert ok.mean() > 0.5
+
+
+def test_consecutive_windows_partition_the_packets():
+    scene = build_scene("npp")
+    T = pose_from_tait_bryan([10.0, 10.0, 1.3, 0.0, 0.0, 0.0])
+    cfg = vlp16.Vlp16Config(range_sigma_m=0.0)
+    whole = vlp16.scan_vlp16(scene, 0.0, 0.03, lambda t: T, cfg=cfg)
+    parts = [vlp16.scan_vlp16(scene, a, b, lambda t: T, cfg=cfg) for a, b in ((0.0, 0.011), (0.011, 0.03))]
+    np.testing.assert_array_equal(np.concatenate([p.timestamp_us for p in parts]), whole.timestamp_us)
+    np.testing.assert_array_equal(np.concatenate([p.t for p in parts]), whole.t)
+    np.testing.assert_array_equal(np.concatenate([p.distance for p in parts]), whole.distance)

@@ -76,9 +76,11 @@ def scan_vlp16(scene: Scene, t0: float, t1: float, pose_fn: Callable[[np.ndarray
     # the device clock (UTC) counts whole µs; keep the large UTC offset out of the float maths
     off_int = float(np.floor(cfg.utc_offset_s))
     off_frac = cfg.utc_offset_s - off_int
-    first_us = int(np.ceil((off_frac + t0) * 1e6))  # µs after UTC second `off_int`
-    n_pk = int(np.floor((t1 - t0) * 1e6 / PACKET_US))
-    pk_us = first_us + np.arange(n_pk) * PACKET_US
+    # packets on one global grid (every 1327.104 µs), those starting in [t0, t1): consecutive
+    # windows partition the stream
+    k0 = int(np.ceil(round((off_frac + t0) * 1e6 / PACKET_US, 6)))
+    k1 = int(np.ceil(round((off_frac + t1) * 1e6 / PACKET_US, 6)))
+    pk_us = np.arange(k0, k1) * PACKET_US  # µs after UTC second `off_int`
     blk = np.arange(12)
     ch = np.arange(32)
     offs = blk[:, None] * BLOCK_US + (ch[None, :] // 16) * SEQUENCE_US + (ch[None, :] % 16) * LASER_US
