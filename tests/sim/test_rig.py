@@ -85,9 +85,9 @@ def _sphere_scene(radius: float, reflectivity: float):
     return b.build("sphere")
 
 
-@pytest.mark.parametrize("refl, inside, outside", [(0.1 / 0.92 ** 2, 80.0, 100.0), (0.8 / 0.92 ** 2, 240.0, 275.0)])
+@pytest.mark.parametrize("refl, inside, outside", [(0.1 / 0.92 ** 2, 80.0, 100.0), (0.8 / 0.92 ** 2, 250.0, 270.0)])
 def test_max_range_depends_on_reflectivity(refl, inside, outside):
-    """90 m at 10 % and ~255 m at 80 % apparent reflectivity (normal incidence)."""
+    """90 m at 10 % and 260 m at 80 % apparent reflectivity (normal incidence)."""
     up = pose_from_tait_bryan([0, 0, 0, 0, np.radians(-90.0), 0])
     rig = _quiet_rig(occluded_sectors_deg=())
     near = rigmod.scan_rig(_sphere_scene(inside, refl), rig, 0.0, 0.05, rigmod.static_pose(up))

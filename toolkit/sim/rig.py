@@ -85,7 +85,8 @@ class RigConfig:
     range_sigma_m: float = 0.02
     angle_sigma_deg: float = 0.03
     min_range_m: float = 1.0
-    max_range_10pct_m: float = 90.0  # max range scales with sqrt(reflectivity): 255 m at 80 %
+    max_range_10pct_m: float = 90.0  # maximum range at 10 % apparent reflectivity
+    max_range_80pct_m: float = 260.0  # ... and at 80 % (Mid-40 datasheet); a power law between
     data_type: int = 0
     clock: ClockConfig = dataclasses.field(default_factory=ClockConfig)
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
@@ -250,7 +251,8 @@ def trace_rig(scene: Scene, rig: RigConfig, t: np.ndarray, b_nominal: np.ndarray
         cos_inc[cast] = np.abs(_dot(nc, dir_w[cast]))
     L = tm + dist
     apparent = refl * cos_inc * rig.mirror_reflectance ** 2  # the beam meets the mirror twice
-    max_range = rig.max_range_10pct_m * np.sqrt(apparent / 0.1)
+    k = np.log(rig.max_range_80pct_m / rig.max_range_10pct_m) / np.log(8.0)
+    max_range = rig.max_range_10pct_m * (apparent / 0.1) ** k
     hit = cast & np.isfinite(dist) & (L >= rig.min_range_m) & (L <= max_range)
     L_meas = L + rng.normal(0.0, rig.range_sigma_m, n)
     raw = b_nominal * np.where(hit, L_meas, 0.0)[:, None]
