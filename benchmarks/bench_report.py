@@ -51,10 +51,11 @@ def main() -> None:
         for name, x in rows:
             lines.append(f"| {name} | {x['median']:.2f} s ({x['min']:.2f}–{x['max']:.2f}), {x['runs']} runs |")
         lines.append(f"\nPyVista / matplotlib render time ratio: {r_pv['median'] / r_mpl['median']:.2f}.")
+        from cli.reproduce import stages
         from reports.reproduce import reproduce
 
         t0 = time.perf_counter()
-        run_log, rep = reproduce(tmp / "reproduce", pdf=True)
+        run_log, rep = reproduce(tmp / "reproduce", pdf=True, stages=stages())
         wall = time.perf_counter() - t0
         lines.append(f"\n`mirrorlidar reproduce` (data: {run_log['configuration']['data']}): {wall:.1f} s wall "
                      f"(target ≤ 15 min), one run; sections: {', '.join(s.id for s in rep.sections) or 'none'}.\n")

@@ -9,6 +9,18 @@ import click
 from toolkit.errors import InputError
 
 
+def stages():
+    """The stages of `reproduce`: reports.reproduce.STAGES plus mapping, whose driver is
+    `mirrorlidar map`'s own (cli/map.py), called in process."""
+    from reports.reproduce import STAGES, mapping_stage, with_stage
+
+    try:
+        from cli.map import load_config, run_map
+    except ImportError:
+        return list(STAGES)
+    return with_stage(mapping_stage(load_config, run_map), before="c2c")
+
+
 @click.command(name="reproduce")
 @click.option("--out", "out", type=click.Path(file_okay=False), default="reports_out", show_default=True,
               help="Folder for the stages' artefacts, report.html and report.pdf.")
@@ -37,7 +49,7 @@ def command(out: str, data: str | None, simulate: bool, seed: int, quick: bool, 
 
     click.echo(f"reproduce into {out}", err=True)
     run_log, report = reproduce(out, data=data, simulate=simulate, seed=seed, quick=quick, pdf=not no_pdf,
-                                on_stage=show)
+                                on_stage=show, stages=stages())
     click.echo(f"sections: {', '.join(s.id for s in report.sections) or 'none'}")
     if report.not_run:
         click.echo(f"not run: {', '.join(n['id'] for n in report.not_run)}")

@@ -32,6 +32,7 @@ from toolkit.io.atomic import write_json_atomic
 log = logging.getLogger(__name__)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+MAPPING_SECONDS = 240.0  # of the NPP loop in a freshly simulated set (the whole loop is ~400 s)
 
 
 class Skip(Exception):  # noqa: N818 - a control-flow signal, not an error
@@ -128,14 +129,14 @@ def simulate_dataset(run: Run) -> str:
         made.append("DEM (3 s rig cloud)")
     except Skip as exc:
         log.info("no DEM dataset: %s", exc)
-    for name in ("simulate_mapping", "simulate_mapping_sample"):
-        try:
-            fn = need("toolkit.sim.mapping_dataset", name)
-        except Skip:
-            continue
-        fn(data / "mapping", seed=run.seed)
-        made.append("mapping")
-        break
+    try:
+        mod = need("toolkit.sim.mapping_dataset", "write_mapping_dataset", "MappingDatasetConfig")
+        write_mapping_dataset, MappingDatasetConfig = mod
+        write_mapping_dataset(data / "mapping", seed=run.seed,
+                              cfg=MappingDatasetConfig(vlp16=True, seconds=MAPPING_SECONDS))
+        made.append(f"mapping ({MAPPING_SECONDS:g} s, rig + VLP-16)")
+    except Skip as exc:
+        log.info("no mapping dataset: %s", exc)
     run.data = data
     return f"simulated {', '.join(made)} into {data}"
 
@@ -248,6 +249,50 @@ def stage_planes(run: Run) -> str:
     res = planes.evaluate_planes(ref, cloud, features, sensor=sensor)
     res.save(run.dir("evaluation", "planes"))
     return f"{len(val)} stations against {len(ref):,} reference points"
+
+
+def mapping_stage(load_config: Callable, run_map: Callable) -> Stage:
+    """The mapping stage over `mirrorlidar map`'s own config loader and driver (passed in by the
+    CLI, which owns them): the rig's and the VLP-16's maps, and the EKF odometry for comparison."""
+
+    def stage_mapping(run: Run) -> str:
+        configs = run.find("map.yaml")
+        if not configs:
+            raise Skip(f"no map.yaml (mapping config) in {run.data}")
+        cfg_path = configs[0]
+        run.inputs.append(cfg_path)
+        out = run.dir("mapping")
+        msgs = []
+        trajectories = run.products.setdefault("trajectories", {})
+        for name, path in (("livox", cfg_path), ("vlp16", cfg_path.parent / "map_vlp16.yaml")):
+            if not path.is_file():
+                msgs.append(f"{name}: no {path.name}")
+                continue
+            cfg = load_config(path)
+            for sec, attr in (("lidar", "points"), ("lidar", "pcap"), ("trajectory", "csv")):
+                v = getattr(getattr(cfg, sec), attr, None)
+                if v:
+                    run.inputs.append(Path(v))
+            summary = run_map(cfg, run.dir("mapping", name))
+            run.products[f"map_{name}"] = out / name / "map.ply"
+            trajectories[f"mapping_{name}"] = out / name / "trajectory_tum.txt"
+            msgs.append(f"{name}: {summary.get('nodes')} nodes, {summary.get('ndt_accepted')} NDT accepted, "
+                        f"{summary.get('loop_closures')} loop closures")
+        truth = cfg_path.parent / "truth_tum.txt"
+        if truth.is_file():
+            shutil.copyfile(truth, out / "truth_tum.txt")
+            run.products["truth_tum"] = out / "truth_tum.txt"
+        ekf = cfg_path.parent / "odometry_filtered.csv"
+        if ekf.is_file():  # the EKF odometry alone, the baseline the graph has to beat
+            a = np.loadtxt(ekf, delimiter=",", skiprows=1, ndmin=2)
+            d = run.dir("mapping", "odometry_ekf")
+            np.savetxt(d / "trajectory_tum.txt", a, fmt="%.9f")
+            trajectories["ekf"] = d / "trajectory_tum.txt"
+        if not any(k.startswith("map_") for k in run.products):
+            raise Skip("; ".join(msgs))
+        return "; ".join(msgs)
+
+    return Stage("mapping", ("mapping", "maps"), stage_mapping)
 
 
 def stage_c2c(run: Run) -> str:
@@ -416,10 +461,21 @@ def _record(name: str, sections, fn: Callable[[], str]) -> dict:
     return entry
 
 
+def with_stage(stage: Stage, before: str, stages: list[Stage] | None = None) -> list[Stage]:
+    """`stages` (default: :data:`STAGES`) with `stage` inserted before the one named `before`."""
+    out = list(STAGES if stages is None else stages)
+    names = [s.name for s in out]
+    out.insert(names.index(before) if before in names else len(out), stage)
+    return out
+
+
 def reproduce(out: str | os.PathLike, data: str | os.PathLike | None = None, simulate: bool = False,
               seed: int = 0, quick: bool = False, pdf: bool = True,
               on_stage: Callable[[dict], None] | None = None, stages: list[Stage] | None = None):
-    """Run every available stage into `out`, then build the report; returns (run_log, ReportResult)."""
+    """Run every available stage into `out`, then build the report; returns (run_log, ReportResult).
+
+    `stages` defaults to :data:`STAGES`; the CLI adds the mapping stage, whose driver lives in
+    ``cli/map.py`` (see :func:`with_stage`)."""
     from reports.build import RUN_LOG, build_report
 
     t0 = time.perf_counter()
