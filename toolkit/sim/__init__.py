@@ -4,14 +4,14 @@ API for other simulators (e.g. the robot / mapping dataset):
 
 * ``toolkit.sim.scenes.build_scene(name, seed=0) -> Scene`` — ``"parking"``, ``"npp"``,
   ``"terrain"``: a triangle mesh with per-triangle reflectivity and an Open3D
-  ``RaycastingScene``; ``scene.cast(origins, directions) -> (distance, reflectivity, normal)``
-  (inf where nothing is hit). Extra attributes: ``scene.stations`` (parking), ``scene.path``
+  ``RaycastingScene``; ``scene.cast(origins, directions) -> (distance, reflectivity, normal,
+  label)`` (distance inf where nothing is hit). Extra attributes: ``scene.stations`` (parking), ``scene.path``
   (npp, waypoints of a ≥ 200 m loop), ``scene.features`` (parking planar features A–F).
 * ``toolkit.sim.rig.RigConfig`` — truth calibration (mirror plane + axis), RPM + ripple,
   encoder, mirror reflectance, occluded sectors, Livox noise / range limits, clocks, network.
 * ``toolkit.sim.rig.scan_rig(scene, rig, t0, t1, pose_fn, seed) -> RigScan`` with
-  ``pose_fn(t: (N,) controller seconds) -> (N,4,4)`` world-from-Livox poses. ``RigScan`` holds
-  one row per Livox firing slot (100 000/s): ``t`` (true controller time), ``hit`` mask,
+  ``pose_fn(t: (N,) seconds) -> (N,4,4)`` (or one (4,4)) world-from-Livox poses. ``RigScan``
+  holds one row per Livox firing slot (100 000/s): ``t`` (true time), ``hit`` mask,
   ``raw`` (N,3) raw Livox point L·b with noise (0 where no return), ``intensity`` (u8),
   ``theta`` (true mirror angle), ``livox_truth`` (N,3) true point in the Livox frame,
   ``world`` (N,3); plus the streams ``encoder`` (``EncoderStream``: time_us, count, flags, seq)
