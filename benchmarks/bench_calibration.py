@@ -38,6 +38,7 @@ from toolkit.calibration import (  # noqa: E402
     load_config,
     problem_from_config,
 )
+from toolkit.calibration.optimise import ConvergenceError  # noqa: E402
 from toolkit.geometry.mirror import nominal_mirror_plane, project  # noqa: E402
 from toolkit.io.calibration_file import load_calibration  # noqa: E402
 from toolkit.io.csvlog import read_log  # noqa: E402
@@ -171,7 +172,7 @@ def basin_section(data: Path, quick: bool) -> str:
                     prob = CalibrationProblem(base.ground_truth, stations, [], initial=initial)
                     try:
                         res = calibrate_problem(prob, solver, ground_truth=gt)
-                    except RuntimeError:  # too few correspondences: diverged
+                    except ConvergenceError:  # lost its correspondences: diverged
                         rmss.append(np.inf)
                         continue
                     rms, _ = grader.livox(res)

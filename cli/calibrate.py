@@ -43,8 +43,8 @@ def _iteration_printer(quiet: bool, total: int):
 def command(config_path: str, output: str, model: str | None, compare_models: bool, residual: str | None,
             iterations: int | None, quiet: bool) -> None:
     """Calibrate the mirror plane and rotation axis from static stations against a TLS cloud."""
-    from toolkit.calibration import calibrate, load_config, problem_from_config
-    from toolkit.calibration.pipeline import calibrate_problem
+    from toolkit.calibration import load_config
+    from toolkit.calibration.optimise import ConvergenceError
     from toolkit.io.calibration_file import save_calibration
 
     config = load_config(config_path)
@@ -60,16 +60,11 @@ def command(config_path: str, output: str, model: str | None, compare_models: bo
     if model is not None:
         config.model = model
     total = config.solver.iterations * (1 + len(config.validation))
-    if compare_models:
-        problem = problem_from_config(config)
-        fits = {}
-        for m in (config.model, "paper" if config.model == "physical" else "physical"):
-            problem.model = m
-            fits[m] = calibrate_problem(problem, config.solver, _iteration_printer(quiet, total))
-        result = fits[config.model]
-    else:
-        result = calibrate(config, _iteration_printer(quiet, total))
-        fits = {config.model: result}
+    try:
+        fits = _fit(config, compare_models, quiet, total)
+    except ConvergenceError as exc:
+        raise click.ClickException(f"calibration did not converge: {exc}") from None
+    result = fits[config.model]
 
     calib = result.to_calibration()
     if len(fits) > 1:
@@ -102,6 +97,21 @@ def command(config_path: str, output: str, model: str | None, compare_models: bo
                          f"{_validation_rms(r) * 1000:.2f} mm"))
         rows.append(("better model", min(fits, key=lambda k: fits[k].rms_m)))
     echo_table(rows, title=f"calibration written to {output}")
+
+
+def _fit(config, compare_models: bool, quiet: bool, total: int) -> dict:
+    """{model: CalibrationResult}: the config's model, and the other one when comparing."""
+    from toolkit.calibration import calibrate, problem_from_config
+    from toolkit.calibration.pipeline import calibrate_problem
+
+    if not compare_models:
+        return {config.model: calibrate(config, _iteration_printer(quiet, total))}
+    problem = problem_from_config(config)
+    fits = {}
+    for m in (config.model, "paper" if config.model == "physical" else "physical"):
+        problem.model = m
+        fits[m] = calibrate_problem(problem, config.solver, _iteration_printer(quiet, total))
+    return fits
 
 
 def _validation_rms(result) -> float:

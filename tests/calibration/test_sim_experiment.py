@@ -77,3 +77,21 @@ def test_bad_config_is_one_line_exit_2(tmp_path):
     result = CliRunner().invoke(app, ["calibrate", str(bad), "-o", str(tmp_path / "c.json")])
     assert result.exit_code == 2
     assert "stations[0].pose_tait_bryan" in result.output and not (tmp_path / "c.json").exists()
+
+
+def test_lost_station_fails_with_one_line(experiment, tmp_path):
+    import yaml
+
+    out, _ = experiment
+    cfg = yaml.safe_load((out / "calib.yaml").read_text())
+    cfg["ground_truth"] = str(out / "gt.pcd")
+    for s in cfg["stations"]:
+        s["log"] = str(out / s["log"])
+        s["pose_tait_bryan"][0] += 100.0  # 100 m away from the scene
+    cfg["validation"] = []
+    path = tmp_path / "far.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    result = CliRunner().invoke(app, ["calibrate", str(path), "-o", str(tmp_path / "c.json"), "-q"])
+    assert result.exit_code == 1
+    assert "did not converge" in result.output and "correspondences" in result.output
+    assert not (tmp_path / "c.json").exists()

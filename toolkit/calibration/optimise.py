@@ -31,6 +31,10 @@ log = logging.getLogger(__name__)
 MIN_CORRESPONDENCES = 30
 
 
+class ConvergenceError(RuntimeError):
+    """The iteration lost its correspondences: initial poses or mirror too far off."""
+
+
 @dataclass
 class Observations:
     """Decimated raw rows of one station: raw Livox points and encoder angles."""
@@ -117,7 +121,7 @@ def optimise(gt: GroundTruth, observations: list[Observations], params: MirrorPa
                       for p, T in zip(pairs, poses, strict=True)]
             ne = assemble(blocks, calib_free)
             if ne.n < MIN_CORRESPONDENCES:
-                raise RuntimeError(f"{stage}: only {ne.n} correspondences within {radius} m; "
+                raise ConvergenceError(f"{stage}: only {ne.n} correspondences within {radius} m; "
                                    "the initial poses or mirror are too far off")
             rms = math.sqrt(ne.sq / max(ne.n_res, 1))
             accepted = True
