@@ -152,7 +152,7 @@ def main() -> None:
         f"dpkt {dpkt.__version__}",
         "- capture: synthetic Livox data type 0 (100 000 points/s) + 1 kHz encoder, 200 RPM, 25 ppm drift, "
         "jitter 0.25 ms, 0.3 % drops, 0.1 % duplicates; end to end: read, demux, decode, PPS repair, "
-        "angles, health, Parquet (zstd) written atomically",
+        "angles, health, input SHA-256, Parquet (lz4, the default) written atomically",
         f"- {runs} runs per capture in fresh processes; median (min–max). The machine is shared with other "
         "jobs (load average in the last column, 2 cores): CPU seconds (user + system, both threads) are "
         "the load-independent figure; wall time on an idle machine is at most that.", "",

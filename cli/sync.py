@@ -31,10 +31,12 @@ from toolkit.errors import InputError
 @click.option("--keep-empty", is_flag=True, help="Keep zero (no-return) points, flagged.")
 @click.option("--livox-drift-ppm", type=float, default=0.0, show_default=True,
               help="Livox clock drift assumed until one is measured at a PPS wrap (or for bags).")
+@click.option("--compression", type=click.Choice(["lz4", "zstd", "snappy", "none"]), default="lz4", show_default=True,
+              help="Parquet codec: lz4 is fast, zstd is about half the size.")
 @click.option("--lvx-start", type=float, default=None, help="Host time (s) of the first LVX frame.")
 @click.option("--topic", default=None, help="CustomMsg topic of a bag capture.")
 def command(capture, output, encoder_log, method, livox_port, encoder_port, by, counts_per_rev, encoder_rate_hz,
-            max_gap_ms, smooth_window, prelock, keep_empty, livox_drift_ppm, lvx_start, topic):
+            max_gap_ms, smooth_window, prelock, keep_empty, livox_drift_ppm, compression, lvx_start, topic):
     """Turn a raw CAPTURE (pcap/pcapng, LVX + --encoder, or bag + --encoder) into a point table.
 
     Writes OUTPUT (.parquet, columns t x y z intensity angle flags; t in controller seconds,
@@ -55,7 +57,7 @@ def command(capture, output, encoder_log, method, livox_port, encoder_port, by, 
     if topic is not None:
         opts["topic"] = topic
     res = sync_capture(capture, output, cfg, encoder_log=encoder_log,
-                       progress=lambda it: progress(it, desc="sync", unit="chunk"), **opts)
+                       progress=lambda it: progress(it, desc="sync", unit="chunk"), compression=compression, **opts)
     echo_table(health_rows(res.health), title=f"Capture health: {capture}")
     click.echo(f"wrote {res.points} ({res.health['livox']['points_written']} points), {res.health_path.name}, "
                f"{res.timing_path.name}")

@@ -172,3 +172,20 @@ def test_sync_capture_files_and_cli(nominal, tmp_path):
     bad.write_bytes(b"\0" * 40)
     r = CliRunner().invoke(app, ["sync", str(bad), "-o", str(tmp_path / "x.parquet")])
     assert r.exit_code == 2 and "byte offset 0" in r.output
+
+
+def test_capture_without_encoder_stream_is_an_input_error(nominal, tmp_path):
+    from toolkit.errors import InputError
+    from toolkit.io.pcap import iter_streams, write_pcap_arrays
+
+    path, _ = nominal
+    rows, host = [], []
+    for b in iter_streams(path):
+        m, r = b["livox"].rows(1318)
+        rows.append(r)
+        host.append(b["livox"].host_time[m])
+    only = tmp_path / "lidar_only.pcap"
+    write_pcap_arrays(only, np.concatenate(host), 65000, 56001, np.concatenate(rows))
+    with pytest.raises(InputError, match="encoder"):
+        sync_capture(only, tmp_path / "x.parquet")
+    assert not (tmp_path / "x.parquet").exists()

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
+from toolkit.errors import InputError
 from toolkit.io.atomic import write_json_atomic
 from toolkit.io.capture import CaptureChunk, open_capture
 from toolkit.io.tables import PointTableWriter, input_fingerprints, write_table
@@ -154,6 +155,10 @@ def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: Syn
                 bw.put(tab)
         for tab in sync.finish():
             bw.put(tab)
+        if sync.c["livox_packets"] and not sync.track.stats.received:
+            raise InputError(f"{capture}: {sync.c['livox_packets']} Livox packets but no encoder packets "
+                             f"(UDP port {reader_options.get('encoder_port', 10001)}): without the controller "
+                             f"clock neither the whole seconds nor the mirror angle can be found")
     h = sync.health()
     h["reader"] = dict(getattr(reader, "stats", {}))
     write_table(timing_path, timing_series(h))
