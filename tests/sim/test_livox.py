@@ -70,9 +70,15 @@ def test_pattern_matches_real_mid40(real_off_axis):
     assert abs(off.max() - real.max()) <= 0.7
 
 
+def test_ks_statistic_equals_scipy():
+    rng = np.random.default_rng(3)
+    a, b = np.sort(rng.normal(size=3000)), np.sort(rng.normal(0.1, 1.1, size=5000))
+    assert livox.ks_statistic(a, b) == pytest.approx(stats.ks_2samp(a, b).statistic, abs=1e-12)
+
+
 def test_fitted_wedges_improve_ks(real_off_axis):
     real = real_off_axis
-    fitted, ks_fit = livox.fit_wedge_angles(real, seconds=0.2)
+    fitted, ks_fit = livox.fit_wedge_angles(real, seconds=0.2, maxiter=40)
     _, d = livox.livox_pattern(1.0)
     ks0 = stats.ks_2samp(livox.off_axis_deg(d), real).statistic
     ks1 = stats.ks_2samp(livox.off_axis_deg(livox.risley_directions(np.arange(100_000) * 1e-5, fitted)), real).statistic

@@ -96,14 +96,22 @@ def livox_pattern(seconds: float, t0: float = 0.0, params: RisleyParams | None =
     return t, risley_directions(t, params)
 
 
+def ks_statistic(a_sorted: np.ndarray, b_sorted: np.ndarray) -> float:
+    """Two-sample Kolmogorov–Smirnov statistic of two sorted samples (as scipy's ks_2samp)."""
+    both = np.concatenate([a_sorted, b_sorted])
+    fa = np.searchsorted(a_sorted, both, side="right") / a_sorted.size
+    fb = np.searchsorted(b_sorted, both, side="right") / b_sorted.size
+    return float(np.max(np.abs(fa - fb)))
+
+
 def fit_wedge_angles(real_off_axis_deg: np.ndarray, seconds: float = 1.0,
-                     params: RisleyParams | None = None) -> tuple[RisleyParams, float]:
+                     params: RisleyParams | None = None, maxiter: int = 200) -> tuple[RisleyParams, float]:
     """Fit the two wedge angles (common scale and ratio) to a real off-axis-angle sample.
 
     Minimises the two-sample Kolmogorov–Smirnov statistic with Nelder–Mead; returns the
     fitted parameters and the KS statistic reached.
     """
-    from scipy import optimize, stats
+    from scipy import optimize
 
     base = params or RisleyParams()
     t = point_times(seconds)
@@ -111,10 +119,11 @@ def fit_wedge_angles(real_off_axis_deg: np.ndarray, seconds: float = 1.0,
 
     def ks(x: np.ndarray) -> float:
         q = dataclasses.replace(base, wedge1_deg=base.wedge1_deg * x[0], wedge2_deg=base.wedge2_deg * x[1])
-        return float(stats.ks_2samp(off_axis_deg(risley_directions(t, q)), real).statistic)
+        return ks_statistic(np.sort(off_axis_deg(risley_directions(t, q))), real)
 
     res = optimize.minimize(ks, x0=np.array([1.0, 1.0]), method="Nelder-Mead",
-                            options={"xatol": 1e-4, "fatol": 1e-4, "initial_simplex": [[1, 1], [1.03, 1], [1, 1.03]]})
-    fitted = dataclasses.replace(base, wedge1_deg=base.wedge1_deg * res.x[0], wedge2_deg=base.wedge2_deg * res.x[1])
+                            options={"xatol": 1e-4, "fatol": 1e-4, "maxiter": maxiter, "initial_simplex": [[1, 1], [1.03, 1], [1, 1.03]]})
+    fitted = dataclasses.replace(base, wedge1_deg=float(base.wedge1_deg * res.x[0]),
+                                 wedge2_deg=float(base.wedge2_deg * res.x[1]))
     log.info("fitted wedge angles %.4f°, %.4f° (KS %.4f)", fitted.wedge1_deg, fitted.wedge2_deg, res.fun)
     return fitted, float(res.fun)
