@@ -128,13 +128,21 @@ class LidarPackets:
                             p0.packet_interval_ns, gather("points"), p0.data_type, gather("xyz"),
                             gather("reflectivity"), gather("file_offset"))
 
-    def flat_columns(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(x, y, z metres float64, reflectivity u8, empty mask) flattened over packets and points."""
+    def flat_columns(self, drop_empty: bool = False
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(x, y, z metres float64, reflectivity u8, empty mask) flattened over packets and points.
+
+        With `drop_empty` the coordinate and reflectivity columns leave out the empty (no-return)
+        points; the mask still covers all points.
+        """
         if self.points is not None and self.data_type in (0, 2):
             b = self.points.reshape(-1)
-            xi, yi, zi = b["x"], b["y"], b["z"]
+            xi, yi, zi, refl = b["x"], b["y"], b["z"], b["reflectivity"]
             empty = (xi | yi | zi) == 0
-            return xi * 1e-3, yi * 1e-3, zi * 1e-3, b["reflectivity"], empty
+            if drop_empty:  # select on the int32 fields before converting to float
+                keep = np.flatnonzero(~empty)
+                xi, yi, zi, refl = xi[keep], yi[keep], zi[keep], refl[keep]
+            return xi * 1e-3, yi * 1e-3, zi * 1e-3, refl, empty
         if self.points is not None:
             dec = livox_io.LivoxPackets(*(np.zeros(len(self), np.uint8),) * 3, np.zeros(len(self), np.uint32),
                                         self.timestamp_type, self.data_type, np.zeros((len(self), 8), np.uint8),
@@ -143,6 +151,8 @@ class LidarPackets:
         else:
             xyz, refl = self.xyz.reshape(-1, 3), self.reflectivity.reshape(-1)
         empty = ~np.any(xyz != 0.0, axis=1)
+        if drop_empty:
+            xyz, refl = xyz[~empty], refl[~empty]
         return xyz[:, 0].copy(), xyz[:, 1].copy(), xyz[:, 2].copy(), refl, empty
 
 

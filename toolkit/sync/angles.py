@@ -190,7 +190,11 @@ class EncoderTrack:
         ts, yc, bad, all_homed, homed = self._intervals()
         ang = np.interp(t_s, ts, yc)  # linear between the bracketing samples
         ang *= 2 * np.pi / self.n
-        np.mod(ang, 2 * np.pi, out=ang)
+        q = ang * (1 / (2 * np.pi))  # ang mod 2π via floor: several times faster than np.mod
+        np.floor(q, out=q)
+        q *= 2 * np.pi
+        ang -= q
+        np.clip(ang, 0.0, np.nextafter(2 * np.pi, 0.0), out=ang)
         if t_s.size and t_s.min() >= ts[0] and t_s.max() <= ts[-1]:
             ok = np.ones(t_s.shape, bool)
         else:

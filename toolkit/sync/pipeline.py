@@ -330,16 +330,17 @@ class Synchronizer:
 
     def _points(self, pk: LidarPackets, t0: np.ndarray, rate: np.ndarray, pflags: np.ndarray) -> dict | None:
         n = pk.points_per_packet
-        x, y, z, refl, empty = pk.flat_columns()
-        t = (t0[:, None] + pk.point_offset_ns[None, :] / (rate[:, None] * 1e9)).reshape(-1)
+        drop = not self.cfg.keep_empty
+        x, y, z, refl, empty = pk.flat_columns(drop_empty=drop)
+        t = (t0[:, None] + (pk.point_offset_ns * 1e-9)[None, :] * (1.0 / rate)[:, None]).reshape(-1)
         flags = np.repeat(pflags, n)
         n_empty = int(np.count_nonzero(empty))
         self.c["points_delivered"] += int(t.size - n_empty)
         self.c["points_empty"] += n_empty
-        if not self.cfg.keep_empty:
+        if drop:
             if n_empty:
-                keep = ~empty
-                x, y, z, t, flags, refl = x[keep], y[keep], z[keep], t[keep], flags[keep], refl[keep]
+                keep = np.flatnonzero(~empty)
+                t, flags = t[keep], flags[keep]
         else:
             flags |= np.where(empty, FLAG_EMPTY, 0).astype(np.uint16)
         if t.size == 0:
