@@ -74,7 +74,9 @@ def kiss_icp_odometry(sweeps: Iterable[tuple[np.ndarray, np.ndarray]], extrinsic
     for pts, t in it:
         if len(pts) < 100:
             continue
-        odom.register_frame(np.ascontiguousarray(pts, dtype=np.float64), np.ascontiguousarray(t, dtype=np.float64))
+        span = float(np.max(t) - np.min(t))
+        stamps = (t - np.min(t)) / span if span > 0 else np.zeros(len(t))  # KISS-ICP wants [0, 1] per frame
+        odom.register_frame(np.ascontiguousarray(pts, dtype=np.float64), np.ascontiguousarray(stamps, dtype=np.float64))
         times.append(float(np.max(t)))
         poses.append(odom.last_pose.copy())
     if len(times) < 2:

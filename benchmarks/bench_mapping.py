@@ -1,0 +1,164 @@
+"""Mapping benchmark (issue 6): the full simulated NPP loop through `mirrorlidar map`.
+
+Generates (or reuses) the `simulate mapping` dataset of the whole ≥ 200 m loop with the VLP-16,
+then maps it three ways — EKF odometry + NDT factor graph (the paper's §5 pipeline), KISS-ICP
+lidar-only odometry + the same graph, and the VLP-16 stream with the EKF — and grades each
+against the truth: evo APE RMSE (SE(3) alignment), map-to-truth-surface distances, speed
+against real time (wall clock, median of `--runs` runs for the main mode).
+
+    python benchmarks/bench_mapping.py [--data DIR] [--runs 5] [--regen]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import resource
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks._common import write_results  # noqa: E402
+
+
+def _ape(est, truth) -> float:
+    from evo.core import metrics
+    from evo.core.trajectory import PoseTrajectory3D
+
+    t = est.t[(est.t >= truth.t[0]) & (est.t <= truth.t[-1])]
+    ref = PoseTrajectory3D(poses_se3=list(truth.interpolate(t)), timestamps=t)
+    e = PoseTrajectory3D(poses_se3=list(est.interpolate(t)), timestamps=t)
+    e.align(ref, correct_scale=False)
+    m = metrics.APE(metrics.PoseRelation.translation_part)
+    m.process_data((ref, e))
+    return float(m.get_statistic(metrics.StatisticsType.rmse))
+
+
+def _load_traj(path):
+    from toolkit.io.trajectory import read_tum
+    from toolkit.unwarp import Trajectory
+
+    t = read_tum(path)
+    return Trajectory(t.t, t.poses)
+
+
+def _grade(data: Path, out: Path, scene) -> dict:
+    import open3d as o3d
+
+    from toolkit.io.clouds import read_cloud
+
+    truth = _load_traj(data / "truth_tum.txt")
+    est = _load_traj(out / "trajectory_tum.txt")
+    cloud = read_cloud(out / "map.ply")
+    d = scene.raycaster.compute_distance(o3d.core.Tensor(cloud.xyz.astype(np.float32))).numpy()
+    g = json.loads((out / "graph.json").read_text())
+    rej = g["ndt"]["rejected"]
+    return {"ape_m": _ape(est, truth), "map_median_m": float(np.median(d)), "map_p90_m": float(np.percentile(d, 90)),
+            "map_points": int(len(d)), "nodes": len(g["nodes"]), "ndt_accepted": len(g["ndt"]["accepted"]),
+            "ndt_rejected": len(rej), "loops": g["factors"]["ndt_loop"], "seconds": g["seconds"]}
+
+
+def _run(cfg_path: Path, out: Path) -> float:
+    from cli.map import load_config, run_map
+
+    cfg = load_config(cfg_path)
+    t0 = time.perf_counter()
+    run_map(cfg, out)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", default="/tmp/mirrorlidar_bench_mapping")
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--regen", action="store_true")
+    ap.add_argument("--only-data", action="store_true")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    data = Path(args.data)
+    from toolkit.sim.mapping_dataset import MappingDatasetConfig, write_mapping_dataset
+    from toolkit.sim.scenes import build_scene
+
+    t0 = time.perf_counter()
+    if args.regen or not (data / "manifest.json").exists():
+        write_mapping_dataset(data, seed=0, cfg=MappingDatasetConfig(vlp16=True))
+    gen_s = time.perf_counter() - t0
+    if args.only_data:
+        return
+    manifest = json.loads((data / "manifest.json").read_text())
+    duration = float(manifest["parameters"]["seconds"])
+    length = float(manifest["parameters"]["path_length_m"])
+    scene = build_scene("npp", seed=0)
+    truth = _load_traj(data / "truth_tum.txt")
+    a = np.loadtxt(data / "odometry_filtered.csv", delimiter=",", skiprows=1)
+    from toolkit.unwarp import Trajectory
+
+    ape_ekf = _ape(Trajectory.from_tum(a), truth)
+
+    # main mode, repeated for timing
+    times = []
+    out_main = data / "out_ekf"
+    for _ in range(args.runs):
+        times.append(_run(data / "map.yaml", out_main))
+    main = _grade(data, out_main, scene)
+    # KISS-ICP lidar-only odometry (+ the same graph), once
+    kiss_cfg = data / "map_kiss.yaml"
+    kiss_cfg.write_text((data / "map.yaml").read_text().replace("  source: csv ", "  source: kiss_icp "))
+    t_k = _run(kiss_cfg, data / "out_kiss")
+    kiss = _grade(data, data / "out_kiss", scene)
+    # VLP-16 stream with the same EKF
+    t_v = _run(data / "map_vlp16.yaml", data / "out_vlp16")
+    vlp = _grade(data, data / "out_vlp16", scene)
+    rss_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+
+    med = statistics.median(times)
+    rt = duration / med
+    ok = lambda c: "met" if c else "**not met**"  # noqa: E731
+    rows = [
+        ("EKF odometry alone (robot_localization-like)", ape_ekf, None, None, "—"),
+        ("EKF + NDT factor graph (Livox + mirror)", main["ape_m"], main["map_median_m"], main["map_p90_m"], f"{med:.1f} s"),
+        ("KISS-ICP lidar-only + graph (Livox + mirror)", kiss["ape_m"], kiss["map_median_m"], kiss["map_p90_m"], f"{t_k:.1f} s"),
+        ("EKF + NDT factor graph (VLP-16)", vlp["ape_m"], vlp["map_median_m"], vlp["map_p90_m"], f"{t_v:.1f} s"),
+    ]
+    lines = ["| mode | APE RMSE (SE(3)-aligned) | map→truth median | map→truth p90 | mapping wall time |",
+             "|---|---|---|---|---|"]
+    def f(v):
+        return "—" if v is None else f"{100 * v:.2f} cm"
+
+    for name, ape, mmed, p90, wall in rows:
+        lines.append(f"| {name} | {f(ape)} | {f(mmed)} | {f(p90)} | {wall} |")
+    body = f"""
+Simulated NPP hall run (`mirrorlidar simulate mapping`, seed 0): {length:.1f} m closed loop in
+{duration:.1f} s (Husky at 0.5 m/s with stops and turns), {manifest['parameters']['n_points']:,} rig returns;
+dataset generation {gen_s:.0f} s (0 = reused). Mapping with the dataset's `map.yaml`
+(decimate 2, 1.5 m submaps, NDT 2.0/1.0 m, loop radius 5 m).
+
+{chr(10).join(lines)}
+
+Main mode: {main['nodes']} nodes, {main['ndt_accepted']} NDT factors accepted, {main['ndt_rejected']} rejected,
+{main['loops']} loop closures; stage seconds (last run): {json.dumps({k: round(v, 1) for k, v in main['seconds'].items()})}.
+KISS-ICP mode: {kiss['nodes']} nodes, {kiss['ndt_accepted']} accepted, {kiss['ndt_rejected']} rejected,
+{kiss['loops']} loops. VLP-16: {vlp['nodes']} nodes, {vlp['ndt_accepted']} accepted, {vlp['loops']} loops.
+
+Targets (issue 6), full run:
+- APE RMSE ≤ 5 cm: {100 * main['ape_m']:.2f} cm — {ok(main['ape_m'] <= 0.05)}
+- ≥ 5× better than the EKF alone: {ape_ekf / main['ape_m']:.1f}× — {ok(ape_ekf >= 5 * main['ape_m'])}
+- map-to-truth-surface median ≤ 2 cm: {100 * main['map_median_m']:.2f} cm — {ok(main['map_median_m'] <= 0.02)}
+- mapping ≥ 5× real time: {rt:.1f}× ({duration:.0f} s of data in {med:.1f} s, median of {args.runs} runs,
+  min–max {min(times):.1f}–{max(times):.1f} s, wall clock on a shared 2-core machine) — {ok(rt >= 5)}
+
+Peer: KISS-ICP alone (lidar-only odometry on whole mirror sweeps) — {100 * kiss['ape_m']:.1f} cm APE.
+Peak RSS of the benchmark process {rss_gb:.1f} GiB.
+"""
+    path = write_results("mapping", "Mapping: unwarping, submaps, NDT + GTSAM graph (`map`)", body)
+    print(path.read_text())
+
+
+if __name__ == "__main__":
+    main()

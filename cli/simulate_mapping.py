@@ -1,0 +1,46 @@
+"""`mirrorlidar simulate mapping --out DIR`: the mobile-mapping run of paper §5 with truth.
+
+Registered into the `simulate` group by cli/simulate.py (modules named `simulate_<name>`).
+"""
+
+from __future__ import annotations
+
+import click
+
+from toolkit.errors import InputError
+
+
+@click.command(name="mapping")
+@click.option("--seconds", type=float, default=None, help="Stop after this many seconds (default: the whole loop).")
+@click.option("--waypoints", default=None,
+              help="Path as 'x1,y1;x2,y2;...' in the hall (default: the scene's >= 200 m loop); "
+                   "repeat the first point last to close a loop.")
+@click.option("--rpm", type=float, default=100.0, show_default=True, help="Mirror speed, 1-200 RPM.")
+@click.option("--vlp16", is_flag=True, help="Also simulate the VLP-16 on the robot (vlp16.pcap, map_vlp16.yaml).")
+@click.option("--pcap", is_flag=True, help="Also write the raw Livox + encoder capture (capture_NNN.pcap).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")
+def command(seconds: float | None, waypoints: str | None, rpm: float, vlp16: bool, pcap: bool, seed: int,
+            out: str) -> None:
+    """Husky + mirror rig (+ VLP-16) through the NPP hall: points, odometry bag/CSV, truth, map.yaml."""
+    from cli.common import echo_table, progress
+    from toolkit.sim.mapping_dataset import MappingDatasetConfig, write_mapping_dataset
+
+    if seconds is not None and not 0 < seconds <= 3600:
+        raise InputError(f"--seconds: must be in (0, 3600], got {seconds}")
+    if not 1 <= rpm <= 200:
+        raise InputError(f"--rpm: must be in [1, 200], got {rpm}")
+    wp = None
+    if waypoints:
+        try:
+            wp = tuple(tuple(float(v) for v in p.split(",")) for p in waypoints.split(";") if p.strip())
+        except ValueError:
+            raise InputError(f"--waypoints: expected 'x,y;x,y;...', got {waypoints!r}") from None
+        if len(wp) < 2 or any(len(p) != 2 for p in wp):
+            raise InputError("--waypoints: need at least two 'x,y' points")
+    bar = progress(iter(range(10**9)), desc="mapping dataset", unit="segment")
+    ds = write_mapping_dataset(out, seed=seed, cfg=MappingDatasetConfig(waypoints=wp, seconds=seconds, rpm=rpm,
+                                                                        vlp16=vlp16, pcap=pcap),
+                               progress=lambda done, total: next(bar, None))
+    echo_table([("seconds", ds.seconds), ("path_length_m", ds.path_length_m), ("points", ds.n_points),
+                ("files", len(ds.files))], title=f"mapping dataset written to {out}")
