@@ -37,6 +37,19 @@ SAMPLE_DEM = DemDatasetConfig(als_density_per_m2=0.3, rig_seconds=1.2, rpm=60.0)
 SAMPLE_CAPTURE = {"scene_name": "parking", "seconds": 0.4, "rpm": 200.0}
 
 
+README = """# sample_data — small simulated data set (regenerate: `mirrorlidar simulate sample`)
+
+Everything here is written by `toolkit.sim` from seed {seed}; the same seed gives the same bytes.
+Each folder has a `manifest.json` (parameters, seed, truth files, SHA-256 of every file, versions).
+
+| folder | what | truth |
+|---|---|---|
+| `capture/` | {cap_s} s raw capture in the parking garage at {cap_rpm:g} RPM: `capture.pcap` (Livox SDK v1 packets + encoder UDP, host arrival times, a pre-lock segment, drops, duplicates, jitter) | `truth.parquet` (per returned point: true time `t` from the capture start and `t_controller`, raw point, true angle, Livox-frame `lx ly lz`, world `wx wy wz`, `packet`/`slot`, `dropped`), `encoder_truth.parquet` |
+| `calibration/` | the paper's 5-station experiment (s2, s3 calibrate; s1, s4, s5 validate), {cal_s} s per station, every {dec}th returned point: `stationN.csv` (reference CSV log), `gt.pcd` (Z+F-like TLS, {vox} m thinning), `calib.yaml` (initial poses ~5 cm / 0.5° off, no initial mirror), `features.yaml` (planar features A–F) | `truth.json` (true calibration + station poses), `exact/stationN.csv` (noise-free raw points and true angles, every {xdec}th returned point) |
+| `dem/` | 1 m GeoTIFF DEM (EPSG:2180, gaps under roofs and trees), `als.laz` (classified ALS-like cloud), `rig_cloud.laz` (rig on a mast, truth calibration, > 150 m returns) | `truth.json` |
+"""
+
+
 def simulate_sample(out_dir: str | os.PathLike = "sample_data", seed: int = 0,
                     progress: Callable[[str], None] | None = None) -> dict:
     """Regenerate the sample data set into `out_dir`; returns a per-part summary."""
@@ -65,7 +78,13 @@ def simulate_sample(out_dir: str | os.PathLike = "sample_data", seed: int = 0,
             progress("mapping")
         summary["mapping"] = fn(out / "mapping", seed=seed)
         parts.append("mapping")
+    from toolkit.io.atomic import write_text_atomic
+
+    c = SAMPLE_CALIBRATION
+    write_text_atomic(out / "README.md", README.format(
+        seed=seed, cap_s=SAMPLE_CAPTURE["seconds"], cap_rpm=SAMPLE_CAPTURE["rpm"], cal_s=c.seconds_per_station,
+        dec=c.decimate, vox=c.gt_voxel_m, xdec=c.decimate * c.exact_decimate))
     write_manifest(out, "sample", {"parts": parts, "capture": SAMPLE_CAPTURE,
                                    "regenerate": "mirrorlidar simulate sample --out <dir>"}, seed,
-                   truth=[f"{p}/manifest.json" for p in parts])
+                   truth=[f"{p}/manifest.json" for p in parts], files=["README.md"])
     return summary
