@@ -73,10 +73,11 @@ def _check_seconds(seconds: float, name: str = "--seconds", limit: float = 3600.
 @click.option("--unhomed", is_flag=True, help="Start before homing (counts arbitrary until the zero pulse).")
 @click.option("--lvx", is_flag=True, help="Also write capture.lvx (LVX v1.1, Livox packets only).")
 @click.option("--csv", "csv_log", is_flag=True, help="Also write capture.csv (reference CSV log).")
+@click.option("--station", default=None, help="Parking scene: stand at this station (s1-s5; default s2).")
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")
 def capture_cmd(scene: str, seconds: float, rpm: float, seed: int, data_type: str, pre_lock: float,
                 drift_ppm: float, drop: float, duplicate: float, jitter_us: float, unhomed: bool, lvx: bool,
-                csv_log: bool, out: str) -> None:
+                csv_log: bool, station: str | None, out: str) -> None:
     """A raw rig capture: capture.pcap (Livox + encoder UDP) + truth.parquet + manifest.json."""
     from cli.common import echo_table
     from toolkit.sim.capture import simulate_capture
@@ -90,6 +91,15 @@ def capture_cmd(scene: str, seconds: float, rpm: float, seed: int, data_type: st
             raise InputError(f"{name}: probability must be in [0, 1), got {p}")
     if pre_lock < 0 or jitter_us < 0:
         raise InputError("--pre-lock/--jitter-us: must be non-negative")
+    pose = None
+    if station is not None:
+        from toolkit.geometry.tait_bryan import pose_from_tait_bryan
+        from toolkit.sim.scenes import PARKING_STATIONS
+
+        if scene != "parking" or station not in PARKING_STATIONS:
+            raise InputError(f"--station: {station!r} is not a station of scene {scene!r} "
+                             f"(parking has {', '.join(PARKING_STATIONS)})")
+        pose = pose_from_tait_bryan(PARKING_STATIONS[station])
     rig = RigConfig(data_type=int(data_type), homed=not unhomed)
     rig.clock.pps_lock_s = pre_lock
     rig.clock.livox_drift_ppm = drift_ppm
@@ -106,7 +116,7 @@ def capture_cmd(scene: str, seconds: float, rpm: float, seed: int, data_type: st
         bar.total = total
         bar.update(done - bar.n)
 
-    stats = simulate_capture(out, scene, seconds, rpm, seed, rig, lvx=lvx, csv=csv_log, progress=step)
+    stats = simulate_capture(out, scene, seconds, rpm, seed, rig, pose=pose, lvx=lvx, csv=csv_log, progress=step)
     bar.close()
     echo_table([(k, v) for k, v in stats.items()], title=f"capture written to {out}")
 
