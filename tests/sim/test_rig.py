@@ -94,6 +94,9 @@ def test_max_range_depends_on_reflectivity(refl, inside, outside):
     far = rigmod.scan_rig(_sphere_scene(outside, refl), rig, 0.0, 0.05, rigmod.static_pose(up))
     # near: every ray that leaves the mirror returns; far: none does
     assert near.hit.sum() == near.stats["n_firings"] - near.stats["n_off_mirror"]
+    # reported reflectivity: 150 for a 100 % diffuse target after the mirror's two reflections
+    apparent = refl * 0.92 ** 2
+    assert np.median(near.intensity[near.hit]) == pytest.approx(150 * apparent, abs=1.0)
     assert far.hit.sum() == 0
 
 
