@@ -32,7 +32,7 @@ from toolkit.io.atomic import write_json_atomic
 log = logging.getLogger(__name__)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-MAPPING_SECONDS = 240.0  # of the NPP loop in a freshly simulated set (the whole loop is ~400 s)
+MAPPING_SECONDS = 120.0  # of the NPP loop in a freshly simulated set (the whole loop is ~400 s)
 
 
 class Skip(Exception):  # noqa: N818 - a control-flow signal, not an error
@@ -353,11 +353,23 @@ def stage_trajectory(run: Run) -> str:
     if truth is None:
         raise Skip("no reference trajectory (truth_tum.txt) in the dataset")
     ref = read_tum(truth)
-    msgs = []
+    msgs, done = [], 0
     for name, path in estimates.items():
-        res = evaluate_trajectory(ref, read_tum(path), align="se3", max_diff=0.05)
+        try:
+            try:
+                res = evaluate_trajectory(ref, read_tum(path), align="se3", max_diff=0.05)
+            except Exception as exc:  # a (nearly) straight path: Umeyama's SE(3) fit is degenerate
+                if "egenerate" not in str(exc):
+                    raise
+                res = evaluate_trajectory(ref, read_tum(path), align="origin", max_diff=0.05)
+        except Exception as exc:
+            msgs.append(f"{name}: failed ({type(exc).__name__}: {exc})")
+            continue
         res.save(run.dir("evaluation", f"trajectory_{name}"))
-        msgs.append(f"{name}: APE RMSE {res.ape.statistics['rmse'] * 100:.1f} cm")
+        done += 1
+        msgs.append(f"{name}: APE RMSE {res.ape.statistics['rmse'] * 100:.1f} cm ({res.alignment} alignment)")
+    if not done:
+        raise RuntimeError("; ".join(msgs))
     return "; ".join(msgs)
 
 

@@ -84,3 +84,39 @@ def test_c2c_stage_on_two_maps(tmp_path):
     assert [x.id for x in rep.sections] == ["maps"]
     html = rep.html.read_text(encoding="utf-8")
     assert "3.00 cm" in html and "c2c_histogram.png" in html and "c2c_render_0.png" in html
+
+
+def test_mapping_stage_runs_both_maps_and_keeps_the_ekf_baseline(tmp_path):
+    from reports.reproduce import mapping_stage
+
+    data = tmp_path / "data" / "mapping"
+    data.mkdir(parents=True)
+    (data / "map.yaml").write_text("lidar: {kind: mirror}\n")
+    (data / "map_vlp16.yaml").write_text("lidar: {kind: vlp16}\n")
+    t = np.arange(0, 10.0, 0.5)
+    tum = np.column_stack([t, t, np.sin(t), 0 * t, 0 * t, 0 * t, 0 * t, 1 + 0 * t])
+    np.savetxt(data / "truth_tum.txt", tum)
+    np.savetxt(data / "odometry_filtered.csv", tum, delimiter=",", header="t,x,y,z,qx,qy,qz,qw", comments="")
+    calls = []
+
+    class Cfg:
+        def __init__(self, path):
+            self.path = path
+            self.lidar = type("L", (), {"points": str(path), "pcap": None})()
+            self.trajectory = type("T", (), {"csv": None})()
+
+    def run_map(cfg, out):
+        calls.append((cfg.path.name, out.name))
+        write_cloud(out / "map.ply", np.random.default_rng(0).uniform(0, 5, (100, 3)))
+        np.savetxt(out / "trajectory_tum.txt", tum)
+        return {"nodes": 3, "ndt_accepted": 2, "loop_closures": 0}
+
+    run = Run(out=tmp_path / "out", data=tmp_path / "data")
+    msg = mapping_stage(Cfg, run_map).run(run)
+    assert calls == [("map.yaml", "livox"), ("map_vlp16.yaml", "vlp16")]
+    assert "livox: 3 nodes" in msg and "vlp16: 3 nodes" in msg
+    assert set(run.products["trajectories"]) == {"mapping_livox", "mapping_vlp16", "ekf"}
+    ekf = np.loadtxt(run.products["trajectories"]["ekf"])
+    assert np.allclose(ekf, tum)
+    assert (run.out / "mapping" / "truth_tum.txt").is_file()
+    assert run.products["map_vlp16"] == run.out / "mapping" / "vlp16" / "map.ply"
