@@ -372,3 +372,15 @@ def test_e57_two_scans_with_poses_written_by_pye57(tmp_path):
     np.testing.assert_allclose(c.xyz, [[0, 1, 0], [-1, 0, 0], [10, 1, 0], [9, 0, 0]], atol=1e-6)
     assert c.fields["scan_index"].tolist() == [0, 0, 1, 1]
     np.testing.assert_allclose(c.fields["intensity"], [0.25, 0.75, 0.25, 0.75])
+
+
+def test_ascii_pcd_short_last_row_and_literal_nan(tmp_path):
+    head = "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 2\nHEIGHT 1\nPOINTS 2\nDATA ascii\n"
+    cut = tmp_path / "cut.pcd"
+    cut.write_text(head + "1 2 3\n4 5")  # truncated inside the last row
+    with pytest.raises(InputError, match="cut.pcd: line 11: expected 3 values, found 2"):
+        read_cloud(cut)
+    nan = tmp_path / "nan.pcd"
+    nan.write_text(head + "1 2 3\nnan nan nan\n")  # PCL's invalid point, not a short row
+    c = read_cloud(nan, nonfinite="keep")
+    assert len(c) == 2 and np.isnan(c.xyz[1]).all()

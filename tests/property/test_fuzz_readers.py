@@ -6,6 +6,7 @@ its LZF codec). Each test also checks a positive property against an independent
 
 from __future__ import annotations
 
+import os
 import struct
 import tempfile
 from pathlib import Path
@@ -23,13 +24,10 @@ from toolkit.io.livox import PACKET_LENGTH, decode_livox_packets, encode_livox_p
 from toolkit.io.lvx import iter_lvx, write_lvx
 from toolkit.io.pcap import iter_udp_batches, write_pcap_arrays
 
-FUZZ = settings(
-    max_examples=120,
-    deadline=None,
-    derandomize=True,
-    database=None,
-    suppress_health_check=[HealthCheck.too_slow],
-)
+# deterministic in CI; MIRRORLIDAR_FUZZ_EXAMPLES=5000 runs a longer, randomised campaign
+_DEEP = int(os.environ.get("MIRRORLIDAR_FUZZ_EXAMPLES", "0"))
+FUZZ = settings(max_examples=_DEEP or 120, deadline=None, derandomize=not _DEEP, database=None,
+                suppress_health_check=[HealthCheck.too_slow])  # fmt: skip
 WORK = Path(tempfile.mkdtemp(prefix="mirrorlidar-fuzz-"))
 
 
@@ -310,8 +308,33 @@ def test_pcd_mutated(pcd_variants, kind, edits):
 def test_pcd_truncated_is_always_an_error(pcd_variants, kind, frac):
     data = pcd_variants[kind]
     cut = int(frac * len(data))
-    assume(cut < len(data) - (1 if kind == "ascii" else 0))  # ascii: dropping the final newline is harmless
+    assume(cut < len(data))
+    if kind == "ascii":  # a cut inside the last number leaves a shorter, valid number: undetectable
+        body = data[:cut].split(b"DATA ascii\n", 1)
+        assume(len(body) < 2 or len(body[1].split()) < 30 * 4)
     p = WORK / "cut.pcd"
     p.write_bytes(data[:cut])
     with pytest.raises(InputError):
         read_cloud(p)
+
+
+number_like = st.one_of(
+    st.floats(allow_nan=False, allow_infinity=False).map(repr),
+    st.integers(-(10**12), 10**12).map(str),
+    st.text(alphabet="0123456789+-.eE_x nai", min_size=0, max_size=8),
+)
+
+
+@FUZZ
+@given(st.lists(number_like, min_size=6, max_size=6))
+def test_csv_row_diagnosis_agrees_with_the_parser(fields):
+    """Whatever pyarrow rejects, the error names line 2 and why (never an anonymous block)."""
+    p = WORK / "row.csv"
+    p.write_text(",".join(LOG_HEADER) + "\n" + ",".join(fields) + "\n")
+    try:
+        cols = read_log(p)
+    except InputError as exc:
+        assert "row.csv: line 2: " in str(exc) and "unparseable" not in str(exc), str(exc)
+        return
+    for j, c in enumerate(LOG_COLUMNS):
+        assert cols[c][0] == float(fields[j])

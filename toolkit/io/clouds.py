@@ -369,7 +369,10 @@ def _parse_numeric_block(
     except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError):
         ok, df = False, None
     if ok:
-        return df.to_numpy()
+        arr = df.to_numpy()
+        if not np.isnan(arr).any():
+            return arr
+        # pandas pads short rows with NaN: tell them from literal "nan" values below
     count = 0
     for i, raw in enumerate(text.split(b"\n")):
         toks = raw.split()
@@ -385,6 +388,8 @@ def _parse_numeric_block(
                     f"{path}: line {first_line + i}: not a number ({t[:30].decode('utf-8', 'replace')!r})"
                 )
         count += 1
+    if ok and count == n:
+        return arr
     raise InputError(f"{path}: truncated {what}: header says {n} rows, found {count}")
 
 

@@ -14,6 +14,7 @@ import itertools
 import logging
 import math
 import os
+import re
 import warnings
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
@@ -35,6 +36,9 @@ _FILE_TO_LIB = dict(zip(LOG_HEADER, LOG_COLUMNS, strict=True))
 _LIB_TO_FILE = dict(zip(LOG_COLUMNS, LOG_HEADER, strict=True))
 #: Decimals written per library column (metres: 1 µm, angle: 1 nrad, time: 1 ns).
 LOG_DECIMALS = {"x": 6, "y": 6, "z": 6, "angle": 9, "intensity": 6, "t": 9}
+
+
+_NUMBER = re.compile(r"[+-]?(\d+\.?\d*(e[+-]?\d+)?|\.\d+(e[+-]?\d+)?|nan|inf|infinity)\Z", re.IGNORECASE)
 
 
 class _BadRow(Exception):
@@ -302,10 +306,9 @@ def _row_problem(raw: bytes, ncol: int) -> str | None:
         return f"expected {ncol} fields, found {len(fields)}"
     for j, s in enumerate(fields):
         s = s.strip().strip('"')
-        try:
-            v = float(s)
-        except ValueError:
+        if not _NUMBER.match(s):  # what pyarrow's float parser accepts (no "1_0", no hex)
             return f"field {j + 1} is not a number ({s[:40]!r})"
+        v = float(s)
         if not math.isfinite(v):
             return f"non-finite value {s[:40]!r} (field {j + 1})"
     return None
