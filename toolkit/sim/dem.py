@@ -77,6 +77,21 @@ def simulate_als(scene, cfg: DemDatasetConfig, rng: np.random.Generator) -> tupl
     return P, cls.astype(np.uint8)
 
 
+#: LAS header creation date written into the simulated files, so the same seed gives the same bytes
+LAS_CREATION_DATE = (2023, 152)  # (year, day of year): 1 June 2023, the paper's year
+
+
+def fix_las_creation_date(path: str | os.PathLike) -> None:
+    """Set the LAS/LAZ header's creation day and year (bytes 90–93, uncompressed in LAZ too)."""
+    import struct
+
+    with open(path, "r+b") as fh:
+        if fh.read(4) != b"LASF":
+            raise ValueError(f"{path}: not a LAS/LAZ file")
+        fh.seek(90)
+        fh.write(struct.pack("<HH", LAS_CREATION_DATE[1], LAS_CREATION_DATE[0]))
+
+
 def to_crs(P: np.ndarray) -> np.ndarray:
     """World (scene) coordinates → EPSG:2180 (easting, northing, height)."""
     return P + np.array([ORIGIN_EN[0], ORIGIN_EN[1], 0.0])
@@ -108,6 +123,7 @@ def simulate_dem(out_dir: str | os.PathLike, seed: int = 0, cfg: DemDatasetConfi
     write_dem(out / "dem.tif", DEM(z=z, transform=transform, crs=pyproj.CRS.from_user_input(CRS)))
     als, cls = simulate_als(scene, cfg, rng)
     write_cloud(out / "als.laz", to_crs(als), {"classification": cls}, crs=CRS, las_scale=1e-3)
+    fix_las_creation_date(out / "als.laz")
 
     rig = RigConfig(rpm=cfg.rpm)
     T = default_pose(scene)
@@ -119,12 +135,14 @@ def simulate_dem(out_dir: str | os.PathLike, seed: int = 0, cfg: DemDatasetConfi
     write_cloud(out / "rig_cloud.laz", to_crs(W), {"intensity": scan.intensity[h].astype(np.uint16),
                                                   "t": scan.t[h] + rig.clock.controller_start_s},
                 crs=CRS, las_scale=1e-3)
+    fix_las_creation_date(out / "rig_cloud.laz")
     truth = {"crs": CRS, "origin_en": list(ORIGIN_EN), "cell_m": cfg.cell_m,
              "rig_pose_world_from_livox": T, "calibration": rig.calibration_json(),
              "nodata_cells": int(gap.sum()), "cells": int(gap.size),
              "rig_points": int(h.sum()), "rig_max_range_m": float(np.max(rng_m)),
              "rig_points_beyond_150m": int(np.sum(rng_m > 150.0)),
-             "dem_is": "bare-earth height of the terrain scene at cell centres (exact), NaN under roofs/trees"}
+             "dem_is": "bare-earth height of the terrain scene at cell centres (exact), NaN under roofs/trees",
+             "las_creation_date": f"fixed to day {LAS_CREATION_DATE[1]} of {LAS_CREATION_DATE[0]} so the same seed gives the same bytes"}
     write_json_atomic(out / "truth.json", truth)
     write_manifest(out, "dem", {"config": dataclasses.asdict(cfg), "rig": rig.as_dict()}, seed,
                    truth=["truth.json", "dem.tif"], files=["als.laz", "rig_cloud.laz"])

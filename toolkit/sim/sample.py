@@ -10,8 +10,8 @@ Layout under the output folder:
 * ``mapping/`` — only when the mapping simulator (``toolkit.sim.mapping_dataset``) provides
   ``simulate_mapping_sample(out_dir, seed)``.
 
-The same seed gives the same bytes (E57, whose writer stamps random GUIDs, is left out; LAS
-headers carry the day they were written).
+The same seed gives the same bytes (E57, whose writer stamps random GUIDs, is left out; the LAS
+headers' creation date is fixed).
 """
 
 from __future__ import annotations
