@@ -229,11 +229,16 @@ def _stream_numeric(
             with open(path, "rb") as f:
                 f.seek(good_start)
                 block = f.read(bad_start - good_start)
-            table = pacsv.read_csv(
-                pa.BufferReader(block),
-                read_options=pacsv.ReadOptions(column_names=names),
-                convert_options=pacsv.ConvertOptions(column_types={n: pa.float64() for n in names}),
-            )
+            try:
+                table = pacsv.read_csv(
+                    pa.BufferReader(block),
+                    read_options=pacsv.ReadOptions(column_names=names),
+                    convert_options=pacsv.ConvertOptions(column_types={n: pa.float64() for n in names}),
+                )
+            except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:  # our row check and pyarrow disagree
+                raise InputError(
+                    f"{path}: lines {line + consumed}-{bad_line - 1}: malformed CSV ({exc})"
+                ) from exc
             yield [np.asarray(table.column(i), dtype=np.float64) for i in range(ncol)]
         offset, line = next_offset, bad_line + 1
 
