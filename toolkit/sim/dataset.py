@@ -14,7 +14,7 @@ def versions() -> dict[str, str]:
     """Versions of the packages that shape a simulated dataset."""
     from importlib import metadata
 
-    out = {"python": platform.python_version()}
+    out = {"python": ".".join(platform.python_version_tuple()[:2])}
     for name in ("mirrorlidar", "numpy", "open3d", "scipy", "pyarrow"):
         try:
             out[name] = metadata.version(name)
