@@ -135,7 +135,7 @@ def _stepper(total: int, desc: str):
 @click.option("--tls-step-deg", type=float, default=0.2, show_default=True, help="TLS angular step.")
 @click.option("--gt-voxel", type=float, default=0.03, show_default=True, help="Ground-truth voxel size (m).")
 @click.option("--rpm", type=float, default=100.0, show_default=True)
-@click.option("--pcap/--no-pcap", default=False, show_default=True, help="Also write each station's raw pcap.")
+@click.option("--pcap/--no-pcap", default=True, show_default=True, help="Also write each station's raw pcap.")
 @click.option("--e57/--no-e57", default=True, show_default=True, help="Also write the ground truth as E57.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")

@@ -105,3 +105,16 @@ def test_features_are_planar_at_table1_distances(dataset, scene):
         normal, _, ev = fit_plane_pca(P)
         assert np.sqrt(ev.min()) < 0.004, f["name"]
         assert np.linalg.norm(P.mean(axis=0) - centre) == pytest.approx(nominal, rel=0.25), f["name"]
+
+
+def test_station_pcaps_hold_the_logged_points(dataset):
+    from toolkit.io import livox as livox_io
+    from toolkit.io import pcap as pcap_io
+
+    rows = [b["livox"].rows(1318)[1] for b in pcap_io.iter_streams(dataset / "station2.pcap")]
+    xyz = livox_io.decode_livox_packets(np.concatenate(rows)).points_xyz().reshape(-1, 3)
+    got = {tuple(v) for v in np.rint(xyz[np.any(xyz != 0, axis=1)] * 1000).astype(np.int64)}
+    log = read_log(dataset / "station2.csv")
+    logged = np.rint(np.column_stack([log["x"], log["y"], log["z"]]) * 1000).astype(np.int64)
+    # the log keeps every 3rd point; nearly all are in the capture (a few packets are dropped)
+    assert np.mean([tuple(v) in got for v in logged]) > 0.99

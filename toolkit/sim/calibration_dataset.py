@@ -41,7 +41,7 @@ class CalibrationDatasetConfig:
     gt_voxel_m: float = 0.03
     initial_offset_m: float = 0.05
     initial_offset_deg: float = 0.5
-    write_pcap: bool = False
+    write_pcap: bool = True
     write_e57: bool = True
     write_truth_tables: bool = True  # truth/stationN.parquet (per point truth)
     rpm: float = 100.0

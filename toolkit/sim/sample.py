@@ -32,7 +32,7 @@ log = logging.getLogger(__name__)
 
 SAMPLE_CALIBRATION = CalibrationDatasetConfig(seconds_per_station=1.2, decimate=6, exact_decimate=4,
                                               tls_step_deg=0.3, gt_voxel_m=0.12, write_e57=False,
-                                              write_truth_tables=False, rpm=100.0)
+                                              write_truth_tables=False, write_pcap=False, rpm=100.0)
 SAMPLE_DEM = DemDatasetConfig(als_density_per_m2=0.3, rig_seconds=1.2, rpm=60.0)
 SAMPLE_CAPTURE = {"scene_name": "parking", "seconds": 0.4, "rpm": 200.0}
 
