@@ -113,8 +113,16 @@ def build_report(run_dir: str | os.PathLike, out_dir: str | os.PathLike | None =
     manifest_path = out_dir / MANIFEST
     # The manifest's timing covers everything up to the PDF; the PDF time is added afterwards.
     manifest = build_manifest(run_dir, sec_summary, not_run, artefacts, run_log, time.perf_counter() - t0)
+    conf = run_log.get("configuration") or {}
+    data_note = ""
+    if conf.get("data"):
+        data_note = f"Dataset: {conf['data']}" + (" (freshly simulated)" if conf.get("simulated") else "")
+        if conf.get("simulated_supplements"):
+            data_note += "; simulated for this run because the dataset lacks them: " + ", ".join(
+                conf["simulated_supplements"])
+        data_note += "."
     page = _env().get_template("report.html").render(
-        title=title, created=manifest["created_utc"], run_dir=str(run_dir), sections=sections,
+        title=title, created=manifest["created_utc"], run_dir=str(run_dir), sections=sections, data_note=data_note,
         not_run=not_run, manifest_html=_manifest_html(manifest), css=_css())
     write_text_atomic(html_path, page)
     if pdf_path is not None:

@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 MAPPING_SECONDS = 120.0  # of the NPP loop in a freshly simulated set (the whole loop is ~400 s)
+SUPPLEMENT_MAPPING_SECONDS = 60.0  # when sample_data/ has no mapping run
 
 
 class Skip(Exception):  # noqa: N818 - a control-flow signal, not an error
@@ -62,13 +63,16 @@ class Run:
     quick: bool = False
     inputs: list[Path] = field(default_factory=list)
     products: dict[str, object] = field(default_factory=dict)  # stage outputs later stages use
+    extra_data: list[Path] = field(default_factory=list)  # simulated parts the dataset lacks
 
     def find(self, name: str, under: Path | None = None) -> list[Path]:
-        """Files called `name` in the dataset (or under `under`), sorted."""
-        base = under or self.data
-        if base is None or not base.is_dir():
-            return []
-        return sorted(p for p in base.rglob(name) if p.is_file())
+        """Files called `name` in the dataset and its simulated supplements (or under `under`), sorted."""
+        bases = [under] if under is not None else [self.data, *self.extra_data]
+        out: list[Path] = []
+        for base in bases:
+            if base is not None and base.is_dir():
+                out += sorted(p for p in base.rglob(name) if p.is_file())
+        return out
 
     def first(self, name: str, what: str) -> Path:
         found = self.find(name)
@@ -139,6 +143,19 @@ def simulate_dataset(run: Run) -> str:
         log.info("no mapping dataset: %s", exc)
     run.data = data
     return f"simulated {', '.join(made)} into {data}"
+
+
+def supplement_mapping(run: Run) -> str:
+    """sample_data/ without a mapping run: simulate a short one into OUT/data/mapping."""
+    if run.find("map.yaml"):
+        raise Skip("the dataset has a mapping run")
+    write_mapping_dataset, MappingDatasetConfig = need("toolkit.sim.mapping_dataset", "write_mapping_dataset",
+                                                       "MappingDatasetConfig")
+    seconds = 30.0 if run.quick else SUPPLEMENT_MAPPING_SECONDS
+    folder = run.dir("data", "mapping")
+    write_mapping_dataset(folder, seed=run.seed, cfg=MappingDatasetConfig(vlp16=True, seconds=seconds))
+    run.extra_data.append(folder)
+    return f"{run.data} has no mapping run: simulated {seconds:g} s of the NPP run (rig + VLP-16) into {folder}"
 
 
 # ------------------------------------------------------------------------------------------------
@@ -499,6 +516,10 @@ def reproduce(out: str | os.PathLike, data: str | os.PathLike | None = None, sim
         entries.append(_record("simulate", (), lambda: simulate_dataset(run)))
         if on_stage:
             on_stage(entries[-1])
+    elif data is None and any(st.name == "mapping" for st in (stages or [])):
+        entries.append(_record("simulate-mapping", ("mapping", "maps"), lambda: supplement_mapping(run)))
+        if on_stage:
+            on_stage(entries[-1])
     for st in stages if stages is not None else STAGES:
         entries.append(_record(st.name, st.sections, lambda st=st: st.run(run)))
         if on_stage:
@@ -511,7 +532,8 @@ def reproduce(out: str | os.PathLike, data: str | os.PathLike | None = None, sim
     run_log = {
         "command": " ".join(["mirrorlidar"] + [shlex.quote(a) for a in sys.argv[1:]]),
         "configuration": {"out": str(out), "data": str(run.data) if run.data else None, "seed": seed,
-                          "quick": quick, "simulated": data is None and (simulate or run.data == out / "data")},
+                          "quick": quick, "simulated": data is None and (simulate or run.data == out / "data"),
+                          "simulated_supplements": [str(p) for p in run.extra_data]},
         "inputs": [str(p) for p in inputs],
         "stages": entries,
         "stages_seconds": round(time.perf_counter() - t0, 3),
