@@ -10,6 +10,7 @@ import importlib
 import importlib.util
 import logging
 import sys
+import warnings
 
 import click
 
@@ -61,6 +62,12 @@ def app(ctx: click.Context, debug: bool, verbose: int) -> None:
     ctx.obj["debug"] = debug
     level = logging.WARNING - 10 * min(verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    warnings.showwarning = _one_line_warning
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Warnings (e.g. PartialInputWarning: what part of an input was skipped) as one stderr line."""
+    click.echo(f"Warning: {message}", err=True)
 
 
 for _name in COMMAND_MODULES:

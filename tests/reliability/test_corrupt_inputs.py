@@ -470,3 +470,20 @@ def test_interrupted_sync_leaves_no_partial_output_and_keeps_the_old_one(tmp_pat
     assert "Traceback" not in err
     assert out.read_bytes() == b"earlier result"
     assert outputs(tmp_path) == ["out.parquet"]
+
+
+def test_skipped_points_are_reported_once_on_one_line(tmp_path):
+    from toolkit.io.clouds import write_cloud
+
+    xyz = np.random.default_rng(0).normal(size=(400, 3))
+    xyz[[3, 70]] = np.nan
+    write_cloud(tmp_path / "cmp.ply", xyz)
+    write_cloud(tmp_path / "ref.ply", np.nan_to_num(xyz) + 0.01)
+    p = _cli(
+        "evaluate", "c2c", tmp_path / "cmp.ply", tmp_path / "ref.ply", "-o", tmp_path / "out", cwd=tmp_path
+    )
+    assert p.returncode == 0, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if "dropped" in ln]
+    assert lines == [f"Warning: {tmp_path / 'cmp.ply'}: dropped 2 of 400 points with non-finite coordinates "
+                     "(first: point 3)"], p.stderr  # fmt: skip
+    assert (tmp_path / "out" / "c2c.json").exists()

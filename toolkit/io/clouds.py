@@ -185,7 +185,6 @@ def _handle_nonfinite(cloud: Cloud, path: Path, mode: str) -> Cloud:
     if mode == "error":
         raise InputError(f"{path}: point {first} has non-finite coordinates ({nbad} such points)")
     msg = f"{path}: dropped {nbad} of {len(cloud)} points with non-finite coordinates (first: point {first})"
-    log.warning(msg)
     warnings.warn(msg, PartialInputWarning, stacklevel=3)
     return cloud.subset(ok)
 

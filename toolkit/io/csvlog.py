@@ -84,7 +84,6 @@ def iter_log_chunks(
             + (f", last at line {bad[-1]}" if len(bad) > 1 else "")
             + ")"
         )
-        log.warning(msg)
         warnings.warn(msg, PartialInputWarning, stacklevel=2)
 
 
