@@ -161,6 +161,9 @@ def test_real_livox_mid40_pcd(realdata):
     last = struct.unpack_from("<ffff", raw, off + 16 * (240887 - 1))
     np.testing.assert_array_equal(c.xyz[0], first[:3])
     np.testing.assert_array_equal(c.xyz[-1], last[:3])
+    parts = list(iter_cloud_chunks(path, 100_000))  # memory-mapped
+    assert [len(q) for q in parts] == [100_000, 100_000, 40_887]
+    np.testing.assert_array_equal(np.concatenate([q.xyz for q in parts]), c.xyz)
 
 
 def test_real_registration_pcds(realdata):
@@ -205,7 +208,7 @@ def test_las_extra_dims_visible_to_laspy_and_scale_coarsened(tmp_path):
     np.testing.assert_allclose(np.column_stack([las.x, las.y, las.z]), xyz, atol=las.header.scales[0])
 
 
-@pytest.mark.parametrize("ext", [".las", ".parquet", ".csv", ".xyz"])
+@pytest.mark.parametrize("ext", [".las", ".parquet", ".csv", ".xyz", ".pcd", ".ply"])
 def test_iter_cloud_chunks_streams(tmp_path, sample, ext):
     xyz, fields = sample
     path = tmp_path / f"c{ext}"

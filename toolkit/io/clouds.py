@@ -148,8 +148,8 @@ def write_cloud_obj(path: str | os.PathLike, cloud: Cloud, **kwargs: object) -> 
 def iter_cloud_chunks(path: str | os.PathLike, chunk_points: int = 1_000_000) -> Iterator[Cloud]:
     """Stream a cloud in pieces of at most `chunk_points` points.
 
-    LAS/LAZ, Parquet and text files stream from disk; PCD, PLY and E57 are read whole and
-    sliced. Non-finite points are kept (callers decide).
+    LAS/LAZ, Parquet, text and binary PCD files stream from disk (PCD through a memory map);
+    other PCD, PLY and E57 files are read whole and sliced. Non-finite points are kept.
     """
     if chunk_points < 1:
         raise ValueError("chunk_points must be >= 1")
@@ -166,6 +166,12 @@ def iter_cloud_chunks(path: str | os.PathLike, chunk_points: int = 1_000_000) ->
         if not p.is_file():
             raise InputError(f"{p}: file not found")
         yield from _iter_text(p, chunk_points)
+    elif ext == ".pcd":
+        if not p.is_file():
+            raise InputError(f"{p}: file not found")
+        arr = _pcd_records(p, memmap=True)
+        for i in range(0, len(arr), chunk_points):
+            yield _cloud_from_records(arr[i : i + chunk_points])
     else:
         cloud = read_cloud(p, nonfinite="keep")
         for i in range(0, len(cloud), chunk_points):
@@ -257,6 +263,21 @@ def _read_pcd_header(path: Path) -> tuple[dict[str, list[str]], int, int]:
 
 
 def _read_pcd(path: Path) -> Cloud:
+    return _cloud_from_records(_pcd_records(path))
+
+
+def _cloud_from_records(arr: np.ndarray) -> Cloud:
+    """Cloud from a structured PCD record array (copies, so a memory map can be closed)."""
+    n = len(arr)
+    xyz = np.column_stack([arr["x"], arr["y"], arr["z"]]).astype(np.float64) if n else np.empty((0, 3))
+    fields = {
+        k: np.array(arr[k]) for k in arr.dtype.names if k not in ("x", "y", "z") and not k.startswith("_pad")
+    }
+    return Cloud(xyz, fields)
+
+
+def _pcd_records(path: Path, memmap: bool = False) -> np.ndarray:
+    """The points of a PCD file as a structured array (a read-only memory map for binary data)."""
     header, offset, nlines = _read_pcd_header(path)
     names = header.get("FIELDS")
     if not names:
@@ -320,18 +341,14 @@ def _read_pcd(path: Path) -> Cloud:
             )
         if avail > need:
             log.warning("%s: %d bytes after the last PCD point ignored", path, avail - need)
+        if memmap and n:
+            return np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=(n,))
         arr = np.fromfile(path, dtype=dtype, count=n, offset=offset)
     elif kind == "binary_compressed":
         arr = _read_pcd_compressed(path, dtype, offset, n)
     else:
         raise InputError(f"{path}: unknown PCD DATA kind {kind!r} (ascii, binary, binary_compressed)")
-    xyz = np.column_stack([arr["x"], arr["y"], arr["z"]]).astype(np.float64) if n else np.empty((0, 3))
-    fields = {
-        k: np.ascontiguousarray(arr[k])
-        for k in dtype.names
-        if k not in ("x", "y", "z") and not k.startswith("_pad")
-    }
-    return Cloud(xyz, fields)
+    return arr
 
 
 def _read_pcd_ascii(path: Path, dtype: np.dtype, offset: int, nlines: int, n: int) -> np.ndarray:
