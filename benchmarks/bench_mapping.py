@@ -26,6 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._common import write_results  # noqa: E402
 
+SHORT_LOOP = ((10.0, 10.0), (20.0, 10.0), (20.0, 14.5), (10.0, 14.5), (10.0, 10.0))
+
 
 def _ape(est, truth) -> float:
     from evo.core import metrics
@@ -87,8 +89,12 @@ def main() -> None:
 
     t0 = time.perf_counter()
     if args.regen or not (data / "manifest.json").exists():
-        write_mapping_dataset(data, seed=0, cfg=MappingDatasetConfig(vlp16=True))
+        write_mapping_dataset(data, seed=0, cfg=MappingDatasetConfig(vlp16=False))
     gen_s = time.perf_counter() - t0
+    # the VLP-16 (300 000 points/s) is simulated on a shortened loop only, for the comparison
+    short = data.parent / (data.name + "_vlp16")
+    if args.regen or not (short / "manifest.json").exists():
+        write_mapping_dataset(short, seed=0, cfg=MappingDatasetConfig(vlp16=True, waypoints=SHORT_LOOP))
     if args.only_data:
         return
     manifest = json.loads((data / "manifest.json").read_text())
@@ -112,9 +118,12 @@ def main() -> None:
     kiss_cfg.write_text((data / "map.yaml").read_text().replace("  source: csv ", "  source: kiss_icp "))
     t_k = _run(kiss_cfg, data / "out_kiss")
     kiss = _grade(data, data / "out_kiss", scene)
-    # VLP-16 stream with the same EKF
-    t_v = _run(data / "map_vlp16.yaml", data / "out_vlp16")
-    vlp = _grade(data, data / "out_vlp16", scene)
+    # VLP-16 stream vs the mirror rig on the shortened loop, both with the EKF
+    t_v = _run(short / "map_vlp16.yaml", short / "out_vlp16")
+    vlp = _grade(short, short / "out_vlp16", scene)
+    t_s = _run(short / "map.yaml", short / "out_mirror")
+    mir_short = _grade(short, short / "out_mirror", scene)
+    short_m = json.loads((short / "manifest.json").read_text())["parameters"]
     rss_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 
     med = statistics.median(times)
@@ -124,6 +133,10 @@ def main() -> None:
         ("EKF odometry alone (robot_localization-like)", ape_ekf, None, None, "—"),
         ("EKF + NDT factor graph (Livox + mirror)", main["ape_m"], main["map_median_m"], main["map_p90_m"], f"{med:.1f} s"),
         ("KISS-ICP lidar-only + graph (Livox + mirror)", kiss["ape_m"], kiss["map_median_m"], kiss["map_p90_m"], f"{t_k:.1f} s"),
+    ]
+    short_rows = [
+        ("EKF + NDT factor graph (Livox + mirror)", mir_short["ape_m"], mir_short["map_median_m"],
+         mir_short["map_p90_m"], f"{t_s:.1f} s"),
         ("EKF + NDT factor graph (VLP-16)", vlp["ape_m"], vlp["map_median_m"], vlp["map_p90_m"], f"{t_v:.1f} s"),
     ]
     lines = ["| mode | APE RMSE (SE(3)-aligned) | map→truth median | map→truth p90 | mapping wall time |",
@@ -133,6 +146,7 @@ def main() -> None:
 
     for name, ape, mmed, p90, wall in rows:
         lines.append(f"| {name} | {f(ape)} | {f(mmed)} | {f(p90)} | {wall} |")
+    short_lines = lines[:2] + [f"| {n} | {f(a)} | {f(m)} | {f(p)} | {w} |" for n, a, m, p, w in short_rows]
     body = f"""
 Simulated NPP hall run (`mirrorlidar simulate mapping`, seed 0): {length:.1f} m closed loop in
 {duration:.1f} s (Husky at 0.5 m/s with stops and turns), {manifest['parameters']['n_points']:,} rig returns;
@@ -144,7 +158,14 @@ dataset generation {gen_s:.0f} s (0 = reused). Mapping with the dataset's `map.y
 Main mode: {main['nodes']} nodes, {main['ndt_accepted']} NDT factors accepted, {main['ndt_rejected']} rejected,
 {main['loops']} loop closures; stage seconds (last run): {json.dumps({k: round(v, 1) for k, v in main['seconds'].items()})}.
 KISS-ICP mode: {kiss['nodes']} nodes, {kiss['ndt_accepted']} accepted, {kiss['ndt_rejected']} rejected,
-{kiss['loops']} loops. VLP-16: {vlp['nodes']} nodes, {vlp['ndt_accepted']} accepted, {vlp['loops']} loops.
+{kiss['loops']} loops.
+
+VLP-16 beside the mirror rig on a shortened loop ({short_m['path_length_m']:.1f} m, {short_m['seconds']:.0f} s;
+the VLP-16's 300 000 points/s make the full loop too slow to simulate here), same EKF, same options:
+
+{chr(10).join(short_lines)}
+
+VLP-16: {vlp['nodes']} nodes, {vlp['ndt_accepted']} accepted, {vlp['loops']} loops.
 
 Targets (issue 6), full run:
 - APE RMSE ≤ 5 cm: {100 * main['ape_m']:.2f} cm — {ok(main['ape_m'] <= 0.05)}

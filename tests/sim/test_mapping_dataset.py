@@ -1,0 +1,114 @@
+"""`simulate mapping` → `mirrorlidar map` end to end on a shortened NPP loop, graded against truth.
+
+The dataset is the rig simulator's real output (Livox Risley pattern reflected by the spinning
+mirror, encoder-derived angles, 2 cm range noise), the robot's EKF odometry and AHRS in a ROS
+bag and a CSV, and the truth trajectory; the map is run through the CLI with the written
+map.yaml. Issue 6: APE ≤ 5 cm and ≥ 5× better than the EKF alone, map median ≤ 2 cm.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cli.main import app
+from toolkit.io.clouds import read_cloud
+from toolkit.io.trajectory import read_tum
+from toolkit.unwarp import Trajectory
+
+LOOP = "10,10;17.5,10;17.5,13.5;10,13.5;10,10"
+
+
+def _traj(path) -> Trajectory:
+    t = read_tum(path)
+    return Trajectory(t.t, t.poses)
+
+
+def _ape(est: Trajectory, truth: Trajectory) -> float:
+    from evo.core import metrics
+    from evo.core.trajectory import PoseTrajectory3D
+
+    t = est.t[(est.t >= truth.t[0]) & (est.t <= truth.t[-1])]
+    ref = PoseTrajectory3D(poses_se3=list(truth.interpolate(t)), timestamps=t)
+    e = PoseTrajectory3D(poses_se3=list(est.interpolate(t)), timestamps=t)
+    e.align(ref, correct_scale=False)
+    m = metrics.APE(metrics.PoseRelation.translation_part)
+    m.process_data((ref, e))
+    return float(m.get_statistic(metrics.StatisticsType.rmse))
+
+
+@pytest.fixture(scope="module")
+def mapped(tmp_path_factory):
+    data = tmp_path_factory.mktemp("mapping_ds")
+    out = tmp_path_factory.mktemp("mapping_out")
+    runner = CliRunner()
+    r = runner.invoke(app, ["simulate", "mapping", "--waypoints", LOOP, "--out", str(data)])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["map", str(data / "map.yaml"), "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    return data, out
+
+
+def test_dataset_files_and_manifest(mapped):
+    data, _ = mapped
+    manifest = json.loads((data / "manifest.json").read_text())
+    assert manifest["kind"] == "mapping" and manifest["truth"] == ["truth_tum.txt"]
+    for name in ("points.parquet", "calibration.json", "odometry.bag", "odometry_filtered.csv", "truth_tum.txt",
+                 "map.yaml"):
+        assert name in manifest["files"], name
+    assert 20.0 < manifest["parameters"]["path_length_m"] < 22.0
+    from toolkit.io.rosbag import list_topics, read_imu, read_odometry
+
+    topics = list_topics(data / "odometry.bag")
+    assert {"/odometry/filtered", "/husky_velocity_controller/odom", "/imu/data"} <= set(topics)
+    t_odo, poses, _ = read_odometry(data / "odometry.bag", "/odometry/filtered")
+    csv = np.loadtxt(data / "odometry_filtered.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(t_odo, csv[:, 0], atol=1e-6)
+    np.testing.assert_allclose(poses[:, :3, 3], csv[:, 1:4], atol=1e-6)
+    t_imu = read_imu(data / "odometry.bag", "/imu/data")[0]
+    assert 95 < 1 / np.median(np.diff(t_imu)) < 105
+    truth = _traj(data / "truth_tum.txt")
+    assert truth.t[0] == pytest.approx(t_odo[0], abs=0.02)  # one clock for everything
+
+
+def test_trajectory_accuracy(mapped):
+    data, out = mapped
+    truth = _traj(data / "truth_tum.txt")
+    csv = np.loadtxt(data / "odometry_filtered.csv", delimiter=",", skiprows=1)
+    ape_ekf = _ape(Trajectory.from_tum(csv), truth)
+    ape_map = _ape(_traj(out / "trajectory_tum.txt"), truth)
+    assert ape_map <= 0.05
+    assert ape_ekf >= 5 * ape_map
+
+
+def test_map_on_truth_surface_with_fields(mapped):
+    import open3d as o3d
+
+    from toolkit.sim.scenes import build_scene
+
+    data, out = mapped
+    cloud = read_cloud(out / "map.ply")
+    assert {"submap_id", "t"} <= set(cloud.fields)
+    d = build_scene("npp").raycaster.compute_distance(o3d.core.Tensor(cloud.xyz.astype(np.float32))).numpy()
+    assert np.median(d) <= 0.02
+    g = json.loads((out / "graph.json").read_text())
+    assert cloud.fields["submap_id"].max() == len(g["nodes"]) - 1
+    truth = _traj(data / "truth_tum.txt")
+    assert truth.t[0] - 1 <= cloud.fields["t"].min() and cloud.fields["t"].max() <= truth.t[-1] + 1
+    assert g["factors"]["ndt_loop"] >= 1 and g["factors"]["ahrs"] == len(g["nodes"])
+
+
+def test_bad_config_is_one_line_exit_2(mapped, tmp_path):
+    data, _ = mapped
+    bad = tmp_path / "bad.yaml"
+    bad.write_text((data / "map.yaml").read_text().replace("submap_distance_m: 1.5", "submap_distance_m: -1"))
+    r = CliRunner().invoke(app, ["map", str(bad), "-o", str(tmp_path / "o")])
+    assert r.exit_code == 2
+    assert "submap_distance_m" in r.output and len(r.output.strip().splitlines()) == 1
+    missing = tmp_path / "missing.yaml"
+    missing.write_text((data / "map.yaml").read_text().replace("points.parquet", "nope.parquet"))
+    r = CliRunner().invoke(app, ["map", str(missing), "-o", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "nope.parquet" in r.output
