@@ -14,7 +14,7 @@ import warnings
 
 import click
 
-from toolkit.errors import InputError
+from toolkit.errors import InputError, PartialInputWarning
 
 # Order here is the order in `mirrorlidar --help`.
 COMMAND_MODULES = ("simulate", "sync", "project", "calibrate", "map", "evaluate", "report", "reproduce")
@@ -62,12 +62,17 @@ def app(ctx: click.Context, debug: bool, verbose: int) -> None:
     ctx.obj["debug"] = debug
     level = logging.WARNING - 10 * min(verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
-    warnings.showwarning = _one_line_warning
+    if warnings.showwarning is not _one_line_warning:
+        _one_line_warning.default = warnings.showwarning  # type: ignore[attr-defined]
+        warnings.showwarning = _one_line_warning
 
 
 def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    """Warnings (e.g. PartialInputWarning: what part of an input was skipped) as one stderr line."""
-    click.echo(f"Warning: {message}", err=True)
+    """PartialInputWarning (what part of an input was skipped) as one stderr line; others as usual."""
+    if issubclass(category, PartialInputWarning):
+        click.echo(f"Warning: {message}", err=True)
+    else:
+        _one_line_warning.default(message, category, filename, lineno, file, line)  # type: ignore[attr-defined]
 
 
 for _name in COMMAND_MODULES:
