@@ -118,6 +118,10 @@ def test_pcd_reader_against_handmade_binary(tmp_path):
     np.testing.assert_array_equal(c.fields["intensity"], [r[3] for r in rows])
     np.testing.assert_array_equal(c.fields["uv"], [r[5:] for r in rows])
     assert set(c.fields) == {"intensity", "uv"}  # padding dropped
+    dup = tmp_path / "dup.pcd"
+    dup.write_bytes(_hand_pcd(["FIELDS x y z t t", "SIZE 4 4 4 4 4", "TYPE F F F F F", "POINTS 1", "DATA binary"],
+                              struct.pack("<5f", 1, 2, 3, 4, 5)))  # fmt: skip
+    assert {k: v.tolist() for k, v in read_cloud(dup).fields.items()} == {"t": [4.0], "t_4": [5.0]}
 
 
 def test_lzf_known_stream_and_round_trip():

@@ -301,7 +301,7 @@ def _pcd_records(path: Path, memmap: bool = False) -> np.ndarray:
         code = _PCD_TYPES.get((t.upper(), s))
         if code is None or c < 1:
             raise InputError(f"{path}: PCD field {name!r}: unsupported TYPE {t} SIZE {s} COUNT {c}")
-        key = name if name not in used and name != "_" else f"_pad{j}"
+        key = f"_pad{j}" if name == "_" else (name if name not in used else f"{name}_{j}")  # keep duplicates
         used.add(key)
         dtype_fields.append((key, code, (c,)) if c > 1 else (key, code))
     dtype = np.dtype(dtype_fields)
