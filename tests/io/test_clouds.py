@@ -391,3 +391,18 @@ def test_ascii_pcd_short_last_row_and_literal_nan(tmp_path):
     nan.write_text(head + "1 2 3\nnan nan nan\n")  # PCL's invalid point, not a short row
     c = read_cloud(nan, nonfinite="keep")
     assert len(c) == 2 and np.isnan(c.xyz[1]).all()
+
+
+def test_las_fields_named_like_standard_dimensions(tmp_path):
+    import laspy
+
+    xyz = np.array([[0.0, 0, 0], [1, 1, 1], [2, 2, 2]])
+    fields = {"intensity": np.array([0.5, 1.25, 70000.0]), "classification": np.array([300, 1, 2]),
+              "point_source_id": np.array([1.5, 2.5, 3.5]), "red": np.array([1, 2, 3], dtype=np.uint8)}  # fmt: skip
+    write_cloud(tmp_path / "s.las", xyz, fields)
+    c = read_cloud(tmp_path / "s.las")
+    for k, v in fields.items():
+        np.testing.assert_array_equal(c.fields[k], v)  # exact values back under their own names
+    las = laspy.read(tmp_path / "s.las")
+    assert las.intensity.tolist() == [0, 1, 65535]  # viewers still get a usable standard intensity
+    assert las.classification.tolist() == [255, 1, 2]

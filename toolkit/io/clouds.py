@@ -748,7 +748,7 @@ def _crs_string(crs: object) -> str | None:
 
 
 def _las_fields(points: object, extra_names: list[str], point_format: object) -> dict[str, np.ndarray]:
-    dims = set(point_format.dimension_names)  # type: ignore[attr-defined]
+    dims = set(point_format.dimension_names) - set(extra_names)  # type: ignore[attr-defined]
     fields: dict[str, np.ndarray] = {"intensity": np.asarray(points["intensity"])}  # type: ignore[index]
     fields["classification"] = np.asarray(points["classification"])  # type: ignore[index]
     if "gps_time" in dims:
@@ -757,7 +757,9 @@ def _las_fields(points: object, extra_names: list[str], point_format: object) ->
         for c in ("red", "green", "blue"):
             fields[c] = np.asarray(points[c])  # type: ignore[index]
     for k in extra_names:
-        fields[k] = np.asarray(points[k])  # type: ignore[index]
+        # "scalar_<dim>" holds a field whose name is a standard dimension it does not fit (see _write_las)
+        name = k[7:] if k.startswith("scalar_") and (k[7:] in dims or k[7:] == "t") else k
+        fields[name] = np.asarray(points[k])  # type: ignore[index]
     return fields
 
 
@@ -857,6 +859,7 @@ def _write_las(
     header.scales = np.array([scale] * 3)
     standard: dict[str, np.ndarray] = {}
     extra: dict[str, np.ndarray] = {}
+    reserved = set(header.point_format.dimension_names) | {"t"}
     for k, v in fields.items():
         if k == "intensity" and _fits_uint(v, 16):
             standard["intensity"] = v.astype(np.uint16)
@@ -866,6 +869,13 @@ def _write_las(
             standard["gps_time"] = v.astype(np.float64)
         elif k in ("red", "green", "blue") and has_rgb and _fits_uint(v, 16):
             standard[k] = v.astype(np.uint16)
+        elif k in reserved:  # a standard name whose values do not fit it: exact values as extra bytes
+            extra[f"scalar_{k}"] = v
+            if k in ("intensity", "classification") and v.dtype.kind in "fiub":  # viewers still see them
+                top = 2**16 - 1 if k == "intensity" else 255
+                standard[k] = np.clip(np.nan_to_num(np.round(v.astype(np.float64))), 0, top).astype(
+                    np.uint16 if k == "intensity" else np.uint8
+                )
         else:
             extra[k] = v
     for k, v in extra.items():
