@@ -189,14 +189,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, help="speed data set (else simulated: 3.4 s per station)")
     ap.add_argument("--basin-data", type=Path, help="accuracy/basin data set (else simulated: 1 s per station)")
-    ap.add_argument("--quick", action="store_true", help="fewer runs and seeds")
+    ap.add_argument("--quick", action="store_true", help="2 seeds per basin cell instead of 3")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         t0 = time.perf_counter()
         big = dataset(args.data, 3.4, tmp, "speed", seed=1)
         small = dataset(args.basin_data, 1.0, tmp, "basin", seed=0)
-        speed, _ = speed_section(big, 3 if args.quick else RUNS)
+        speed, _ = speed_section(big, RUNS)
         accuracy = accuracy_section(small)
         basin = basin_section(small, args.quick)
         body = f"""

@@ -86,7 +86,8 @@ def command(config_path: str, output: str, model: str | None, compare_models: bo
         ("time (s)", f"{result.seconds:.1f}"),
     ]
     if result.initial_azimuth_rad is not None:
-        rows.insert(1, ("initial azimuth (deg)", f"{math.degrees(result.initial_azimuth_rad):.2f}"))
+        rows.insert(1, ("initial azimuth, tilt (deg)",
+                        f"{math.degrees(result.initial_azimuth_rad):.2f}, {result.initial_tilt_deg:.2f}"))
     for s in result.stations.values():
         tb = s.pose_tait_bryan
         rows.append((f"{s.name} ({s.role})", f"rms {s.rms_m * 1000:.2f} mm, n {s.n_correspondences}, "

@@ -59,8 +59,9 @@ def _pose_error(T_est, T_true):
 
 
 def test_calibration_from_nominal_design_recovers_the_mirror(scene, data, result):
-    # the coarse search found the normal's azimuth about the axis (true 63°)
+    # the coarse search found the normal's azimuth about the axis (true 63°) and the tilt (52.1°)
     assert abs(np.rad2deg(result.initial_azimuth_rad) - np.rad2deg(scene.truth_azimuth)) < 2.0
+    assert abs(result.initial_tilt_deg - 52.1) < 0.5
     e = _livox_errors(result, data)
     assert np.sqrt(np.mean(e**2)) < 2e-3 and np.percentile(e, 95) < 4e-3
     np.testing.assert_allclose(result.mirror_plane, scene.truth_plane, atol=2e-3)
@@ -129,3 +130,61 @@ def test_register_station_pose_only_at_gimbal_lock(scene, data, station_poses, p
     dt, da = _pose_error(res.pose, T)
     assert dt < 3e-3 and da < 0.02
     assert res.covariance.shape == (6, 6) and hist[-1].stage == "validation:s1"
+
+
+def test_initial_mirror_from_the_config_skips_the_search(scene, data):
+    """A given initial mirror (tilt 0.5° off, axis zero) is used as is and converges to the truth."""
+    from toolkit.geometry.mirror import nominal_mirror_plane
+
+    initial = MirrorParams(nominal_mirror_plane(scene.truth_azimuth + 0.01, 52.1 + 0.5, 0.153), [0, 0, 0, 0])
+    prob = CalibrationProblem(scene.gt, data["stations"], [], initial=initial)
+    res = calibrate_problem(prob, SolverConfig(max_points_per_station=20000), ground_truth=data["gt"])
+    assert res.initial_azimuth_rad is None and res.initial_tilt_deg is None
+    e = _livox_errors(res, data)
+    assert np.sqrt(np.mean(e**2)) < 2e-3
+    for name in ("s2", "s3"):
+        assert _pose_error(res.stations[name].pose, data["truth"][name])[0] < 3e-3
+
+
+def test_search_finds_azimuth_and_tilt_of_an_off_nominal_mirror(scene, data):
+    """Design tilt 2.5° away from the rig's (52.1°): the search recovers azimuth and tilt."""
+    from toolkit.calibration.initialise import search_mirror
+
+    rng = np.random.default_rng(0)
+    samples = []
+    for st in data["stations"]:
+        rows = rng.choice(np.flatnonzero(np.linalg.norm(st.raw, axis=1) > 3.0), 2000, replace=False)
+        samples.append((st.raw[rows], st.theta[rows], st.pose))
+    params, found = search_mirror(data["gt"], samples, np.zeros(4), tilt_deg=54.6, distance_m=0.15,
+                                  tilt_range_deg=4.0, cap_m=0.5)
+    assert abs(np.rad2deg(found.azimuth_rad - scene.truth_azimuth)) < 1.0
+    assert abs(found.tilt_deg - 52.1) < 0.4
+    assert found.tried.shape[1] == 3 and found.score_m == found.tried[:, 2].min()
+    np.testing.assert_allclose(np.linalg.norm(params.plane[:3]), 1.0)
+
+
+def test_problem_from_config_reads_files(tmp_path, scene, data):
+    """Config → arrays through toolkit.io (CSV logs, PCD), initial values and model carried over."""
+    import yaml
+
+    from toolkit.calibration import load_config, problem_from_config
+    from toolkit.geometry.tait_bryan import tait_bryan_from_pose
+    from toolkit.io.clouds import write_cloud
+    from toolkit.io.csvlog import write_log
+
+    st = data["stations"][0]
+    write_cloud(tmp_path / "gt.pcd", scene.gt[::50])
+    n = 1000
+    write_log(tmp_path / "s2.csv", {"x": st.raw[:n, 0], "y": st.raw[:n, 1], "z": st.raw[:n, 2],
+                                    "angle": st.theta[:n], "intensity": np.zeros(n), "t": np.arange(n) * 1e-5})
+    cfg = {"ground_truth": "gt.pcd", "model": "paper",
+           "initial": {"mirror_plane": [float(v) for v in scene.truth_plane], "axis": {"py": 0.001}},
+           "stations": [{"name": "s2", "log": "s2.csv",
+                         "pose_tait_bryan": [float(v) for v in tait_bryan_from_pose(st.pose)]}]}
+    (tmp_path / "calib.yaml").write_text(yaml.safe_dump(cfg))
+    prob = problem_from_config(load_config(tmp_path / "calib.yaml"))
+    assert prob.model == "paper" and len(prob.ground_truth) == len(scene.gt[::50])
+    np.testing.assert_allclose(prob.stations[0].raw, st.raw[:n], atol=1e-6)
+    np.testing.assert_allclose(prob.stations[0].pose, st.pose, atol=1e-6)
+    np.testing.assert_allclose(prob.initial.plane, scene.truth_plane, atol=1e-9)
+    assert prob.initial.axis[0] == 0.001

@@ -26,7 +26,7 @@ import numpy as np
 from toolkit.calibration.config import CalibrationConfig, SolverConfig
 from toolkit.calibration.correspondences import GroundTruth
 from toolkit.calibration.decimate import range_mask, subsample, voxel_rows
-from toolkit.calibration.initialise import search_azimuth
+from toolkit.calibration.initialise import MirrorSearch, search_mirror
 from toolkit.calibration.optimise import Observations, OptimiseOutcome, optimise
 from toolkit.calibration.parameters import N_CALIB, N_POSE, MirrorParams
 from toolkit.calibration.result import CalibrationResult, IterationRecord, StationResult
@@ -80,7 +80,7 @@ def decimate_station(st: StationData, params: MirrorParams, model: str, solver: 
 
 
 def _initial_params(problem: CalibrationProblem, gt: GroundTruth, solver: SolverConfig,
-                    rng: np.random.Generator) -> tuple[MirrorParams, float | None]:
+                    rng: np.random.Generator) -> tuple[MirrorParams, MirrorSearch | None]:
     if problem.initial is not None:
         return problem.initial, None
     samples = []
@@ -88,9 +88,10 @@ def _initial_params(problem: CalibrationProblem, gt: GroundTruth, solver: Solver
         rows = np.flatnonzero(range_mask(st.raw, solver.min_range_m, solver.max_range_m))
         rows = subsample(rows, solver.search_points, rng)
         samples.append((st.raw[rows], st.theta[rows], st.pose))
-    params, search = search_azimuth(gt, samples, problem.initial_axis, problem.model,
-                                    solver.azimuth_step_deg, cap_m=max(solver.radius_m))
-    return params, search.azimuth_rad
+    params, search = search_mirror(gt, samples, problem.initial_axis, problem.model, solver.azimuth_step_deg,
+                                   solver.nominal_tilt_deg, solver.nominal_distance_m, solver.tilt_search_deg,
+                                   cap_m=max(solver.radius_m))
+    return params, search
 
 
 def _station_stats(outcome: OptimiseOutcome, i: int) -> tuple[float, int]:
@@ -129,7 +130,7 @@ def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None =
     gt = ground_truth or GroundTruth.build(problem.ground_truth, solver.normal_knn)
     t = lap("ground_truth", t0)
     # 0. initialise
-    params, azimuth = _initial_params(problem, gt, solver, rng)
+    params, search = _initial_params(problem, gt, solver, rng)
     t = lap("initialise", t)
     # 1. decimate (raw rows kept)
     observations = [decimate_station(st, params, problem.model, solver, rng) for st in problem.stations]
@@ -163,7 +164,8 @@ def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None =
         rms_m=math.sqrt(ne.sq / max(ne.n_res, 1)), n_correspondences=int(ne.n),
         iterations=out.iterations, converged=out.converged, covariance=cov_full,
         residual=solver.residual, robust=solver.robust, history=history,
-        initial_azimuth_rad=azimuth, seconds=time.perf_counter() - t0, timings=timings,
+        initial_azimuth_rad=None if search is None else search.azimuth_rad,
+        initial_tilt_deg=None if search is None else search.tilt_deg, seconds=time.perf_counter() - t0, timings=timings,
     )
 
 

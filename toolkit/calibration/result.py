@@ -65,7 +65,8 @@ class CalibrationResult:
     residual: str
     robust: str
     history: list[IterationRecord] = field(default_factory=list)
-    initial_azimuth_rad: float | None = None
+    initial_azimuth_rad: float | None = None  # from the search (None: initial mirror given)
+    initial_tilt_deg: float | None = None
     seconds: float = 0.0
     timings: dict[str, float] = field(default_factory=dict)  # seconds per step of eq. 13
 
@@ -101,6 +102,7 @@ class CalibrationResult:
             "robust": self.robust,
             "initial_azimuth_deg": (None if self.initial_azimuth_rad is None
                                     else float(np.rad2deg(self.initial_azimuth_rad))),
+            "initial_tilt_deg": None if self.initial_tilt_deg is None else float(self.initial_tilt_deg),
             "seconds": float(self.seconds),
             "timings_s": {k: float(v) for k, v in self.timings.items()},
             "history": [h.as_dict() for h in self.history],
