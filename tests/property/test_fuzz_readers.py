@@ -338,3 +338,33 @@ def test_csv_row_diagnosis_agrees_with_the_parser(fields):
         return
     for j, c in enumerate(LOG_COLUMNS):
         assert cols[c][0] == float(fields[j])
+
+
+@st.composite
+def named_clouds(draw):
+    n = draw(st.integers(1, 30))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    xyz = rng.uniform(-1e3, 1e3, size=(n, 3))
+    names = draw(st.lists(st.sampled_from(["intensity", "t", "distance", "submap_id", "ring", "classification",
+                                           "angle", "gps_time", "red", "nx"]), unique=True, max_size=5))  # fmt: skip
+    fields = {}
+    for name in names:
+        kind = draw(st.sampled_from(["f8", "f4", "u1", "u2", "i4"]))
+        fields[name] = (rng.uniform(0, 250, n)).astype(kind)
+    return xyz, fields
+
+
+@FUZZ
+@given(named_clouds(), st.sampled_from([".ply", ".las", ".laz", ".parquet", ".csv", ".txt", ".pcd"]))
+def test_every_format_round_trips_any_named_fields(cloud, ext):
+    xyz, fields = cloud
+    p = WORK / f"any{ext}"
+    write_cloud(p, xyz, fields, pcd_xyz_dtype="float64")
+    c = read_cloud(p)
+    np.testing.assert_allclose(c.xyz, xyz, rtol=0, atol=0.5e-4 + 1e-9 if ext in (".las", ".laz") else 0)
+    for k, v in fields.items():
+        np.testing.assert_array_equal(
+            c.fields[k].astype(v.dtype),
+            v,
+            err_msg=f"{ext} {k}",  # text keeps values, not dtypes
+        )
