@@ -11,6 +11,7 @@ ground truth. "ours" is the mapping stage's NDT factor matcher, ``toolkit.mappin
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -104,7 +105,9 @@ def main() -> None:
                 return np.asarray(r.T_target_source)
 
             methods[f"small_gicp {kind} ({THREADS} threads)"] = sg
-        sg_version = getattr(small_gicp, "__version__", "installed")
+        from importlib import metadata
+
+        sg_version = metadata.version("small_gicp")
     except ImportError:
         sg_version = "absent"
     lines = ["| method | translation error [m] | rotation error [°] | wall time median (min–max), runs |",
@@ -116,11 +119,15 @@ def main() -> None:
         lines.append(f"| {name} | {et:.4f} | {er:.3f} | {1e3 * r['median']:.0f} ms "
                      f"({1e3 * r['min']:.0f}–{1e3 * r['max']:.0f}), {r['runs']} |")
         print(lines[-1], flush=True)
-    body = (f"Two real outdoor scans ({len(tgt_xyz):,} and {len(src_xyz):,} points, fast_gicp's test pair) "
+    load = os.getloadavg()[0]
+    body = (f"Load average {load:.1f} on {os.cpu_count()} cores when done (shared machine). "
+            f"Two real outdoor scans ({len(tgt_xyz):,} and {len(src_xyz):,} points, fast_gicp's test pair) "
             f"against their ground-truth relative pose (|t| = {np.linalg.norm(truth[:3, 3]):.3f} m, "
             f"{np.degrees(np.linalg.norm(Rotation.from_matrix(truth[:3, :3]).as_rotvec())):.2f}°). Identity start, "
             f"{VOXEL} m voxels, correspondences ≤ {MAX_CORR} m, preprocessing inside the timing. small_gicp "
-            f"{sg_version}.\n\n" + "\n".join(lines) + "\n")
+            f"{sg_version}. The reference pose comes with the data set (fast_gicp's test truth, itself "
+            f"estimated), so errors of 1–3 cm are the level at which the methods agree with it.\n\n"
+            + "\n".join(lines) + "\n")
     path = write_results("registration", "Registration of two real scans (NDT, ICP, GICP)", body)
     print(path.read_text())
 
