@@ -479,11 +479,9 @@ def test_skipped_points_are_reported_once_on_one_line(tmp_path):
     xyz[[3, 70]] = np.nan
     write_cloud(tmp_path / "cmp.ply", xyz)
     write_cloud(tmp_path / "ref.ply", np.nan_to_num(xyz) + 0.01)
-    p = _cli(
-        "evaluate", "c2c", tmp_path / "cmp.ply", tmp_path / "ref.ply", "-o", tmp_path / "out", cwd=tmp_path
-    )
-    assert p.returncode == 0, p.stderr
-    lines = [ln for ln in p.stderr.splitlines() if "dropped" in ln]
+    r = run("evaluate", "c2c", tmp_path / "cmp.ply", tmp_path / "ref.ply", "-o", tmp_path / "out")
+    assert r.exit_code == 0, r.output
+    lines = [ln for ln in r.stderr.splitlines() if "dropped" in ln]
     assert lines == [f"Warning: {tmp_path / 'cmp.ply'}: dropped 2 of 400 points with non-finite coordinates "
-                     "(first: point 3)"], p.stderr  # fmt: skip
+                     "(first: point 3)"], r.stderr  # fmt: skip
     assert (tmp_path / "out" / "c2c.json").exists()
