@@ -24,7 +24,7 @@ from benchmarks._common import repeat, write_results  # noqa: E402
 from reports.build import build_report, render_pdf  # noqa: E402
 from reports.render3d import Layer, _prepare, _render_matplotlib, render_cloud  # noqa: E402
 
-N_MAP = 400_000
+N_MAP = 200_000
 
 
 def main() -> None:
@@ -33,7 +33,7 @@ def main() -> None:
         run = make_run(tmp, n_map=N_MAP)
         rows = []
         r = repeat(lambda: build_report(run, pdf=False), runs=5)
-        rows.append(("report, HTML only (8 sections, 2 maps of 400 k / 267 k points)", r))
+        rows.append(("report, HTML only (8 sections, 2 maps of 200 k / 133 k points)", r))
         r_pdf = repeat(lambda: render_pdf(run / "report.html", tmp / "r.pdf"), runs=5)
         rows.append(("WeasyPrint PDF of that HTML", r_pdf))
         r = repeat(lambda: build_report(run, pdf=True), runs=5)

@@ -33,7 +33,7 @@ log = logging.getLogger(__name__)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 MAPPING_SECONDS = 120.0  # of the NPP loop in a freshly simulated set (the whole loop is ~400 s)
-SUPPLEMENT_MAPPING_SECONDS = 60.0  # when sample_data/ has no mapping run
+SUPPLEMENT_MAPPING_SECONDS = 45.0  # when sample_data/ has no mapping run
 
 
 class Skip(Exception):  # noqa: N818 - a control-flow signal, not an error

@@ -22,7 +22,7 @@ def _room(rng, n, z_top=3.0):
     return np.column_stack([x, y, z])
 
 
-def make_run(root: Path, seed: int = 1, n_map: int = 30000) -> Path:
+def make_run(root: Path, seed: int = 1, n_map: int = 12000) -> Path:
     rng = np.random.default_rng(seed)
     run = root / "run"
     # sync: health JSON + timing series

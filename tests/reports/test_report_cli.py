@@ -9,7 +9,7 @@ from cli.main import app
 
 def test_report_command_writes_html(run_dir, tmp_path):
     out = tmp_path / "out"
-    res = CliRunner().invoke(app, ["report", str(run_dir / "evaluation"), "-o", str(out), "--no-pdf"])
+    res = CliRunner().invoke(app, ["report", str(run_dir / "evaluation" / "planes"), "-o", str(out), "--no-pdf"])
     assert res.exit_code == 0, res.output
     assert (out / "report.html").is_file() and (out / "report_manifest.json").is_file()
     assert not (out / "report.pdf").exists()
