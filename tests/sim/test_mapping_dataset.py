@@ -112,3 +112,29 @@ def test_bad_config_is_one_line_exit_2(mapped, tmp_path):
     missing.write_text((data / "map.yaml").read_text().replace("points.parquet", "nope.parquet"))
     r = CliRunner().invoke(app, ["map", str(missing), "-o", str(tmp_path / "o")])
     assert r.exit_code == 2 and "nope.parquet" in r.output
+
+
+def test_vlp16_stream_maps_with_the_same_pipeline(tmp_path):
+    """The VLP-16 beside the rig (Fig. 9–18): its pcap through `map` with map_vlp16.yaml."""
+    import open3d as o3d
+
+    from toolkit.sim.scenes import build_scene
+
+    data, out = tmp_path / "ds", tmp_path / "out"
+    runner = CliRunner()
+    r = runner.invoke(app, ["simulate", "mapping", "--waypoints", LOOP, "--seconds", "9", "--vlp16",
+                            "--out", str(data)])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["map", str(data / "map_vlp16.yaml"), "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    g = json.loads((out / "graph.json").read_text())
+    assert g["input"]["lidar_kind"] == "vlp16" and len(g["nodes"]) >= 2
+    assert len(g["ndt"]["accepted"]) >= 1
+    cloud = read_cloud(out / "map.ply")
+    d = build_scene("npp").raycaster.compute_distance(o3d.core.Tensor(cloud.xyz.astype(np.float32))).numpy()
+    # 9 s, no loop: a few centimetres (a wrong sensor frame or clock gives tens of centimetres)
+    assert np.median(d) <= 0.035
+    truth = _traj(data / "truth_tum.txt")
+    est = _traj(out / "trajectory_tum.txt")
+    err = np.linalg.norm(est.positions - truth.interpolate(est.t)[:, :3, 3], axis=1)
+    assert np.max(err) < 0.05

@@ -34,6 +34,10 @@ log = logging.getLogger(__name__)
 LIVOX_MOUNT_TB = (0.0, 0.0, 0.9, 0.0, -np.pi / 2, 0.0)
 #: base_link ← VLP-16: level, 1.2 m above the base, in front of the mirror mast
 VLP16_MOUNT_TB = (0.25, 0.0, 1.2, 0.0, 0.0, 0.0)
+#: the simulator's VLP-16 frame (manual: x = R cosω sinα, y = R cosω cosα) from the frame of the
+#: points as decoded by velodyne-decoder (toolkit.io.velodyne): a quarter turn about z, measured
+#: on the simulated data (median map-to-truth distance 4 mm with it, 0.27 m without)
+VLP16_SIM_FROM_DECODED_KA = np.pi / 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,11 +76,18 @@ def _pose_fn(truth: Trajectory, mount: np.ndarray) -> Callable[[np.ndarray], np.
 
 
 def _map_yaml(cfg: MappingDatasetConfig, vlp16: bool) -> str:
-    tb = VLP16_MOUNT_TB if vlp16 else LIVOX_MOUNT_TB
+    tb = LIVOX_MOUNT_TB
+    if vlp16:  # base_link ← decoded VLP-16 points
+        from toolkit.geometry.tait_bryan import rot_z, tait_bryan_from_pose
+
+        m = pose_from_tait_bryan(np.array(VLP16_MOUNT_TB))
+        m[:3, :3] = m[:3, :3] @ rot_z(VLP16_SIM_FROM_DECODED_KA)
+        tb = tuple(float(v) for v in tait_bryan_from_pose(m))
     tb_text = ", ".join(f"{v:.9g}" for v in tb)
     if vlp16:
         lidar = ("lidar:\n  kind: vlp16\n  pcap: vlp16.pcap\n  time_offset_file: vlp16_time.json\n"
-                 f"  extrinsic_tait_bryan: [{tb_text}]\n  min_range_m: 1.0\n  max_range_m: 80.0\n")
+                 f"  extrinsic_tait_bryan: [{tb_text}]   # base_link <- VLP-16 (decoded frame)\n"
+                 "  min_range_m: 1.0\n  max_range_m: 80.0\n  decimate: 4\n")
     else:
         lidar = ("lidar:\n  kind: mirror\n  points: points.parquet\n  calibration: calibration.json\n"
                  f"  extrinsic_tait_bryan: [{tb_text}]   # base_link <- Livox\n"
