@@ -109,11 +109,13 @@ def test_history_covariance_and_json(tmp_path, result):
 
 
 def test_physical_model_fits_physical_data_better_than_the_paper_form(scene, data, result):
-    prob = CalibrationProblem(scene.gt, data["stations"], [], model="paper")
-    paper = calibrate_problem(prob, SolverConfig(), ground_truth=data["gt"])
-    assert paper.model == "paper"
+    solver = SolverConfig(max_points_per_station=10000, radius_m=[0.5, 0.1])
+    fits = {m: calibrate_problem(CalibrationProblem(scene.gt, data["stations"], [], model=m), solver,
+                                 ground_truth=data["gt"]) for m in ("physical", "paper")}
+    assert fits["paper"].model == "paper"
     # eq. 11 as printed mislocates every point by −2·P_int: the pose absorbs the mean, not the spread
-    assert paper.rms_m > 1.3 * result.rms_m, (paper.rms_m, result.rms_m)
+    assert fits["paper"].rms_m > 1.3 * fits["physical"].rms_m, {m: r.rms_m for m, r in fits.items()}
+    assert abs(fits["physical"].rms_m - result.rms_m) < 0.1 * result.rms_m
 
 
 def test_register_station_pose_only_at_gimbal_lock(scene, data, station_poses, perturbed):

@@ -13,6 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+#: threads per KD-tree query (SciPy `workers`; -1 = all cores)
+KD_WORKERS = -1
+
 
 @dataclass
 class GroundTruth:
@@ -45,7 +48,7 @@ class GroundTruth:
             self._variation = np.full(len(self.points), np.nan)
         todo = np.unique(idx[np.isnan(self._variation[idx])])
         if len(todo):
-            _, nb = self.tree.query(self.points[todo], k=self.normal_knn, workers=-1)
+            _, nb = self.tree.query(self.points[todo], k=self.normal_knn, workers=KD_WORKERS)
             X = self.points[nb]
             X = X - X.mean(axis=1, keepdims=True)
             w, V = np.linalg.eigh(np.einsum("nki,nkj->nij", X, X))
@@ -92,7 +95,7 @@ class NearestCache:
             todo = np.flatnonzero(~(np.linalg.norm(points - self.at, axis=1) <= self.tolerance_m))
         self.bound = bound
         if len(todo):
-            _, j = gt.tree.query(points[todo], k=1, distance_upper_bound=bound, workers=-1)
+            _, j = gt.tree.query(points[todo], k=1, distance_upper_bound=bound, workers=KD_WORKERS)
             self.index[todo] = j
             self.at[todo] = points[todo]
         d = np.full(len(points), np.inf)
@@ -114,7 +117,7 @@ def match(gt: GroundTruth, points: np.ndarray, radius_m: float,
     if cache is not None:
         d, j = cache.nearest(gt, points, radius_m)
     else:
-        d, j = gt.tree.query(points, k=1, distance_upper_bound=radius_m, workers=-1)
+        d, j = gt.tree.query(points, k=1, distance_upper_bound=radius_m, workers=KD_WORKERS)
     q = np.flatnonzero(np.isfinite(d))
     normal = None
     if max_variation is not None:
@@ -126,5 +129,5 @@ def match(gt: GroundTruth, points: np.ndarray, radius_m: float,
 
 def nn_distance(gt: GroundTruth, points: np.ndarray, cap_m: float) -> np.ndarray:
     """Nearest-neighbour distances capped at `cap_m` (the score of the azimuth search)."""
-    d, _ = gt.tree.query(np.asarray(points, dtype=float), k=1, distance_upper_bound=cap_m, workers=-1)
+    d, _ = gt.tree.query(np.asarray(points, dtype=float), k=1, distance_upper_bound=cap_m, workers=KD_WORKERS)
     return np.minimum(d, cap_m)
