@@ -72,6 +72,19 @@ def _distance_cloud(folder: Path):
     return None
 
 
+def ceiling_mask(z: np.ndarray, slab_m: float = 0.5, min_share: float = 0.05) -> np.ndarray:
+    """True for points below an indoor ceiling: when the top `slab_m` of the cloud holds at least
+    `min_share` of its points (a ceiling), those points are dropped from top views."""
+    z = np.asarray(z, dtype=float)
+    if z.size == 0:
+        return np.ones(0, dtype=bool)
+    top = np.nanpercentile(z, 99.5)
+    slab = z > top - slab_m
+    if slab.mean() < min_share:
+        return np.ones(z.size, dtype=bool)
+    return ~slab & (z < top)
+
+
 def _c2c(ctx: Context, path: Path, sec: Section, idx: int) -> str:
     import pandas as pd
 
@@ -111,8 +124,11 @@ def _c2c(ctx: Context, path: Path, sec: Section, idx: int) -> str:
             xyz = _read_xyz(cloud)
     if xyz is not None and d is not None and len(xyz) == len(d):
         sec.artefacts.append(cloud)
-        parts.append(_render(ctx, sec, [Layer(xyz, np.abs(d))], f"c2c_render_{idx}", "top",
-                             "Compared cloud coloured by distance to the reference (Figs. 11/16-like)",
+        keep = ceiling_mask(xyz[:, 2])
+        cut = int((~keep).sum())
+        parts.append(_render(ctx, sec, [Layer(xyz[keep], np.abs(d[keep]))], f"c2c_render_{idx}", "top",
+                             "Compared cloud coloured by distance to the reference (Figs. 11/16-like)"
+                             + (f"; {cut:,} ceiling points removed" if cut else ""),
                              scalar_label="distance (m)", cmap="jet",
                              clim=(0.0, float(np.nanpercentile(np.abs(d), 98)))))
     parts.append(stage_figures(ctx, path.parent, sec))
@@ -142,7 +158,11 @@ def build(ctx: Context) -> Section | None:
         if len(layers) == 2:
             parts.append(_render(ctx, sec, layers, "maps_overlay_iso", "iso",
                                  "Livox + mirror (blue) and VLP-16 (red) maps (Fig. 9-like)"))
-            parts.append(_render(ctx, sec, layers, "maps_overlay_top", "top", "Top-down view (Fig. 10-like)"))
+            top = [Layer(ly.xyz[ceiling_mask(ly.xyz[:, 2])], color=ly.color, label=ly.label) for ly in layers]
+            cut = sum(len(a.xyz) - len(b.xyz) for a, b in zip(layers, top, strict=True))
+            parts.append(_render(ctx, sec, top[::-1], "maps_overlay_top", "top",
+                                 "Top-down view (Fig. 10-like)"
+                                 + (f"; {cut:,} ceiling points removed" if cut else "")))
         for p, label, fig in ((livox[0] if livox else None, "Livox + mirror", "Fig. 14"),
                               (vlp[0] if vlp else None, "VLP-16", "Fig. 15")):
             if p is None:

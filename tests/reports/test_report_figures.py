@@ -42,3 +42,14 @@ def test_render_colours_by_scalar(tmp_path, view):
 def test_render_rejects_empty(tmp_path):
     with pytest.raises(ValueError):
         render_cloud([Layer(np.full((10, 3), np.nan))], tmp_path / "x.png")
+
+
+def test_ceiling_mask_drops_only_a_ceiling():
+    from reports.sections.maps import ceiling_mask
+
+    rng = np.random.default_rng(0)
+    room = np.r_[rng.uniform(0, 2.5, 800), np.full(200, 3.0)]  # 20 % of the points on a ceiling at 3 m
+    keep = ceiling_mask(room)
+    assert keep[:800].mean() > 0.95 and not keep[800:].any()
+    outdoor = rng.uniform(0, 30, 1000)  # no slab: nothing removed (but the top 0.5 % outliers)
+    assert ceiling_mask(outdoor).mean() == 1.0
