@@ -118,7 +118,8 @@ def test_physical_model_fits_physical_data_better_than_the_paper_form(scene, dat
     assert abs(fits["physical"].rms_m - result.rms_m) < 0.1 * result.rms_m
 
 
-def test_register_station_pose_only_at_gimbal_lock(scene, data, station_poses, perturbed):
+@pytest.mark.parametrize("method", ["lm", "gn"])
+def test_register_station_pose_only_at_gimbal_lock(scene, data, station_poses, perturbed, method):
     """eq. 3 from 0.1 m / 1° off with the true mirror; fi = −90° exactly does no harm."""
     STATION_POSES, perturb = station_poses, perturbed
     rng = np.random.default_rng(5)
@@ -128,7 +129,8 @@ def test_register_station_pose_only_at_gimbal_lock(scene, data, station_poses, p
     raw, th, _ = scene.scan(T, 0.4, 0.02, seed=21)
     st = StationData("s1", raw, th, perturb(tb, rng, 0.1, 1.0))
     mirror = MirrorParams(scene.truth_plane, scene.truth_axis)
-    res, hist = register_station(data["gt"], st, mirror, "physical", SolverConfig(radius_m=[1.0, 0.5, 0.2, 0.1]))
+    res, hist = register_station(data["gt"], st, mirror, "physical",
+                                 SolverConfig(radius_m=[1.0, 0.5, 0.2, 0.1], method=method))
     dt, da = _pose_error(res.pose, T)
     assert dt < 3e-3 and da < 0.02
     assert res.covariance.shape == (6, 6) and hist[-1].stage == "validation:s1"
