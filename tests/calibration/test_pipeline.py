@@ -136,14 +136,22 @@ def test_register_station_pose_only_at_gimbal_lock(scene, data, station_poses, p
     assert res.covariance.shape == (6, 6) and hist[-1].stage == "validation:s1"
 
 
-def test_initial_mirror_from_the_config_skips_the_search(scene, data):
-    """A given initial mirror (tilt 0.5° off, axis zero) is used as is and converges to the truth."""
+@pytest.mark.parametrize("tilt_off, refine", [(0.5, False), (2.0, True)])
+def test_initial_mirror_from_the_config(scene, data, tilt_off, refine):
+    """A given initial mirror (axis zero) is used as is, or first refined in tilt and azimuth:
+    2° off in tilt, used as is, the solver would settle with both stations ~0.2 m low."""
+    from toolkit.calibration.initialise import design_from_plane
     from toolkit.geometry.mirror import nominal_mirror_plane
 
-    initial = MirrorParams(nominal_mirror_plane(scene.truth_azimuth + 0.01, 52.1 + 0.5, 0.153), [0, 0, 0, 0])
-    prob = CalibrationProblem(scene.gt, data["stations"], [], initial=initial)
-    res = calibrate_problem(prob, SolverConfig(max_points_per_station=20000), ground_truth=data["gt"])
-    assert res.initial_azimuth_rad is None and res.initial_tilt_deg is None
+    plane = nominal_mirror_plane(scene.truth_azimuth + 0.01, 52.1 + tilt_off, 0.153)
+    np.testing.assert_allclose(design_from_plane(-plane), (scene.truth_azimuth + 0.01, 52.1 + tilt_off, 0.153))
+    prob = CalibrationProblem(scene.gt, data["stations"], [], initial=MirrorParams(plane, [0, 0, 0, 0]))
+    res = calibrate_problem(prob, SolverConfig(max_points_per_station=20000, refine_initial=refine),
+                            ground_truth=data["gt"])
+    if refine:
+        assert abs(res.initial_tilt_deg - 52.1) < 0.4
+    else:
+        assert res.initial_azimuth_rad is None and res.initial_tilt_deg is None
     e = _livox_errors(res, data)
     assert np.sqrt(np.mean(e**2)) < 2e-3
     for name in ("s2", "s3"):

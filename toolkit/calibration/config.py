@@ -87,6 +87,7 @@ class SolverConfig(_Strict):
     azimuth_step_deg: float = Field(10.0, gt=0.0, le=90.0)
     nominal_tilt_deg: float = Field(52.5, gt=0.0, lt=90.0, description="mirror tilt of the design (no initial mirror)")
     nominal_distance_m: float = Field(0.15, gt=0.0, description="where the mirror crosses the optical axis")
+    refine_initial: bool = Field(True, description="also refine a given initial mirror's tilt/azimuth by the NN score")
     tilt_search_deg: float = Field(4.0, ge=0.0, le=20.0, description="tilt searched ± this about the nominal (0: off)")
     search_points: int = Field(2000, ge=100)
     step_tolerance: float = Field(1e-5, gt=0.0, description="stage converged when max |step| (m, rad) is below this")

@@ -44,6 +44,18 @@ def score(gt: GroundTruth, samples: list[tuple[np.ndarray, np.ndarray, np.ndarra
     return float(np.mean(np.concatenate(dists)))
 
 
+def design_from_plane(plane: np.ndarray) -> tuple[float, float, float]:
+    """(azimuth rad, tilt deg, axis crossing m) of a mirror-frame plane: inverse of
+    `nominal_mirror_plane` (the plane's sign is chosen so that its normal faces the Livox)."""
+    p = np.asarray(plane, dtype=float)
+    p = p / np.linalg.norm(p[:3])
+    if p[0] > 0:
+        p = -p
+    az = float(np.arctan2(p[2], p[1]))
+    tilt = 90.0 - float(np.degrees(np.arccos(np.clip(-p[0], -1.0, 1.0))))
+    return az, tilt, float(-p[3] / p[0])
+
+
 def _grid_min(evaluate, centre: float, step: float, half: int) -> float:
     grid = centre + np.arange(-half, half + 1) * step
     return float(grid[int(np.argmin([evaluate(g) for g in grid]))])
@@ -52,9 +64,11 @@ def _grid_min(evaluate, centre: float, step: float, half: int) -> float:
 def search_mirror(gt: GroundTruth, samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
                   axis: np.ndarray, model: str = "physical", step_deg: float = 10.0,
                   tilt_deg: float = NOMINAL_TILT_DEG, distance_m: float = NOMINAL_DISTANCE_M,
-                  tilt_range_deg: float = 4.0, cap_m: float = 1.0) -> tuple[MirrorParams, MirrorSearch]:
+                  tilt_range_deg: float = 4.0, cap_m: float = 1.0,
+                  azimuth_rad: float | None = None) -> tuple[MirrorParams, MirrorSearch]:
     """Nominal mirror with the normal's azimuth (full circle) and tilt (± `tilt_range_deg`)
-    minimising the NN score: coarse azimuth grid, finer azimuth, tilt grid, finest azimuth."""
+    minimising the NN score: coarse azimuth grid, finer azimuth, tilt grid, finest azimuth.
+    With `azimuth_rad` (a given initial mirror) the azimuth is only refined about it."""
     tried: list[tuple[float, float, float]] = []
     state = {"tilt": float(tilt_deg)}
 
@@ -72,9 +86,12 @@ def search_mirror(gt: GroundTruth, samples: list[tuple[np.ndarray, np.ndarray, n
         return s
 
     step = np.deg2rad(step_deg)
-    grid = np.arange(0.0, 2 * np.pi, step)
-    az = float(grid[int(np.argmin([at_azimuth(a) for a in grid]))])
-    az = _grid_min(at_azimuth, az, step / 5.0, 5)
+    if azimuth_rad is None:
+        grid = np.arange(0.0, 2 * np.pi, step)
+        az = float(grid[int(np.argmin([at_azimuth(a) for a in grid]))])
+        az = _grid_min(at_azimuth, az, step / 5.0, 5)
+    else:
+        az = float(azimuth_rad)
     state["az"] = az
     if tilt_range_deg > 0:
         t_step = max(tilt_range_deg / 8.0, 0.1)

@@ -26,7 +26,7 @@ import numpy as np
 from toolkit.calibration.config import CalibrationConfig, SolverConfig
 from toolkit.calibration.correspondences import GroundTruth
 from toolkit.calibration.decimate import range_mask, subsample, voxel_rows
-from toolkit.calibration.initialise import MirrorSearch, search_mirror
+from toolkit.calibration.initialise import MirrorSearch, design_from_plane, search_mirror
 from toolkit.calibration.optimise import Observations, OptimiseOutcome, optimise
 from toolkit.calibration.parameters import N_CALIB, N_POSE, MirrorParams
 from toolkit.calibration.result import CalibrationResult, IterationRecord, StationResult
@@ -81,16 +81,22 @@ def decimate_station(st: StationData, params: MirrorParams, model: str, solver: 
 
 def _initial_params(problem: CalibrationProblem, gt: GroundTruth, solver: SolverConfig,
                     rng: np.random.Generator) -> tuple[MirrorParams, MirrorSearch | None]:
-    if problem.initial is not None:
-        return problem.initial, None
+    """Step 0: the given initial mirror (tilt and azimuth refined by the NN score unless
+    `solver.refine_initial` is off), or the nominal design with azimuth and tilt searched."""
+    given = problem.initial
+    if given is not None and not (solver.refine_initial and solver.tilt_search_deg > 0):
+        return given, None
     samples = []
     for st in problem.stations:
         rows = np.flatnonzero(range_mask(st.raw, solver.min_range_m, solver.max_range_m))
         rows = subsample(rows, solver.search_points, rng)
         samples.append((st.raw[rows], st.theta[rows], st.pose))
-    params, search = search_mirror(gt, samples, problem.initial_axis, problem.model, solver.azimuth_step_deg,
-                                   solver.nominal_tilt_deg, solver.nominal_distance_m, solver.tilt_search_deg,
-                                   cap_m=max(solver.radius_m))
+    if given is None:
+        az, tilt, dist, axis = None, solver.nominal_tilt_deg, solver.nominal_distance_m, problem.initial_axis
+    else:
+        (az, tilt, dist), axis = design_from_plane(given.plane), given.axis
+    params, search = search_mirror(gt, samples, axis, problem.model, solver.azimuth_step_deg, tilt, dist,
+                                   solver.tilt_search_deg, cap_m=max(solver.radius_m), azimuth_rad=az)
     return params, search
 
 

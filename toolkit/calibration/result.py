@@ -65,7 +65,7 @@ class CalibrationResult:
     residual: str
     robust: str
     history: list[IterationRecord] = field(default_factory=list)
-    initial_azimuth_rad: float | None = None  # from the search (None: initial mirror given)
+    initial_azimuth_rad: float | None = None  # from the search (None: given initial used as is)
     initial_tilt_deg: float | None = None
     seconds: float = 0.0
     timings: dict[str, float] = field(default_factory=dict)  # seconds per step of eq. 13
