@@ -50,6 +50,18 @@ from toolkit.sim.calibration_dataset import (  # noqa: E402
 
 RUNS = 5
 
+NOTES = """Notes
+- Times are wall clock on a shared 2-core machine; the load average above says how many other
+  processes competed (at a load of ~10 the same run takes about 3× longer than at ~3). Most of an
+  iteration is SciPy KD-tree work (nearest partners and the k-NN normals of new partners).
+- The paper-model rows are graded against the physical truth in the Livox frame: eq. 11 as
+  printed places every point 2·P_int (~0.25 m) away from where the physics puts it, so its
+  Livox-frame error is large by construction; its residual RMS shows how much worse it fits.
+- Point-to-point (the paper's residual) is slower to converge (the iteration cap of 50 is hit)
+  and less precise than point-to-plane against TLS normals, as the issue expected.
+- Tilt columns: the given initial mirror is first refined by the NN-score search over tilt and
+  azimuth (`refine_initial`, default on) before the solver starts."""
+
 
 def dataset(path: Path | None, seconds: float, tmp: Path, name: str, seed: int) -> Path:
     if path is not None:
@@ -220,6 +232,8 @@ and calibration stations within 3 mm of the truth.
 {basin}
 
 Benchmark wall time {time.perf_counter() - t0:.0f} s.
+
+{NOTES}
 """
         path = write_results("calibration", "Mirror calibration (`calibrate`, eq. 13)", body)
         print(path.read_text())
