@@ -28,6 +28,9 @@ N_MAP = 200_000
 
 
 def main() -> None:
+    import os
+
+    load0 = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="bench_report_"))
     try:
         run = make_run(tmp, n_map=N_MAP)
@@ -63,6 +66,8 @@ def main() -> None:
         lines.append("|---|---|---|")
         for e in run_log["stages"]:
             lines.append(f"| {e['name']} | {e['status']} | {e['seconds']:.1f} |")
+        lines.append(f"\nLoad average (1 min) at start / end: {load0:.1f} / {os.getloadavg()[0]:.1f} "
+                     f"on {os.cpu_count()} cores (other jobs share this machine).")
         path = write_results("report", "Reports and `reproduce`", "\n".join(lines))
         print(path.read_text())
     finally:
