@@ -74,13 +74,14 @@ def _distance_cloud(folder: Path):
 
 def ceiling_mask(z: np.ndarray, slab_m: float = 0.5, min_share: float = 0.05) -> np.ndarray:
     """True for points below an indoor ceiling: when the top `slab_m` of the cloud holds at least
-    `min_share` of its points (a ceiling), those points are dropped from top views."""
+    `min_share` of its points (a ceiling) and the cloud is much taller than the slab, those points
+    are dropped from top views; flat clouds and clouds without a ceiling are kept whole."""
     z = np.asarray(z, dtype=float)
     if z.size == 0:
         return np.ones(0, dtype=bool)
-    top = np.nanpercentile(z, 99.5)
+    bottom, top = np.nanpercentile(z, [0.5, 99.5])
     slab = z > top - slab_m
-    if slab.mean() < min_share:
+    if top - bottom < 4 * slab_m or not min_share <= slab.mean() <= 0.6:  # flat, or no ceiling slab
         return np.ones(z.size, dtype=bool)
     return ~slab & (z < top)
 

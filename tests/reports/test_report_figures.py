@@ -53,3 +53,4 @@ def test_ceiling_mask_drops_only_a_ceiling():
     assert keep[:800].mean() > 0.95 and not keep[800:].any()
     outdoor = rng.uniform(0, 30, 1000)  # no slab: nothing removed (but the top 0.5 % outliers)
     assert ceiling_mask(outdoor).mean() == 1.0
+    assert ceiling_mask(np.zeros(500)).all()  # a flat cloud is all "slab": kept whole
