@@ -138,3 +138,25 @@ def test_vlp16_stream_maps_with_the_same_pipeline(tmp_path):
     est = _traj(out / "trajectory_tum.txt")
     err = np.linalg.norm(est.positions - truth.interpolate(est.t)[:, :3, 3], axis=1)
     assert np.max(err) < 0.05
+
+
+def test_trajectory_sources_from_the_bag(mapped, tmp_path):
+    """`bag` reads the filtered odometry; `ekf` re-runs the built-in EKF on wheel odometry + IMU."""
+    from cli.map import _ekf_from_bag, _trajectory_from_bag, load_config
+
+    data, _ = mapped
+    for source in ("bag", "ekf"):
+        cfg_path = tmp_path / f"{source}.yaml"
+        cfg_path.write_text((data / "map.yaml").read_text()
+                            .replace("  source: csv ", f"  source: {source} ")
+                            .replace("points.parquet", str(data / "points.parquet"))
+                            .replace("calibration.json", str(data / "calibration.json"))
+                            .replace("odometry_filtered.csv", str(data / "odometry_filtered.csv"))
+                            .replace("odometry.bag", str(data / "odometry.bag")))
+        cfg = load_config(cfg_path)
+        traj = _trajectory_from_bag(cfg.trajectory) if source == "bag" else _ekf_from_bag(cfg.trajectory)
+        csv = Trajectory.from_tum(np.loadtxt(data / "odometry_filtered.csv", delimiter=",", skiprows=1))
+        err = np.linalg.norm(traj.positions - csv.interpolate(traj.t)[:, :3, 3], axis=1)
+        assert np.max(err) < 1e-3, source
+    truth = _traj(data / "truth_tum.txt")
+    assert np.max(np.linalg.norm(traj.positions - truth.interpolate(traj.t)[:, :3, 3], axis=1)) > 0.02
