@@ -52,7 +52,7 @@ RUNS = 5
 
 NOTES = """Notes
 - Times are wall clock on a shared 2-core machine; the load average above says how many other
-  processes competed (at a load of ~10 the same run takes about 3× longer than at ~3). Most of an
+  processes competed (runs here at a load of ~10 took roughly 3× as long as at ~3). Most of an
   iteration is SciPy KD-tree work (nearest partners and the k-NN normals of new partners).
 - The paper-model rows are graded against the physical truth in the Livox frame: eq. 11 as
   printed places every point 2·P_int (~0.25 m) away from where the physics puts it, so its
