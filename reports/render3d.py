@@ -119,7 +119,7 @@ def _render_pyvista(layers, path: Path, view, title, scalar_label, cmap, clim, w
                 kw.update(color=ly.color or "steelblue")
             plotter.add_mesh(cloud, **kw)
         if any(ly.label for ly in layers if ly.scalars is None):
-            plotter.add_legend(bcolor="white", face="rectangle", size=(0.18, 0.12))
+            plotter.add_legend(bcolor="white", face="rectangle", size=(0.26, 0.12), loc="upper left")
         if title:
             plotter.add_text(title, font_size=10, color="black")
         if view == "top":
