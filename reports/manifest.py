@@ -6,7 +6,6 @@ report can be traced to the code, the inputs and the settings that produced it.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import platform
 import subprocess
@@ -14,6 +13,8 @@ import sys
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
+
+from toolkit.io.tables import file_sha256
 
 PACKAGES = ("mirrorlidar", "numpy", "scipy", "open3d", "pandas", "pyarrow", "matplotlib", "pyvista",
             "vtk", "click", "pydantic", "jinja2", "weasyprint", "kiss-icp", "gtsam", "evo", "laspy",
@@ -48,11 +49,8 @@ def git_revision(path: str | os.PathLike | None = None) -> str | None:
 
 
 def sha256(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    """SHA-256 of a file's bytes (`toolkit.io.tables.file_sha256`)."""
+    return file_sha256(path)
 
 
 def file_entry(path: str | os.PathLike, base: str | os.PathLike) -> dict:

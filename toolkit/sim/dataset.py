@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import hashlib
 import os
 import platform
 from pathlib import Path
 
 from toolkit.io.atomic import write_json_atomic
+from toolkit.io.tables import file_sha256
 
 
 def versions() -> dict[str, str]:
@@ -24,12 +24,8 @@ def versions() -> dict[str, str]:
 
 
 def sha256(path: str | os.PathLike) -> str:
-    """SHA-256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    """SHA-256 of a file's bytes (the project's one file hash, `toolkit.io.tables.file_sha256`)."""
+    return file_sha256(path)
 
 
 def write_manifest(out_dir: str | os.PathLike, kind: str, parameters: dict, seed: int | None,
