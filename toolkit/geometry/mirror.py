@@ -91,14 +91,29 @@ def _check(points: np.ndarray, theta: np.ndarray, model: str) -> tuple[np.ndarra
     return P, th
 
 
+_BLOCK_ROWS = 1 << 16  # rows per cache-sized block: the chain of elementwise ops stays in L2
+
+
 def project(points: np.ndarray, theta: np.ndarray, mirror_plane: np.ndarray, axis_T: np.ndarray,
             model: str = "physical") -> np.ndarray:
     """Raw Livox points (N,3) at mirror angles θ (N,) → 3-D points in the Livox frame (eq. 4–11).
 
-    `mirror_plane` must have a unit normal. Points at the origin (no return) map to NaN.
+    `mirror_plane` must have a unit normal. Points at the origin (no return) map to NaN in the
+    paper model. Work is done in cache-sized blocks of rows (a loop over blocks, not points).
     """
     P, th = _check(points, theta, model)
-    planes = mirror_plane_at(mirror_plane, axis_T, th)
+    plane = np.asarray(mirror_plane, dtype=float)
+    axis_T = np.asarray(axis_T, dtype=float)
+    out = np.empty_like(P)
+    for start in range(0, P.shape[0], _BLOCK_ROWS):
+        block = slice(start, start + _BLOCK_ROWS)
+        out[block] = _project_block(P[block], th[block], plane, axis_T, model)
+    return out
+
+
+def _project_block(P: np.ndarray, th: np.ndarray, plane: np.ndarray, axis_T: np.ndarray,
+                   model: str) -> np.ndarray:
+    planes = mirror_plane_at(plane, axis_T, th)
     n, d = planes[:, :3], planes[:, 3]
     if model == "physical":
         e = np.einsum("ij,ij->i", n, P)
