@@ -174,7 +174,8 @@ Targets (issue 6), full run:
 - mapping ≥ 5× real time: {rt:.1f}× ({duration:.0f} s of data in {med:.1f} s, median of {args.runs} runs,
   min–max {min(times):.1f}–{max(times):.1f} s, wall clock on a shared 2-core machine) — {ok(rt >= 5)}
 
-Peer: KISS-ICP alone (lidar-only odometry on whole mirror sweeps) — {100 * kiss['ape_m']:.1f} cm APE.
+Peer: KISS-ICP lidar-only odometry on whole mirror sweeps, with the same NDT graph on top — {100 * kiss['ape_m']:.1f} cm APE (KISS-ICP drifts in yaw and under-estimates motion here: most returns of the
+downward-looking band are floor points whose sampling pattern moves with the sensor).
 Peak RSS of the benchmark process {rss_gb:.1f} GiB.
 """
     path = write_results("mapping", "Mapping: unwarping, submaps, NDT + GTSAM graph (`map`)", body)
