@@ -25,21 +25,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._common import write_results  # noqa: E402
+from toolkit.evaluation.trajectory import ape_rmse_interpolated  # noqa: E402
 
 SHORT_LOOP = ((10.0, 10.0), (20.0, 10.0), (20.0, 14.5), (10.0, 14.5), (10.0, 10.0))
-
-
-def _ape(est, truth) -> float:
-    from evo.core import metrics
-    from evo.core.trajectory import PoseTrajectory3D
-
-    t = est.t[(est.t >= truth.t[0]) & (est.t <= truth.t[-1])]
-    ref = PoseTrajectory3D(poses_se3=list(truth.interpolate(t)), timestamps=t)
-    e = PoseTrajectory3D(poses_se3=list(est.interpolate(t)), timestamps=t)
-    e.align(ref, correct_scale=False)
-    m = metrics.APE(metrics.PoseRelation.translation_part)
-    m.process_data((ref, e))
-    return float(m.get_statistic(metrics.StatisticsType.rmse))
 
 
 def _load_traj(path):
@@ -61,7 +49,7 @@ def _grade(data: Path, out: Path, scene) -> dict:
     d = scene.raycaster.compute_distance(o3d.core.Tensor(cloud.xyz.astype(np.float32))).numpy()
     g = json.loads((out / "graph.json").read_text())
     rej = g["ndt"]["rejected"]
-    return {"ape_m": _ape(est, truth), "map_median_m": float(np.median(d)), "map_p90_m": float(np.percentile(d, 90)),
+    return {"ape_m": ape_rmse_interpolated(est, truth), "map_median_m": float(np.median(d)), "map_p90_m": float(np.percentile(d, 90)),
             "map_points": int(len(d)), "nodes": len(g["nodes"]), "ndt_accepted": len(g["ndt"]["accepted"]),
             "ndt_rejected": len(rej), "loops": g["factors"]["ndt_loop"], "seconds": g["seconds"]}
 
@@ -105,7 +93,7 @@ def main() -> None:
     a = np.loadtxt(data / "odometry_filtered.csv", delimiter=",", skiprows=1)
     from toolkit.unwarp import Trajectory
 
-    ape_ekf = _ape(Trajectory.from_tum(a), truth)
+    ape_ekf = ape_rmse_interpolated(Trajectory.from_tum(a), truth)
 
     # main mode, repeated for timing
     times = []

@@ -63,18 +63,6 @@ def synthetic_run(npp_scene) -> SyntheticRun:
     return SyntheticRun(npp_scene, drive.trajectory, ekf, ext, tt, pts)
 
 
-def ape_rmse(estimate: Trajectory, truth: Trajectory) -> float:
-    """evo APE (translation part) RMSE after SE(3) Umeyama alignment, at the estimate's times."""
-    from evo.core import metrics
-    from evo.core.trajectory import PoseTrajectory3D
-
-    t = estimate.t[(estimate.t >= truth.t[0]) & (estimate.t <= truth.t[-1])]
-    ref = PoseTrajectory3D(poses_se3=list(truth.interpolate(t)), timestamps=t)
-    est = PoseTrajectory3D(poses_se3=list(estimate.interpolate(t)), timestamps=t)
-    est.align(ref, correct_scale=False)
-    ape = metrics.APE(metrics.PoseRelation.translation_part)
-    ape.process_data((ref, est))
-    return float(ape.get_statistic(metrics.StatisticsType.rmse))
 
 
 def surface_distance(scene, xyz: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ import pytest
 from click.testing import CliRunner
 
 from cli.main import app
+from toolkit.evaluation.trajectory import ape_rmse_interpolated
 from toolkit.io.clouds import read_cloud
 from toolkit.io.trajectory import read_tum
 from toolkit.unwarp import Trajectory
@@ -27,17 +28,6 @@ def _traj(path) -> Trajectory:
     return Trajectory(t.t, t.poses)
 
 
-def _ape(est: Trajectory, truth: Trajectory) -> float:
-    from evo.core import metrics
-    from evo.core.trajectory import PoseTrajectory3D
-
-    t = est.t[(est.t >= truth.t[0]) & (est.t <= truth.t[-1])]
-    ref = PoseTrajectory3D(poses_se3=list(truth.interpolate(t)), timestamps=t)
-    e = PoseTrajectory3D(poses_se3=list(est.interpolate(t)), timestamps=t)
-    e.align(ref, correct_scale=False)
-    m = metrics.APE(metrics.PoseRelation.translation_part)
-    m.process_data((ref, e))
-    return float(m.get_statistic(metrics.StatisticsType.rmse))
 
 
 @pytest.fixture(scope="module")
@@ -78,8 +68,8 @@ def test_trajectory_accuracy(mapped):
     data, out = mapped
     truth = _traj(data / "truth_tum.txt")
     csv = np.loadtxt(data / "odometry_filtered.csv", delimiter=",", skiprows=1)
-    ape_ekf = _ape(Trajectory.from_tum(csv), truth)
-    ape_map = _ape(_traj(out / "trajectory_tum.txt"), truth)
+    ape_ekf = ape_rmse_interpolated(Trajectory.from_tum(csv), truth)
+    ape_map = ape_rmse_interpolated(_traj(out / "trajectory_tum.txt"), truth)
     assert ape_map <= 0.05
     assert ape_ekf >= 5 * ape_map
 

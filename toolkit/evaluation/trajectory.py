@@ -195,3 +195,22 @@ def evaluate_trajectory(
 
 def _stats(metric) -> dict:
     return {k: float(v) for k, v in metric.get_all_statistics().items()}
+
+
+def ape_rmse_interpolated(estimate, truth) -> float:
+    """evo APE (translation part) RMSE after SE(3) Umeyama alignment, both trajectories
+    interpolated at the estimate's times inside the truth's span.
+
+    `estimate` and `truth` are any objects with `.t` (s) and `.interpolate(t) -> (M,4,4)`, such
+    as `toolkit.unwarp.Trajectory`; the quick figure used by the mapping tests and benchmark.
+    """
+    from evo.core import metrics
+    from evo.core.trajectory import PoseTrajectory3D
+
+    t = estimate.t[(estimate.t >= truth.t[0]) & (estimate.t <= truth.t[-1])]
+    ref = PoseTrajectory3D(poses_se3=list(truth.interpolate(t)), timestamps=t)
+    est = PoseTrajectory3D(poses_se3=list(estimate.interpolate(t)), timestamps=t)
+    est.align(ref, correct_scale=False)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((ref, est))
+    return float(ape.get_statistic(metrics.StatisticsType.rmse))
