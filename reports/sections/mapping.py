@@ -13,13 +13,12 @@ import numpy as np
 from reports import figures as F
 from reports import html as H
 from reports.sections import Context, Section, read_json, stage_figures
+from toolkit.io.trajectory import read_tum as read_trajectory
 
 
 def read_tum(path: Path) -> np.ndarray:
-    a = np.loadtxt(path, comments="#", ndmin=2)
-    if a.shape[1] != 8:
-        raise ValueError(f"{path}: expected 8 columns (TUM), got {a.shape[1]}")
-    return a
+    """TUM rows ``t x y z qx qy qz qw`` through the project's one TUM reader."""
+    return read_trajectory(path).to_tum_array()
 
 
 def _graph_rows(g: dict) -> list[tuple[str, object]]:

@@ -43,6 +43,12 @@ def _ray_traced_log(n=3000, seed=3):
     return log, truth
 
 
+def _project(log, calib, out, *options):
+    """`mirrorlidar project LOG --calibration CALIB [options] -o OUT` in process."""
+    args = ["project", str(log), "--calibration", str(calib), *map(str, options), "-o", str(out)]
+    return CliRunner().invoke(app, args)
+
+
 @pytest.fixture()
 def calib_file(tmp_path):
     p = tmp_path / "calib.json"
@@ -55,8 +61,7 @@ def test_project_returns_true_points_in_order(tmp_path, calib_file):
     log, truth = _ray_traced_log()
     write_log(tmp_path / "log.csv", log)
     out = tmp_path / "out.parquet"
-    res = CliRunner().invoke(app, ["project", str(tmp_path / "log.csv"), "--calibration", str(calib_file),
-                                   "-o", str(out)])
+    res = _project(str(tmp_path / "log.csv"), calib_file, str(out))
     assert res.exit_code == 0, res.output
     tab = read_table(out)
     P = np.c_[tab["x"], tab["y"], tab["z"]]
@@ -70,8 +75,7 @@ def test_project_with_station_pose_to_ply(tmp_path, calib_file):
     log, truth = _ray_traced_log(500)
     write_log(tmp_path / "log.csv", log)
     out = tmp_path / "world.ply"
-    res = CliRunner().invoke(app, ["project", str(tmp_path / "log.csv"), "--calibration", str(calib_file),
-                                   "--station", "s1", "-o", str(out)])
+    res = _project(str(tmp_path / "log.csv"), calib_file, str(out), "--station", "s1")
     assert res.exit_code == 0, res.output
     T = pose_from_tait_bryan(POSE)
     cloud = read_cloud(out)
@@ -82,14 +86,11 @@ def test_min_range_filter_and_errors(tmp_path, calib_file):
     log, _ = _ray_traced_log(400)
     write_log(tmp_path / "log.csv", log)
     out = tmp_path / "f.parquet"
-    r = CliRunner().invoke(app, ["project", str(tmp_path / "log.csv"), "--calibration", str(calib_file),
-                                 "--min-range", "8", "-o", str(out)])
+    r = _project(str(tmp_path / "log.csv"), calib_file, str(out), "--min-range", "8")
     assert r.exit_code == 0
     rng = np.linalg.norm(np.c_[log["x"], log["y"], log["z"]], axis=1)
     assert len(read_table(out)["x"]) == int(np.sum(rng >= 8))
-    bad = CliRunner().invoke(app, ["project", str(tmp_path / "log.csv"), "--calibration", str(calib_file),
-                                   "--station", "nope", "-o", str(tmp_path / "x.ply")])
+    bad = _project(str(tmp_path / "log.csv"), calib_file, str(tmp_path / "x.ply"), "--station", "nope")
     assert bad.exit_code == 2 and "nope" in bad.output and not (tmp_path / "x.ply").exists()
-    bad = CliRunner().invoke(app, ["project", str(tmp_path / "missing.csv"), "--calibration", str(calib_file),
-                                   "-o", str(tmp_path / "x.ply")])
+    bad = _project(str(tmp_path / "missing.csv"), calib_file, str(tmp_path / "x.ply"))
     assert bad.exit_code == 2 and "not found" in bad.output

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from toolkit.geometry.se3 import skew
-from toolkit.geometry.tait_bryan import pose_from_tait_bryan, rot_x, rot_y, rot_z
+from toolkit.geometry.tait_bryan import pose_from_tait_bryan, rot_x
 
 COUNTS_PER_REV = 15200
 NOMINAL_TILT_DEG = 52.5
@@ -218,5 +218,5 @@ def reflect_to_raw(world_points_livox: np.ndarray, theta: np.ndarray, mirror_pla
 __all__ = [
     "COUNTS_PER_REV", "NOMINAL_TILT_DEG", "NOMINAL_DISTANCE_M", "MODELS", "axis_pose",
     "nominal_mirror_plane", "angle_from_counts", "mirror_plane_at", "project", "project_jacobians",
-    "ProjectionJacobians", "reflect_to_raw", "rot_y", "rot_z",
+    "ProjectionJacobians", "reflect_to_raw",
 ]

@@ -10,37 +10,31 @@ from __future__ import annotations
 import numpy as np
 
 
-def rot_x(a: float | np.ndarray) -> np.ndarray:
-    """Rotation about X by angle a (rad); (3,3) or (N,3,3) for array input."""
+def _axis_rotation(a: float | np.ndarray, axis: int) -> np.ndarray:
+    """Right-handed rotation by a (rad) about coordinate axis 0, 1 or 2; (3,3) or (N,3,3)."""
     a = np.asarray(a, dtype=float)
     c, s = np.cos(a), np.sin(a)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
     R = np.zeros(a.shape + (3, 3))
-    R[..., 0, 0] = 1.0
-    R[..., 1, 1], R[..., 1, 2] = c, -s
-    R[..., 2, 1], R[..., 2, 2] = s, c
+    R[..., axis, axis] = 1.0
+    R[..., i, i], R[..., i, j] = c, -s
+    R[..., j, i], R[..., j, j] = s, c
     return R
+
+
+def rot_x(a: float | np.ndarray) -> np.ndarray:
+    """Rotation about X by angle a (rad); (3,3) or (N,3,3) for array input."""
+    return _axis_rotation(a, 0)
 
 
 def rot_y(a: float | np.ndarray) -> np.ndarray:
     """Rotation about Y by angle a (rad)."""
-    a = np.asarray(a, dtype=float)
-    c, s = np.cos(a), np.sin(a)
-    R = np.zeros(a.shape + (3, 3))
-    R[..., 1, 1] = 1.0
-    R[..., 0, 0], R[..., 0, 2] = c, s
-    R[..., 2, 0], R[..., 2, 2] = -s, c
-    return R
+    return _axis_rotation(a, 1)
 
 
 def rot_z(a: float | np.ndarray) -> np.ndarray:
     """Rotation about Z by angle a (rad)."""
-    a = np.asarray(a, dtype=float)
-    c, s = np.cos(a), np.sin(a)
-    R = np.zeros(a.shape + (3, 3))
-    R[..., 2, 2] = 1.0
-    R[..., 0, 0], R[..., 0, 1] = c, -s
-    R[..., 1, 0], R[..., 1, 1] = s, c
-    return R
+    return _axis_rotation(a, 2)
 
 
 def rotation_from_tait_bryan(om: float, fi: float, ka: float) -> np.ndarray:

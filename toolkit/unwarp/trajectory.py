@@ -16,6 +16,8 @@ import logging
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from toolkit.io.trajectory import Trajectory as TrajectoryRecord
+
 log = logging.getLogger(__name__)
 
 
@@ -78,16 +80,13 @@ class Trajectory:
 
     @classmethod
     def from_tum(cls, rows: np.ndarray) -> Trajectory:
-        """From TUM rows `t x y z qx qy qz qw` (N,8)."""
-        rows = np.asarray(rows, dtype=np.float64).reshape(-1, 8)
-        poses = np.tile(np.eye(4), (len(rows), 1, 1))
-        poses[:, :3, :3] = Rotation.from_quat(rows[:, 4:8]).as_matrix()
-        poses[:, :3, 3] = rows[:, 1:4]
-        return cls(rows[:, 0], poses)
+        """From TUM rows `t x y z qx qy qz qw` (N,8) (conversion of `toolkit.io.trajectory`)."""
+        record = TrajectoryRecord.from_tum_array(rows)
+        return cls(record.t, record.poses)
 
     def to_tum(self) -> np.ndarray:
         """TUM rows `t x y z qx qy qz qw` (N,8)."""
-        return np.column_stack([self.t, self.positions, self.rotations.as_quat()])
+        return TrajectoryRecord(self.t, self.poses).to_tum_array()
 
     def travelled_distance(self) -> np.ndarray:
         """Cumulative path length (N,) along the positions, starting at 0."""
