@@ -6,6 +6,7 @@ import click
 
 from cli.common import echo_table, progress
 from toolkit.errors import InputError
+from toolkit.io.tables import CODECS
 
 
 @click.command("sync")
@@ -31,8 +32,9 @@ from toolkit.errors import InputError
 @click.option("--keep-empty", is_flag=True, help="Keep zero (no-return) points, flagged.")
 @click.option("--livox-drift-ppm", type=float, default=0.0, show_default=True,
               help="Livox clock drift assumed until one is measured at a PPS wrap (or for bags).")
-@click.option("--compression", type=click.Choice(["lz4", "zstd", "snappy", "none"]), default="lz4", show_default=True,
-              help="Parquet codec: lz4 is fast, zstd is about half the size.")
+@click.option("--compression", type=click.Choice(list(CODECS)), default="fast", show_default=True,
+              help="Parquet codec: fast stores coordinates plain and compresses time/intensity/flags "
+                   "(quickest to write); lz4 is ~25 % smaller, zstd smallest and slowest.")
 @click.option("--lvx-start", type=float, default=None, help="Host time (s) of the first LVX frame.")
 @click.option("--topic", default=None, help="CustomMsg topic of a bag capture.")
 def command(capture, output, encoder_log, method, livox_port, encoder_port, by, counts_per_rev, encoder_rate_hz,

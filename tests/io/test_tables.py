@@ -111,3 +111,35 @@ def test_input_fingerprints_detect_stale_results(tmp_path):
     src.write_bytes(b"\x01\x02" * 999 + b"\x01\x03")  # same size, one byte changed
     cal.unlink()
     assert sorted(stale_inputs(out)) == ["calibration", "capture"]
+
+
+@pytest.mark.parametrize("codec", ["fast", "lz4", "zstd", "snappy", "none"])
+def test_every_codec_round_trips_exactly(tmp_path, codec):
+    """Each codec changes only the bytes on disk, never a value (the "fast" mix included)."""
+    import pyarrow as pa
+
+    rng = np.random.default_rng(3)
+    n = 50_000
+    cols = {"t": 17.25 + np.arange(n) * 1e-5, "x": rng.integers(-30000, 30000, n) * 1e-3,
+            "y": rng.normal(size=n), "z": rng.normal(size=n),
+            "intensity": rng.integers(0, 256, n).astype(np.float32), "angle": rng.uniform(0, 2 * np.pi, n),
+            "flags": rng.choice(np.array([0, 1, 16], np.uint16), n)}
+    schema = pa.schema([pa.field(k, pa.array(v).type, nullable=False) for k, v in cols.items()])
+    with PointTableWriter(tmp_path / "p.parquet", schema=schema, compression=codec) as w:
+        w.write({k: v[: n // 2] for k, v in cols.items()})
+        w.write({k: v[n // 2:] for k, v in cols.items()})
+    back = read_table(tmp_path / "p.parquet")
+    for k, v in cols.items():
+        assert back[k].dtype == v.dtype and np.array_equal(back[k], v), k
+    meta = pq.ParquetFile(tmp_path / "p.parquet").metadata.row_group(0)
+    used = {meta.column(i).path_in_schema: meta.column(i).compression for i in range(meta.num_columns)}
+    if codec == "fast":  # coordinates plain, time compressed
+        assert used["x"] == "UNCOMPRESSED" and used["t"] == "LZ4"
+    else:
+        assert set(used.values()) == {"UNCOMPRESSED" if codec == "none" else codec.upper()}
+
+
+def test_unknown_codec_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="unknown Parquet codec"), \
+            PointTableWriter(tmp_path / "p.parquet", compression="brotli2") as w:
+        w.write({"t": np.zeros(3)})

@@ -137,9 +137,12 @@ class LidarPackets:
         """
         if self.points is not None and self.data_type in (0, 2):
             b = self.points.reshape(-1)
-            xi, yi, zi, refl = b["x"], b["y"], b["z"], b["reflectivity"]
+            # the 13-byte records leave the int32 fields unaligned: one strided copy each into
+            # contiguous arrays, then every further operation runs on aligned memory
+            xi, yi, zi = (np.ascontiguousarray(b[k]) for k in ("x", "y", "z"))
+            refl = np.ascontiguousarray(b["reflectivity"])
             empty = (xi | yi | zi) == 0
-            if drop_empty:  # select on the int32 fields before converting to float
+            if drop_empty and empty.any():  # select on the int32 fields before converting to float
                 keep = np.flatnonzero(~empty)
                 xi, yi, zi, refl = xi[keep], yi[keep], zi[keep], refl[keep]
             return xi * 1e-3, yi * 1e-3, zi * 1e-3, refl, empty

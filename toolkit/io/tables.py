@@ -25,6 +25,36 @@ from toolkit.io.atomic import atomic_path
 STANDARD_COLUMNS = ("t", "x", "y", "z", "intensity", "angle")
 #: Default number of rows per Parquet row group.
 ROW_GROUP_ROWS = 1_000_000
+#: Codecs of `PointTableWriter`: "fast" is a per-column choice (below); the others apply to all columns.
+CODECS = ("fast", "lz4", "zstd", "snappy", "none")
+
+
+def codec_options(compression: str, schema: pa.Schema) -> dict[str, object]:
+    """pyarrow ParquetWriter options for a codec name (see `CODECS`).
+
+    "fast" spends encoding time only where it pays: lidar coordinates and angles are close to
+    incompressible (lz4 saves ~10 % of them at three times the write cost), so they are stored
+    plain; the time column, smooth in row order, gets byte-stream-split + lz4 (about 4:1);
+    narrow integer-valued columns (intensity, flags) get dictionary encoding. Files are ~1.3×
+    the lz4 size and any Parquet reader opens them.
+    """
+    base: dict[str, object] = {"data_page_size": 4 << 20, "write_batch_size": 65536}
+    if compression not in CODECS:
+        raise ValueError(f"unknown Parquet codec {compression!r} (choose from {', '.join(CODECS)})")
+    if compression != "fast":
+        return {**base, "compression": compression}
+    codec: dict[str, str] = {}
+    dictionary: list[str] = []
+    encoding: dict[str, str] = {}
+    for f in schema:
+        if f.name == "t" and pa.types.is_floating(f.type):
+            codec[f.name], encoding[f.name] = "lz4", "BYTE_STREAM_SPLIT"
+        elif f.name in ("intensity", "flags") or pa.types.is_integer(f.type) and f.type.bit_width <= 16:
+            codec[f.name] = "lz4"
+            dictionary.append(f.name)
+        else:
+            codec[f.name] = "none"
+    return {**base, "compression": codec, "use_dictionary": dictionary or False, "column_encoding": encoding or None}
 
 
 def _ordered(names: Sequence[str]) -> list[str]:
@@ -49,7 +79,8 @@ class PointTableWriter:
     The schema is fixed by the first chunk (or by `schema=`); later chunks are cast to it.
     `metadata` (str → str) is stored in the file's key-value metadata; `inputs` (role → path)
     adds their SHA-256 (`input_fingerprints`) so `stale_inputs` can detect outdated results.
-    `writer_options` are passed on to `pyarrow.parquet.ParquetWriter`.
+    `compression` is one of `CODECS` (see `codec_options`); `writer_options` are passed on to
+    `pyarrow.parquet.ParquetWriter` and override the codec's choices.
     """
 
     def __init__(
@@ -59,7 +90,7 @@ class PointTableWriter:
         schema: pa.Schema | None = None,
         row_group_rows: int = ROW_GROUP_ROWS,
         metadata: Mapping[str, str] | None = None,
-        compression: str = "zstd",
+        compression: str = "zstd",  # or any of CODECS
         writer_options: Mapping[str, object] | None = None,
         inputs: Mapping[str, str | os.PathLike] | None = None,
     ) -> None:
@@ -110,6 +141,10 @@ class PointTableWriter:
         while self._buf_rows >= self.row_group_rows:
             self._flush(self.row_group_rows)
 
+    def _open_writer(self, schema: pa.Schema) -> pq.ParquetWriter:
+        opts = {**codec_options(self.compression, schema), **self.writer_options}
+        return pq.ParquetWriter(self._tmp, schema, **opts)
+
     def _flush(self, rows: int | None = None) -> None:
         if not self._buf:
             return
@@ -117,9 +152,7 @@ class PointTableWriter:
         rows = table.num_rows if rows is None else rows
         head, rest = table.slice(0, rows), table.slice(rows)
         if self._writer is None:
-            self._writer = pq.ParquetWriter(
-                self._tmp, self._schema, compression=self.compression, **self.writer_options
-            )
+            self._writer = self._open_writer(self._schema)
         self._writer.write_table(head, row_group_size=max(rows, 1))
         self.rows_written += head.num_rows
         self._buf = [rest] if rest.num_rows else []
@@ -136,9 +169,7 @@ class PointTableWriter:
                     schema = self._schema if self._schema is not None else pa.schema([])
                     if self.metadata and not schema.metadata:
                         schema = schema.with_metadata(self.metadata)
-                    self._writer = pq.ParquetWriter(
-                        self._tmp, schema, compression=self.compression, **self.writer_options
-                    )
+                    self._writer = self._open_writer(schema)
             if self._writer is not None:
                 self._writer.close()
         except BaseException as err:
@@ -257,9 +288,11 @@ def stale_inputs(path: str | os.PathLike) -> list[str]:
 
 
 __all__ = [
+    "CODECS",
     "ROW_GROUP_ROWS",
     "STANDARD_COLUMNS",
     "PointTableWriter",
+    "codec_options",
     "file_sha256",
     "input_fingerprints",
     "iter_table_chunks",

@@ -28,8 +28,11 @@ from toolkit.sync.pipeline import SyncConfig, Synchronizer
 
 log = logging.getLogger(__name__)
 
-POINT_SCHEMA = pa.schema([("t", pa.float64()), ("x", pa.float64()), ("y", pa.float64()), ("z", pa.float64()),
-                          ("intensity", pa.float32()), ("angle", pa.float64()), ("flags", pa.uint16())])
+#: Columns of the synced point table (DESIGN.md §4). Non-nullable: a missing angle is NaN plus a
+#: flag, never a null, and Parquet then needs no definition levels (a third of the plain write cost).
+POINT_SCHEMA = pa.schema([pa.field(name, typ, nullable=False) for name, typ in (
+    ("t", pa.float64()), ("x", pa.float64()), ("y", pa.float64()), ("z", pa.float64()),
+    ("intensity", pa.float32()), ("angle", pa.float64()), ("flags", pa.uint16()))])
 
 
 @dataclass
@@ -86,6 +89,47 @@ class _BackgroundWriter:
         return False
 
 
+class _Prefetch:
+    """Iterate `items` in a background thread, at most `depth` ahead (reading and decoding the
+    next chunk overlaps the synchronisation of this one: the heavy NumPy work releases the GIL)."""
+
+    _END = object()
+
+    def __init__(self, items: Iterable, depth: int = 2) -> None:
+        self.items = items
+        self.q: queue.Queue = queue.Queue(maxsize=depth)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="sync-reader", daemon=True)
+
+    def _run(self) -> None:
+        try:
+            for item in self.items:
+                if self.stop.is_set():
+                    return
+                self.q.put((item, None))
+            self.q.put((self._END, None))
+        except BaseException as exc:  # re-raised in the consumer, with its own traceback
+            self.q.put((self._END, exc))
+
+    def __iter__(self) -> Iterator:
+        self.thread.start()
+        try:
+            while True:
+                item, exc = self.q.get()
+                if exc is not None:
+                    raise exc
+                if item is self._END:
+                    return
+                yield item
+        finally:
+            self.stop.set()
+            while self.thread.is_alive():  # unblock a producer waiting on a full queue
+                try:
+                    self.q.get(timeout=0.05)
+                except queue.Empty:
+                    pass
+
+
 def sidecar_paths(out: str | os.PathLike) -> tuple[Path, Path]:
     """(health JSON, timing series) paths beside a point table."""
     out = Path(out)
@@ -126,17 +170,19 @@ def timing_series(h: dict) -> dict[str, np.ndarray]:
 def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: SyncConfig | None = None,
                  encoder_log: str | os.PathLike | None = None,
                  progress: Callable[[Iterable[CaptureChunk]], Iterator[CaptureChunk]] | None = None,
-                 compression: str = "lz4", **reader_options) -> SyncResult:
+                 compression: str = "fast", **reader_options) -> SyncResult:
     """Run ingest + timestamp repair + angle association on a capture file (streamed, atomic).
 
-    `compression` is the Parquet codec (lz4 by default: fast; "zstd" for smaller files, "none").
+    `compression` is the Parquet codec (`toolkit.io.tables.CODECS`): "fast" by default (plain
+    coordinates, compressed time/intensity/flags), "lz4" ~25 % smaller and slower to write,
+    "zstd" smallest.
     """
     opts = dict(reader_options)
     if encoder_log is not None:
         opts["encoder_log"] = encoder_log
     reader = open_capture(capture, **opts)
     sync = Synchronizer(config)
-    chunks = reader.iter_chunks()
+    chunks = _Prefetch(reader.iter_chunks())
     if progress is not None:
         chunks = progress(chunks)
     health_path, timing_path = sidecar_paths(out)
@@ -147,8 +193,7 @@ def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: Syn
     hasher = threading.Thread(target=lambda: fingerprint.update(input_fingerprints(inputs)), daemon=True)
     hasher.start()  # hashing the inputs overlaps the processing (hashlib releases the GIL)
     with PointTableWriter(out, schema=POINT_SCHEMA, metadata={"capture": str(capture), "stage": "sync"},
-                          compression=compression, writer_options={"use_dictionary": ["flags"],
-                                                                   "write_statistics": ["t"]}) as w, \
+                          compression=compression, writer_options={"write_statistics": ["t"]}) as w, \
             _BackgroundWriter(w, before_first=lambda: (hasher.join(), w.metadata.update(fingerprint))) as bw:
         for chunk in chunks:
             for tab in sync.feed(chunk):
