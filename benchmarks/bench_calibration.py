@@ -19,7 +19,6 @@ Usage: python benchmarks/bench_calibration.py [--data DIR] [--basin-data DIR] [-
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tempfile
 import time
@@ -29,7 +28,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from benchmarks._common import repeat, write_results  # noqa: E402
+from benchmarks._common import behind_section, repeat, targets_table, write_results  # noqa: E402
 from toolkit.calibration import (  # noqa: E402
     CalibrationProblem,
     GroundTruth,
@@ -51,9 +50,10 @@ from toolkit.sim.calibration_dataset import (  # noqa: E402
 RUNS = 5
 
 NOTES = """Notes
-- Times are wall clock on a shared 2-core machine; the load average above says how many other
-  processes competed (runs here at a load of ~10 took roughly 3× as long as at ~3). Most of an
-  iteration is SciPy KD-tree work (nearest partners and the k-NN normals of new partners).
+- Times are wall clock on a shared 2-core machine; the load line at the top says how many other
+  processes competed (runs here at a load of ~10 took roughly 3× as long as at ~3, and 4× as long
+  as on a quiet machine). Most of an iteration is SciPy KD-tree work (nearest partners and the
+  k-NN normals of new partners).
 - The paper-model rows are graded against the physical truth in the Livox frame: eq. 11 as
   printed places every point 2·P_int (~0.25 m) away from where the physics puts it, so its
   Livox-frame error is large by construction; its residual RMS shows how much worse it fits.
@@ -125,17 +125,18 @@ def speed_section(data: Path, runs: int) -> tuple[str, dict]:
         f"| ground-truth points | {len(prob.ground_truth):,} |",
         f"| wall time, median (min–max) of {stats['runs']} | {stats['median']:.2f} s "
         f"({stats['min']:.2f}–{stats['max']:.2f}) — target ≤ 10 s: {met} |",
+        f"| CPU time, median (min–max) | {stats['cpu']:.2f} s ({stats['cpu_min']:.2f}–{stats['cpu_max']:.2f}) |",
         f"| iterations (last run) | {res.iterations} |",
         f"| time per iteration, median (min–max) | {np.median(its):.3f} s ({its.min():.3f}–{its.max():.3f}) |",
         "| steps of the last run | " + ", ".join(f"{k} {v:.2f} s" for k, v in res.timings.items()) + " |",
-        f"| peer: reference C++ calibrator (-O3), 50 iterations | ~85 s (quoted by issue 5, not run here); "
-        f"ratio ≈ {85.0 / stats['median']:.1f}× |",
-        f"| load average during the runs | {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores |",
+        f"| peer: the paper's C++ calibrator (-O3), 50 iterations | ~85 s quoted by issue 5 — it is not "
+        f"installed on this machine, so it is **not measured in this run**; ratio to the quote ≈ "
+        f"{85.0 / stats['median']:.1f}× |",
     ]
-    return "\n".join(lines), {"median": stats["median"]}
+    return "\n".join(lines), stats
 
 
-def accuracy_section(data: Path) -> str:
+def accuracy_section(data: Path) -> tuple[str, dict]:
     cfg = load_config(data / "calib.yaml")
     grader = Grader(data)
     prob = problem_from_config(cfg)
@@ -148,9 +149,11 @@ def accuracy_section(data: Path) -> str:
             solver = cfg.solver.model_copy(update={"residual": residual})
             res = calibrate_problem(prob, solver, ground_truth=gt)
             rms, p95 = grader.livox(res)
+            if model == "physical" and residual == "point_to_plane":
+                default = {"rms": rms, "p95": p95, "stations": grader.stations(res)}
             rows.append(f"| {model} | {residual} | {res.rms_m * 1000:.2f} | {rms * 1000:.2f} / {p95 * 1000:.2f} | "
                         f"{grader.stations(res) * 1000:.2f} | {res.iterations} | {res.seconds:.1f} |")
-    return "\n".join(rows)
+    return "\n".join(rows), default
 
 
 def basin_section(data: Path, quick: bool) -> str:
@@ -208,8 +211,8 @@ def main() -> None:
         t0 = time.perf_counter()
         big = dataset(args.data, 3.4, tmp, "speed", seed=1)
         small = dataset(args.basin_data, 1.0, tmp, "basin", seed=0)
-        speed, _ = speed_section(big, RUNS)
-        accuracy = accuracy_section(small)
+        speed, sp = speed_section(big, RUNS)
+        accuracy, acc = accuracy_section(small)
         basin = basin_section(small, args.quick)
         body = f"""
 ### Speed: 2 calibration stations × ~300 000 raw points
@@ -235,6 +238,24 @@ Benchmark wall time {time.perf_counter() - t0:.0f} s.
 
 {NOTES}
 """
+        body += "\n" + targets_table([
+            (5, "2 stations × 300 000 raw points calibrated in ≤ 10 s", f"{sp['median']:.2f} s "
+             f"({sp['min']:.2f}–{sp['max']:.2f}), CPU {sp['cpu']:.2f} s", sp["median"] <= 10.0),
+            (5, "validation points (Livox frame) RMS ≤ 2 mm (physical, point-to-plane, no initial mirror)",
+             f"{acc['rms'] * 1000:.2f} mm", acc["rms"] <= 2e-3),
+            (5, "validation points p95 ≤ 4 mm", f"{acc['p95'] * 1000:.2f} mm", acc["p95"] <= 4e-3),
+            (5, "calibration station positions within 3 mm of the truth",
+             f"worst {acc['stations'] * 1000:.2f} mm", acc["stations"] <= 3e-3),
+            (5, "basin of convergence (0.5 m / 5°, tilt 3°) measured", "tables above", None),
+        ])
+        behind = []
+        if sp["median"] > 10.0:
+            behind.append(f"calibration: {sp['median']:.1f} s for 2 × 300 k points, over the 10 s target at this "
+                          "load; most of an iteration is SciPy KD-tree work (nearest partners and k-NN normals), "
+                          "which slows with the competing jobs (CPU time above).")
+        behind.append("calibration: the only peer (the paper's C++ calibrator) is not installed here, so its ratio "
+                      "is against the figure quoted by issue 5, not a same-run measurement.")
+        body += "\n\n" + behind_section(behind) + "\n"
         path = write_results("calibration", "Mirror calibration (`calibrate`, eq. 13)", body)
         print(path.read_text())
 

@@ -11,7 +11,6 @@ ground truth. "ours" is the mapping stage's NDT factor matcher, ``toolkit.mappin
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from scipy.spatial.transform import Rotation
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from benchmarks._common import repeat, write_results  # noqa: E402
+from benchmarks._common import behind_section, interleave, write_results  # noqa: E402
 from toolkit.io.clouds import read_cloud  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "realdata" / "registration"
@@ -110,25 +109,48 @@ def main() -> None:
         sg_version = metadata.version("small_gicp")
     except ImportError:
         sg_version = "absent"
-    lines = ["| method | translation error [m] | rotation error [°] | wall time median (min–max), runs |",
-             "|---|---|---|---|"]
+    errs = {}
     for name, fn in methods.items():
-        T = fn()
-        et, er = errors(T, truth)
-        r = repeat(fn, runs=RUNS)
+        errs[name] = errors(fn(), truth)
+    stats = interleave(methods, runs=RUNS, warmup=1)
+    lines = ["| method | translation error [m] | rotation error [°] | wall time median (min–max), runs | CPU s (median) "
+             "| time / ours |", "|---|---|---|---|---|---|"]
+    ours_name = next((k for k in methods if k.startswith("ours")), None)
+    for name, r in stats.items():
+        et, er = errs[name]
+        ratio = f"{r['median'] / stats[ours_name]['median']:.2f}×" if ours_name else "—"
         lines.append(f"| {name} | {et:.4f} | {er:.3f} | {1e3 * r['median']:.0f} ms "
-                     f"({1e3 * r['min']:.0f}–{1e3 * r['max']:.0f}), {r['runs']} |")
-        print(lines[-1], flush=True)
-    load = os.getloadavg()[0]
-    body = (f"Load average {load:.1f} on {os.cpu_count()} cores when done (shared machine). "
-            f"Two real outdoor scans ({len(tgt_xyz):,} and {len(src_xyz):,} points, fast_gicp's test pair) "
+                     f"({1e3 * r['min']:.0f}–{1e3 * r['max']:.0f}), {r['runs']} | {r['cpu']:.2f} | {ratio} |")
+    behind = []
+    if ours_name:
+        et0, er0 = errs[ours_name]
+        t0 = stats[ours_name]["median"]
+        better = [k for k in methods if k != ours_name and errs[k][0] < et0]
+        faster_better = [k for k in better if stats[k]["median"] <= t0]
+        if better:
+            best = min(better, key=lambda k: errs[k][0])
+            behind.append(
+                f"registration: our NDT matcher ({et0 * 100:.1f} cm, {er0:.2f}° against the reference pose) is less "
+                f"accurate than {len(better)} of {len(methods) - 1} peers on this pair; the best, {best}, is "
+                f"{errs[best][0] * 100:.1f} cm / {errs[best][1]:.2f}° at {stats[best]['median'] / t0:.1f}× our time. "
+                + ("None of them is also faster. " if not faster_better else
+                   f"Faster and more accurate: {', '.join(faster_better)}. ")
+                + "The matcher is Open3D's NDT run at 2 m and then 1 m cells with at most 40 iterations per "
+                "level (the mapping defaults), where the Open3D NDT row runs one 1 m level with up to 60; which of "
+                "the two costs the accuracy is not established here. In mapping, the graph and its loop closures "
+                "absorb centimetre-level pair errors, and the reference pose is itself an estimate (fast_gicp's "
+                "test truth), so differences of 1–2 cm are near its own accuracy.")
+    body = (f"Two real outdoor scans ({len(tgt_xyz):,} and {len(src_xyz):,} points, fast_gicp's test pair) "
             f"against their ground-truth relative pose (|t| = {np.linalg.norm(truth[:3, 3]):.3f} m, "
             f"{np.degrees(np.linalg.norm(Rotation.from_matrix(truth[:3, :3]).as_rotvec())):.2f}°). Identity start, "
             f"{VOXEL} m voxels, correspondences ≤ {MAX_CORR} m, preprocessing inside the timing. small_gicp "
             f"{sg_version}. The reference pose comes with the data set (fast_gicp's test truth, itself "
-            f"estimated), so errors of 1–3 cm are the level at which the methods agree with it.\n\n"
-            + "\n".join(lines) + "\n")
-    path = write_results("registration", "Registration of two real scans (NDT, ICP, GICP)", body)
+            f"estimated), so errors of 1–3 cm are the level at which the methods agree with it. Each method's "
+            f"error is from one run (they are deterministic); the timings alternate all methods run by run, "
+            f"{RUNS} timed rounds after a warm-up round. No issue sets a target for this comparison.\n\n"
+            + "\n".join(lines) + "\n\n" + behind_section(behind) + "\n")
+    path = write_results("registration", "Registration of two real scans (NDT, ICP, GICP)", body,
+                         extra_versions=("small_gicp",))
     print(path.read_text())
 
 

@@ -20,7 +20,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "reports"))
 from conftest import make_run  # noqa: E402  (the tests' artefact builder, stage formats)
 
-from benchmarks._common import repeat, write_results  # noqa: E402
+from benchmarks._common import behind_section, fmt_time, interleave, repeat, targets_table, write_results  # noqa: E402,E501
 from reports.build import build_report, render_pdf  # noqa: E402
 from reports.render3d import Layer, _prepare, _render_matplotlib, render_cloud  # noqa: E402
 
@@ -28,9 +28,6 @@ N_MAP = 200_000
 
 
 def main() -> None:
-    import os
-
-    load0 = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="bench_report_"))
     try:
         run = make_run(tmp, n_map=N_MAP)
@@ -43,17 +40,19 @@ def main() -> None:
         rows.append(("report, HTML + PDF", r))
         rng = np.random.default_rng(0)
         xyz = rng.uniform(0, 50, (N_MAP, 3))
-        r_pv = repeat(lambda: render_cloud([Layer(xyz, xyz[:, 2])], tmp / "pv.png", view="iso",
-                                           max_points=N_MAP), runs=5)
-        rows.append((f"PyVista off-screen render, {N_MAP:,} points", r_pv))
         layers = _prepare([Layer(xyz, xyz[:, 2])], N_MAP)
-        r_mpl = repeat(lambda: _render_matplotlib(layers, tmp / "mpl.png", "top", "", "z", "viridis", None),
-                       runs=5)
-        rows.append((f"peer: matplotlib scatter, {N_MAP:,} points", r_mpl))
-        lines = ["| operation | wall time median (min–max) |", "|---|---|"]
+        pv_name, mpl_name = f"PyVista off-screen render, {N_MAP:,} points", f"peer: matplotlib scatter, {N_MAP:,} points"
+        renders = interleave({
+            pv_name: lambda: render_cloud([Layer(xyz, xyz[:, 2])], tmp / "pv.png", view="iso", max_points=N_MAP),
+            mpl_name: lambda: _render_matplotlib(layers, tmp / "mpl.png", "top", "", "z", "viridis", None),
+        }, runs=5)
+        rows += list(renders.items())
+        r_pv, r_mpl = renders[pv_name], renders[mpl_name]
+        lines = ["| operation | wall time median (min–max), runs | CPU s (median) |", "|---|---|---|"]
         for name, x in rows:
-            lines.append(f"| {name} | {x['median']:.2f} s ({x['min']:.2f}–{x['max']:.2f}), {x['runs']} runs |")
-        lines.append(f"\nPyVista / matplotlib render time ratio: {r_pv['median'] / r_mpl['median']:.2f}.")
+            lines.append(f"| {name} | {fmt_time(x)}, {x['runs']} | {x['cpu']:.2f} |")
+        lines.append(f"\nPyVista / matplotlib render time ratio: {r_pv['median'] / r_mpl['median']:.2f} "
+                     "(the two alternated run by run; < 1 means PyVista is faster).")
         from cli.reproduce import stages
         from reports.reproduce import reproduce
 
@@ -61,13 +60,19 @@ def main() -> None:
         run_log, rep = reproduce(tmp / "reproduce", pdf=True, stages=stages())
         wall = time.perf_counter() - t0
         lines.append(f"\n`mirrorlidar reproduce` (data: {run_log['configuration']['data']}): {wall:.1f} s wall "
-                     f"(target ≤ 15 min), one run; sections: {', '.join(s.id for s in rep.sections) or 'none'}.\n")
+                     f"(target ≤ 15 min), one run (a whole run takes minutes; it is a target check, not a comparison); sections: {', '.join(s.id for s in rep.sections) or 'none'}.\n")
         lines.append("| stage | status | seconds |")
         lines.append("|---|---|---|")
         for e in run_log["stages"]:
             lines.append(f"| {e['name']} | {e['status']} | {e['seconds']:.1f} |")
-        lines.append(f"\nLoad average (1 min) at start / end: {load0:.1f} / {os.getloadavg()[0]:.1f} "
-                     f"on {os.cpu_count()} cores (other jobs share this machine).")
+        behind = []
+        if r_pv["median"] > r_mpl["median"]:
+            behind.append(f"report: the PyVista render takes {r_pv['median'] / r_mpl['median']:.2f}× the matplotlib "
+                          "scatter of the same points (VTK's off-screen start-up is paid per figure).")
+        lines += ["", targets_table([(8, "`mirrorlidar reproduce` on sample_data/ ≤ 15 min",
+                                      f"{wall:.0f} s (one run)", wall <= 900.0)])]
+        if behind:
+            lines += ["", behind_section(behind)]
         path = write_results("report", "Reports and `reproduce`", "\n".join(lines))
         print(path.read_text())
     finally:

@@ -8,6 +8,7 @@ encoding add on top of the ray casting.
 
 from __future__ import annotations
 
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -15,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks._common import repeat, write_results  # noqa: E402
+from benchmarks._common import behind_section, fmt_time, interleave, targets_table, write_results  # noqa: E402
 from toolkit.sim import livox  # noqa: E402
 from toolkit.sim.capture import default_pose, write_capture_pcap  # noqa: E402
 from toolkit.sim.rig import RigConfig, scan_rig, static_pose  # noqa: E402
@@ -24,7 +25,23 @@ from toolkit.sim.scenes import build_scene  # noqa: E402
 SECONDS = 10.0
 
 
-def pattern_accuracy() -> str:
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def sample_data_mb() -> float | None:
+    """Size of the committed sample_data/ (issue 3: ≤ 30 MB), from git's index."""
+    import subprocess
+
+    try:
+        names = subprocess.run(["git", "ls-files", "-z", "sample_data"], cwd=ROOT, check=True,
+                               capture_output=True).stdout.split(b"\0")
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    files = [ROOT / n.decode() for n in names if n]
+    return sum(f.stat().st_size for f in files if f.exists()) / 1e6 if files else None
+
+
+def pattern_accuracy() -> tuple[str, list]:
     """Off-axis-angle agreement of the simulated Mid-40 pattern with the real recording."""
     from scipy import stats
 
@@ -32,11 +49,12 @@ def pattern_accuracy() -> str:
 
     real_pcd = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "livox-mid40" / "mid40_static_scene2.pcd"
     if not real_pcd.exists():
-        return "Livox pattern accuracy: real recording not available, not measured."
+        return "Livox pattern accuracy: real recording not available, not measured.", []
     xyz = read_cloud(real_pcd).xyz
     real = livox.off_axis_deg(xyz[np.linalg.norm(xyz, axis=1) > 0.1])
     fitted, _ = livox.fit_wedge_angles(real, seconds=0.5)
     t = livox.point_times(1.0)
+    targets = []
     lines = ["### Livox Mid-40 pattern vs the real recording (1 s, 100 000 rays)", "",
              "| parameters | wedge angles | KS statistic (≤ 0.08) | max off-axis (real "
              f"{real.max():.2f}°, within 0.7°) |", "|---|---|---|---|"]
@@ -44,7 +62,12 @@ def pattern_accuracy() -> str:
         off = livox.off_axis_deg(livox.risley_directions(t, p))
         ks = stats.ks_2samp(off, real).statistic
         lines.append(f"| {name} | {p.wedge1_deg:.4f}°, {p.wedge2_deg:.4f}° | {ks:.4f} | {off.max():.2f}° |")
-    return "\n".join(lines)
+        if name.startswith("published"):
+            targets += [(3, "Livox pattern vs the real Mid-40: KS statistic ≤ 0.08 (published parameters)",
+                         f"{ks:.4f}", ks <= 0.08),
+                        (3, "maximum off-axis angle within 0.7° of the real one", f"{off.max():.2f}° vs "
+                         f"{real.max():.2f}°", abs(off.max() - real.max()) <= 0.7)]
+    return "\n".join(lines), targets
 
 
 def main() -> None:
@@ -74,25 +97,41 @@ def main() -> None:
     def peer():
         scene.cast(o, d)
 
-    rows = [("full: scan_rig + pcap (1 M firings, 10 k encoder packets)", repeat(full)),
-            ("scan_rig only", repeat(scan_only)),
-            ("write_capture_pcap only", repeat(pcap_only)),
-            ("peer: Open3D RaycastingScene, 1 M rays", repeat(peer))]
-    peer_t = rows[-1][1]["median"]
+    names = {"full": "full: scan_rig + pcap (1 M firings, 10 k encoder packets)", "scan": "scan_rig only",
+             "pcap": "write_capture_pcap only", "peer": "peer: Open3D RaycastingScene, 1 M rays"}
+    stats = interleave({names["full"]: full, names["scan"]: scan_only, names["pcap"]: pcap_only,
+                        names["peer"]: peer}, runs=5, warmup=1)
+    peer_t = stats[names["peer"]]["median"]
     scan = holder["scan"]
-    lines = ["| operation | wall time median (min–max) | ratio to peer | target |", "|---|---|---|---|"]
-    for name, r in rows:
+    lines = ["| operation | wall time median (min–max), runs | CPU s (median) | time / peer | target |",
+             "|---|---|---|---|---|"]
+    for name, r in stats.items():
         target = "—"
-        if name.startswith("full"):
+        if name == names["full"]:
             target = "≤ 10 s: **met**" if r["median"] <= 10.0 else "≤ 10 s: **not met**"
-        lines.append(f"| {name} | {r['median']:.2f} s ({r['min']:.2f}–{r['max']:.2f}), {r['runs']} runs | "
-                     f"{r['median'] / peer_t:.1f}× | {target} |")
+        lines.append(f"| {name} | {fmt_time(r)}, {r['runs']} | {r['cpu']:.2f} | {r['median'] / peer_t:.1f}× | "
+                     f"{target} |")
+    full_r = stats[names["full"]]
     body = "\n".join(lines) + (
         f"\n\n{SECONDS:g} s of rig data in the `parking` scene ({len(scene.triangles)} triangles): "
         f"{len(scan):,} Livox firings, {int(scan.hit.sum()):,} returns, {len(scan.encoder.seq):,} encoder packets, "
-        f"pcap {(tmp / 'capture.pcap').stat().st_size / 1e6:.1f} MB. Single process; the machine is shared "
-        "with other jobs, so the spread is wide.")
-    body += "\n\n" + pattern_accuracy()
+        f"pcap {(tmp / 'capture.pcap').stat().st_size / 1e6:.1f} MB. Single process; the four rows alternated run "
+        "by run (5 timed rounds after a warm-up round), so they saw the same load. The peer casts the same number "
+        "of rays into the same scene: it is the floor under any ray-traced simulator, not a simulator itself.")
+    pattern, ptargets = pattern_accuracy()
+    body += "\n\n" + pattern
+    mb = sample_data_mb()
+    targets = [(3, "simulate 10 s of rig data (1 M Livox points, encoder, pcap) ≤ 10 s",
+                f"{full_r['median']:.2f} s ({full_r['min']:.2f}–{full_r['max']:.2f})", full_r["median"] <= 10.0),
+               *ptargets]
+    if mb is not None:
+        targets.append((3, "committed sample_data/ ≤ 30 MB", f"{mb:.1f} MB", mb <= 30.0))
+    body += "\n\n" + targets_table(targets)
+    body += "\n\n" + behind_section([
+        f"sim: the whole simulator takes {full_r['median'] / peer_t:.1f}× the bare Open3D ray casting of the same "
+        "1 M rays. The casting is the floor; the rest is the Risley refraction, the mirror reflection, noise, "
+        "clocks and the packet encoding, each in NumPy (within the 10 s target)."])
+    shutil.rmtree(tmp, ignore_errors=True)
     path = write_results("sim", "Rig simulator speed (`scan_rig` + `write_capture_pcap`)", body)
     print(path.read_text())
 
