@@ -14,11 +14,12 @@ machine, so they are left out. Peers, side by side in one run:
 - ours, ``toolkit.evaluation.c2c.c2c_distances`` in process, and ``mirrorlidar evaluate c2c`` as
   a command (reading the same PLY files and writing json + parquet + histograms).
 Targets (issue 7): ≥ 3× faster than the CloudCompare CLI, no slower than Open3D.
+All methods alternate run by run (round robin, 5 rounds), so every ratio compares runs made under the same
+load; reading the two PLY files in process is timed too, to show how much of a command is I/O.
 """
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 import subprocess
@@ -31,7 +32,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from benchmarks._common import repeat, write_results  # noqa: E402
+from benchmarks._common import behind_section, fmt_time, interleave, targets_table, write_results  # noqa: E402
 from toolkit.evaluation.c2c import c2c_distances  # noqa: E402
 from toolkit.io.clouds import read_cloud, write_cloud  # noqa: E402
 
@@ -67,181 +68,175 @@ def clouds(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return ref, cmp_
 
 
-def cloudcompare(cmp_path: Path, ref_path: Path, cwd: Path, max_dist: float | None, save: bool = False):
+def cloudcompare(cmp_path: Path, ref_path: Path, cwd: Path, max_dist: float | None, tag: str = "cc"):
+    """One headless CloudCompare C2C run; saves the compared cloud with its distances as <tag>_cmp.ply.
+    Returns (wall s, CloudCompare's own compute s)."""
     exe = [shutil.which("xvfb-run"), "-a", shutil.which("CloudCompare"), "-SILENT", "-AUTO_SAVE", "OFF",
            "-C_EXPORT_FMT", "PLY", "-PLY_EXPORT_FMT", "BINARY_LE", "-O", str(cmp_path), "-O", str(ref_path),
            "-C2C_DIST"]
     if max_dist is not None:
         exe += ["-MAX_DIST", str(max_dist)]
-    if save:
-        exe += ["-SAVE_CLOUDS", "FILE", f"{cwd / 'cc_cmp.ply'} {cwd / 'cc_ref.ply'}"]
+    exe += ["-SAVE_CLOUDS", "FILE", f"{cwd / (tag + '_cmp.ply')} {cwd / (tag + '_ref.ply')}"]
     t0 = time.perf_counter()
     try:
         out = subprocess.run(exe, cwd=cwd, check=True, capture_output=True, text=True, timeout=CC_TIMEOUT)
     except subprocess.TimeoutExpired:
-        return float("inf"), float("nan"), ""
+        return float("inf"), float("nan")
     wall = time.perf_counter() - t0
     comp = sum(float(x) for x in re.findall(r"\[(?:computeApproxDistances|ComputeDistances)\] Time: ([\d.]+) s",
                                             out.stdout))
-    return wall, comp, out.stdout
+    return wall, comp
 
 
 def main() -> None:
+    import open3d as o3d
+    from scipy.spatial import cKDTree
+
     tmp = Path(tempfile.mkdtemp(prefix="bench_c2c_"))
     try:
         ref, cmp_ = clouds()
         ref_path, cmp_path = tmp / "ref.ply", tmp / "cmp.ply"
         write_cloud(ref_path, ref)
         write_cloud(cmp_path, cmp_)
-        rows: list[tuple[str, dict, str]] = []
-
-        def timed(name, fn, runs=RUNS, warmup=1, note=""):
-            r = repeat(fn, runs=runs, warmup=warmup)
-            rows.append((name, r, note))
-            print(f"{name}: {r['median']:.2f} s", flush=True)
-            return r
-
-        ours = timed("ours: c2c_distances (exact)", lambda: c2c_distances(cmp_, ref, keep_points=False), warmup=0)
-        ours_max = timed(f"ours: c2c_distances, max distance {MAX_DIST:g} m",
-                         lambda: c2c_distances(cmp_, ref, max_distance=MAX_DIST, keep_points=False), warmup=0)
         cli = [str(ROOT / ".venv" / "bin" / "mirrorlidar"), "evaluate", "c2c", str(cmp_path), str(ref_path),
                "-o", str(tmp / "ours_out")]
-        ours_cli = timed("ours: `mirrorlidar evaluate c2c` command (read PLY, write outputs)",
-                         lambda: subprocess.run(cli, check=True, capture_output=True), warmup=0)
-        ours_cli_max = timed(f"ours: `mirrorlidar evaluate c2c --max-distance {MAX_DIST:g}` command",
-                             lambda: subprocess.run(cli + ["--max-distance", str(MAX_DIST)], check=True,
-                                                    capture_output=True), warmup=0)
-        import open3d as o3d
-        from scipy.spatial import cKDTree
+        md = f"{MAX_DIST:g}"
+        N = {"ours": "ours: c2c_distances (exact)",
+             "ours_max": f"ours: c2c_distances, max distance {md} m",
+             "read": "ours: read the two PLY files (read_cloud), part of the command",
+             "cli": "ours: `mirrorlidar evaluate c2c` command (read PLY, write outputs)",
+             "cli_max": f"ours: `mirrorlidar evaluate c2c --max-distance {md}` command",
+             "o3d": "Open3D compute_point_cloud_distance (exact)",
+             "scipy": "SciPy cKDTree, defaults (balanced build, 1 worker; exact)",
+             "cc": "CloudCompare CLI -C2C_DIST, exact",
+             "cc_max": f"CloudCompare CLI -C2C_DIST -MAX_DIST {md}"}
+        out: dict[str, np.ndarray] = {}
 
         def o3d_run():
             a = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cmp_))
             b = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(ref))
-            return np.asarray(a.compute_point_cloud_distance(b))
+            out["o3d"] = np.asarray(a.compute_point_cloud_distance(b))
 
-        o3d_r = timed("Open3D compute_point_cloud_distance", o3d_run, warmup=0)
-        timed("SciPy cKDTree, defaults (balanced build, 1 worker)", lambda: cKDTree(ref).query(cmp_)[0], runs=3,
-              warmup=0, note="3 runs only (time budget)")
-        have_cc = shutil.which("CloudCompare") and shutil.which("xvfb-run")
-        cc_rows = {}
-        cc_out = {}
+        def scipy_run():
+            out["scipy"] = cKDTree(ref).query(cmp_)[0]
+
+        fns = {N["ours"]: lambda: out.__setitem__("ours", c2c_distances(cmp_, ref, keep_points=False).distances),
+               N["ours_max"]: lambda: out.__setitem__("ours_max", c2c_distances(
+                   cmp_, ref, max_distance=MAX_DIST, keep_points=False).distances),
+               N["read"]: lambda: (read_cloud(cmp_path), read_cloud(ref_path)),
+               N["cli"]: lambda: subprocess.run(cli, check=True, capture_output=True),
+               N["cli_max"]: lambda: subprocess.run(cli + ["--max-distance", str(MAX_DIST)], check=True,
+                                                   capture_output=True),
+               N["o3d"]: o3d_run,
+               N["scipy"]: scipy_run}
+        have_cc = bool(shutil.which("CloudCompare") and shutil.which("xvfb-run"))
+        cc_comp: dict[str, list[float]] = {"cc": [], "cc_max": []}
         if have_cc:
-            for label, md in (("exact", None), (f"max distance {MAX_DIST:g} m", MAX_DIST)):
-                walls, comps = [], []
-                for _ in range(RUNS):
-                    w, c, _ = cloudcompare(cmp_path, ref_path, tmp, md, save=True)
+            def cc_fn(key, max_dist):
+                def run():
+                    w, c = cloudcompare(cmp_path, ref_path, tmp, max_dist, tag=key)
                     if not np.isfinite(w):
-                        print(f"CloudCompare {label}: no result within {CC_TIMEOUT:g} s", flush=True)
-                        walls.append(w)
-                        comps.append(c)
-                        break
-                    walls.append(w)
-                    comps.append(c)
-                    print(f"CloudCompare {label}: {w:.2f} s (compute {c:.2f} s)", flush=True)
-                r = {"median": float(np.median(walls)), "min": min(walls), "max": max(walls), "runs": len(walls)}
-                rows.append((f"CloudCompare CLI -C2C_DIST, {label}", r,
-                             f"its own compute time {np.nanmedian(comps):.2f} s (median)"))
-                cc_rows[label] = r
-                if np.isfinite(walls[-1]):  # agreement with CloudCompare on these clouds (its last output)
-                    cc_out[md] = read_cloud(tmp / "cc_cmp.ply")
-        agree = []
+                        raise RuntimeError(f"CloudCompare gave no result within {CC_TIMEOUT:g} s")
+                    cc_comp[key].append(c)
+                return run
+
+            fns[N["cc"]] = cc_fn("cc", None)
+            fns[N["cc_max"]] = cc_fn("cc_max", MAX_DIST)
+        st = interleave(fns, runs=RUNS, warmup=0)
+        S = {k: st[v] for k, v in N.items() if v in st}
+
+        # ----- table: each row against ours of the same kind (in process / command, exact / max distance)
+        base_of = {"o3d": "ours", "scipy": "ours", "cc": "cli", "cc_max": "cli_max", "ours": "ours",
+                   "ours_max": "ours_max", "cli": "cli", "cli_max": "cli_max", "read": "cli"}
+        lines = ["| method | wall time median (min–max), runs | CPU s (median) | time / ours | note |",
+                 "|---|---|---|---|---|"]
+        for key, r in S.items():
+            note = ""
+            if key in cc_comp and cc_comp[key]:
+                note = f"its own compute time {np.median(cc_comp[key]):.2f} s (median)"
+            elif key == "read":
+                note = "in process"
+            b = S[base_of[key]]
+            rel = "1.00× (ours)" if key == base_of[key] else f"{r['median'] / b['median']:.2f}×"
+            if key == "read":
+                rel = f"{r['median'] / b['median']:.0%} of our command"
+            lines.append(f"| {N[key]} | {fmt_time(r)}, {r['runs']} | {r['cpu']:.2f} | {rel} | {note} |")
+        lines.append("")
+        lines.append("'time / ours' divides by ours of the same kind: in-process peers by our exact in-process "
+                     "call, CloudCompare by our command with the same max distance; > 1 means ours is faster. "
+                     "CPU s include child processes (the commands, CloudCompare and its X server).")
+        targets = []
+        o3d_ratio = S["o3d"]["median"] / S["ours"]["median"]
+        diffs = [f"max |ours − Open3D| = {np.abs(out['ours'] - out['o3d']).max():.1e} m",
+                 f"max |ours − SciPy| = {np.abs(out['ours'] - out['scipy']).max():.1e} m"]
+        agr = []
         if have_cc:
-            for md, cc in cc_out.items():
-                key = next(k for k in cc.fields if "C2C" in k or "dist" in k.lower())
-                ccd = np.asarray(cc.fields[key], dtype=float)
-                res = c2c_distances(cmp_, ref, max_distance=md, keep_points=False)
-                agree.append((md, res.statistics["mean"], ccd.mean(), res.statistics["std"], ccd.std(),
-                              float(np.abs(res.distances - ccd).max())))
-        # ----- table
-        lines = ["| method | wall time median (min–max), runs | vs ours | note |", "|---|---|---|---|"]
-        for name, r, note in rows:
-            base = ours_max if "max" in name.lower() and "exact" not in name.lower() else ours
-            if "command" in name or "CloudCompare" in name:
-                base = ours_cli_max if ("max" in name.lower() and "exact" not in name.lower()) else ours_cli
-            lines.append(f"| {name} | {r['median']:.2f} s ({r['min']:.2f}–{r['max']:.2f}), {r['runs']} | "
-                         f"{r['median'] / base['median']:.2f}× | {note} |")
-        verdict = []
-        for label, r in cc_rows.items():
-            mine = ours_cli if label == "exact" else ours_cli_max
-            mine_ip = ours if label == "exact" else ours_max
-            ratio = r["median"] / mine["median"]
-            verdict.append(f"- CloudCompare CLI ({label}) / our command: **{ratio:.1f}×** "
-                           f"({'met' if ratio >= 3 else 'not met'}: target ≥ 3×); in process ours takes "
-                           f"{mine_ip['median']:.2f} s, {r['median'] / mine_ip['median']:.1f}× less than the CLI.")
-        verdict.append(f"- Open3D / ours (exact, in process): **{o3d_r['median'] / ours['median']:.2f}×** "
-                       f"({'met' if o3d_r['median'] >= ours['median'] else 'not met'}: target ≥ 1×).")
-        agr = ["| max distance | mean ours | mean CloudCompare | std ours | std CloudCompare | max abs diff |",
-               "|---|---|---|---|---|---|"]
-        for md, m1, m2, s1, s2, dmax in agree:
-            agr.append(f"| {md if md else '—'} | {m1:.7f} | {m2:.7f} | {s1:.7f} | {s2:.7f} | {dmax:.2e} |")
-        body = (f"Load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores when done (shared machine; "
-                f"all methods ran side by side under the same load). "
-                f"Reference {N_REF:,} points, compared {N_CMP:,} points with {OUTLIER_SHARE:.0%} outliers far "
-                f"from any surface (room {ROOM.tolist()} m).\n\n" + "\n".join(lines) + "\n\n" + "\n".join(verdict)
-                + "\n\nAgreement with CloudCompare (its distances are float32):\n\n" + "\n".join(agr) + "\n")
-        path = write_results("c2c", "Cloud-to-cloud distances (C2C), 1 M vs 5 M points", body)
+            agr = ["| max distance | mean ours | mean CloudCompare | std ours | std CloudCompare | max abs diff |",
+                   "|---|---|---|---|---|---|"]
+            worst = 0.0
+            for key, mdist in (("cc", None), ("cc_max", MAX_DIST)):
+                cc = read_cloud(tmp / f"{key}_cmp.ply")
+                fkey = next(k for k in cc.fields if "C2C" in k or "dist" in k.lower())
+                ccd = np.asarray(cc.fields[fkey], dtype=float)
+                res = c2c_distances(cmp_, ref, max_distance=mdist, keep_points=False)
+                m1, s1 = res.statistics["mean"], res.statistics["std"]
+                worst = max(worst, abs(m1 - ccd.mean()), abs(s1 - ccd.std()))
+                agr.append(f"| {mdist if mdist else '—'} | {m1:.7f} | {ccd.mean():.7f} | {s1:.7f} | {ccd.std():.7f} | "
+                           f"{float(np.abs(res.distances - ccd).max()):.2e} |")
+            targets.append((7, "C2C mean and std equal CloudCompare's to 1e-5 m",
+                            f"largest difference {worst:.1e} m", worst <= 1e-5))
+            for key, label in (("cc", "exact"), ("cc_max", f"with max distance {md} m")):
+                ratio = S[key]["median"] / S[base_of[key]]["median"]
+                targets.append((7, f"≥ 3× faster than the CloudCompare CLI, {label} (our command vs its command)",
+                                f"{ratio:.2f}× (ours {S[base_of[key]]['median']:.2f} s, CloudCompare "
+                                f"{S[key]['median']:.2f} s)", ratio >= 3.0))
+        else:
+            targets.append((7, "≥ 3× faster than the CloudCompare CLI", "CloudCompare not installed here: "
+                            "not measured", False))
+        targets.append((7, "no slower than Open3D compute_point_cloud_distance (in process, exact)",
+                        f"Open3D takes {o3d_ratio:.2f}× our time", o3d_ratio >= 1.0))
+        behind = []
+        if have_cc:
+            for key, cli_key, ip_key, label in (("cc", "cli", "ours", "exact"),
+                                                ("cc_max", "cli_max", "ours_max", f"with --max-distance {md}")):
+                ratio = S[key]["median"] / S[cli_key]["median"]
+                if ratio >= 3.0:
+                    continue
+                cmd, rd, dist = S[cli_key]["median"], S["read"]["median"], S[ip_key]["median"]
+                rest = max(cmd - rd - dist, 0.0)
+                parts = sorted([(rd, "reading the two PLY files"), (dist, "the distances"),
+                                (rest, "the rest (interpreter start-up, imports, writing json/parquet/figures)")],
+                               reverse=True)
+                speed = (f"our command is {ratio:.2f}× faster than CloudCompare's" if ratio >= 1 else
+                         f"CloudCompare's command is {1 / ratio:.2f}× faster than ours")
+                behind.append(
+                    f"c2c {label}: {speed} (target 3×). Of our command's {cmd:.2f} s, "
+                    + ", ".join(f"{name} {t:.2f} s" for t, name in parts)
+                    + f"; CloudCompare computes for {np.median(cc_comp[key]):.2f} s of its {S[key]['median']:.2f} s. "
+                    f"The largest share of ours is {parts[0][1].split(' (')[0]}, so that is what bounds the ratio.")
+        if o3d_ratio < 1.0:
+            behind.append(f"c2c exact, in process: Open3D is {1 / o3d_ratio:.2f}× faster than ours.")
+        body = (f"Reference {N_REF:,} points, compared {N_CMP:,} points with {OUTLIER_SHARE:.0%} outliers far from "
+                f"any surface (room {ROOM.tolist()} m). {RUNS} rounds, every method once per round.\n\n"
+                + "\n".join(lines) + "\n\nAgreement of the exact in-process peers with ours: " + "; ".join(diffs)
+                + ".\n\n" + ("Agreement with CloudCompare (its distances are float32):\n\n" + "\n".join(agr) + "\n\n"
+                             if agr else "CloudCompare is not installed here: its rows are not measured.\n\n")
+                + targets_table(targets) + "\n\n" + behind_section(behind) + "\n")
+        cc_version = "CloudCompare (Debian package) " + _cc_version() if have_cc else "CloudCompare absent"
+        path = write_results("c2c", "Cloud-to-cloud distances (C2C), 1 M vs 5 M points", body + f"\n{cc_version}.\n")
         print(path.read_text())
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def interleaved(runs: int = RUNS) -> None:
-    """Ours (exact, in process) and Open3D alternated run by run, so both see the same load on a
-    shared machine; appends a section to results/c2c.md (``python bench_c2c.py --interleaved``)."""
-    import open3d as o3d
-
-    ref, cmp_ = clouds()
-    t_ours, t_o3d = [], []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        mine = c2c_distances(cmp_, ref, keep_points=False).distances
-        t_ours.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        a = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cmp_))
-        b = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(ref))
-        theirs = np.asarray(a.compute_point_cloud_distance(b))
-        t_o3d.append(time.perf_counter() - t0)
-        print(f"ours {t_ours[-1]:.2f} s, Open3D {t_o3d[-1]:.2f} s", flush=True)
-    mo, mt = float(np.median(t_ours)), float(np.median(t_o3d))
-    text = (f"\n### Ours vs Open3D, alternated run by run ({runs} runs each, load average "
-            f"{os.getloadavg()[0]:.1f}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})\n\n"
-            f"| method | wall time median (min–max) |\n|---|---|\n"
-            f"| ours: c2c_distances (exact) | {mo:.2f} s ({min(t_ours):.2f}–{max(t_ours):.2f}) |\n"
-            f"| Open3D compute_point_cloud_distance | {mt:.2f} s ({min(t_o3d):.2f}–{max(t_o3d):.2f}) |\n\n"
-            f"- Open3D / ours: **{mt / mo:.2f}×** ({'met' if mt >= mo else 'not met'}: target ≥ 1×); "
-            f"max |ours − Open3D| = {float(np.abs(mine - theirs).max()):.1e} m.\n")
-    if shutil.which("CloudCompare") and shutil.which("xvfb-run"):
-        tmp = Path(tempfile.mkdtemp(prefix="bench_c2c_"))
-        try:
-            write_cloud(tmp / "ref.ply", ref)
-            write_cloud(tmp / "cmp.ply", cmp_)
-            cli = [str(ROOT / ".venv" / "bin" / "mirrorlidar"), "evaluate", "c2c", str(tmp / "cmp.ply"),
-                   str(tmp / "ref.ply"), "--max-distance", str(MAX_DIST), "-o", str(tmp / "ours_out")]
-            t_cli, t_cc = [], []
-            for _ in range(runs):
-                t0 = time.perf_counter()
-                subprocess.run(cli, check=True, capture_output=True)
-                t_cli.append(time.perf_counter() - t0)
-                t_cc.append(cloudcompare(tmp / "cmp.ply", tmp / "ref.ply", tmp, MAX_DIST, save=True)[0])
-                print(f"ours command {t_cli[-1]:.2f} s, CloudCompare {t_cc[-1]:.2f} s", flush=True)
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-        mc, mcc = float(np.median(t_cli)), float(np.median(t_cc))
-        text += (f"\n### Our command vs the CloudCompare CLI with max distance {MAX_DIST:g} m, alternated "
-                 f"({runs} runs each, load average {os.getloadavg()[0]:.1f})\n\n"
-                 f"| method | wall time median (min–max) |\n|---|---|\n"
-                 f"| ours: `mirrorlidar evaluate c2c --max-distance {MAX_DIST:g}` | {mc:.2f} s "
-                 f"({min(t_cli):.2f}–{max(t_cli):.2f}) |\n"
-                 f"| CloudCompare CLI -C2C_DIST -MAX_DIST {MAX_DIST:g} | {mcc:.2f} s ({min(t_cc):.2f}–{max(t_cc):.2f}) |\n\n"
-                 f"- CloudCompare / ours: **{mcc / mc:.2f}×** ({'met' if mcc >= 3 * mc else 'not met'}: target ≥ 3×).\n")
-    path = Path(__file__).parent / "results" / "c2c.md"
-    with open(path, "a", encoding="utf-8") as fh:
-        fh.write(text)
-    print(text)
+def _cc_version() -> str:
+    try:
+        v = subprocess.run(["dpkg-query", "-W", "-f", "${Version}", "cloudcompare"], capture_output=True,
+                           text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        v = ""
+    return v or "(version unknown)"
 
 
 if __name__ == "__main__":
-    if "--interleaved" in sys.argv[1:]:
-        interleaved()
-    else:
-        main()
+    main()
