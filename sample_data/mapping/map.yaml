@@ -1,0 +1,23 @@
+# mirrorlidar map config written by `mirrorlidar simulate mapping` (paths relative to this file)
+lidar:
+  kind: mirror
+  points: points.parquet
+  calibration: calibration.json
+  extrinsic_tait_bryan: [0, 0, 0.9, 0, -1.57079633, 0]   # base_link <- Livox
+  min_range_m: 1.0
+  max_range_m: 80.0
+  decimate: 1
+trajectory:
+  source: csv            # csv | bag | ekf | kiss_icp
+  csv: odometry_filtered.csv
+  bag: odometry.bag
+  odometry_topic: /odometry/filtered
+  wheel_topic: /husky_velocity_controller/odom
+  imu_topic: /imu/data
+attitude: imu            # AHRS roll/pitch priors from the bag's IMU (or: trajectory, none)
+mapping:
+  submap_distance_m: 1.5
+  loop_radius_m: 5.0
+output:
+  map_voxel_m: 0.05
+  las: false
