@@ -141,7 +141,9 @@ def status(met: bool | None) -> str:
 def targets_table(rows: list[tuple[int, str, str, bool | None]]) -> str:
     """The ``### Targets`` section: (issue, target, measured, met or None for 'measured')."""
     lines = ["### Targets", "", "| issue | target | measured | status |", "|---|---|---|---|"]
-    lines += [f"| #{i} | {t} | {m} | {status(ok)} |" for i, t, m, ok in rows]
+    load, cores = max(os.getloadavg()[0], LOAD_AT_START[0]), os.cpu_count() or 1
+    under = f" at load {load:.1f} on {cores} cores (wall times inflated)" if load > cores else ""
+    lines += [f"| #{i} | {t} | {m} | {status(ok)}{under if ok is False else ''} |" for i, t, m, ok in rows]
     return "\n".join(lines)
 
 

@@ -140,6 +140,8 @@ def parse(path: Path) -> dict:
         info["measured"] += " (sections added: " + ", ".join(x for x in stamps if x != m.group(1)) + ")"
     m = re.search(r"^(Load average \(1/5/15 min\).*?)(?:\. \*\*|\.?$)", text, re.MULTILINE)
     info["load"] = m.group(1).strip() if m else lenient_load(text)
+    m = re.search(r"at start ([\d.]+)/[\d.]+/[\d.]+, at end ([\d.]+)/", info["load"])
+    info["load_short"] = f"{m.group(1)} → {m.group(2)}" if m else "in the file's text"
     if "Targets" in secs:
         for row in table_rows(secs["Targets"])[1:]:
             if len(row) >= 4 and row[0].startswith("#"):
@@ -205,15 +207,16 @@ def summary(infos: list[dict]) -> str:
     rows = []
     for info in infos:
         for issue, target, measured, st in info["targets"]:
-            rows.append((issue, target, measured, st, info["stage"]))
+            rows.append((issue, target, measured, st, info["stage"], info["load_short"]))
     covered = {r[0] for r in rows}
     lines = ["## Issue targets at a glance", "",
              "Every target a results file states, as it states it (lenient rows, from files in their owners' "
-             "format, quote the sentence). Then the targets the test suite asserts.", "",
-             "| issue | target | measured | status | results file |", "|---|---|---|---|---|"]
-    for issue, target, measured, st, stage in sorted(rows, key=lambda r: (r[0], ORDER.index(r[4])
+             "format, quote the sentence), with the 1-minute load average at the start → end of the run that "
+             "measured it (2 cores: above 2, wall times are inflated). Then the targets the test suite asserts.", "",
+             "| issue | target | measured | status | load | results file |", "|---|---|---|---|---|---|"]
+    for issue, target, measured, st, stage, load in sorted(rows, key=lambda r: (r[0], ORDER.index(r[4])
                                                                           if r[4] in ORDER else 99)):
-        lines.append(f"| #{issue} | {target} | {measured} | {st} | [{stage}](results/{stage}.md) |")
+        lines.append(f"| #{issue} | {target} | {measured} | {st} | {load} | [{stage}](results/{stage}.md) |")
     lines += ["", "Asserted by the test suite (`make test`; graded against truth, not re-run by `make bench`):", "",
               "| issue | target | test |", "|---|---|---|"]
     for issue, target, test in IN_TESTS:
