@@ -94,6 +94,25 @@ def test_differences_statistics_and_outputs(tmp_path):
     assert (tmp_path / "dem_difference.png").stat().st_size > 1000 and (tmp_path / "dem_difference.svg").exists()
 
 
+def test_svg_figures_keep_points_raster_and_text_vector(tmp_path):
+    """The scatters are rasterised inside the SVGs: small files, axes and titles still text."""
+    dem = _grid_dem()
+    rng = np.random.default_rng(2)
+    n = 40_000
+    px = rng.uniform(500000 + 1, 500000 + 159, n)
+    py = rng.uniform(5600000 + 1, 5600000 + 119, n)
+    pts = np.column_stack([px, py, bilinear(dem, px, py)[0] + rng.normal(0, 0.05, n)])
+    line = np.array([[500000.0 + 5, 5600060.0], [500000.0 + 155, 5600060.0]])
+    res = dem_differences(pts, dem, polylines=[line], corridor_width=20.0, names=["S1"])
+    res.save(tmp_path)
+    for stem in ("dem_difference", "cross_section_S1"):
+        svg = (tmp_path / f"{stem}.svg").read_text()
+        assert "<image" in svg, stem  # the points, as one embedded raster
+        assert svg.count("<use") < 1000, stem  # not one vector marker per point
+        assert len(svg) < 50 * n, (stem, len(svg))  # vector markers take > 100 bytes per point
+        assert 'id="text_' in svg and 'id="xtick_' in svg  # labels and axes stay vector
+
+
 def test_cloud_crs_brought_into_dem_crs():
     dem = _grid_dem()
     rng = np.random.default_rng(2)

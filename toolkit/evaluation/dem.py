@@ -103,7 +103,9 @@ class CrossSection:
         fig = new_figure(8.0, 3.6)
         ax = fig.add_subplot()
         ax.plot(self.dem_chainage, self.dem_z, color="k", lw=1.2, label="DEM")
-        ax.scatter(self.chainage, self.z, s=2, c="#d62728", lw=0, label="system")
+        # the points are raster in the SVG (axes, text and the DEM line stay vector): one <path> per
+        # point made the SVG ~1 MB per 10 k points and slow to write and to render
+        ax.scatter(self.chainage, self.z, s=2, c="#d62728", lw=0, label="system", rasterized=True)
         ax.set_xlabel("chainage [m]" + (" (geodesic)" if self.geodesic else ""))
         ax.set_ylabel("height [m]")
         ax.set_title(f"cross section {self.name}: {self.z.size} points within ±{self.width / 2:g} m")
@@ -171,7 +173,7 @@ class DEMResult:
         if ok.size:
             lim = float(np.percentile(np.abs(self.dz[ok]), 98)) or 1e-3
             sc = ax.scatter(self.xyz[ok, 0], self.xyz[ok, 1], c=self.dz[ok], s=1, cmap="jet", vmin=-lim, vmax=lim,
-                            lw=0)
+                            lw=0, rasterized=True)  # raster in the SVG: up to 300 k markers
             fig.colorbar(sc, ax=ax, label="dz = cloud − DEM [m]")
         for cs in self.cross_sections:
             ax.plot(cs.polyline[:, 0], cs.polyline[:, 1], "m-", lw=1)
