@@ -33,7 +33,7 @@ log = logging.getLogger(__name__)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 MAPPING_SECONDS = 120.0  # of the NPP loop in a freshly simulated set (the whole loop is ~400 s)
-SUPPLEMENT_MAPPING_SECONDS = 45.0  # when sample_data/ has no mapping run
+SUPPLEMENT_MAPPING_SECONDS = 45.0  # when a sample_data/ has no mapping part (the bundled one has)
 
 
 class Skip(Exception):  # noqa: N818 - a control-flow signal, not an error
@@ -146,7 +146,8 @@ def simulate_dataset(run: Run) -> str:
 
 
 def supplement_mapping(run: Run) -> str:
-    """sample_data/ without a mapping run: simulate a short one into OUT/data/mapping."""
+    """A sample_data/ without a mapping part (the bundled one has ``mapping/``): simulate a short
+    run into OUT/data/mapping."""
     if run.find("map.yaml"):
         raise Skip("the dataset has a mapping run")
     write_mapping_dataset, MappingDatasetConfig = need("toolkit.sim.mapping_dataset", "write_mapping_dataset",
@@ -516,7 +517,8 @@ def reproduce(out: str | os.PathLike, data: str | os.PathLike | None = None, sim
         entries.append(_record("simulate", (), lambda: simulate_dataset(run)))
         if on_stage:
             on_stage(entries[-1])
-    elif data is None and any(st.name == "mapping" for st in (stages or [])):
+    elif data is None and any(st.name == "mapping" for st in (stages or [])) and not run.find("map.yaml"):
+        # only an older sample_data/ without its mapping part: simulate a short run instead
         entries.append(_record("simulate-mapping", ("mapping", "maps"), lambda: supplement_mapping(run)))
         if on_stage:
             on_stage(entries[-1])
