@@ -6,6 +6,7 @@ is not built yet simply has no module, so it does not appear in the CLI.
 
 from __future__ import annotations
 
+import gc
 import importlib
 import importlib.util
 import logging
@@ -30,17 +31,22 @@ class _Main(click.Group):
             if ctx.obj and ctx.obj.get("debug"):
                 raise
             click.echo(f"Error: {exc}", err=True)
-            sys.exit(2)
+            code = 2
         except (click.ClickException, click.Abort, click.exceptions.Exit, SystemExit):
             raise
         except KeyboardInterrupt:
             click.echo("Interrupted.", err=True)
-            sys.exit(130)
+            code = 130
         except Exception as exc:  # internal failure: exit 1, traceback only with --debug
             if ctx.obj and ctx.obj.get("debug"):
                 raise
             click.echo(f"Internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", err=True)
-            sys.exit(1)
+            code = 1
+        # Exit outside the handler: with the traceback gone, the failed command's frames and the
+        # readers they hold (open files, pyarrow's reader threads) close now, not during interpreter
+        # shutdown, where an abandoned pyarrow reader aborts the process ("terminate called ...").
+        gc.collect()
+        sys.exit(code)
 
 
 @click.group(cls=_Main, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})

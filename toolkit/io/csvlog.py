@@ -246,6 +246,7 @@ def _arrow_segment(path: Path, names: list[str], offset: int) -> Iterator[list[p
     """Stream columns from byte `offset` of `path` with pyarrow; raise _BadRow on any parse error."""
 
     f = open(path, "rb")
+    reader = None
     try:
         f.seek(offset)
         reader = pacsv.open_csv(
@@ -270,6 +271,8 @@ def _arrow_segment(path: Path, names: list[str], offset: int) -> Iterator[list[p
     except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:  # raised while opening (first block)
         raise _BadRow(str(exc)) from exc
     finally:
+        if reader is not None:
+            reader.close()
         f.close()
 
 
