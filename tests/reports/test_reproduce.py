@@ -120,3 +120,38 @@ def test_mapping_stage_runs_both_maps_and_keeps_the_ekf_baseline(tmp_path):
     assert np.allclose(ekf, tum)
     assert (run.out / "mapping" / "truth_tum.txt").is_file()
     assert run.products["map_vlp16"] == run.out / "mapping" / "vlp16" / "map.ply"
+
+
+@pytest.mark.parametrize("has_mapping", [True, False])
+def test_mapping_supplement_only_without_a_bundled_mapping_part(tmp_path, monkeypatch, has_mapping):
+    """The default data (sample_data/) with mapping/map.yaml is mapped as is; without, a short run is simulated."""
+    import reports.reproduce as rp
+
+    data = tmp_path / "sample_data"
+    (data / "mapping").mkdir(parents=True)
+    (data / "notes.csv").write_text("x\n1\n")
+    if has_mapping:
+        (data / "mapping" / "map.yaml").write_text("lidar: {kind: mirror}\n")
+    simulated = []
+    monkeypatch.setattr(rp, "resolve_data", lambda data, simulate: tmp_path / "sample_data")
+    monkeypatch.setattr(rp, "supplement_mapping", lambda run: simulated.append(run.data) or "simulated")
+    stages = [Stage("mapping", ("mapping",), lambda run: f"{len(run.find('map.yaml'))} configs")]
+    run_log, _ = reproduce(tmp_path / "out", pdf=False, stages=stages)
+    names = [e["name"] for e in run_log["stages"]]
+    assert names == (["mapping"] if has_mapping else ["simulate-mapping", "mapping"])
+    assert simulated == ([] if has_mapping else [data])
+
+
+def test_bundled_sample_has_a_mapping_part_for_reproduce():
+    """sample_data/ (what `make reproduce` uses) carries the mapping run, so nothing is simulated."""
+    from pathlib import Path
+
+    from reports.reproduce import REPO_ROOT
+
+    root = Path(REPO_ROOT) / "sample_data"
+    if not (root / "manifest.json").is_file():
+        pytest.skip("sample_data/ has not been generated")
+    run = Run(out=root, data=root)
+    found = run.find("map.yaml")
+    assert [p.relative_to(root).as_posix() for p in found] == ["mapping/map.yaml"]
+    assert (found[0].parent / "map_vlp16.yaml").is_file() and (found[0].parent / "truth_tum.txt").is_file()
