@@ -16,6 +16,7 @@ Every peer's output is compared with ours (max abs difference), so all compute t
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -23,6 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks._common import (  # noqa: E402
+    LOAD_AT_START,
     behind_section,
     fmt_time,
     interleave,
@@ -32,7 +34,7 @@ from benchmarks._common import (  # noqa: E402
 )
 from toolkit.geometry import mirror  # noqa: E402
 
-N = int(__import__("os").environ.get("BENCH_PROJECT_N", 5_000_000))
+N = int(os.environ.get("BENCH_PROJECT_N", 5_000_000))
 N_LOOP = 20_000
 RUNS = 5
 TARGET = 5e6
@@ -178,6 +180,12 @@ def main() -> None:
         if rates[name] > phys:
             behind.append(f"project (physical): {name.removeprefix('peer: ')} runs {rates[name] / 1e6:.2f} M points/s, "
                           f"{rates[name] / phys:.2f}× ours.")
+    if phys < TARGET:
+        load = max(os.getloadavg()[0], LOAD_AT_START[0])
+        behind.append(f"project (physical): {phys / 1e6:.2f} M points/s, below the 5 M/s target, measured at load "
+                      f"{load:.1f} on {os.cpu_count()} cores" + (" — other jobs held the cores, and on this VM the "
+                      "CPU time per call grows with the load too; the ratios to the peers, alternated run by run, "
+                      "are the comparable figures" if load > (os.cpu_count() or 1) else "") + ".")
     if paper < TARGET:
         behind.append(f"project (paper model): {paper / 1e6:.2f} M points/s, below the 5 M/s target — eq. 11 needs the "
                       "ray's length, a division and a norm per point on top of the reflection; the physical "

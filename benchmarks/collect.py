@@ -235,7 +235,8 @@ def behind(infos: list[dict]) -> str:
     lines = ["## Where we are behind a peer, and why", ""]
     for info in infos:
         for b in info["behind"]:
-            lines.append(f"- **{info['stage']}** — {b}")
+            stage = info["stage"]
+            lines.append(f"- **{stage}**{b[len(stage):]}" if b.startswith(stage) else f"- **{stage}** — {b}")
     not_met = [(info["stage"], t) for info in infos for t in info["targets"] if "not met" in t[3]]
     if not_met:
         lines += ["", "Targets not met (from the summary above):", ""]
