@@ -49,9 +49,11 @@ def codec_options(compression: str, schema: pa.Schema) -> dict[str, object]:
     for f in schema:
         if f.name == "t" and pa.types.is_floating(f.type):
             codec[f.name], encoding[f.name] = "lz4", "BYTE_STREAM_SPLIT"
-        elif f.name in ("intensity", "flags") or pa.types.is_integer(f.type) and f.type.bit_width <= 16:
+        elif pa.types.is_integer(f.type) and f.type.bit_width <= 16:
             codec[f.name] = "lz4"
             dictionary.append(f.name)
+        elif f.name == "intensity":
+            codec[f.name] = "lz4"
         else:
             codec[f.name] = "none"
     return {**base, "compression": codec, "use_dictionary": dictionary or False, "column_encoding": encoding or None}

@@ -43,6 +43,44 @@ class EncoderStats:
     rpm: list = field(default_factory=list)  # (t, rpm) decimated series
 
 
+@dataclass(frozen=True)
+class AngleTable:
+    """Encoder samples ready for interpolation: times (s), unbiased smoothed position in
+    revolutions, intervals without an angle (too long or across a homing change), homed flags."""
+
+    ts: np.ndarray
+    rev: np.ndarray
+    bad: np.ndarray
+    all_homed: bool
+    homed: np.ndarray
+
+    def angle_at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(angle rad in [0, 2π) or NaN, ok mask, homed mask) at controller times `t_s`."""
+        t_s = np.asarray(t_s, np.float64)
+        ts = self.ts
+        if ts.size < 2:
+            return np.full(t_s.shape, np.nan), np.zeros(t_s.shape, bool), np.zeros(t_s.shape, bool)
+        ang = np.interp(t_s, ts, self.rev)  # linear between the bracketing samples
+        ang -= np.floor(ang)  # mod 1 via floor: several times faster than np.mod
+        ang *= 2 * np.pi
+        np.clip(ang, 0.0, np.nextafter(2 * np.pi, 0.0), out=ang)
+        if t_s.size and t_s.min() >= ts[0] and t_s.max() <= ts[-1]:
+            ok = np.ones(t_s.shape, bool)
+        else:
+            ok = (t_s >= ts[0]) & (t_s <= ts[-1])
+        if self.bad.size:  # intervals too long or across a homing jump: no angle there
+            i = np.searchsorted(ts, t_s, side="right") - 1
+            ok &= ~np.isin(i, self.bad)
+        if not ok.all():
+            ang[~ok] = np.nan
+        if self.all_homed:
+            h = np.ones(t_s.shape, bool)
+        else:
+            i = np.clip(np.searchsorted(ts, t_s, side="right") - 1, 0, ts.size - 2)
+            h = self.homed[i] & self.homed[i + 1]
+        return ang, ok, h
+
+
 def local_quadratic(t: np.ndarray, y: np.ndarray, window: int) -> np.ndarray:
     """Value at each t of a least-squares quadratic fitted over `window` neighbouring samples."""
     n = t.shape[0]
@@ -88,8 +126,9 @@ class EncoderTrack:
         self._last_final: tuple[int, int] | None = None  # (time_us, seq) of the last finalised sample
         self._unwrap_base: tuple[int, int, float] | None = None  # (time_us, raw count, unwrapped) anchor
         self._y: np.ndarray | None = None
+        self._ys: np.ndarray | None = None  # smoothed counts, cached like _y
         self._seg: np.ndarray | None = None
-        self._tab = None
+        self._tab: AngleTable | None = None
         self._rpm_next = -np.inf
 
     # ----------------------------------------------------------------------------- ingest
@@ -122,6 +161,7 @@ class EncoderTrack:
         self.host = cat(self.host, host)
         self.time_us = ut
         self._y = None
+        self._ys = None
         self._tab = None
 
     @property
@@ -157,6 +197,12 @@ class EncoderTrack:
         return y, seg
 
     def _smoothed(self) -> np.ndarray:
+        if self._ys is not None:
+            return self._ys
+        self._ys = self._smooth()
+        return self._ys
+
+    def _smooth(self) -> np.ndarray:
         y, seg = self._unwrapped()
         if self.window < 3 or y.size == 0:
             return y
@@ -170,46 +216,25 @@ class EncoderTrack:
         return out
 
     # ----------------------------------------------------------------------------- query
-    def _intervals(self):
-        """Interpolation tables: sample times, smoothed counts, unusable intervals, all homed?"""
+    def table(self) -> AngleTable:
+        """The interpolation table of the samples held now (immutable: later samples do not
+        change it, so angles can be computed from it in another thread)."""
         if self._tab is not None:
+            return self._tab
+        if self.time_us.size < 2:
+            self._tab = AngleTable(np.zeros(0), np.zeros(0), np.zeros(0, np.int64), False, np.zeros(0, bool))
             return self._tab
         _, seg = self._unwrapped()
         ys = self._smoothed()
         ts = self.time_us.astype(np.float64) * 1e-6
         bad = np.flatnonzero((np.diff(self.time_us) > self.max_gap_us) | (seg[1:] != seg[:-1]))
         homed = (self.flags & FLAG_HOMED) != 0
-        self._tab = (ts, ys + self.count_offset, bad, bool(homed.all()), homed)
+        self._tab = AngleTable(ts, (ys + self.count_offset) * (1.0 / self.n), bad, bool(homed.all()), homed)
         return self._tab
 
     def angle_at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(angle rad in [0, 2π) or NaN, ok mask, homed mask) at controller times `t_s`."""
-        t_s = np.asarray(t_s, np.float64)
-        if self.time_us.size < 2:
-            return np.full(t_s.shape, np.nan), np.zeros(t_s.shape, bool), np.zeros(t_s.shape, bool)
-        ts, yc, bad, all_homed, homed = self._intervals()
-        ang = np.interp(t_s, ts, yc)  # linear between the bracketing samples
-        ang *= 2 * np.pi / self.n
-        q = ang * (1 / (2 * np.pi))  # ang mod 2π via floor: several times faster than np.mod
-        np.floor(q, out=q)
-        q *= 2 * np.pi
-        ang -= q
-        np.clip(ang, 0.0, np.nextafter(2 * np.pi, 0.0), out=ang)
-        if t_s.size and t_s.min() >= ts[0] and t_s.max() <= ts[-1]:
-            ok = np.ones(t_s.shape, bool)
-        else:
-            ok = (t_s >= ts[0]) & (t_s <= ts[-1])
-        if bad.size:  # intervals too long or across a homing jump: no angle there
-            i = np.searchsorted(ts, t_s, side="right") - 1
-            ok &= ~np.isin(i, bad)
-        if not ok.all():
-            ang[~ok] = np.nan
-        if all_homed:
-            h = np.ones(t_s.shape, bool)
-        else:
-            i = np.clip(np.searchsorted(ts, t_s, side="right") - 1, 0, ts.size - 2)
-            h = homed[i] & homed[i + 1]
-        return ang, ok, h
+        return self.table().angle_at(t_s)
 
     # ----------------------------------------------------------------------------- housekeeping
     def finalise(self, upto_s: float | None = None) -> None:
@@ -307,4 +332,5 @@ class EncoderTrack:
         for name in ("time_us", "count", "flags", "seq", "host"):
             setattr(self, name, getattr(self, name)[j:])
         self._y = None
+        self._ys = None
         self._tab = None

@@ -22,7 +22,7 @@ from pydantic import BaseModel, Field
 
 from toolkit.io.capture import CaptureChunk, LidarPackets
 from toolkit.io.encoder import EncoderSamples
-from toolkit.sync.angles import EncoderTrack
+from toolkit.sync.angles import AngleTable, EncoderTrack
 from toolkit.sync.timestamps import (
     NS,
     UNKNOWN,
@@ -90,10 +90,61 @@ class _Stat:
                 "p99": float(np.percentile(a, 99)) * scale, "max": self.mx * scale}
 
 
-class Synchronizer:
-    """Timestamp repair + angle association over a stream of capture chunks."""
+class PointJob:
+    """The per-point work of written packets: decode coordinates, point times, mirror angles.
 
-    def __init__(self, config: SyncConfig | None = None) -> None:
+    Everything it needs is captured when the packets are final (the encoder table is an
+    immutable snapshot), so `build()` may run later in another thread; it adds its point
+    counts to the synchroniser's counters (keys no other step touches).
+    """
+
+    def __init__(self, pk: LidarPackets, t0: np.ndarray, rate: np.ndarray, pflags: np.ndarray,
+                 table: AngleTable, drop_empty: bool, counters: dict) -> None:
+        self.pk, self.t0, self.rate, self.pflags = pk, t0, rate, pflags
+        self.table, self.drop_empty, self.c = table, drop_empty, counters
+
+    def build(self) -> dict | None:
+        """The point table of these packets (None when all points were empty returns)."""
+        pk, pflags, drop = self.pk, self.pflags, self.drop_empty
+        n = pk.points_per_packet
+        x, y, z, refl, empty = pk.flat_columns(drop_empty=drop)
+        t = (self.t0[:, None] + (pk.point_offset_ns * 1e-9)[None, :] * (1.0 / self.rate)[:, None]).reshape(-1)
+        flags = np.repeat(pflags, n)
+        n_empty = int(np.count_nonzero(empty))
+        self.c["points_delivered"] += int(t.size - n_empty)
+        self.c["points_empty"] += n_empty
+        if drop:
+            if n_empty:
+                keep = np.flatnonzero(~empty)
+                t, flags = t[keep], flags[keep]
+        else:
+            flags |= np.where(empty, FLAG_EMPTY, 0).astype(np.uint16)
+        if t.size == 0:
+            return None
+        ang, ok, homed = self.table.angle_at(t)
+        bad = ~ok
+        unhomed = ok & ~homed
+        n_bad, n_unhomed = int(np.count_nonzero(bad)), int(np.count_nonzero(unhomed))
+        if n_bad or n_unhomed:
+            flags |= np.where(bad, FLAG_NO_ANGLE, 0).astype(np.uint16) | \
+                np.where(unhomed, FLAG_UNHOMED, 0).astype(np.uint16)
+        self.c["points_written"] += int(t.size)
+        self.c["points_no_angle"] += n_bad
+        self.c["points_unhomed"] += n_unhomed
+        if np.any(pflags & FLAG_NOMINAL_RATE):
+            self.c["points_nominal_rate"] += int(np.count_nonzero(flags & FLAG_NOMINAL_RATE))
+        return {"t": t, "x": x, "y": y, "z": z, "intensity": refl.astype(np.float32), "angle": ang, "flags": flags}
+
+
+class Synchronizer:
+    """Timestamp repair + angle association over a stream of capture chunks.
+
+    With ``deferred=True`` `feed`/`finish` return `PointJob` objects instead of point tables
+    (call ``build()`` on each, in order), so the per-point work can overlap the next chunk.
+    """
+
+    def __init__(self, config: SyncConfig | None = None, deferred: bool = False) -> None:
+        self.deferred = deferred
         self.cfg = cfg = config or SyncConfig()
         self.track = EncoderTrack(cfg.counts_per_rev, cfg.encoder_rate_hz, cfg.max_gap_s, cfg.smooth_window,
                                   cfg.count_offset, cfg.reorder_window_s)
@@ -122,8 +173,8 @@ class Synchronizer:
                        "encoder": {"host": [], "time": [], "pps": []}}
 
     # ------------------------------------------------------------------------------------ input
-    def feed(self, chunk: CaptureChunk) -> list[dict]:
-        """Process one chunk; returns the point tables that became final."""
+    def feed(self, chunk: CaptureChunk) -> list:
+        """Process one chunk; returns the point tables (or `PointJob`s, when deferred) that became final."""
         self.c["livox_foreign"] += chunk.n_foreign
         enc = chunk.encoder
         if enc is not None and len(enc):
@@ -218,7 +269,7 @@ class Synchronizer:
             s["robust"].extend([None if v == UNKNOWN else int(v) for v in s_rob[:k].tolist()])
 
     # ------------------------------------------------------------------------------------ output
-    def _emit_ready(self, final: bool) -> list[dict]:
+    def _emit_ready(self, final: bool) -> list:
         out: list[dict] = []
         p = self._pend
         if p is not None and len(p["frac"]):
@@ -256,7 +307,7 @@ class Synchronizer:
             self.track.trim(self._last_emitted[0] - 1.0 - self.cfg.reorder_window_s)
         return out
 
-    def _emit(self, p: dict, sel: np.ndarray, ready: np.ndarray) -> dict | None:
+    def _emit(self, p: dict, sel: np.ndarray, ready: np.ndarray) -> PointJob | dict | None:
         idx = np.flatnonzero(ready)
         s = sel[idx]
         unresolved = s == UNKNOWN
@@ -328,38 +379,12 @@ class Synchronizer:
             elif len(self.disagree_ranges) < 200:
                 self.disagree_ranges.append([float(t[a]), float(t[b - 1])])
 
-    def _points(self, pk: LidarPackets, t0: np.ndarray, rate: np.ndarray, pflags: np.ndarray) -> dict | None:
-        n = pk.points_per_packet
-        drop = not self.cfg.keep_empty
-        x, y, z, refl, empty = pk.flat_columns(drop_empty=drop)
-        t = (t0[:, None] + (pk.point_offset_ns * 1e-9)[None, :] * (1.0 / rate)[:, None]).reshape(-1)
-        flags = np.repeat(pflags, n)
-        n_empty = int(np.count_nonzero(empty))
-        self.c["points_delivered"] += int(t.size - n_empty)
-        self.c["points_empty"] += n_empty
-        if drop:
-            if n_empty:
-                keep = np.flatnonzero(~empty)
-                t, flags = t[keep], flags[keep]
-        else:
-            flags |= np.where(empty, FLAG_EMPTY, 0).astype(np.uint16)
-        if t.size == 0:
-            return None
-        ang, ok, homed = self.track.angle_at(t)
-        bad = ~ok
-        unhomed = ok & ~homed
-        n_bad, n_unhomed = int(np.count_nonzero(bad)), int(np.count_nonzero(unhomed))
-        if n_bad or n_unhomed:
-            flags |= np.where(bad, FLAG_NO_ANGLE, 0).astype(np.uint16) | \
-                np.where(unhomed, FLAG_UNHOMED, 0).astype(np.uint16)
-        self.c["points_written"] += int(t.size)
-        self.c["points_no_angle"] += n_bad
-        self.c["points_unhomed"] += n_unhomed
-        if np.any(pflags & FLAG_NOMINAL_RATE):
-            self.c["points_nominal_rate"] += int(np.count_nonzero(flags & FLAG_NOMINAL_RATE))
-        return {"t": t, "x": x, "y": y, "z": z, "intensity": refl.astype(np.float32), "angle": ang, "flags": flags}
+    def _points(self, pk: LidarPackets, t0: np.ndarray, rate: np.ndarray, pflags: np.ndarray
+                ) -> PointJob | dict | None:
+        job = PointJob(pk, t0, rate, pflags, self.track.table(), not self.cfg.keep_empty, self.c)
+        return job if self.deferred else job.build()
 
-    def _emit_prelock(self, p, sel, ready) -> list[dict]:
+    def _emit_prelock(self, p, sel, ready) -> list:
         """Map free-running-clock packets onto controller time by a fit (flagged FLAG_PRELOCK)."""
         pre = LidarPackets.concatenate(self._pre)
         self._pre = []
@@ -393,7 +418,7 @@ class Synchronizer:
         tab = self._points(pre, t0, np.full(len(pre), rate), np.full(len(pre), FLAG_PRELOCK, np.uint16))
         return [] if tab is None else [tab]
 
-    def finish(self) -> list[dict]:
+    def finish(self) -> list:
         """Flush everything still pending (end of the capture)."""
         return self._emit_ready(final=True)
 

@@ -24,7 +24,7 @@ from toolkit.errors import InputError
 from toolkit.io.atomic import write_json_atomic
 from toolkit.io.capture import CaptureChunk, open_capture
 from toolkit.io.tables import PointTableWriter, input_fingerprints, write_table
-from toolkit.sync.pipeline import SyncConfig, Synchronizer
+from toolkit.sync.pipeline import PointJob, SyncConfig, Synchronizer
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +46,8 @@ class SyncResult:
 
 
 class _BackgroundWriter:
-    """Hand tables to the Parquet writer in a thread (encoding releases the GIL), bounded queue."""
+    """Build and write point tables in a thread (NumPy and Parquet encoding release the GIL),
+    through a bounded queue: `PointJob`s are built here, in the order they were queued."""
 
     def __init__(self, writer: PointTableWriter, depth: int = 2, before_first: Callable[[], None] | None = None
                  ) -> None:
@@ -66,11 +67,14 @@ class _BackgroundWriter:
                     if self.before_first is not None:
                         self.before_first()
                         self.before_first = None
-                    self.writer.write(tab)
+                    if isinstance(tab, PointJob):
+                        tab = tab.build()
+                    if tab is not None:
+                        self.writer.write(tab)
                 except BaseException as exc:  # re-raised in the producer thread
                     self.error = exc
 
-    def put(self, tab: dict) -> None:
+    def put(self, tab: dict | PointJob) -> None:
         if self.error is not None:
             raise self.error
         self.q.put(tab)
@@ -181,7 +185,7 @@ def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: Syn
     if encoder_log is not None:
         opts["encoder_log"] = encoder_log
     reader = open_capture(capture, **opts)
-    sync = Synchronizer(config)
+    sync = Synchronizer(config, deferred=True)
     chunks = _Prefetch(reader.iter_chunks())
     if progress is not None:
         chunks = progress(chunks)
