@@ -38,6 +38,28 @@ from toolkit.io import pcap as pcap_io
 log = logging.getLogger(__name__)
 
 
+def _raw_rows(a: np.ndarray) -> np.ndarray:
+    """(P, bytes) uint8 view of (P, N) structured records: a view when each row's records are
+    contiguous (also inside a larger packet buffer), else a copy."""
+    if a.ndim == 2 and a.strides[-1] == a.dtype.itemsize:
+        return a.view(np.uint8)
+    return np.ascontiguousarray(a).view(np.uint8).reshape(a.shape[0], -1)
+
+
+def _part_positions(lengths: list[int], idx: np.ndarray) -> list[tuple[int, np.ndarray, slice | np.ndarray]]:
+    """For global packet indices `idx` into parts of `lengths`: (part, local indices, where they
+    go in the output: a slice when they are one run, else positions)."""
+    offs = np.cumsum([0] + lengths)
+    pid = np.searchsorted(offs[1:], idx, side="right")
+    out = []
+    for k in range(len(lengths)):
+        pos = np.flatnonzero(pid == k)
+        if pos.size:
+            dest = slice(int(pos[0]), int(pos[-1]) + 1) if pos[-1] - pos[0] + 1 == pos.size else pos
+            out.append((k, idx[pos] - offs[k], dest))
+    return out
+
+
 @dataclass
 class LidarPackets:
     """Livox packets (or packet-like groups of points) in arrival order.
@@ -74,8 +96,7 @@ class LidarPackets:
             if a is None:
                 return None
             if a.dtype.names:  # structured records: select raw byte rows (much faster)
-                return np.ascontiguousarray(a).view(np.uint8).reshape(a.shape[0], -1)[mask].view(a.dtype).reshape(
-                    (-1,) + a.shape[1:])
+                return _raw_rows(a)[mask].view(a.dtype).reshape((-1,) + a.shape[1:])
             return a[mask]
 
         return LidarPackets(self.host_time[mask], self.timestamp_type[mask], self.stamp_ns[mask],
@@ -106,21 +127,17 @@ class LidarPackets:
             if idx.size == len(p) and np.array_equal(idx, np.arange(len(p))):
                 return p
             return p.select(idx)
-        offs = np.cumsum([0] + [len(p) for p in parts])
-        pid = np.searchsorted(offs[1:], idx, side="right")
-        local = idx - offs[pid]
+        where = _part_positions([len(p) for p in parts], idx)
 
         def gather(name):
             vals = [getattr(p, name) for p in parts]
             if any(v is None for v in vals):
                 return None
             dt = vals[0].dtype
-            raw = [np.ascontiguousarray(v).view(np.uint8).reshape(v.shape[0], -1) if dt.names else v for v in vals]
+            raw = [_raw_rows(v) if dt.names else v for v in vals]
             out = np.empty((idx.size,) + raw[0].shape[1:], raw[0].dtype)
-            for k, v in enumerate(raw):  # row copies of plain bytes (structured copies are slow)
-                pos = np.flatnonzero(pid == k)
-                if pos.size:
-                    out[pos] = v[local[pos]]
+            for k, local, dest in where:  # row copies of plain bytes (structured copies are slow)
+                out[dest] = raw[k][local]
             return out.view(dt).reshape((idx.size,) + vals[0].shape[1:]) if dt.names else out
 
         p0 = parts[0]
@@ -136,11 +153,10 @@ class LidarPackets:
         points; the mask still covers all points.
         """
         if self.points is not None and self.data_type in (0, 2):
-            b = self.points.reshape(-1)
+            b = self.points  # (P, N), possibly a strided view into the packet rows
             # the 13-byte records leave the int32 fields unaligned: one strided copy each into
             # contiguous arrays, then every further operation runs on aligned memory
-            xi, yi, zi = (np.ascontiguousarray(b[k]) for k in ("x", "y", "z"))
-            refl = np.ascontiguousarray(b["reflectivity"])
+            xi, yi, zi, refl = (np.ascontiguousarray(b[k]).reshape(-1) for k in ("x", "y", "z", "reflectivity"))
             empty = (xi | yi | zi) == 0
             if drop_empty and empty.any():  # select on the int32 fields before converting to float
                 keep = np.flatnonzero(~empty)
@@ -157,6 +173,51 @@ class LidarPackets:
         if drop_empty:
             xyz, refl = xyz[~empty], refl[~empty]
         return xyz[:, 0].copy(), xyz[:, 1].copy(), xyz[:, 2].copy(), refl, empty
+
+
+class PacketSelection:
+    """Packets at global indices `idx` of the concatenation of `parts`, not copied out yet.
+
+    `flat_columns` decodes the coordinates straight from the parts' packet records (one strided
+    gather per field) instead of first copying whole packets together (`LidarPackets.take`).
+    """
+
+    def __init__(self, parts: list[LidarPackets], idx: np.ndarray) -> None:
+        self.parts, self.idx = list(parts), np.asarray(idx, np.int64)
+        p0 = self.parts[0]
+        self.point_offset_ns, self.packet_interval_ns = p0.point_offset_ns, p0.packet_interval_ns
+        self.points_per_packet = p0.points_per_packet
+
+    def __len__(self) -> int:
+        return int(self.idx.size)
+
+    def packets(self) -> LidarPackets:
+        """The selected packets as one LidarPackets (copied)."""
+        return LidarPackets.take(self.parts, self.idx)
+
+    def flat_columns(self, drop_empty: bool = False
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """As `LidarPackets.flat_columns` of the selected packets."""
+        if not all(p.points is not None and p.data_type in (0, 2) for p in self.parts):
+            return self.packets().flat_columns(drop_empty)
+        n, k = self.points_per_packet, len(self)
+        where = _part_positions([len(p) for p in self.parts], self.idx)
+        cols = []
+        for name, typ in (("x", np.int32), ("y", np.int32), ("z", np.int32), ("reflectivity", np.uint8)):
+            if len(where) == 1:  # one part: its rows are the whole output
+                part, local, _ = where[0]
+                col = self.parts[part].points[name][local]  # row gather (np.take is ~5x slower here)
+            else:
+                col = np.empty((k, n), typ)
+                for part, local, dest in where:
+                    col[dest] = self.parts[part].points[name][local]
+            cols.append(col.reshape(-1))
+        xi, yi, zi, refl = cols
+        empty = (xi | yi | zi) == 0
+        if drop_empty and empty.any():
+            keep = np.flatnonzero(~empty)
+            xi, yi, zi, refl = xi[keep], yi[keep], zi[keep], refl[keep]
+        return xi * 1e-3, yi * 1e-3, zi * 1e-3, refl, empty
 
 
 @dataclass

@@ -320,7 +320,9 @@ def decode_livox_packets(payloads) -> LivoxPackets:
     if np.any(bad_ts):
         raise InputError(f"Livox packet {int(np.flatnonzero(bad_ts)[0])}: byte offset 8: unsupported "
                          f"timestamp_type {int(hdr['timestamp_type'][bad_ts][0])}")
-    body = np.ascontiguousarray(mat[:, HEADER_SIZE:]).view(dt).reshape(p, POINTS_PER_PACKET[data_type])
+    # the point records stay in the packet rows (a strided view, no copy)
+    body = np.ndarray((p, POINTS_PER_PACKET[data_type]), dt, buffer=mat, offset=HEADER_SIZE,
+                      strides=(mat.strides[0], dt.itemsize))
     return LivoxPackets(hdr["version"].copy(), hdr["slot"].copy(), hdr["id"].copy(), hdr["err_code"].copy(),
                         hdr["timestamp_type"].copy(), data_type, mat[:, 10:18].copy(), body)
 

@@ -20,7 +20,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, Field
 
-from toolkit.io.capture import CaptureChunk, LidarPackets
+from toolkit.io.capture import CaptureChunk, LidarPackets, PacketSelection
 from toolkit.io.encoder import EncoderSamples
 from toolkit.sync.angles import AngleTable, EncoderTrack
 from toolkit.sync.timestamps import (
@@ -98,7 +98,7 @@ class PointJob:
     counts to the synchroniser's counters (keys no other step touches).
     """
 
-    def __init__(self, pk: LidarPackets, t0: np.ndarray, rate: np.ndarray, pflags: np.ndarray,
+    def __init__(self, pk: LidarPackets | PacketSelection, t0: np.ndarray, rate: np.ndarray, pflags: np.ndarray,
                  table: AngleTable, drop_empty: bool, counters: dict) -> None:
         self.pk, self.t0, self.rate, self.pflags = pk, t0, rate, pflags
         self.table, self.drop_empty, self.c = table, drop_empty, counters
@@ -336,7 +336,7 @@ class Synchronizer:
         order = np.argsort(t0, kind="stable")
         idx, s, frac, rate, measured, t0 = idx[order], s[order], frac[order], rate[order], measured[order], t0[order]
         s_help, s_rob = p["s_help"][idx], p["s_rob"][idx]
-        pk = LidarPackets.take(self._pend_pk, idx)
+        pk = PacketSelection(self._pend_pk, idx)  # decoded from the parts when the points are built
         if self._first_locked_t0 is None:
             self._first_locked_t0, self._first_locked_stamp = float(t0[0]), int(frac[0])
         late = t0 < self._last_t0
@@ -379,7 +379,7 @@ class Synchronizer:
             elif len(self.disagree_ranges) < 200:
                 self.disagree_ranges.append([float(t[a]), float(t[b - 1])])
 
-    def _points(self, pk: LidarPackets, t0: np.ndarray, rate: np.ndarray, pflags: np.ndarray
+    def _points(self, pk: LidarPackets | PacketSelection, t0: np.ndarray, rate: np.ndarray, pflags: np.ndarray
                 ) -> PointJob | dict | None:
         job = PointJob(pk, t0, rate, pflags, self.track.table(), not self.cfg.keep_empty, self.c)
         return job if self.deferred else job.build()
