@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -79,12 +77,12 @@ import pyarrow.parquet, pandas  # library imports are not part of the measuremen
 from toolkit.sync import sync_capture
 r0 = resource.getrusage(resource.RUSAGE_SELF)
 t = time.perf_counter()
-res = sync_capture({cap!r}, {out!r})
+res = sync_capture({cap!r}, {out!r}, compression={codec!r})
 dt = time.perf_counter() - t
 r1 = resource.getrusage(resource.RUSAGE_SELF)
 cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 print(json.dumps({{"seconds": dt, "cpu_s": cpu, "points": res.health["livox"]["points_written"],
-                  "peak_rss_mb": r1.ru_maxrss / 1024, "load": __import__("os").getloadavg()[0]}}))
+                  "peak_rss_mb": r1.ru_maxrss / 1024, "out_mb": __import__("os").path.getsize({out!r}) / 1e6}}))
 """
 
 _PEER = r"""
@@ -103,12 +101,21 @@ print(json.dumps({{"seconds": dt, "points": n, "peak_rss_mb": resource.getrusage
 """
 
 
+def _stats(res: list[dict]) -> dict:
+    """Median / min / max of the children's own timings (process start and imports excluded)."""
+    secs = [r["seconds"] for r in res]
+    cpus = [r.get("cpu_s", r["seconds"]) for r in res]
+    return {"median": statistics.median(secs), "min": min(secs), "max": max(secs), "cpu": statistics.median(cpus)}
+
+
 def run_child(code: str) -> dict:
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
+    from benchmarks._common import behind_section, fmt_time, interleave, targets_table, write_results
+
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--workdir", default="/tmp/mirrorlidar-bench")
@@ -118,62 +125,76 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
     lengths = (10, 60) if args.quick else (60, 600)
     runs = 3 if args.quick else args.runs
-    rows = []
+    rows, peer_row = [], None
     for sec in lengths:
         cap = work / f"capture_{sec}s.pcap"
         if not cap.exists():
             t = time.perf_counter()
             make_capture(cap, sec)
             print(f"generated {cap} ({cap.stat().st_size / 1e6:.0f} MB) in {time.perf_counter() - t:.1f} s")
-        res = [run_child(_CHILD.format(root=str(ROOT), cap=str(cap), out=str(work / f"points_{sec}s.parquet")))
-               for _ in range(runs)]
-        secs = [r["seconds"] for r in res]
-        cpus = [r["cpu_s"] for r in res]
-        pts = res[0]["points"]
-        rows.append({"capture_s": sec, "size_mb": cap.stat().st_size / 1e6, "points": pts,
-                     "cpu_median_s": statistics.median(cpus), "mpts_per_cpu_s": pts / statistics.median(cpus) / 1e6,
-                     "load": statistics.median([r["load"] for r in res]),
-                     "median_s": statistics.median(secs), "min_s": min(secs), "max_s": max(secs),
-                     "mpts_per_s": pts / statistics.median(secs) / 1e6,
-                     "mpts_min": pts / max(secs) / 1e6, "mpts_max": pts / min(secs) / 1e6,
-                     "peak_rss_mb": max(r["peak_rss_mb"] for r in res)})
-        print(rows[-1])
-    cap = work / f"capture_{lengths[0]}s.pcap"
-    peer = [run_child(_PEER.format(cap=str(cap))) for _ in range(max(3, runs // 2))]
-    peer_s = statistics.median([p["seconds"] for p in peer])
-    peer_rate = peer[0]["points"] / peer_s / 1e6
-    import dpkt
-    import pyarrow
+        out: dict[str, list[dict]] = {"fast": [], "lz4": [], "peer": []}
 
+        def ours(codec: str, cap=cap, sec=sec, out=out):
+            return lambda: out[codec].append(run_child(_CHILD.format(
+                root=str(ROOT), cap=str(cap), out=str(work / f"points_{sec}s_{codec}.parquet"), codec=codec)))
+
+        fns = {"fast": ours("fast"), "lz4": ours("lz4")}
+        if sec == lengths[0]:  # the peer on the shorter capture, alternated with ours
+            fns["peer"] = lambda cap=cap, out=out: out["peer"].append(run_child(_PEER.format(cap=str(cap))))
+        interleave(fns, runs=runs, warmup=1)  # alternation only: the children time themselves
+        for codec in ("fast", "lz4"):
+            res = out[codec][1:]  # the warm-up run is not counted
+            pts = res[0]["points"]
+            st = _stats(res)
+            rows.append({"capture_s": sec, "codec": codec, "size_mb": cap.stat().st_size / 1e6, "points": pts,
+                         "time": st, "cpu": st["cpu"], "rate": pts / st["median"] / 1e6,
+                         "rate_min": pts / st["max"] / 1e6, "rate_max": pts / st["min"] / 1e6,
+                         "rss": max(r["peak_rss_mb"] for r in res), "out_mb": res[0]["out_mb"]})
+            print(rows[-1])
+        if out["peer"]:
+            pr = out["peer"][1:]
+            st = _stats(pr)
+            peer_row = {"capture_s": sec, "time": st, "rate": pr[0]["points"] / st["median"] / 1e6}
+
+    fast = [r for r in rows if r["codec"] == "fast"]
     lines = [
-        "# Sync benchmark: pcap → Parquet (`sync_capture`)", "",
-        f"- machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}",
-        f"- python {platform.python_version()}, numpy {np.__version__}, pyarrow {pyarrow.__version__}, "
-        f"dpkt {dpkt.__version__}",
-        "- capture: synthetic Livox data type 0 (100 000 points/s) + 1 kHz encoder, 200 RPM, 25 ppm drift, "
-        "jitter 0.25 ms, 0.3 % drops, 0.1 % duplicates; end to end: read, demux, decode, PPS repair, "
-        "angles, health, input SHA-256, Parquet (lz4, the default) written atomically",
-        f"- {runs} runs per capture in fresh processes; median (min–max). The machine is shared with other "
-        "jobs (load average in the last column, 2 cores): CPU seconds (user + system, both threads) are "
-        "the load-independent figure; wall time on an idle machine is at most that.", "",
-        "| capture | pcap MB | points | wall s | M points/s (wall) | CPU s | M points/CPU-s | peak RSS MB "
-        "| load avg |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "Synthetic capture: Livox data type 0 (100 000 points/s) + 1 kHz encoder, 200 RPM, 25 ppm Livox drift, "
+        "0.25 ms arrival jitter, 0.3 % drops, 0.1 % duplicates. End to end in a fresh process: read, demultiplex, "
+        "decode, PPS repair, angles, health, input SHA-256, Parquet written atomically (timed inside the process: "
+        "interpreter start and imports excluded). "
+        f"{runs} runs per row after one warm-up, alternated run by run with the other rows of the same capture; "
+        "CPU s are user + system of all threads.", "",
+        "| capture | codec | pcap MB | points | wall s | M points/s | CPU s | M points/CPU-s | output MB | peak RSS MB |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        lines.append(f"| {r['capture_s']} s | {r['size_mb']:.0f} | {r['points']:,} | {r['median_s']:.2f} "
-                     f"({r['min_s']:.2f}–{r['max_s']:.2f}) | {r['mpts_per_s']:.1f} ({r['mpts_min']:.1f}–"
-                     f"{r['mpts_max']:.1f}) | {r['cpu_median_s']:.2f} | {r['mpts_per_cpu_s']:.1f} | "
-                     f"{r['peak_rss_mb']:.0f} | {r['load']:.1f} |")
-    lines += ["", f"Peer: per-packet dpkt loop (frame parse + Livox header unpack only, no decode/sync/output) "
-              f"on the {lengths[0]} s capture: {peer_rate:.2f} M points/s; ratio ours/peer = "
-              f"{rows[0]['mpts_per_s'] / peer_rate:.1f}×.",
-              f"Memory: peak RSS {rows[0]['peak_rss_mb']:.0f} MB at {lengths[0]} s vs {rows[-1]['peak_rss_mb']:.0f} MB "
-              f"at {lengths[-1]} s of capture (target: flat).", ""]
-    out = ROOT / "benchmarks" / "results" / "sync.md"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("\n".join(lines), encoding="utf-8")
-    print("\n".join(lines))
+        lines.append(f"| {r['capture_s']} s | {r['codec']} | {r['size_mb']:.0f} | {r['points']:,} | {fmt_time(r['time'])} "
+                     f"| {r['rate']:.1f} ({r['rate_min']:.1f}–{r['rate_max']:.1f}) | {r['cpu']:.2f} | "
+                     f"{r['points'] / r['cpu'] / 1e6:.1f} | {r['out_mb']:.0f} | {r['rss']:.0f} |")
+    best = fast[0]
+    lines += ["", f"Peer, same capture ({peer_row['capture_s']} s), alternated with ours: a per-packet dpkt loop that only "
+              f"parses the frames and unpacks the Livox header (no decode, sync or output): {fmt_time(peer_row['time'])}, "
+              f"{peer_row['rate']:.2f} M points/s; ours (fast) / peer = **{best['rate'] / peer_row['rate']:.1f}×**.",
+              "",
+              "The default codec `fast` stores coordinates and angles plain (lz4 saves ~6 % of the file on them at twice "
+              "the encode time), time byte-stream-split + lz4, intensity lz4, flags dictionary; `--compression lz4` "
+              "and `zstd` remain for smaller files.", ""]
+    ok_rate = all(r["rate"] >= 10 for r in fast)
+    rss = [r["rss"] for r in fast]
+    lines.append(targets_table([
+        (4, "≥ 10 M points/s pcap → Parquet end to end", ", ".join(f"{r['rate']:.1f} M/s ({r['capture_s']} s)" for r in fast),
+         ok_rate),
+        (4, "memory flat in capture length", f"peak RSS {rss[0]:.0f} MB at {fast[0]['capture_s']} s, {rss[-1]:.0f} MB at "
+         f"{fast[-1]['capture_s']} s (1 h: see sync_memory.md)", rss[-1] <= 1.5 * rss[0]),
+    ]))
+    behind = []
+    if not ok_rate:
+        behind.append("Throughput is below the 10 M points/s target on this run: the per-point work (decode, times, "
+                      "angles), the Parquet encode and the per-record pcap framing loop together need ~0.15–0.2 CPU-s "
+                      "per M points, split over three threads on two cores; under load the wall time grows with it.")
+    lines += ["", behind_section(behind)]
+    path = write_results("sync", "Sync: pcap → Parquet (`mirrorlidar sync`)", "\n".join(lines), ("pyarrow", "dpkt"))
+    print(path.read_text())
 
 
 if __name__ == "__main__":
