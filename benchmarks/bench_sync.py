@@ -176,9 +176,9 @@ def main() -> None:
               f"parses the frames and unpacks the Livox header (no decode, sync or output): {fmt_time(peer_row['time'])}, "
               f"{peer_row['rate']:.2f} M points/s; ours (fast) / peer = **{best['rate'] / peer_row['rate']:.1f}×**.",
               "",
-              "The default codec `fast` stores coordinates and angles plain (lz4 saves ~6 % of the file on them at twice "
-              "the encode time), time byte-stream-split + lz4, intensity lz4, flags dictionary; `--compression lz4` "
-              "and `zstd` remain for smaller files.", ""]
+              "The default codec `fast` stores coordinates and angles plain (dictionary + lz4 would shrink the 1 mm-grid "
+              "coordinates ~3.5× but doubles the encode time), time byte-stream-split + lz4, intensity lz4, flags "
+              "dictionary; `--compression lz4` (the second row of each capture) and `zstd` remain for smaller files.", ""]
     ok_rate = all(r["rate"] >= 10 for r in fast)
     rss = [r["rss"] for r in fast]
     lines.append(targets_table([

@@ -34,7 +34,7 @@ from toolkit.io.tables import CODECS
               help="Livox clock drift assumed until one is measured at a PPS wrap (or for bags).")
 @click.option("--compression", type=click.Choice(list(CODECS)), default="fast", show_default=True,
               help="Parquet codec: fast stores coordinates plain and compresses time/intensity/flags "
-                   "(quickest to write); lz4 is ~25 % smaller, zstd smallest and slowest.")
+                   "(quickest to write); lz4 is ~30 % smaller, zstd smaller still and slowest.")
 @click.option("--lvx-start", type=float, default=None, help="Host time (s) of the first LVX frame.")
 @click.option("--topic", default=None, help="CustomMsg topic of a bag capture.")
 def command(capture, output, encoder_log, method, livox_port, encoder_port, by, counts_per_rev, encoder_rate_hz,

@@ -32,11 +32,12 @@ CODECS = ("fast", "lz4", "zstd", "snappy", "none")
 def codec_options(compression: str, schema: pa.Schema) -> dict[str, object]:
     """pyarrow ParquetWriter options for a codec name (see `CODECS`).
 
-    "fast" spends encoding time only where it pays: lidar coordinates and angles are close to
-    incompressible (lz4 saves ~10 % of them at three times the write cost), so they are stored
-    plain; the time column, smooth in row order, gets byte-stream-split + lz4 (about 4:1);
-    narrow integer-valued columns (intensity, flags) get dictionary encoding. Files are ~1.3×
-    the lz4 size and any Parquet reader opens them.
+    "fast" spends encoding time only where it is cheap: coordinates and angles are stored plain
+    (Livox coordinates lie on a 1 mm grid, so dictionary + lz4 shrinks them ~3.5×, but that
+    doubles the write time, which bounds sync's throughput); the time column, smooth in row
+    order, gets byte-stream-split + lz4 (~20:1); intensity lz4; narrow integer columns (flags)
+    dictionary + lz4. About 33 bytes a point; "lz4" (dictionary + lz4 on every column) is ~30 %
+    smaller. Any Parquet reader opens either.
     """
     base: dict[str, object] = {"data_page_size": 4 << 20, "write_batch_size": 65536}
     if compression not in CODECS:

@@ -178,8 +178,8 @@ def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: Syn
     """Run ingest + timestamp repair + angle association on a capture file (streamed, atomic).
 
     `compression` is the Parquet codec (`toolkit.io.tables.CODECS`): "fast" by default (plain
-    coordinates, compressed time/intensity/flags), "lz4" ~25 % smaller and slower to write,
-    "zstd" smallest.
+    coordinates, compressed time/intensity/flags), "lz4" ~30 % smaller and twice as slow to
+    write, "zstd" smaller still.
     """
     opts = dict(reader_options)
     if encoder_log is not None:
