@@ -194,8 +194,9 @@ def _thin_points(src: Path, dst: Path, cfg: SampleMappingConfig, seed: int) -> t
 
     rng = np.random.default_rng([seed, 0x5A4D])
     n_in = n_out = 0
+    # every layout option pinned here, so the bytes do not follow PointTableWriter's defaults
     options = {"compression_level": 9, "use_byte_stream_split": ["t", "angle"],
-               "use_dictionary": ["x", "y", "z", "intensity"]}
+               "use_dictionary": ["x", "y", "z", "intensity"], "data_page_size": 4 << 20, "write_batch_size": 65536}
     with PointTableWriter(dst, metadata=read_table_metadata(src), compression="zstd",
                           writer_options=options) as w:
         for ch in iter_table_chunks(src):
