@@ -143,7 +143,9 @@ def targets_table(rows: list[tuple[int, str, str, bool | None]]) -> str:
     lines = ["### Targets", "", "| issue | target | measured | status |", "|---|---|---|---|"]
     load, cores = max(os.getloadavg()[0], LOAD_AT_START[0]), os.cpu_count() or 1
     under = f" at load {load:.1f} on {cores} cores (wall times inflated)" if load > cores else ""
-    lines += [f"| #{i} | {t} | {m} | {status(ok)}{under if ok is False else ''} |" for i, t, m, ok in rows]
+    # A missed ratio ("×") is compared run by run under the same load; only absolute times get the load note.
+    lines += [f"| #{i} | {t} | {m} | {status(ok)}{under if ok is False and '×' not in m else ''} |"
+              for i, t, m, ok in rows]
     return "\n".join(lines)
 
 

@@ -213,7 +213,11 @@ def main() -> None:
                     f"c2c {label}: {speed} (target 3×). Of our command's {cmd:.2f} s, "
                     + ", ".join(f"{name} {t:.2f} s" for t, name in parts)
                     + f"; CloudCompare computes for {np.median(cc_comp[key]):.2f} s of its {S[key]['median']:.2f} s. "
-                    f"The largest share of ours is {parts[0][1].split(' (')[0]}, so that is what bounds the ratio.")
+                    f"The largest share of ours is {parts[0][1].split(' (')[0]}, so that is what bounds the ratio."
+                    + ("" if key == "cc" else
+                       f" The max-distance option speeds our distances up {S['ours']['median'] / dist:.2f}× over "
+                       f"the exact ones, CloudCompare's {S['cc']['median'] / S['cc_max']['median']:.2f}×: the "
+                       "98 % of points near a surface cost ours about the same either way."))
         if o3d_ratio < 1.0:
             behind.append(f"c2c exact, in process: Open3D is {1 / o3d_ratio:.2f}× faster than ours.")
         body = (f"Reference {N_REF:,} points, compared {N_CMP:,} points with {OUTLIER_SHARE:.0%} outliers far from "
