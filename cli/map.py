@@ -115,7 +115,7 @@ def _ekf_from_bag(cfg):
 def _attitude(cfg, trajectory):
     from toolkit.unwarp import Trajectory
 
-    if cfg.attitude == "none":
+    if cfg.attitude in ("none", "accelerometer"):
         return None
     if cfg.attitude == "trajectory":
         return trajectory
@@ -197,7 +197,11 @@ def run_map(cfg, out_dir: str | Path, progress=None) -> dict:
                                  min_range=cfg.lidar.min_range_m, progress=progress)
         secs["kiss_icp"] = time.perf_counter() - t0
     attitude = _attitude(cfg, traj)
-    opts = cfg.mapping.options(ahrs=attitude is not None, map_voxel_m=cfg.output.map_voxel_m)
+    accel = None
+    if cfg.attitude == "accelerometer":
+        t_imu, _, _, f_imu = _imu(cfg.trajectory)
+        accel = (t_imu, f_imu)
+    opts = cfg.mapping.options(ahrs=attitude is not None or accel is not None, map_voxel_m=cfg.output.map_voxel_m)
     t0 = time.perf_counter()
     builder = SubmapBuilder(traj, opts.submap_distance_m, ext, voxel_m=opts.submap_voxel_m)
     n_in = 0
@@ -210,7 +214,7 @@ def run_map(cfg, out_dir: str | Path, progress=None) -> dict:
     if len(subs) < 2:
         raise InputError(f"{cfg.lidar.points or cfg.lidar.pcap}: the lidar stream and the trajectory overlap in "
                          f"fewer than two submaps ({n_in} points)")
-    result = build_map(subs, attitude, opts, progress=progress)
+    result = build_map(subs, attitude, opts, progress=progress, trajectory=traj, accelerometer=accel)
     secs.update(result.seconds)
     t0 = time.perf_counter()
     final = corrected_trajectory(traj, result)

@@ -8,7 +8,7 @@ lidar:       {kind: mirror | vlp16, points: points.parquet, calibration: calib.j
 trajectory:  {source: csv | bag | ekf | kiss_icp, csv: odom.csv, bag: odom.bag,
               odometry_topic: /odometry/filtered, wheel_topic: ..., imu_topic: /imu/data,
               time_offset_s: 0.0, kiss_voxel_m: 0.5}
-attitude:    imu | trajectory | none           # source of the AHRS roll/pitch priors
+attitude:    accelerometer | imu | trajectory | none   # source of the roll/pitch priors
 mapping:     {submap_distance_m: 1.5, loop_radius_m: 5.0, ...}   # see MappingSection
 output:      {map_voxel_m: 0.05, las: false}
 ```
@@ -94,6 +94,10 @@ class MappingSection(_Strict):
     odom_sigma_m_per_m: float = Field(0.03, gt=0.0)
     ahrs_sigma_deg: float = Field(0.5, gt=0.0)
     huber_k: float = Field(1.345, gt=0.0)
+    ahrs_window: bool = True
+    ahrs_correlation_s: float = Field(2.0, gt=0.0)
+    accel_sigma_floor_deg: float = Field(0.02, gt=0.0)
+    refine_passes: int = Field(0, ge=0, le=3)
 
     def options(self, ahrs: bool, map_voxel_m: float) -> MappingOptions:
         """The stage options."""
@@ -105,7 +109,8 @@ class MappingSection(_Strict):
                                huber_k=self.huber_k),
             ndt_consecutive_skip=self.ndt_consecutive_skip, loop_radius_m=self.loop_radius_m,
             loop_min_separation_m=self.loop_min_separation_m, loop_stride=self.loop_stride, ahrs_priors=ahrs,
-            map_voxel_m=map_voxel_m)
+            map_voxel_m=map_voxel_m, refine_passes=self.refine_passes, ahrs_window=self.ahrs_window,
+            ahrs_correlation_s=self.ahrs_correlation_s, accel_sigma_floor_deg=self.accel_sigma_floor_deg)
 
 
 class OutputSection(_Strict):
@@ -120,14 +125,14 @@ class MapConfig(_Strict):
 
     lidar: LidarSection
     trajectory: TrajectorySection = TrajectorySection(source="kiss_icp")
-    attitude: Literal["imu", "trajectory", "none"] = "trajectory"
+    attitude: Literal["accelerometer", "imu", "trajectory", "none"] = "trajectory"
     mapping: MappingSection = MappingSection()
     output: OutputSection = OutputSection()
 
     @model_validator(mode="after")
     def _attitude(self) -> MapConfig:
-        if self.attitude == "imu" and self.trajectory.bag is None:
-            raise ValueError("attitude imu needs trajectory.bag (the IMU topic is read from it)")
+        if self.attitude in ("imu", "accelerometer") and self.trajectory.bag is None:
+            raise ValueError(f"attitude {self.attitude} needs trajectory.bag (the IMU topic is read from it)")
         if self.attitude == "trajectory" and self.trajectory.source == "kiss_icp":
             raise ValueError("attitude trajectory needs an odometry trajectory; with kiss_icp use imu or none")
         return self

@@ -57,12 +57,14 @@ def _pose3(T: np.ndarray):
 
 
 def optimize_graph(initial_poses: np.ndarray, odometry_poses: np.ndarray, matches: list[NdtMatch],
-                   gravity_body: np.ndarray | None = None, options: GraphOptions = GraphOptions()) -> GraphResult:
+                   gravity_body: np.ndarray | None = None, options: GraphOptions = GraphOptions(),
+                   gravity_sigma_rad: np.ndarray | None = None) -> GraphResult:
     """Build and solve the graph.
 
     `initial_poses` (N,4,4): initial values; `odometry_poses` (N,4,4): the platform's poses at the
     nodes, whose consecutive relative poses are the odometry factors; `gravity_body` (N,3): the
-    AHRS "up" direction in each node's body frame (None: no AHRS priors); accepted `matches`
+    AHRS "up" direction in each node's body frame (None: no AHRS priors), with per-node 1σ
+    `gravity_sigma_rad` (N,) (None: `options.ahrs_sigma_deg` for all); accepted `matches`
     become NDT factors.
     """
     import gtsam
@@ -87,10 +89,12 @@ def optimize_graph(initial_poses: np.ndarray, odometry_poses: np.ndarray, matche
         graph.add(gtsam.BetweenFactorPose3(k, k + 1, _pose3(rel), noise))
         counts["odometry"] += 1
     if gravity_body is not None:
-        ahrs_noise = gtsam.noiseModel.Isotropic.Sigma(2, np.radians(options.ahrs_sigma_deg))
+        sig = (np.full(n, np.radians(options.ahrs_sigma_deg)) if gravity_sigma_rad is None
+               else np.asarray(gravity_sigma_rad, dtype=np.float64))
         up = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))
         for k in range(n):
             g = np.asarray(gravity_body[k], dtype=np.float64)
+            ahrs_noise = gtsam.noiseModel.Isotropic.Sigma(2, float(sig[k]))
             graph.add(gtsam.AttitudeFactorPose3(k, up, ahrs_noise, gtsam.Unit3(g / np.linalg.norm(g))))
             counts["ahrs"] += 1
     huber = gtsam.noiseModel.mEstimator.Huber.Create(options.huber_k)

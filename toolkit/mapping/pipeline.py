@@ -41,6 +41,10 @@ class MappingOptions:
     loop_stride: int = 2
     ahrs_priors: bool = True
     map_voxel_m: float = 0.05
+    refine_passes: int = 0
+    ahrs_window: bool = True
+    ahrs_correlation_s: float = 2.0
+    accel_sigma_floor_deg: float = 0.02
 
 
 @dataclasses.dataclass
@@ -107,35 +111,155 @@ def _match_pairs(submaps: list[Submap], estimate: np.ndarray, pairs, kind: str,
     return out
 
 
+def redeskew(submaps: list[Submap], initial_poses: np.ndarray, poses: np.ndarray) -> list[Submap]:
+    """The submaps unwarped again with a graph solution, each in the frame of its new pose.
+
+    A submap unwarped with the input trajectory is warped by that trajectory's error inside its
+    own time span (EKF drift of ~0.5 cm in height and ~0.03° in tilt over a 1.5 m submap on the
+    simulated NPP run), which biases every NDT factor it takes part in by as much. Moving each
+    point by the node correction interpolated at its own time (as `map_points` does) and
+    expressing it in the optimised node frame removes most of that distortion, so a second NDT
+    pass measures the relative poses between (nearly) rigid submaps (§5: unwarping with the
+    best available trajectory before matching).
+    """
+    corr = Trajectory(np.array([s.t0 for s in submaps]),
+                      np.einsum("nij,njk->nik", poses, np.linalg.inv(initial_poses)))
+    out = []
+    for s in submaps:
+        T0, X = initial_poses[s.id], poses[s.id]
+        world0 = s.points.astype(np.float64) @ T0[:3, :3].T + T0[:3, 3]
+        rot, trans = corr.rotation_translation_at(s.times)
+        world = rot.apply(world0) + trans
+        local = (world - X[:3, 3]) @ X[:3, :3]
+        out.append(Submap(s.id, s.t0, X.copy(), local.astype(np.float32), s.times))
+    return out
+
+
 def gravity_in_body(attitude: Trajectory, t: np.ndarray) -> np.ndarray:
     """The AHRS 'up' direction (N,3) in the body frame at times t (roll and pitch only matter)."""
     rot, _ = attitude.rotation_translation_at(t)
     return rot.inv().apply(np.tile([0.0, 0.0, 1.0], (len(t), 1)))
 
 
+def _window_average(ts: np.ndarray, g_s: np.ndarray, trajectory: Trajectory, node_t: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per node: mean unit 'up' of the samples (ts, g_s body vectors) in its span, rotated into
+    the node's body frame with the trajectory; sample count, span (s), angular scatter (rad)."""
+    ends = np.r_[node_t[1:], float(trajectory.t[-1])]
+    k = np.searchsorted(node_t, ts, side="right") - 1
+    ok = (k >= 0) & (ts < ends[np.clip(k, 0, len(node_t) - 1)]) & (ts <= trajectory.t[-1])
+    k, ts, g_s = k[ok], ts[ok], g_s[ok]
+    g_s = g_s / np.linalg.norm(g_s, axis=1, keepdims=True)
+    r_s, _ = trajectory.rotation_translation_at(ts)
+    r_n, _ = trajectory.rotation_translation_at(node_t)
+    g_n = (r_n[k].inv() * r_s).apply(g_s)
+    n = len(node_t)
+    count = np.bincount(k, minlength=n)
+    sums = np.stack([np.bincount(k, weights=g_n[:, c], minlength=n) for c in range(3)], axis=1)
+    mean = np.zeros((n, 3))
+    have = count > 0
+    mean[have] = sums[have] / np.linalg.norm(sums[have], axis=1, keepdims=True)
+    dev = np.linalg.norm(g_n - mean[k], axis=1) ** 2
+    scatter = np.sqrt(np.bincount(k, weights=dev, minlength=n) / np.maximum(count, 1) / 2.0)  # per axis
+    return mean, count, np.where(have, ends - node_t, 0.0), scatter
+
+
+def windowed_gravity(attitude: Trajectory, trajectory: Trajectory, node_t: np.ndarray, sigma_deg: float,
+                     correlation_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """AHRS 'up' per node averaged over the node's whole time span, with its 1σ (rad) (§5).
+
+    Every attitude sample between a node's start and the next node's start is rotated into the
+    node's body frame with the trajectory's relative rotation (accurate over a few seconds) and
+    the unit vectors are averaged. An AHRS tilt error correlated over about `correlation_s`
+    seconds averages down by √(window / correlation_s). Nodes without samples fall back to the
+    sample at their start.
+    """
+    g_s = attitude.rotations.inv().apply(np.tile([0.0, 0.0, 1.0], (len(attitude.t), 1)))
+    mean, count, span, _ = _window_average(attitude.t, g_s, trajectory, node_t)
+    out = gravity_in_body(attitude, node_t)
+    out[count > 0] = mean[count > 0]
+    return out, np.radians(sigma_deg) / np.sqrt(np.maximum(1.0, span / correlation_s))
+
+
+def accelerometer_gravity(t_imu: np.ndarray, specific_force: np.ndarray, trajectory: Trajectory,
+                          node_t: np.ndarray, sigma_floor_deg: float = 0.02, diff_s: float = 0.25
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """'Up' per node from the IMU's accelerometer (specific force f, body frame) with its 1σ (rad).
+
+    f = Rᵀ(a + g·ẑ): the platform's own acceleration a (world) is taken from the trajectory by a
+    central second difference over ±`diff_s` and removed, f − Rᵀa is averaged over the node's
+    span as in `windowed_gravity`. Its σ is the samples' angular scatter / √n, at least
+    `sigma_floor_deg` (accelerometer bias and the motion model are not free of error). The AHRS
+    attitude output of the simulated run carries a tilt error correlated over ~1 s (0.5°) whose
+    mean over the whole loop is still 0.04° (3 cm at 40 m); the accelerometer's white noise
+    averages to < 0.001° over the same samples (measured against truth).
+    """
+    ts = np.asarray(t_imu, dtype=np.float64)
+    ok = (ts >= trajectory.t[0] + diff_s) & (ts <= trajectory.t[-1] - diff_s)
+    ts, f = ts[ok], np.asarray(specific_force, dtype=np.float64)[ok]
+    if len(ts) == 0:
+        raise ValueError("accelerometer: no samples inside the trajectory span")
+
+    def pos(x: np.ndarray) -> np.ndarray:
+        return trajectory.rotation_translation_at(x)[1]
+
+    acc_world = (pos(ts + diff_s) - 2.0 * pos(ts) + pos(ts - diff_s)) / diff_s**2
+    rot, _ = trajectory.rotation_translation_at(ts)
+    g_s = f - rot.inv().apply(acc_world)
+    mean, count, _, scatter = _window_average(ts, g_s, trajectory, node_t)
+    have = count > 0
+    if not np.all(have):  # nodes without samples: the trajectory's own tilt, loosely
+        mean[~have] = gravity_in_body(trajectory, node_t[~have])
+    sigma = np.where(have, np.maximum(scatter / np.sqrt(np.maximum(count, 1)), np.radians(sigma_floor_deg)),
+                     np.radians(5.0))
+    return mean, sigma
+
+
 def build_map(submaps: list[Submap], attitude: Trajectory | None = None,
-              options: MappingOptions = MappingOptions(), progress: Callable | None = None) -> MappingResult:
-    """Run NDT candidates and the factor graph over `submaps` (§5, Fig. 13)."""
+              options: MappingOptions = MappingOptions(), progress: Callable | None = None,
+              trajectory: Trajectory | None = None,
+              accelerometer: tuple[np.ndarray, np.ndarray] | None = None) -> MappingResult:
+    """Run NDT candidates and the factor graph over `submaps` (§5, Fig. 13).
+
+    `attitude`: the AHRS source of the roll/pitch priors; with the unwarping `trajectory` given,
+    each node's prior is the AHRS averaged over the node's span (`windowed_gravity`), otherwise
+    the sample at the node's start. `accelerometer` (t, specific force (N,3) in the body frame),
+    with `trajectory`, replaces `attitude` as the tilt source (`accelerometer_gravity`).
+    """
     if len(submaps) < 2:
         raise ValueError(f"mapping needs at least 2 submaps, got {len(submaps)}")
     t0 = time.perf_counter()
     node_t = np.array([s.t0 for s in submaps])
     initial = np.stack([s.pose for s in submaps])
-    gravity = gravity_in_body(attitude, node_t) if (attitude is not None and options.ahrs_priors) else None
-    matches = _match_pairs(submaps, initial, consecutive_pairs(len(submaps), options.ndt_consecutive_skip),
-                           "consecutive", options, progress)
+    gravity, g_sigma = None, None
+    if accelerometer is not None and trajectory is not None and options.ahrs_priors:
+        gravity, g_sigma = accelerometer_gravity(accelerometer[0], accelerometer[1], trajectory, node_t,
+                                                 options.accel_sigma_floor_deg)
+    elif attitude is not None and options.ahrs_priors:
+        if trajectory is not None and options.ahrs_window:
+            gravity, g_sigma = windowed_gravity(attitude, trajectory, node_t, options.graph.ahrs_sigma_deg,
+                                                options.ahrs_correlation_s)
+        else:
+            gravity = gravity_in_body(attitude, node_t)
+    pairs = consecutive_pairs(len(submaps), options.ndt_consecutive_skip)
+    matches = _match_pairs(submaps, initial, pairs, "consecutive", options, progress)
     t1 = time.perf_counter()
-    first = optimize_graph(initial, initial, matches, gravity, options.graph)
+    first = optimize_graph(initial, initial, matches, gravity, options.graph, g_sigma)
+    matched = submaps
+    for _ in range(options.refine_passes):
+        matched = redeskew(submaps, initial, first.poses)
+        matches = _match_pairs(matched, first.poses, pairs, "consecutive", options, progress)
+        first = optimize_graph(first.poses, initial, matches, gravity, options.graph, g_sigma)
     t2 = time.perf_counter()
-    loops = _match_pairs(submaps, first.poses, loop_candidates(first.poses, options), "loop", options, progress)
+    loops = _match_pairs(matched, first.poses, loop_candidates(first.poses, options), "loop", options, progress)
     t3 = time.perf_counter()
     matches = matches + loops
-    final = optimize_graph(first.poses, initial, matches, gravity, options.graph)
+    final = optimize_graph(first.poses, initial, matches, gravity, options.graph, g_sigma)
     t4 = time.perf_counter()
     n_acc = sum(m.accepted for m in matches)
     log.info("mapping: %d nodes, %d NDT candidates (%d accepted, %d loop accepted)", len(submaps), len(matches),
              n_acc, sum(m.accepted for m in loops))
-    seconds = {"ndt_consecutive": t1 - t0, "graph_first": t2 - t1, "ndt_loop": t3 - t2, "graph_final": t4 - t3}
+    seconds = {"ndt_consecutive": t1 - t0, "graph_first_and_refine": t2 - t1, "ndt_loop": t3 - t2, "graph_final": t4 - t3}
     return MappingResult(node_t, initial, final.poses, matches, final, seconds)
 
 

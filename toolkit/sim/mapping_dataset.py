@@ -97,7 +97,7 @@ def _map_yaml(cfg: MappingDatasetConfig, vlp16: bool) -> str:
             + "trajectory:\n  source: csv            # csv | bag | ekf | kiss_icp\n"
               "  csv: odometry_filtered.csv\n  bag: odometry.bag\n  odometry_topic: /odometry/filtered\n"
               "  wheel_topic: /husky_velocity_controller/odom\n  imu_topic: /imu/data\n"
-              "attitude: imu            # AHRS roll/pitch priors from the bag's IMU (or: trajectory, none)\n"
+              "attitude: accelerometer  # roll/pitch priors from the bag's IMU accelerometer (or: imu, trajectory, none)\n"
               "mapping:\n  submap_distance_m: 1.5\n  loop_radius_m: 5.0\n"
               "output:\n  map_voxel_m: 0.05\n  las: false\n")
 
