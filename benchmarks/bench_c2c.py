@@ -104,6 +104,7 @@ def main() -> None:
         N = {"ours": "ours: c2c_distances (exact)",
              "ours_max": f"ours: c2c_distances, max distance {md} m",
              "read": "ours: read the two PLY files (read_cloud), part of the command",
+             "tree": f"ours: KD-tree build over the {N_REF:,} reference points, part of c2c_distances",
              "cli": "ours: `mirrorlidar evaluate c2c` command (read PLY, write outputs)",
              "cli_max": f"ours: `mirrorlidar evaluate c2c --max-distance {md}` command",
              "o3d": "Open3D compute_point_cloud_distance (exact)",
@@ -124,6 +125,7 @@ def main() -> None:
                N["ours_max"]: lambda: out.__setitem__("ours_max", c2c_distances(
                    cmp_, ref, max_distance=MAX_DIST, keep_points=False).distances),
                N["read"]: lambda: (read_cloud(cmp_path), read_cloud(ref_path)),
+               N["tree"]: lambda: cKDTree(ref, balanced_tree=False, compact_nodes=False),  # as c2c_distances builds it
                N["cli"]: lambda: subprocess.run(cli, check=True, capture_output=True),
                N["cli_max"]: lambda: subprocess.run(cli + ["--max-distance", str(MAX_DIST)], check=True,
                                                    capture_output=True),
@@ -147,19 +149,19 @@ def main() -> None:
 
         # ----- table: each row against ours of the same kind (in process / command, exact / max distance)
         base_of = {"o3d": "ours", "scipy": "ours", "cc": "cli", "cc_max": "cli_max", "ours": "ours",
-                   "ours_max": "ours_max", "cli": "cli", "cli_max": "cli_max", "read": "cli"}
+                   "ours_max": "ours_max", "cli": "cli", "cli_max": "cli_max", "read": "cli", "tree": "ours"}
         lines = ["| method | wall time median (min–max), runs | CPU s (median) | time / ours | note |",
                  "|---|---|---|---|---|"]
         for key, r in S.items():
             note = ""
             if key in cc_comp and cc_comp[key]:
                 note = f"its own compute time {np.median(cc_comp[key]):.2f} s (median)"
-            elif key == "read":
+            elif key in ("read", "tree"):
                 note = "in process"
             b = S[base_of[key]]
             rel = "1.00× (ours)" if key == base_of[key] else f"{r['median'] / b['median']:.2f}×"
-            if key == "read":
-                rel = f"{r['median'] / b['median']:.0%} of our command"
+            if key in ("read", "tree"):
+                rel = f"{r['median'] / b['median']:.0%} of our {'command' if key == 'read' else 'exact call'}"
             lines.append(f"| {N[key]} | {fmt_time(r)}, {r['runs']} | {r['cpu']:.2f} | {rel} | {note} |")
         lines.append("")
         lines.append("'time / ours' divides by ours of the same kind: in-process peers by our exact in-process "
@@ -204,7 +206,9 @@ def main() -> None:
                     continue
                 cmd, rd, dist = S[cli_key]["median"], S["read"]["median"], S[ip_key]["median"]
                 rest = max(cmd - rd - dist, 0.0)
-                parts = sorted([(rd, "reading the two PLY files"), (dist, "the distances"),
+                tr = S["tree"]["median"]
+                parts = sorted([(rd, "reading the two PLY files"), (tr, "the KD-tree build over the reference"),
+                                (max(dist - tr, 0.0), "the nearest-neighbour queries"),
                                 (rest, "the rest (interpreter start-up, imports, writing json/parquet/figures)")],
                                reverse=True)
                 speed = (f"our command is {ratio:.2f}× faster than CloudCompare's" if ratio >= 1 else
@@ -216,8 +220,8 @@ def main() -> None:
                     f"The largest share of ours is {parts[0][1].split(' (')[0]}, so that is what bounds the ratio."
                     + ("" if key == "cc" else
                        f" The max-distance option speeds our distances up {S['ours']['median'] / dist:.2f}× over "
-                       f"the exact ones, CloudCompare's {S['cc']['median'] / S['cc_max']['median']:.2f}×: the "
-                       "98 % of points near a surface cost ours about the same either way."))
+                       f"the exact ones, CloudCompare's {S['cc']['median'] / S['cc_max']['median']:.2f}×; the "
+                       f"KD-tree build ({tr:.2f} s) is paid in full either way."))
         if o3d_ratio < 1.0:
             behind.append(f"c2c exact, in process: Open3D is {1 / o3d_ratio:.2f}× faster than ours.")
         body = (f"Reference {N_REF:,} points, compared {N_CMP:,} points with {OUTLIER_SHARE:.0%} outliers far from "
