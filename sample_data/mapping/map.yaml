@@ -14,7 +14,7 @@ trajectory:
   odometry_topic: /odometry/filtered
   wheel_topic: /husky_velocity_controller/odom
   imu_topic: /imu/data
-attitude: imu            # AHRS roll/pitch priors from the bag's IMU (or: trajectory, none)
+attitude: accelerometer  # roll/pitch priors from the bag's IMU accelerometer (or: imu, trajectory, none)
 mapping:
   submap_distance_m: 1.5
   loop_radius_m: 5.0

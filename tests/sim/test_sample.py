@@ -106,8 +106,8 @@ def test_mapping_part_is_thinned_and_consistent(two_runs):
     bag = a / "mapping" / "odometry.bag"
     assert {"/odometry/filtered", "/husky_velocity_controller/odom", "/imu/data"} <= set(list_topics(bag))
     t_odo = read_odometry(bag, "/odometry/filtered")[0]
-    assert 9 < 1 / np.median(np.diff(t_odo)) < 11
-    assert 95 < 1 / np.median(np.diff(read_imu(bag, "/imu/data")[0])) < 105
+    assert 1 / np.median(np.diff(t_odo)) == pytest.approx(SHORT_MAPPING.odometry_hz, rel=0.1)
+    assert 1 / np.median(np.diff(read_imu(bag, "/imu/data")[0])) == pytest.approx(SHORT_MAPPING.imu_hz, rel=0.1)
 
 
 def test_committed_sample_has_a_closed_mapping_loop():
@@ -119,7 +119,7 @@ def test_committed_sample_has_a_closed_mapping_loop():
     if not (root / "mapping" / "manifest.json").exists():
         pytest.skip("sample_data/mapping has not been generated")
     total = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
-    assert total <= 40e6
+    assert total <= 30e6  # issue #3
     for name in ("map.yaml", "map_vlp16.yaml"):
         cfg = load_config(root / "mapping" / name)
         assert cfg.trajectory.source == "csv" and cfg.lidar.decimate == 1

@@ -10,7 +10,7 @@ Layout under the output folder:
 * ``mapping/`` — a short closed loop of the NPP mapping run (rig + VLP-16), written by
   :func:`toolkit.sim.mapping_dataset.write_mapping_dataset` and thinned for size by
   :func:`simulate_mapping_sample` (range-aware point thinning, one VLP-16 revolution in ten,
-  10 Hz odometry topics in the bag).
+  the bag's odometry at 5 Hz and IMU at 20 Hz), so the whole sample stays ≤ 30 MB (issue #3).
 
 The same seed gives the same bytes (E57, whose writer stamps random GUIDs, is left out; the LAS
 headers' creation date is fixed).
@@ -43,8 +43,10 @@ SAMPLE_CALIBRATION = CalibrationDatasetConfig(seconds_per_station=1.2, decimate=
                                               write_truth_tables=False, write_pcap=False, rpm=100.0)
 SAMPLE_DEM = DemDatasetConfig(als_density_per_m2=0.3, rig_seconds=1.2, rpm=60.0)
 SAMPLE_CAPTURE = {"scene_name": "parking", "seconds": 0.4, "rpm": 200.0}
-#: the mapping benchmark's short rectangular loop through the NPP hall (28.4 m, ~64 s, closed)
-SAMPLE_LOOP = ((10.0, 10.0), (20.0, 10.0), (20.0, 14.5), (10.0, 14.5), (10.0, 10.0))
+#: a closed 9 m x 4 m rectangle in the NPP hall (25.4 m, 54.5 s): the mapping benchmark's 28.4 m
+#: SHORT_LOOP made 1 m x 0.5 m smaller, the largest that keeps sample_data/ ≤ 30 MB; both the rig
+#: and the VLP-16 still close 3 loops on it with APE ~1 cm
+SAMPLE_LOOP = ((10.0, 10.0), (19.0, 10.0), (19.0, 14.0), (10.0, 14.0), (10.0, 10.0))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,7 +58,7 @@ class SampleMappingConfig:
     far away keep their support. Raw points are stored at the Livox's 1 mm resolution, times and
     angles on a 2⁻²⁰ grid (≈ 1 µs, ≈ 1 µrad), so Parquet compresses them. The VLP-16 keeps
     `vlp16_block_packets` consecutive packets (one revolution) of every `vlp16_keep_every`
-    blocks; the bag's odometry topics are thinned to `odometry_hz` (the IMU is kept whole).
+    blocks; the bag's odometry topics are thinned to `odometry_hz`, its IMU to `imu_hz`.
     """
 
     dataset: MappingDatasetConfig = MappingDatasetConfig(vlp16=True, waypoints=SAMPLE_LOOP)
@@ -64,7 +66,8 @@ class SampleMappingConfig:
     min_keep: float = 1.0 / 32.0
     vlp16_keep_every: int = 10
     vlp16_block_packets: int = 76
-    odometry_hz: float = 10.0
+    odometry_hz: float = 5.0
+    imu_hz: float = 20.0
 
 
 SAMPLE_MAPPING = SampleMappingConfig()
@@ -87,7 +90,7 @@ MAPPING_ROW = ("| `mapping/` | {seconds:.1f} s, {length:.1f} m closed rectangula
                "{rpm:g} RPM + VLP-16), ready for `mirrorlidar map mapping/map.yaml` and `map_vlp16.yaml`: "
                "`points.parquet` (synced rig points, thinned: every point beyond {near:g} m, nearer ones with "
                "probability (r/{near:g})², at least 1/{inv_min:g}), `calibration.json`, `odometry.bag` (EKF and wheel "
-               "odometry at {odom_hz:g} Hz, IMU), `odometry_filtered.csv` (EKF), `vlp16.pcap` (one revolution in "
+               "odometry at {odom_hz:g} Hz, IMU at {imu_hz:g} Hz), `odometry_filtered.csv` (EKF, 100 Hz), `vlp16.pcap` (one revolution in "
                "{vlp_every}) + `vlp16_time.json` | `truth_tum.txt` (base_link truth) |\n")
 
 
@@ -120,7 +123,8 @@ def simulate_sample(out_dir: str | os.PathLike = "sample_data", seed: int = 0,
         parts.append("mapping")
         mapping_row = MAPPING_ROW.format(
             seconds=m["seconds"], length=m["path_length_m"], rpm=mapping.dataset.rpm, near=mapping.near_range_m,
-            inv_min=1.0 / mapping.min_keep, odom_hz=mapping.odometry_hz, vlp_every=mapping.vlp16_keep_every)
+            inv_min=1.0 / mapping.min_keep, odom_hz=mapping.odometry_hz, imu_hz=mapping.imu_hz,
+            vlp_every=mapping.vlp16_keep_every)
     from toolkit.io.atomic import write_text_atomic
 
     c = SAMPLE_CALIBRATION
@@ -169,7 +173,7 @@ def simulate_mapping_sample(out_dir: str | os.PathLike, seed: int = 0,
         pk_in = pk_out = 0
         if (full / "vlp16.pcap").is_file():
             pk_in, pk_out = _thin_vlp16(full / "vlp16.pcap", out / "vlp16.pcap", cfg)
-        _thin_bag(full / "odometry.bag", out / "odometry.bag", cfg.odometry_hz)
+        _thin_bag(full / "odometry.bag", out / "odometry.bag", cfg.odometry_hz, cfg.imu_hz)
     params = dict(manifest["parameters"])
     params["n_points"] = n_out
     params["sample_thinning"] = {
@@ -178,7 +182,7 @@ def simulate_mapping_sample(out_dir: str | os.PathLike, seed: int = 0,
                    "points_kept": n_out, "xyz_resolution_m": 0.001, "t_angle_grid": "2^-20"},
         "vlp16": {"block_packets": cfg.vlp16_block_packets, "keep_every": cfg.vlp16_keep_every,
                   "packets_simulated": pk_in, "packets_kept": pk_out},
-        "odometry_topics_hz": cfg.odometry_hz, "map_yaml_decimate": 1,
+        "odometry_topics_hz": cfg.odometry_hz, "imu_hz": cfg.imu_hz, "map_yaml_decimate": 1,
         "regenerate": "mirrorlidar simulate sample",
     }
     write_manifest(out, "mapping", params, seed, truth=list(manifest["truth"]), files=files)
@@ -231,8 +235,8 @@ def _thin_vlp16(src: Path, dst: Path, cfg: SampleMappingConfig) -> tuple[int, in
     return n_in, n_out
 
 
-def _thin_bag(src: Path, dst: Path, odometry_hz: float) -> None:
-    """Copy the odometry bag with its odometry topics thinned to `odometry_hz` (the IMU whole)."""
+def _thin_bag(src: Path, dst: Path, odometry_hz: float, imu_hz: float) -> None:
+    """Copy the odometry bag with its odometry topics thinned to `odometry_hz`, the IMU to `imu_hz`."""
     from toolkit.io.rosbag import BagWriter, list_topics, read_imu, read_odometry
 
     frames = {"/odometry/filtered": ("odom", "base_link"), "/husky_velocity_controller/odom": ("odom", "base_link")}
@@ -240,13 +244,19 @@ def _thin_bag(src: Path, dst: Path, odometry_hz: float) -> None:
         for topic, msgtype in list_topics(src).items():
             if msgtype.endswith("/Odometry"):
                 t, poses, twist = read_odometry(src, topic)
-                step = max(1, int(round(1.0 / (odometry_hz * float(np.median(np.diff(t))))))) if len(t) > 1 else 1
+                step = _step(t, odometry_hz)
                 frame, child = frames.get(topic, ("odom", "base_link"))
                 bag.write_odometry(topic, _ns(t[::step]), poses[::step], twist[::step], frame_id=frame,
                                    child_frame_id=child)
             elif msgtype.endswith("/Imu"):
                 t, q, w, a = read_imu(src, topic)
-                bag.write_imu(topic, _ns(t), q, w, a, frame_id="imu_link")
+                k = _step(t, imu_hz)
+                bag.write_imu(topic, _ns(t[::k]), q[::k], w[::k], a[::k], frame_id="imu_link")
+
+
+def _step(t: np.ndarray, hz: float) -> int:
+    """Every how many messages of stamps `t` to keep for about `hz`."""
+    return max(1, int(round(1.0 / (hz * float(np.median(np.diff(t))))))) if len(t) > 1 else 1
 
 
 def _ns(t: np.ndarray) -> np.ndarray:
