@@ -39,11 +39,11 @@ def codec_options(compression: str, schema: pa.Schema) -> dict[str, object]:
     dictionary + lz4. About 33 bytes a point; "lz4" (dictionary + lz4 on every column) is ~30 %
     smaller. Any Parquet reader opens either.
     """
-    base: dict[str, object] = {"data_page_size": 4 << 20, "write_batch_size": 65536}
     if compression not in CODECS:
         raise ValueError(f"unknown Parquet codec {compression!r} (choose from {', '.join(CODECS)})")
-    if compression != "fast":
-        return {**base, "compression": compression}
+    if compression != "fast":  # pyarrow's own layout, so these files keep their bytes
+        return {"compression": compression}
+    base: dict[str, object] = {"data_page_size": 4 << 20, "write_batch_size": 65536}  # fewer, larger pages
     codec: dict[str, str] = {}
     dictionary: list[str] = []
     encoding: dict[str, str] = {}
