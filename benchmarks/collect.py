@@ -151,7 +151,7 @@ def parse(path: Path) -> dict:
         info["targets"] = lenient_targets(path.stem, secs)
     behind = next((v for k, v in secs.items() if k.lower().startswith("behind a peer")), None)
     if behind is not None:
-        info["behind"] = units(behind)
+        info["behind"] = [t for is_bullet, t in units(behind, bullets=True) if is_bullet]
     else:  # what the file says about its peers, quoted
         for lines in secs.values():
             for u in units(lines):
