@@ -75,22 +75,33 @@ def cpu_seconds() -> float:
     return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
 
 
-def _summary(walls: list[float], cpus: list[float]) -> dict[str, float]:
-    return {"median": statistics.median(walls), "min": min(walls), "max": max(walls), "runs": len(walls),
-            "cpu": statistics.median(cpus), "cpu_min": min(cpus), "cpu_max": max(cpus), "walls": walls}
+def sys_seconds() -> float:
+    """System (kernel) CPU seconds of this process and its waited-for children: page faults on fresh
+    memory, file I/O. Large here means the kernel, not the computation, took the time."""
+    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_stime + c.ru_stime
+
+
+def _summary(walls: list[float], cpus: list[float], syss: list[float] | None = None) -> dict[str, float]:
+    out = {"median": statistics.median(walls), "min": min(walls), "max": max(walls), "runs": len(walls),
+           "cpu": statistics.median(cpus), "cpu_min": min(cpus), "cpu_max": max(cpus), "walls": walls}
+    if syss:
+        out["sys"] = statistics.median(syss)
+    return out
 
 
 def repeat(fn: Callable[[], object], runs: int = 5, warmup: int = 1) -> dict[str, float]:
     """Run `fn` `warmup` + `runs` times; median, min and max wall time and median CPU time in seconds."""
     for _ in range(warmup):
         fn()
-    walls, cpus = [], []
+    walls, cpus, syss = [], [], []
     for _ in range(runs):
-        c0, t0 = cpu_seconds(), time.perf_counter()
+        c0, s0, t0 = cpu_seconds(), sys_seconds(), time.perf_counter()
         fn()
         walls.append(time.perf_counter() - t0)
         cpus.append(cpu_seconds() - c0)
-    return _summary(walls, cpus)
+        syss.append(sys_seconds() - s0)
+    return _summary(walls, cpus, syss)
 
 
 def interleave(fns: dict[str, Callable[[], object]], runs: int = 5, warmup: int = 1,
@@ -102,15 +113,17 @@ def interleave(fns: dict[str, Callable[[], object]], runs: int = 5, warmup: int 
             fn()
     walls: dict[str, list[float]] = {k: [] for k in fns}
     cpus: dict[str, list[float]] = {k: [] for k in fns}
+    syss: dict[str, list[float]] = {k: [] for k in fns}
     for i in range(runs):
         for name, fn in fns.items():
-            c0, t0 = cpu_seconds(), time.perf_counter()
+            c0, s0, t0 = cpu_seconds(), sys_seconds(), time.perf_counter()
             fn()
             walls[name].append(time.perf_counter() - t0)
             cpus[name].append(cpu_seconds() - c0)
+            syss[name].append(sys_seconds() - s0)
             if verbose:
                 print(f"  run {i + 1}/{runs} {name}: {walls[name][-1]:.3f} s", flush=True)
-    return {k: _summary(walls[k], cpus[k]) for k in fns}
+    return {k: _summary(walls[k], cpus[k], syss[k]) for k in fns}
 
 
 def fmt_time(r: dict[str, float], unit: str = "s") -> str:

@@ -150,7 +150,7 @@ def main() -> None:
     def npts(name: str) -> int:
         return N_LOOP if "Python loop" in name else N
 
-    lines = ["| implementation | points/s (median wall) | wall time median (min–max), runs | CPU s (median) "
+    lines = ["| implementation | points/s (median wall) | wall time median (min–max), runs | CPU s (median; of it kernel) "
              "| points per CPU-s | ours / peer speed | max abs diff vs ours |", "|---|---|---|---|---|---|---|"]
     rates = {}
     for name, r in stats.items():
@@ -160,10 +160,10 @@ def main() -> None:
         base = stats[f"ours: project, {model} model"]
         ours_rate = N / base["median"]
         ratio = "1.00× (ours)" if name.startswith("ours") else f"{ours_rate / rate:.2f}×"
-        lines.append(f"| {name} | {rate / 1e6:.2f} M | {fmt_time(r)}, {r['runs']} | {r['cpu']:.2f} | "
+        lines.append(f"| {name} | {rate / 1e6:.2f} M | {fmt_time(r)}, {r['runs']} | {r['cpu']:.2f}; {r['sys']:.2f} | "
                      f"{npts(name) / r['cpu'] / 1e6:.2f} M | {ratio} | {diffs[name]:.1e} m |")
     lines.append(f"| ours: project + Jacobians (plane, axis, pose), {n_j:,} points (no peer) | "
-                 f"{n_j / jac['median'] / 1e6:.2f} M | {fmt_time(jac)}, {jac['runs']} | {jac['cpu']:.2f} | "
+                 f"{n_j / jac['median'] / 1e6:.2f} M | {fmt_time(jac)}, {jac['runs']} | {jac['cpu']:.2f}; {jac['sys']:.2f} | "
                  f"{n_j / jac['cpu'] / 1e6:.2f} M | — | — |")
 
     phys = rates["ours: project, physical model"]
@@ -180,12 +180,14 @@ def main() -> None:
         if rates[name] > phys:
             behind.append(f"project (physical): {name.removeprefix('peer: ')} runs {rates[name] / 1e6:.2f} M points/s, "
                           f"{rates[name] / phys:.2f}× ours.")
+    fastest = N / stats["ours: project, physical model"]["min"]
     if phys < TARGET:
         load = max(os.getloadavg()[0], LOAD_AT_START[0])
         behind.append(f"project (physical): {phys / 1e6:.2f} M points/s, below the 5 M/s target, measured at load "
                       f"{load:.1f} on {os.cpu_count()} cores" + (" — other jobs held the cores, and on this VM the "
                       "CPU time per call grows with the load too; the ratios to the peers, alternated run by run, "
-                      "are the comparable figures" if load > (os.cpu_count() or 1) else "") + ".")
+                      "are the comparable figures" if load > (os.cpu_count() or 1) else "")
+                      + f"; the fastest of the {RUNS} runs reached {fastest / 1e6:.2f} M points/s.")
     if paper < TARGET:
         behind.append(f"project (paper model): {paper / 1e6:.2f} M points/s, below the 5 M/s target — eq. 11 needs the "
                       "ray's length, a division and a norm per point on top of the reflection; the physical "
