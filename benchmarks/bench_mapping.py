@@ -7,6 +7,10 @@ against the truth: evo APE RMSE (SE(3) alignment), map-to-truth-surface distance
 against real time (wall clock, median of `--runs` runs for the main mode).
 
     python benchmarks/bench_mapping.py [--data DIR] [--runs 5] [--regen]
+
+A reused dataset keeps its data files; the configs are written again by the current
+`simulate mapping` code (`*_bench.yaml` beside the dataset's own), so the options measured
+are the ones `simulate mapping` would write today.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import resource
 import statistics
 import sys
@@ -52,6 +57,23 @@ def _grade(data: Path, out: Path, scene) -> dict:
     return {"ape_m": ape_rmse_interpolated(est, truth), "map_median_m": float(np.median(d)), "map_p90_m": float(np.percentile(d, 90)),
             "map_points": int(len(d)), "nodes": len(g["nodes"]), "ndt_accepted": len(g["ndt"]["accepted"]),
             "ndt_rejected": len(rej), "loops": g["factors"]["ndt_loop"], "seconds": g["seconds"]}
+
+
+def _configs(data: Path, vlp16: bool) -> tuple[Path, Path | None]:
+    """Write today's `simulate mapping` configs beside a (possibly reused) dataset."""
+    from toolkit.sim.mapping_dataset import MappingDatasetConfig, _map_yaml
+
+    main = data / "map_bench.yaml"
+    main.write_text(_map_yaml(MappingDatasetConfig(), vlp16=False))
+    other = None
+    if vlp16:
+        other = data / "map_vlp16_bench.yaml"
+        other.write_text(_map_yaml(MappingDatasetConfig(), vlp16=True))
+    return main, other
+
+
+def _load() -> str:
+    return "/".join(f"{v:.1f}" for v in os.getloadavg())
 
 
 def _run(cfg_path: Path, out: Path) -> float:
@@ -95,21 +117,25 @@ def main() -> None:
 
     ape_ekf = ape_rmse_interpolated(Trajectory.from_tum(a), truth)
 
-    # main mode, repeated for timing
-    times = []
+    main_cfg, _ = _configs(data, vlp16=False)
+    short_cfg, short_vlp_cfg = _configs(short, vlp16=True)
+    # main mode, repeated for timing (load average before each run, the machine is shared)
+    times, loads = [], []
     out_main = data / "out_ekf"
     for _ in range(args.runs):
-        times.append(_run(data / "map.yaml", out_main))
+        loads.append(_load())
+        times.append(_run(main_cfg, out_main))
+    loads.append(_load())
     main = _grade(data, out_main, scene)
     # KISS-ICP lidar-only odometry (+ the same graph), once
-    kiss_cfg = data / "map_kiss.yaml"
-    kiss_cfg.write_text((data / "map.yaml").read_text().replace("  source: csv ", "  source: kiss_icp "))
+    kiss_cfg = data / "map_kiss_bench.yaml"
+    kiss_cfg.write_text(main_cfg.read_text().replace("  source: csv ", "  source: kiss_icp "))
     t_k = _run(kiss_cfg, data / "out_kiss")
     kiss = _grade(data, data / "out_kiss", scene)
     # VLP-16 stream vs the mirror rig on the shortened loop, both with the EKF
-    t_v = _run(short / "map_vlp16.yaml", short / "out_vlp16")
+    t_v = _run(short_vlp_cfg, short / "out_vlp16")
     vlp = _grade(short, short / "out_vlp16", scene)
-    t_s = _run(short / "map.yaml", short / "out_mirror")
+    t_s = _run(short_cfg, short / "out_mirror")
     mir_short = _grade(short, short / "out_mirror", scene)
     short_m = json.loads((short / "manifest.json").read_text())["parameters"]
     rss_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
@@ -120,7 +146,7 @@ def main() -> None:
     rows = [
         ("EKF odometry alone (robot_localization-like)", ape_ekf, None, None, "—"),
         ("EKF + NDT factor graph (Livox + mirror)", main["ape_m"], main["map_median_m"], main["map_p90_m"], f"{med:.1f} s"),
-        ("KISS-ICP lidar-only + graph (Livox + mirror)", kiss["ape_m"], kiss["map_median_m"], kiss["map_p90_m"], f"{t_k:.1f} s"),
+        ("KISS-ICP (+ gyro) + graph (Livox + mirror)", kiss["ape_m"], kiss["map_median_m"], kiss["map_p90_m"], f"{t_k:.1f} s"),
     ]
     short_rows = [
         ("EKF + NDT factor graph (Livox + mirror)", mir_short["ape_m"], mir_short["map_median_m"],
@@ -138,8 +164,10 @@ def main() -> None:
     body = f"""
 Simulated NPP hall run (`mirrorlidar simulate mapping`, seed 0): {length:.1f} m closed loop in
 {duration:.1f} s (Husky at 0.5 m/s with stops and turns), {manifest['parameters']['n_points']:,} rig returns;
-dataset generation {gen_s:.0f} s (0 = reused). Mapping with the dataset's `map.yaml`
-(decimate 2, 1.5 m submaps, NDT 2.0/1.0 m, loop radius 5 m).
+dataset generation {gen_s:.0f} s (0 = reused). Mapping with the config `simulate mapping` writes
+(decimate 2, 1.5 m submaps, NDT 2.0/1.0 m, loop radius 5 m, roll/pitch priors from the IMU
+accelerometer averaged over each node's span; KISS-ICP on frames of 2 mirror revolutions with the
+IMU gyro as its rotation prediction).
 
 {chr(10).join(lines)}
 
@@ -160,11 +188,23 @@ Targets (issue 6), full run:
 - ≥ 5× better than the EKF alone: {ape_ekf / main['ape_m']:.1f}× — {ok(ape_ekf >= 5 * main['ape_m'])}
 - map-to-truth-surface median ≤ 2 cm: {100 * main['map_median_m']:.2f} cm — {ok(main['map_median_m'] <= 0.02)}
 - mapping ≥ 5× real time: {rt:.1f}× ({duration:.0f} s of data in {med:.1f} s, median of {args.runs} runs,
-  min–max {min(times):.1f}–{max(times):.1f} s, wall clock on a shared 2-core machine) — {ok(rt >= 5)}
+  min–max {min(times):.1f}–{max(times):.1f} s, wall clock on a shared 2-core machine; load average
+  1/5/15 min before each run and after the last: {", ".join(loads)}) — {ok(rt >= 5)}
 
-Peer: KISS-ICP lidar-only odometry on whole mirror sweeps, with the same NDT graph on top — {100 * kiss['ape_m']:.1f} cm APE (KISS-ICP drifts in yaw and under-estimates motion here: most returns of the
-downward-looking band are floor points whose sampling pattern moves with the sensor).
+Peer: KISS-ICP odometry (frames of 2 whole mirror revolutions, gyro rotation prior), with the same NDT graph on
+top — {100 * kiss['ape_m']:.1f} cm APE, map median {100 * kiss['map_median_m']:.2f} cm.
 Peak RSS of the benchmark process {rss_gb:.1f} GiB.
+
+Where the error was (issue 6 analysis, same dataset): the sensor floor — points unwarped with the
+TRUE trajectory, no graph, 0.05 m map voxel — is a median of 0.51 cm (p90 1.62 cm; raw points
+0.48 cm); the EKF's unwarping inside a submap adds little once the node poses are right (EKF-
+unwarped submaps placed at the true node poses: 0.56 cm). The 3.63 cm of the previous version
+(one AHRS sample per node as roll/pitch prior) was a rigid tilt/yaw of an internally consistent
+graph (after an oracle rigid alignment of the nodes to the truth: 0.73 cm): its tilt equalled the
+mean AHRS error of its 190 samples (−0.086°/−0.041°, 9 cm of height at 100 m). Averaging all
+AHRS samples halves it; the accelerometer (specific force minus the trajectory's acceleration)
+has a mean tilt error < 0.001° here — the simulated accelerometer has white noise and no bias,
+so on a real IMU its bias (1 mg ≈ 0.06°) would set the limit instead.
 """
     path = write_results("mapping", "Mapping: unwarping, submaps, NDT + GTSAM graph (`map`)", body)
     print(path.read_text())

@@ -193,8 +193,15 @@ def run_map(cfg, out_dir: str | Path, progress=None) -> dict:
     else:
         t0 = time.perf_counter()
         sweeps = iter_sweeps(iter_sensor_chunks(cfg))
+        gyro = None
+        if tr.kiss_gyro and tr.bag is not None:
+            t_imu, _, w_imu, _ = _imu(tr)
+            gyro = (t_imu, w_imu)
         traj = kiss_icp_odometry(sweeps, ext, voxel_size=tr.kiss_voxel_m, max_range=tr.kiss_max_range_m,
-                                 min_range=cfg.lidar.min_range_m, progress=progress)
+                                 min_range=cfg.lidar.min_range_m, progress=progress,
+                                 sweeps_per_frame=tr.kiss_sweeps_per_frame, gyro=gyro)
+        if tr.bag is not None:  # the map frame: the platform odometry's frame at the first frame
+            traj = traj.transformed(left=_trajectory_from_bag(tr).interpolate(traj.t[:1])[0])
         secs["kiss_icp"] = time.perf_counter() - t0
     attitude = _attitude(cfg, traj)
     accel = None

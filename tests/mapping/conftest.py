@@ -25,6 +25,7 @@ class SyntheticRun:
     extrinsic: np.ndarray
     t: np.ndarray
     points: np.ndarray
+    imu: object = None  # toolkit.sim.robot.AhrsReadings (attitude, gyro, accelerometer)
 
 
 def band_scan(scene, truth: Trajectory, extrinsic: np.ndarray, t: np.ndarray, seed: int,
@@ -55,12 +56,13 @@ def synthetic_run(npp_scene) -> SyntheticRun:
     """A 71 m loop (≈ 150 s) around a block of the hall, 20 000 points/s."""
     wp = np.array([[10.0, 10.0], [40.0, 10.0], [40.0, 16.0], [10.0, 16.0]])
     drive = drive_path(wp, loop=True, seed=2)
-    ekf = ekf_localization(wheel_odometry(drive, seed=2), ahrs(drive, seed=2))
+    imu = ahrs(drive, seed=2)
+    ekf = ekf_localization(wheel_odometry(drive, seed=2), imu)
     ext = np.eye(4)
     ext[:3, 3] = [0.1, 0.0, 0.8]
     t = np.arange(0.0, drive.trajectory.t[-1], 1.0 / 20_000)
     pts, tt = band_scan(npp_scene, drive.trajectory, ext, t, seed=2)
-    return SyntheticRun(npp_scene, drive.trajectory, ekf, ext, tt, pts)
+    return SyntheticRun(npp_scene, drive.trajectory, ekf, ext, tt, pts, imu)
 
 
 

@@ -39,3 +39,13 @@ def test_kiss_icp_follows_the_truth_over_a_short_stretch(synthetic_run):
     cos = moved_true @ moved_kiss / np.linalg.norm(moved_true) / np.linalg.norm(moved_kiss)
     assert cos > np.cos(np.radians(15))
     assert abs(np.linalg.norm(moved_kiss) / np.linalg.norm(moved_true) - 1) < 0.3
+
+
+def test_sweeps_are_grouped_whole():
+    from toolkit.mapping.kiss import group_sweeps
+
+    sweeps = [(np.full((k + 1, 3), k, float), np.arange(k + 1) + 10.0 * k) for k in range(7)]
+    frames = list(group_sweeps(iter(sweeps), 3))
+    assert len(frames) == 2  # the 7th sweep alone is no whole frame
+    np.testing.assert_array_equal(frames[1][0][:, 0], np.repeat([3.0, 4.0, 5.0], [4, 5, 6]))
+    np.testing.assert_array_equal(frames[0][1], np.r_[sweeps[0][1], sweeps[1][1], sweeps[2][1]])

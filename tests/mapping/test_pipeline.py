@@ -26,7 +26,8 @@ def mapped(synthetic_run):
     for s in range(0, len(run.t), 500_000):
         b.add(run.points[s:s + 500_000], run.t[s:s + 500_000])
     subs = b.finish()
-    return run, subs, build_map(subs, attitude=run.ekf, options=opts)
+    accel = (run.imu.t, run.imu.linear_acceleration)
+    return run, subs, build_map(subs, attitude=run.ekf, options=opts, trajectory=run.ekf, accelerometer=accel)
 
 
 def test_trajectory_accuracy_against_truth(mapped):
@@ -42,7 +43,7 @@ def test_map_on_truth_surface(mapped):
     xyz, ids, t = map_points(subs, res, voxel_m=0.05)
     d = surface_distance(run.scene, xyz)
     d_ekf = surface_distance(run.scene, map_points(subs, _unoptimised(res), voxel_m=0.05)[0])
-    assert np.median(d) <= 0.025
+    assert np.median(d) <= 0.02  # issue 6: map-to-truth-surface median ≤ 2 cm
     assert np.median(d_ekf) > 2 * np.median(d)
     assert ids.min() == 0 and ids.max() == len(subs) - 1
     assert np.all(np.diff(ids) >= 0)

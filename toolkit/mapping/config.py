@@ -7,7 +7,8 @@ lidar:       {kind: mirror | vlp16, points: points.parquet, calibration: calib.j
               min_range_m: 1.0, max_range_m: 80.0, decimate: 1}
 trajectory:  {source: csv | bag | ekf | kiss_icp, csv: odom.csv, bag: odom.bag,
               odometry_topic: /odometry/filtered, wheel_topic: ..., imu_topic: /imu/data,
-              time_offset_s: 0.0, kiss_voxel_m: 0.5}
+              time_offset_s: 0.0, kiss_voxel_m: 0.5,
+              kiss_sweeps_per_frame: 2, kiss_gyro: true}   # kiss_gyro: rotation prior from the bag's IMU
 attitude:    accelerometer | imu | trajectory | none   # source of the roll/pitch priors
 mapping:     {submap_distance_m: 1.5, loop_radius_m: 5.0, ...}   # see MappingSection
 output:      {map_voxel_m: 0.05, las: false}
@@ -68,6 +69,8 @@ class TrajectorySection(_Strict):
     time_offset_s: float = 0.0
     kiss_voxel_m: float = Field(0.5, gt=0.0)
     kiss_max_range_m: float = Field(60.0, gt=0.0)
+    kiss_sweeps_per_frame: int = Field(2, ge=1)
+    kiss_gyro: bool = True
 
     @model_validator(mode="after")
     def _inputs(self) -> TrajectorySection:
