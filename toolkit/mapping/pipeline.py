@@ -2,7 +2,10 @@
 
 1. Submaps (toolkit.mapping.submaps) aggregated over a travelled distance, unwarped with the
    trajectory source, each a node with the trajectory pose at its start as initial guess.
-2. NDT between consecutive submaps; a first solve of the graph.
+2. NDT between consecutive submaps; a first solve of the graph. The roll/pitch priors are the
+   AHRS (or better the accelerometer, `accelerometer_gravity`) averaged over each node's span:
+   the map's absolute tilt is only as good as their mean. Optionally (`refine_passes`) the
+   submaps are unwarped again with the solution (`redeskew`) and matched a second time.
 3. Loop-closure candidates: nodes within `loop_radius_m` of each other (on the first solution)
    that are at least `loop_min_separation_m` apart along the path; NDT from the current estimate.
 4. Final Levenberg–Marquardt solve; the dense trajectory is the input trajectory corrected by
