@@ -74,7 +74,9 @@ _CHILD = r"""
 import resource, sys, time, json
 sys.path.insert(0, {root!r})
 import pyarrow.parquet, pandas  # library imports are not part of the measurement
+from cli.common import reuse_freed_memory
 from toolkit.sync import sync_capture
+reuse_freed_memory()  # as `mirrorlidar sync` does
 r0 = resource.getrusage(resource.RUSAGE_SELF)
 t = time.perf_counter()
 res = sync_capture({cap!r}, {out!r}, compression={codec!r})

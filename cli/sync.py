@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from cli.common import echo_table, progress
+from cli.common import echo_table, progress, reuse_freed_memory
 from toolkit.errors import InputError
 from toolkit.io.tables import CODECS
 
@@ -58,6 +58,7 @@ def command(capture, output, encoder_log, method, livox_port, encoder_port, by, 
         opts["lvx_start"] = lvx_start
     if topic is not None:
         opts["topic"] = topic
+    reuse_freed_memory()  # fewer page faults on the per-chunk arrays (see its docstring)
     res = sync_capture(capture, output, cfg, encoder_log=encoder_log,
                        progress=lambda it: progress(it, desc="sync", unit="chunk"), compression=compression, **opts)
     echo_table(health_rows(res.health), title=f"Capture health: {capture}")
