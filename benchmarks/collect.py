@@ -5,7 +5,8 @@ RESULTS.md opens with three parts derived from those files, never typed in here:
 2. "Where we are behind a peer, and why": each file's ``### Behind a peer, and why`` list, every
    target not met, and what files without such a list say about their peers;
 3. the conditions of each measurement (when, load average, speed probe),
-followed by every results file in full.
+followed by every results file in full. ``--committed`` reads each results file as committed at git
+HEAD instead of the working tree.
 
 How a results file states its targets (benchmarks/_common.py writes this form):
 a ``### Targets`` table ``| issue | target | measured | status |`` with status met / **not met** /
@@ -18,6 +19,7 @@ suite are listed with the test that asserts them (`make test`, not re-run by `ma
 from __future__ import annotations
 
 import re
+import sys
 from pathlib import Path
 
 HERE = Path(__file__).parent
@@ -126,8 +128,21 @@ def sentences(unit: str) -> list[str]:
     return [s.strip() for s in re.split(r"(?<=[.;])\s+(?=[A-Z])", unit) if s.strip()]
 
 
-def parse(path: Path) -> dict:
-    text = path.read_text(encoding="utf-8")
+def read(path: Path, committed: bool) -> str:
+    """The file's text, or with `committed` its text at git HEAD (so a commit of RESULTS.md does not
+    carry another engineer's uncommitted results)."""
+    if committed:
+        import subprocess
+
+        rel = path.resolve().relative_to(ROOT.resolve()).as_posix()
+        r = subprocess.run(["git", "show", f"HEAD:{rel}"], cwd=ROOT, capture_output=True, text=True)
+        if r.returncode == 0:
+            return r.stdout
+    return path.read_text(encoding="utf-8")
+
+
+def parse(path: Path, committed: bool = False) -> dict:
+    text = read(path, committed)
     secs = sections(text)
     info = {"stage": path.stem, "title": next((ln[3:] for ln in text.splitlines() if ln.startswith("## ")),
                                               next((ln[2:] for ln in text.splitlines() if ln.startswith("# ")),
@@ -266,7 +281,8 @@ def conditions(infos: list[dict]) -> str:
 def main() -> None:
     files = sorted((HERE / "results").glob("*.md"),
                    key=lambda p: (ORDER.index(p.stem) if p.stem in ORDER else 99, p.stem))
-    infos = [parse(p) for p in files]
+    committed = "--committed" in sys.argv[1:]
+    infos = [parse(p, committed) for p in files]
     parts = [HEADER, summary(infos), behind(infos), conditions(infos), "# Results by stage"]
     parts += [_demote(info["text"]).strip() for info in infos]
     (HERE / "RESULTS.md").write_text("\n\n".join(parts) + "\n", encoding="utf-8")
