@@ -132,6 +132,11 @@ def main() -> None:
     kiss_cfg.write_text(main_cfg.read_text().replace("  source: csv ", "  source: kiss_icp "))
     t_k = _run(kiss_cfg, data / "out_kiss")
     kiss = _grade(data, data / "out_kiss", scene)
+    # KISS-ICP alone (no gyro rotation prediction), once
+    lo_cfg = data / "map_kiss_lidar_bench.yaml"
+    lo_cfg.write_text(main_cfg.read_text().replace("  source: csv ", "  kiss_gyro: false\n  source: kiss_icp "))
+    t_lo = _run(lo_cfg, data / "out_kiss_lidar")
+    kiss_lo = _grade(data, data / "out_kiss_lidar", scene)
     # VLP-16 stream vs the mirror rig on the shortened loop, both with the EKF
     t_v = _run(short_vlp_cfg, short / "out_vlp16")
     vlp = _grade(short, short / "out_vlp16", scene)
@@ -147,6 +152,8 @@ def main() -> None:
         ("EKF odometry alone (robot_localization-like)", ape_ekf, None, None, "—"),
         ("EKF + NDT factor graph (Livox + mirror)", main["ape_m"], main["map_median_m"], main["map_p90_m"], f"{med:.1f} s"),
         ("KISS-ICP (+ gyro) + graph (Livox + mirror)", kiss["ape_m"], kiss["map_median_m"], kiss["map_p90_m"], f"{t_k:.1f} s"),
+        ("KISS-ICP lidar-only + graph (Livox + mirror)", kiss_lo["ape_m"], kiss_lo["map_median_m"], kiss_lo["map_p90_m"],
+         f"{t_lo:.1f} s"),
     ]
     short_rows = [
         ("EKF + NDT factor graph (Livox + mirror)", mir_short["ape_m"], mir_short["map_median_m"],
@@ -192,7 +199,10 @@ Targets (issue 6), full run:
   1/5/15 min before each run and after the last: {", ".join(loads)}) — {ok(rt >= 5)}
 
 Peer: KISS-ICP odometry (frames of 2 whole mirror revolutions, gyro rotation prior), with the same NDT graph on
-top — {100 * kiss['ape_m']:.1f} cm APE, map median {100 * kiss['map_median_m']:.2f} cm.
+top — {100 * kiss['ape_m']:.1f} cm APE, map median {100 * kiss['map_median_m']:.2f} cm. KISS-ICP alone
+(lidar only, no gyro) — {100 * kiss_lo['ape_m']:.1f} cm APE: after a straight run its constant-velocity
+prediction has no rotation, and a turn in place turns the robot 17° per 0.6 s mirror revolution, out
+of ICP's reach; it followed 16° of the first 90° turn (frame-by-frame against the truth).
 Peak RSS of the benchmark process {rss_gb:.1f} GiB.
 
 Where the error was (issue 6 analysis, same dataset): the sensor floor — points unwarped with the
