@@ -49,3 +49,35 @@ def test_sweeps_are_grouped_whole():
     assert len(frames) == 2  # the 7th sweep alone is no whole frame
     np.testing.assert_array_equal(frames[1][0][:, 0], np.repeat([3.0, 4.0, 5.0], [4, 5, 6]))
     np.testing.assert_array_equal(frames[0][1], np.r_[sweeps[0][1], sweeps[1][1], sweeps[2][1]])
+
+
+def test_gyro_delta_integrates_body_rates():
+    from scipy.spatial.transform import Rotation
+
+    from toolkit.mapping.kiss import gyro_delta
+
+    t = np.arange(0.0, 2.0, 0.01)
+    w = np.tile([0.0, 0.0, 0.5], (len(t), 1))
+    np.testing.assert_allclose(gyro_delta(t, w, 0.3, 1.3), Rotation.from_euler("z", 0.5).as_matrix(), atol=1e-9)
+    np.testing.assert_allclose(gyro_delta(t, w, 1.0, 1.0), np.eye(3))
+
+
+def test_kiss_icp_with_gyro_follows_a_turn(synthetic_run):
+    from scipy.spatial.transform import Rotation
+
+    run = synthetic_run
+    yaw = np.unwrap(Rotation.from_matrix(run.truth.poses[:, :3, :3]).as_euler("xyz")[:, 2])
+    t_turn = run.truth.t[np.flatnonzero(np.abs(yaw - yaw[0]) > np.radians(45))[0]]
+    sel = (run.t > t_turn - 8.0) & (run.t < t_turn + 8.0)
+    t, p = run.t[sel], run.points[sel]
+    ang = np.mod(2 * np.pi * (200.0 / 60.0) * t, 2 * np.pi)
+    chunks = [(p[s:s + 50_000], t[s:s + 50_000], ang[s:s + 50_000]) for s in range(0, len(t), 50_000)]
+    gyro = (run.imu.t, run.imu.angular_velocity)
+    traj = kiss_icp_odometry(iter_sweeps(chunks), run.extrinsic, voxel_size=0.5, max_range=60.0,
+                             sweeps_per_frame=2, gyro=gyro)
+    truth = run.truth.interpolate(traj.t)
+    turned_true = Rotation.from_matrix(truth[0, :3, :3].T @ truth[-1, :3, :3]).magnitude()
+    err = Rotation.from_matrix((truth[0, :3, :3].T @ truth[-1, :3, :3]).T
+                               @ traj.poses[0, :3, :3].T @ traj.poses[-1, :3, :3]).magnitude()
+    assert turned_true > np.radians(60)
+    assert np.degrees(err) < 3.0
