@@ -45,41 +45,40 @@ class SyncResult:
     health: dict
 
 
-class _BackgroundWriter:
-    """Build and write point tables in a thread (NumPy and Parquet encoding release the GIL),
-    through a bounded queue: `PointJob`s are built here, in the order they were queued."""
+class _Worker:
+    """Apply `fn` to queued items in order, in one thread, behind a bounded queue (the heavy NumPy
+    and Parquet work inside releases the GIL, so workers overlap). The first error stops the work
+    and is re-raised in the producer at its next `put` or at exit; `before_first` runs once before
+    the first item (or at exit when there was none)."""
 
-    def __init__(self, writer: PointTableWriter, depth: int = 2, before_first: Callable[[], None] | None = None
-                 ) -> None:
-        self.writer = writer
+    def __init__(self, fn: Callable[[object], None], name: str, depth: int = 2,
+                 before_first: Callable[[], None] | None = None) -> None:
+        self.fn = fn
         self.before_first = before_first
         self.q: queue.Queue = queue.Queue(maxsize=depth)
         self.error: BaseException | None = None
-        self.thread = threading.Thread(target=self._run, name="sync-parquet-writer", daemon=True)
+        self.thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     def _run(self) -> None:
         while True:
-            tab = self.q.get()
-            if tab is None:
+            item = self.q.get()
+            if item is None:
                 return
             if self.error is None:
                 try:
                     if self.before_first is not None:
                         self.before_first()
                         self.before_first = None
-                    if isinstance(tab, PointJob):
-                        tab = tab.build()
-                    if tab is not None:
-                        self.writer.write(tab)
+                    self.fn(item)
                 except BaseException as exc:  # re-raised in the producer thread
                     self.error = exc
 
-    def put(self, tab: dict | PointJob) -> None:
+    def put(self, item: object) -> None:
         if self.error is not None:
             raise self.error
-        self.q.put(tab)
+        self.q.put(item)
 
-    def __enter__(self) -> _BackgroundWriter:
+    def __enter__(self) -> _Worker:
         self.thread.start()
         return self
 
@@ -132,6 +131,12 @@ class _Prefetch:
                     self.q.get(timeout=0.05)
                 except queue.Empty:
                     pass
+
+
+def _build_into(job: PointJob | dict, writer: _Worker) -> None:
+    tab = job.build() if isinstance(job, PointJob) else job
+    if tab is not None:
+        writer.put(tab)
 
 
 def sidecar_paths(out: str | os.PathLike) -> tuple[Path, Path]:
@@ -198,12 +203,16 @@ def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: Syn
     hasher.start()  # hashing the inputs overlaps the processing (hashlib releases the GIL)
     with PointTableWriter(out, schema=POINT_SCHEMA, metadata={"capture": str(capture), "stage": "sync"},
                           compression=compression, writer_options={"write_statistics": ["t"]}) as w, \
-            _BackgroundWriter(w, before_first=lambda: (hasher.join(), w.metadata.update(fingerprint))) as bw:
+            _Worker(w.write, "sync-parquet-writer",
+                    before_first=lambda: (hasher.join(), w.metadata.update(fingerprint))) as writer, \
+            _Worker(lambda job: _build_into(job, writer), "sync-point-builder") as builder:
+        # four stages on their own threads: read+decode (prefetch) → timestamps and batches (here)
+        # → per-point coordinates, times, angles (builder) → Parquet encode (writer)
         for chunk in chunks:
-            for tab in sync.feed(chunk):
-                bw.put(tab)
-        for tab in sync.finish():
-            bw.put(tab)
+            for job in sync.feed(chunk):
+                builder.put(job)
+        for job in sync.finish():
+            builder.put(job)
         if sync.c["livox_packets"] and not sync.track.stats.received:
             raise InputError(f"{capture}: {sync.c['livox_packets']} Livox packets but no encoder packets "
                              f"(UDP port {reader_options.get('encoder_port', 10001)}): without the controller "
