@@ -178,6 +178,8 @@ def main() -> None:
               f"parses the frames and unpacks the Livox header (no decode, sync or output): {fmt_time(peer_row['time'])}, "
               f"{peer_row['rate']:.2f} M points/s; ours (fast) / peer = **{best['rate'] / peer_row['rate']:.1f}×**.",
               "",
+              "For comparison, before the threaded pipeline and the `fast` codec (commit 8101371) the 60 s capture ran "
+              "at 4.4 M points/s (lz4, 1.94 CPU-s) on a quiet machine.", "",
               "The default codec `fast` stores coordinates and angles plain (dictionary + lz4 would shrink the 1 mm-grid "
               "coordinates ~3.5× but doubles the encode time), time byte-stream-split + lz4, intensity lz4, flags "
               "dictionary; `--compression lz4` (the second row of each capture) and `zstd` remain for smaller files.", ""]
@@ -191,9 +193,14 @@ def main() -> None:
     ]))
     behind = []
     if not ok_rate:
-        behind.append("Throughput is below the 10 M points/s target on this run: the per-point work (decode, times, "
-                      "angles), the Parquet encode and the per-record pcap framing loop together need ~0.15–0.2 CPU-s "
-                      "per M points, split over three threads on two cores; under load the wall time grows with it.")
+        long = fast[-1]
+        cores = long["cpu"] / long["time"]["median"]
+        behind.append(
+            f"Throughput is below the 10 M points/s target: on the {long['capture_s']} s capture the run needs "
+            f"{long['cpu'] / long['points'] * 1e6:.3f} CPU-s per M points (read + frame loop, timestamp repair, "
+            f"decode + point times + angles, Parquet encode, input SHA-256, on four threads), but keeps only "
+            f"{cores:.2f} of the 2 cores busy: the stages wait on each other and on the GIL between NumPy calls. "
+            f"10 M/s needs both ≤ 0.2 CPU-s per M points and near-full use of both cores.")
     lines += ["", behind_section(behind)]
     path = write_results("sync", "Sync: pcap → Parquet (`mirrorlidar sync`)", "\n".join(lines), ("pyarrow", "dpkt"))
     print(path.read_text())

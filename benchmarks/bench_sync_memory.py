@@ -10,6 +10,7 @@ Generates the capture with `bench_sync.make_capture` (streamed one second at a t
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -33,7 +34,7 @@ def main() -> None:
     if not cap.exists():
         make_capture(cap, args.seconds)
     gen_s = time.perf_counter() - t
-    r = run_child(_CHILD.format(root=str(ROOT), cap=str(cap), out=str(out)))
+    r = run_child(_CHILD.format(root=str(ROOT), cap=str(cap), out=str(out), codec="fast"))
     size_gb = cap.stat().st_size / 1e9
     out_gb = out.stat().st_size / 1e9
     met = "met" if r["peak_rss_mb"] <= 2048 else "**not met**"
@@ -42,8 +43,8 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|\n"
         f"| {args.seconds} s | {size_gb:.2f} GB | {r['points']:,} | {out_gb:.2f} GB | {r['seconds']:.0f} s "
         f"| {r['cpu_s']:.0f} s | {r['peak_rss_mb']:.0f} MB | {met} |\n\n"
-        f"One run (a capture this long is generated once, in {gen_s:.0f} s); load average {r['load']:.1f} "
-        "at the end of the run. Same synthetic capture model as `bench_sync.py`."
+        f"One run (a capture this long is generated once, in {gen_s:.0f} s); load average {os.getloadavg()[0]:.1f} "
+        "at the end of the run. Same synthetic capture model and default codec (`fast`) as `bench_sync.py`."
     )
     path = write_results("sync_memory", "Sync memory on a 1-hour capture (`sync_capture`)", body)
     print(path.read_text())
