@@ -200,7 +200,8 @@ def main() -> None:
             f"{long['cpu'] / long['points'] * 1e6:.3f} CPU-s per M points (read + frame loop, timestamp repair, "
             f"decode + point times + angles, Parquet encode, input SHA-256, on four threads), but keeps only "
             f"{cores:.2f} of the 2 cores busy: the stages wait on each other and on the GIL between NumPy calls. "
-            f"10 M/s needs both ≤ 0.2 CPU-s per M points and near-full use of both cores.")
+            f"At full use of both cores this CPU work would allow {2 / (long['cpu'] / long['points'] * 1e6):.0f} M "
+            f"points/s; the shortfall is the overlap of the threads, not the work itself.")
     lines += ["", behind_section(behind)]
     path = write_results("sync", "Sync: pcap → Parquet (`mirrorlidar sync`)", "\n".join(lines), ("pyarrow", "dpkt"))
     print(path.read_text())
