@@ -66,12 +66,16 @@ def test_no_extrapolation_and_nodata_exclusion():
     assert ok.tolist() == [False, False, True, True]
 
 
+def _points_inside(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Uniform easting/northing inside `_grid_dem()`'s extent, 1 m from its edges."""
+    return rng.uniform(500000 + 1, 500000 + 159, n), rng.uniform(5600000 + 1, 5600000 + 119, n)
+
+
 def test_differences_statistics_and_outputs(tmp_path):
     dem = _grid_dem()
     rng = np.random.default_rng(1)
     n = 4000
-    px = rng.uniform(500000 + 1, 500000 + 159, n)
-    py = rng.uniform(5600000 + 1, 5600000 + 119, n)
+    px, py = _points_inside(rng, n)
     off = rng.normal(0.05, 0.02, n)
     # True bilinear surface + offset; a few points outside the DEM (excluded).
     truth, _ = bilinear(dem, px, py)
@@ -99,8 +103,7 @@ def test_svg_figures_keep_points_raster_and_text_vector(tmp_path):
     dem = _grid_dem()
     rng = np.random.default_rng(2)
     n = 40_000
-    px = rng.uniform(500000 + 1, 500000 + 159, n)
-    py = rng.uniform(5600000 + 1, 5600000 + 119, n)
+    px, py = _points_inside(rng, n)
     pts = np.column_stack([px, py, bilinear(dem, px, py)[0] + rng.normal(0, 0.05, n)])
     line = np.array([[500000.0 + 5, 5600060.0], [500000.0 + 155, 5600060.0]])
     res = dem_differences(pts, dem, polylines=[line], corridor_width=20.0, names=["S1"])
