@@ -25,7 +25,9 @@ def test_dem_raster_is_bare_earth_with_gaps(dem_dir):
     assert dem.crs.to_epsg() == 2180
     assert dem.cell_size == (1.0, 1.0)
     rows, cols = np.indices(dem.shape)
-    e, n = dem.transform * (cols + 0.5, rows + 0.5)  # pixel-is-area: cell centres
+    T = dem.transform  # pixel-is-area: cell centres
+    e = T.c + T.a * (cols + 0.5) + T.b * (rows + 0.5)
+    n = T.f + T.d * (cols + 0.5) + T.e * (rows + 0.5)
     z = terrain_height(e - ORIGIN_EN[0], n - ORIGIN_EN[1], seed=1)
     ok = np.isfinite(dem.z)
     np.testing.assert_allclose(dem.z[ok], z[ok], atol=1e-4)  # float32 storage
