@@ -2,12 +2,13 @@
 
 Peers: the PyVista (VTK, EGL off-screen) render of a map against a matplotlib scatter of the
 same points (the usual way to draw a cloud into a report), and WeasyPrint's PDF against the
-HTML alone. `reproduce` on sample_data/ is timed once (it is the ≤ 15 min `make reproduce`).
+HTML alone. `reproduce` on sample_data/ (the ≤ 15 min `make reproduce`) is timed 5 times.
 """
 
 from __future__ import annotations
 
 import shutil
+import statistics
 import sys
 import tempfile
 import time
@@ -25,6 +26,7 @@ from reports.build import build_report, render_pdf  # noqa: E402
 from reports.render3d import Layer, _prepare, _render_matplotlib, render_cloud  # noqa: E402
 
 N_MAP = 200_000
+REPRODUCE_RUNS = 5
 
 
 def main() -> None:
@@ -56,11 +58,17 @@ def main() -> None:
         from cli.reproduce import stages
         from reports.reproduce import reproduce
 
-        t0 = time.perf_counter()
-        run_log, rep = reproduce(tmp / "reproduce", pdf=True, stages=stages())
-        wall = time.perf_counter() - t0
-        lines.append(f"\n`mirrorlidar reproduce` (data: {run_log['configuration']['data']}): {wall:.1f} s wall "
-                     f"(target ≤ 15 min), one run (a whole run takes minutes; it is a target check, not a comparison); sections: {', '.join(s.id for s in rep.sections) or 'none'}.\n")
+        walls = []
+        for i in range(REPRODUCE_RUNS):  # each into a fresh folder, as `make reproduce` runs it
+            t0 = time.perf_counter()
+            run_log, rep = reproduce(tmp / f"reproduce_{i}", pdf=True, stages=stages())
+            walls.append(time.perf_counter() - t0)
+            print(f"  reproduce run {i + 1}/{REPRODUCE_RUNS}: {walls[-1]:.1f} s", flush=True)
+        wall = statistics.median(walls)
+        lines.append(f"\n`mirrorlidar reproduce` (data: {run_log['configuration']['data']}): {wall:.1f} s wall, median "
+                     f"of {len(walls)} runs ({min(walls):.1f}–{max(walls):.1f} s; target ≤ 15 min; a target check, "
+                     f"not a comparison); sections: {', '.join(s.id for s in rep.sections) or 'none'}. Stage times "
+                     "of the last run:\n")
         lines.append("| stage | status | seconds |")
         lines.append("|---|---|---|")
         for e in run_log["stages"]:
@@ -70,7 +78,7 @@ def main() -> None:
             behind.append(f"report: the PyVista render takes {r_pv['median'] / r_mpl['median']:.2f}× the matplotlib "
                           "scatter of the same points (VTK's off-screen start-up is paid per figure).")
         lines += ["", targets_table([(8, "`mirrorlidar reproduce` on sample_data/ ≤ 15 min",
-                                      f"{wall:.0f} s (one run)", wall <= 900.0)])]
+                                      f"{wall:.0f} s (median of {len(walls)})", wall <= 900.0)])]
         if behind:
             lines += ["", behind_section(behind)]
         path = write_results("report", "Reports and `reproduce`", "\n".join(lines))
