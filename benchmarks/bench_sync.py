@@ -198,8 +198,8 @@ def main() -> None:
         behind.append(
             f"Throughput is below the 10 M points/s target: on the {long['capture_s']} s capture the run needs "
             f"{long['cpu'] / long['points'] * 1e6:.3f} CPU-s per M points (read + frame loop, timestamp repair, "
-            f"decode + point times + angles, Parquet encode, input SHA-256, on four threads), but keeps only "
-            f"{cores:.2f} of the 2 cores busy: the stages wait on each other and on the GIL between NumPy calls. "
+            f"decode + point times + angles, Parquet encode, input SHA-256: four pipeline stages and a hashing thread), but keeps only "
+            f"{cores:.2f} of the 2 cores busy: the stages wait on each other and, most likely (not proven), on the GIL between NumPy calls. "
             f"At full use of both cores this CPU work would allow {2 / (long['cpu'] / long['points'] * 1e6):.0f} M "
             f"points/s; the shortfall is the overlap of the threads, not the work itself.")
     lines += ["", behind_section(behind)]

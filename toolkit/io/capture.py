@@ -46,6 +46,17 @@ def _raw_rows(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a).view(np.uint8).reshape(a.shape[0], -1)
 
 
+def _metre_columns(xi: np.ndarray, yi: np.ndarray, zi: np.ndarray, refl: np.ndarray, drop_empty: bool
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, z metres, reflectivity, empty mask) from flat int32 millimetre columns; with
+    `drop_empty` the no-return points are left out (selected on the ints, before the float copy)."""
+    empty = (xi | yi | zi) == 0
+    if drop_empty and empty.any():
+        keep = np.flatnonzero(~empty)
+        xi, yi, zi, refl = xi[keep], yi[keep], zi[keep], refl[keep]
+    return xi * 1e-3, yi * 1e-3, zi * 1e-3, refl, empty
+
+
 def _part_positions(lengths: list[int], idx: np.ndarray) -> list[tuple[int, np.ndarray, slice | np.ndarray]]:
     """For global packet indices `idx` into parts of `lengths`: (part, local indices, where they
     go in the output: a slice when they are one run, else positions)."""
@@ -157,11 +168,7 @@ class LidarPackets:
             # the 13-byte records leave the int32 fields unaligned: one strided copy each into
             # contiguous arrays, then every further operation runs on aligned memory
             xi, yi, zi, refl = (np.ascontiguousarray(b[k]).reshape(-1) for k in ("x", "y", "z", "reflectivity"))
-            empty = (xi | yi | zi) == 0
-            if drop_empty and empty.any():  # select on the int32 fields before converting to float
-                keep = np.flatnonzero(~empty)
-                xi, yi, zi, refl = xi[keep], yi[keep], zi[keep], refl[keep]
-            return xi * 1e-3, yi * 1e-3, zi * 1e-3, refl, empty
+            return _metre_columns(xi, yi, zi, refl, drop_empty)
         if self.points is not None:
             dec = livox_io.LivoxPackets(*(np.zeros(len(self), np.uint8),) * 3, np.zeros(len(self), np.uint32),
                                         self.timestamp_type, self.data_type, np.zeros((len(self), 8), np.uint8),
@@ -212,12 +219,7 @@ class PacketSelection:
                 for part, local, dest in where:
                     col[dest] = self.parts[part].points[name][local]
             cols.append(col.reshape(-1))
-        xi, yi, zi, refl = cols
-        empty = (xi | yi | zi) == 0
-        if drop_empty and empty.any():
-            keep = np.flatnonzero(~empty)
-            xi, yi, zi, refl = xi[keep], yi[keep], zi[keep], refl[keep]
-        return xi * 1e-3, yi * 1e-3, zi * 1e-3, refl, empty
+        return _metre_columns(*cols, drop_empty)
 
 
 @dataclass
