@@ -3,7 +3,7 @@
 Writing produces classic libpcap files (µs or ns resolution, linktype Ethernet), atomically.
 Reading accepts classic pcap (either byte order, µs or ns) and pcapng (framing by dpkt), with
 Ethernet (optionally 802.1Q-tagged), Linux cooked (SLL/SLL2), BSD loopback and raw-IP link
-layers. The classic reader scans record headers in a loop (the only per-packet Python work);
+layers. The classic reader frames records with a compiled, GIL-free loop (``_framing``);
 link/IP/UDP headers are parsed with NumPy over whole blocks, so whole captures stream in
 bounded memory.
 
@@ -302,52 +302,51 @@ def _classic_header(path, head: bytes):
 _MAX_RECORD = 262144  # larger than any snaplen a capture tool writes
 
 
+def _read_block(fh, tail: np.ndarray, chunk_bytes: int) -> tuple[np.ndarray, int]:
+    """A new buffer holding `tail` then up to `chunk_bytes` read from `fh`, and the count read.
+
+    A fresh buffer per block: the batches yielded from earlier blocks keep views into theirs.
+    """
+    buf = np.empty(tail.size + chunk_bytes, np.uint8)
+    buf[:tail.size] = tail
+    got = fh.readinto(memoryview(buf)[tail.size:]) or 0
+    return buf[:tail.size + got], got
+
+
 def _iter_classic(path, fh, endian: str, scale: float, linktype: int, chunk_bytes: int,
                   stats: dict) -> Iterator[UdpBatch]:
-    hdr = struct.Struct(endian + "I")
-    u32 = np.dtype(endian + "u4")
+    from toolkit.io._framing import frame_records  # numba is imported only when a capture is read
+
+    big_endian = endian == ">"
     file_pos = 24
-    tail = b""
+    tail = np.zeros(0, np.uint8)
     skipped_total = 0
     while True:
-        block = fh.read(chunk_bytes)
-        data = tail + block
-        if not data:
+        buf, got = _read_block(fh, tail, chunk_bytes)
+        size = buf.size
+        if not size:
             break
-        size = len(data)
-        starts: list[int] = []
-        append = starts.append
-        unpack = hdr.unpack_from
-        pos = 0
-        while pos + 16 <= size:  # record framing: the only per-packet loop
-            incl = unpack(data, pos + 8)[0]
-            if incl > _MAX_RECORD:
-                raise InputError(f"{path}: byte offset {file_pos + pos}: corrupt pcap record length {incl}")
-            nxt = pos + 16 + incl
-            if nxt > size:
-                break
-            append(pos)
-            pos = nxt
-        if not block and pos < size:
+        # record framing and header words, compiled and without the GIL
+        st, sec, frac, incl, pos, err = frame_records(buf, big_endian, _MAX_RECORD)
+        if err >= 0:
+            bad = struct.unpack_from(endian + "I", buf, err + 8)[0]
+            raise InputError(f"{path}: byte offset {file_pos + err}: corrupt pcap record length {bad}")
+        if not got and pos < size:
             log.warning("%s: byte offset %d: truncated last record (%d bytes) ignored", path, file_pos + pos,
                         size - pos)
             stats["truncated_records"] = stats.get("truncated_records", 0) + 1
             stats["truncated_bytes"] = stats.get("truncated_bytes", 0) + size - pos
             pos = size
-        buf = np.frombuffer(data, np.uint8)
-        if starts:
-            st = np.asarray(starts, np.int64)
-            words = buf[st[:, None] + np.arange(16)].copy().view(u32).reshape(-1, 4).astype(np.int64)
-            ht = words[:, 0] + words[:, 1] * scale
-            incl = words[:, 2]
+        if st.size:
+            ht = sec + frac * scale
             batch, skipped = _parse_frames(buf, st + 16, incl, ht, file_pos + st, linktype, path)
             skipped_total += skipped
             stats["records"] = stats.get("records", 0) + int(st.size)
             stats["skipped_non_udp"] = stats.get("skipped_non_udp", 0) + skipped
             yield batch
-        tail = data[pos:]
+        tail = buf[pos:]
         file_pos += pos
-        if not block:
+        if not got:
             break
     if skipped_total:
         log.info("%s: %d non-UDP/IPv4 frames skipped", path, skipped_total)
