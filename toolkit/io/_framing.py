@@ -8,7 +8,12 @@ for ~0.7 µs per record, which starves the other threads of the sync pipeline; t
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+
+_I64S = types.Array(types.int64, 1, "C")
+#: compiled (or loaded from the on-disk cache) at import, not at the first call inside a pipeline
+_SIGNATURES = [types.Tuple((_I64S, _I64S, _I64S, _I64S, types.int64, types.int64))(
+    types.Array(types.uint8, 1, "C", readonly=True), types.boolean, types.int64)]
 
 
 @njit(inline="always")
@@ -20,7 +25,7 @@ def _u32(buf, p, big_endian):
     return (b3 << 24) | (b2 << 16) | (b1 << 8) | b0
 
 
-@njit(nogil=True, cache=True)
+@njit(_SIGNATURES, nogil=True, cache=True)
 def frame_records(buf: np.ndarray, big_endian: bool, max_record: int
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
     """Frame the complete pcap records at the start of `buf` (uint8; the first byte is a record header).

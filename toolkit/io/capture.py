@@ -156,6 +156,14 @@ class LidarPackets:
                             p0.packet_interval_ns, gather("points"), p0.data_type, gather("xyz"),
                             gather("reflectivity"), gather("file_offset"))
 
+    def cartesian_records(self) -> tuple[int, list[tuple[np.ndarray, np.ndarray]]] | None:
+        """The cartesian point records (data types 0 and 2: int32 x, y, z mm, uint8 reflectivity
+        first) as (record bytes, runs), else None. Each run is (uint8 rows, row of each packet)
+        and the runs follow one another in packet order."""
+        if self.points is None or self.data_type not in (0, 2):
+            return None
+        return self.points.dtype.itemsize, [(_raw_rows(self.points), np.arange(len(self)))]
+
     def flat_columns(self, drop_empty: bool = False
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(x, y, z metres float64, reflectivity u8, empty mask) flattened over packets and points.
@@ -201,6 +209,22 @@ class PacketSelection:
     def packets(self) -> LidarPackets:
         """The selected packets as one LidarPackets (copied)."""
         return LidarPackets.take(self.parts, self.idx)
+
+    def cartesian_records(self) -> tuple[int, list[tuple[np.ndarray, np.ndarray]]] | None:
+        """As `LidarPackets.cartesian_records` of the selected packets: one run per part, its rows
+        in place, when each part's packets are one stretch of the selection (the usual case),
+        else the rows of all parts copied together (plain byte rows, one copy)."""
+        if not all(p.points is not None and p.data_type in (0, 2) for p in self.parts):
+            return None
+        size = self.parts[0].points.dtype.itemsize
+        where = _part_positions([len(p) for p in self.parts], self.idx)
+        starts = [dest.start if isinstance(dest, slice) else -1 for _, _, dest in where]
+        if starts == sorted(starts) and -1 not in starts:
+            return size, [(_raw_rows(self.parts[part].points), local) for part, local, _ in where]
+        rows = np.empty((len(self), self.points_per_packet * size), np.uint8)
+        for part, local, dest in where:
+            rows[dest] = _raw_rows(self.parts[part].points)[local]
+        return size, [(rows, np.arange(len(self)))]
 
     def flat_columns(self, drop_empty: bool = False
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

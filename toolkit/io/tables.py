@@ -35,9 +35,10 @@ def codec_options(compression: str, schema: pa.Schema) -> dict[str, object]:
     "fast" spends encoding time only where it is cheap: coordinates and angles are stored plain
     (Livox coordinates lie on a 1 mm grid, so dictionary + lz4 shrinks them ~3.5×, but that
     doubles the write time, which bounds sync's throughput); the time column, smooth in row
-    order, gets byte-stream-split + lz4 (~20:1); intensity lz4; narrow integer columns (flags)
-    dictionary + lz4. About 33 bytes a point; "lz4" (dictionary + lz4 on every column) is ~30 %
-    smaller. Any Parquet reader opens either.
+    order, gets byte-stream-split + lz4 (~9:1); intensity and narrow integer columns (flags,
+    mostly one value) plain + lz4 (a dictionary would take 2.4× as long for the same ~1 % size).
+    About 33 bytes a point; "lz4" (dictionary + lz4 on every column) is ~30 % smaller. Any
+    Parquet reader opens either.
     """
     if compression not in CODECS:
         raise ValueError(f"unknown Parquet codec {compression!r} (choose from {', '.join(CODECS)})")
@@ -45,19 +46,15 @@ def codec_options(compression: str, schema: pa.Schema) -> dict[str, object]:
         return {"compression": compression}
     base: dict[str, object] = {"data_page_size": 4 << 20, "write_batch_size": 65536}  # fewer, larger pages
     codec: dict[str, str] = {}
-    dictionary: list[str] = []
     encoding: dict[str, str] = {}
     for f in schema:
         if f.name == "t" and pa.types.is_floating(f.type):
             codec[f.name], encoding[f.name] = "lz4", "BYTE_STREAM_SPLIT"
-        elif pa.types.is_integer(f.type) and f.type.bit_width <= 16:
-            codec[f.name] = "lz4"
-            dictionary.append(f.name)
-        elif f.name == "intensity":
+        elif f.name == "intensity" or (pa.types.is_integer(f.type) and f.type.bit_width <= 16):
             codec[f.name] = "lz4"
         else:
             codec[f.name] = "none"
-    return {**base, "compression": codec, "use_dictionary": dictionary or False, "column_encoding": encoding or None}
+    return {**base, "compression": codec, "use_dictionary": False, "column_encoding": encoding or None}
 
 
 def _ordered(names: Sequence[str]) -> list[str]:

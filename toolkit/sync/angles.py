@@ -54,6 +54,12 @@ class AngleTable:
     all_homed: bool
     homed: np.ndarray
 
+    def no_angle_mask(self) -> np.ndarray:
+        """True at i when there is no angle between samples i and i + 1 (one entry per sample)."""
+        mask = np.zeros(self.ts.size, bool)
+        mask[self.bad] = True
+        return mask
+
     def angle_at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(angle rad in [0, 2π) or NaN, ok mask, homed mask) at controller times `t_s`."""
         t_s = np.asarray(t_s, np.float64)

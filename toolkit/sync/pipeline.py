@@ -22,6 +22,7 @@ from pydantic import BaseModel, Field
 
 from toolkit.io.capture import CaptureChunk, LidarPackets, PacketSelection
 from toolkit.io.encoder import EncoderSamples
+from toolkit.sync._kernels import cartesian_points
 from toolkit.sync.angles import AngleTable, EncoderTrack
 from toolkit.sync.timestamps import (
     NS,
@@ -104,7 +105,45 @@ class PointJob:
         self.table, self.drop_empty, self.c = table, drop_empty, counters
 
     def build(self) -> dict | None:
-        """The point table of these packets (None when all points were empty returns)."""
+        """The point table of these packets (None when all points were empty returns).
+
+        Cartesian point records (Livox data types 0 and 2) go through one compiled pass
+        (`toolkit.sync._kernels`); other layouts through the NumPy path, `build_numpy`, which
+        computes the same table and is the reference the compiled pass is tested against.
+        """
+        records = self.pk.cartesian_records()
+        return self.build_numpy() if records is None else self._build_compiled(*records)
+
+    def _build_compiled(self, record_size: int, runs: list[tuple[np.ndarray, np.ndarray]]) -> dict | None:
+        n = len(self.pk) * self.pk.points_per_packet
+        tab = self.table
+        cols = {"t": np.empty(n), "x": np.empty(n), "y": np.empty(n), "z": np.empty(n),
+                "intensity": np.empty(n, np.float32), "angle": np.empty(n), "flags": np.empty(n, np.uint16)}
+        offset_s, inv_rate, pflags = self.pk.point_offset_ns * 1e-9, 1.0 / self.rate, self.pflags.astype(np.uint16)
+        no_angle = tab.no_angle_mask()
+        m = p = 0
+        counts = np.zeros(4, np.int64)  # empty, no angle, unhomed, nominal rate
+        for rows, row_of in runs:  # consecutive stretches of packets, each written on from row m
+            q = p + len(row_of)
+            res = cartesian_points(rows, row_of, record_size, offset_s, self.t0[p:q], inv_rate[p:q], pflags[p:q],
+                                   self.drop_empty, tab.ts, tab.rev, no_angle, tab.all_homed, tab.homed,
+                                   *(c[m:] for c in cols.values()))
+            m += res[0]
+            counts += res[1:]
+            p = q
+        n_empty, n_bad, n_unhomed, n_nominal = (int(v) for v in counts)
+        self.c["points_delivered"] += n - n_empty
+        self.c["points_empty"] += n_empty
+        if m == 0:
+            return None
+        self.c["points_written"] += m
+        self.c["points_no_angle"] += n_bad
+        self.c["points_unhomed"] += n_unhomed
+        self.c["points_nominal_rate"] += n_nominal
+        return {k: v[:m] for k, v in cols.items()} if m < n else cols
+
+    def build_numpy(self) -> dict | None:
+        """`build` with NumPy operations only (any point layout)."""
         pk, pflags, drop = self.pk, self.pflags, self.drop_empty
         n = pk.points_per_packet
         x, y, z, refl, empty = pk.flat_columns(drop_empty=drop)
