@@ -108,6 +108,12 @@ class PointTableWriter:
         self._tmp: Path | None = None
         self._buf: list[pa.Table] = []
         self._buf_rows = 0
+        self._footer_metadata: dict[str, str] = {}
+
+    def add_metadata(self, entries: Mapping[str, str]) -> None:
+        """Key-value metadata known only after rows were written (e.g. an input hash computed
+        alongside): stored in the file footer at close, read back by `read_table_metadata`."""
+        self._footer_metadata.update({str(k): str(v) for k, v in entries.items()})
 
     def __enter__(self) -> PointTableWriter:
         self._ctx = atomic_path(self.path)
@@ -171,6 +177,8 @@ class PointTableWriter:
                         schema = schema.with_metadata(self.metadata)
                     self._writer = self._open_writer(schema)
             if self._writer is not None:
+                if exc_type is None and self._footer_metadata:
+                    self._writer.add_key_value_metadata(self._footer_metadata)
                 self._writer.close()
         except BaseException as err:
             self._ctx.__exit__(type(err), err, err.__traceback__)
@@ -250,8 +258,9 @@ def table_num_rows(path: str | os.PathLike) -> int:
 
 
 def read_table_metadata(path: str | os.PathLike) -> dict[str, str]:
-    """The key-value metadata stored by `PointTableWriter(metadata=...)` (pandas/arrow keys removed)."""
-    md = _open(path).schema_arrow.metadata or {}
+    """The key-value metadata stored by `PointTableWriter` (`metadata=` and `add_metadata`; the
+    file footer's entries, pandas/arrow keys removed)."""
+    md = _open(path).metadata.metadata or {}
     out = {k.decode(): v.decode() for k, v in md.items()}
     return {k: v for k, v in out.items() if k not in ("pandas", "ARROW:schema")}
 

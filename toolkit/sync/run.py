@@ -9,6 +9,7 @@ beside it.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import queue
@@ -46,32 +47,33 @@ class SyncResult:
 
 
 class _Worker:
-    """Apply `fn` to queued items in order, in one thread, behind a bounded queue (the heavy NumPy
-    and Parquet work inside releases the GIL, so workers overlap). The first error stops the work
-    and is re-raised in the producer at its next `put` or at exit; `before_first` runs once before
-    the first item (or at exit when there was none)."""
+    """Apply `fn` to queued items in order, in one thread, behind a bounded queue (the heavy NumPy,
+    compiled and Parquet work inside releases the GIL, so workers overlap). The first error stops
+    the work and is re-raised in the producer at its next `put` or at exit. Leaving the `with`
+    block on an exception (Ctrl-C included) drops the queued items and still waits for the one in
+    hand, so nothing touches the output after the block."""
 
-    def __init__(self, fn: Callable[[object], None], name: str, depth: int = 2,
-                 before_first: Callable[[], None] | None = None) -> None:
+    def __init__(self, fn: Callable[[object], None], name: str, depth: int = 2) -> None:
         self.fn = fn
-        self.before_first = before_first
         self.q: queue.Queue = queue.Queue(maxsize=depth)
         self.error: BaseException | None = None
+        self.cancelled = False
+        self.done = threading.Event()
         self.thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     def _run(self) -> None:
-        while True:
-            item = self.q.get()
-            if item is None:
-                return
-            if self.error is None:
-                try:
-                    if self.before_first is not None:
-                        self.before_first()
-                        self.before_first = None
-                    self.fn(item)
-                except BaseException as exc:  # re-raised in the producer thread
-                    self.error = exc
+        try:
+            while True:
+                item = self.q.get()
+                if item is None:
+                    return
+                if self.error is None and not self.cancelled:
+                    try:
+                        self.fn(item)
+                    except BaseException as exc:  # re-raised in the producer thread
+                        self.error = exc
+        finally:
+            self.done.set()
 
     def put(self, item: object) -> None:
         if self.error is not None:
@@ -82,11 +84,25 @@ class _Worker:
         self.thread.start()
         return self
 
+    def _finish(self) -> None:
+        """Send the end marker and wait for the thread (an Event, not `Thread.join`: in Python
+        3.11 an interrupted join leaves `is_alive()` false while the thread still runs)."""
+        sent = False
+        while not self.done.is_set():
+            if not sent:
+                with contextlib.suppress(queue.Full):
+                    self.q.put_nowait(None)
+                    sent = True
+            self.done.wait(0.05 if sent else 0.005)
+
     def __exit__(self, exc_type, exc, tb) -> bool:
-        self.q.put(None)
-        self.thread.join()
-        if self.before_first is not None and self.error is None and exc_type is None:
-            self.before_first()  # no rows at all: metadata still goes into the (empty) table
+        self.cancelled = exc_type is not None
+        try:
+            self._finish()
+        except BaseException:  # interrupted while waiting: drop the rest, wait for the item in hand
+            self.cancelled = True
+            self._finish()
+            raise
         if self.error is not None and exc_type is None:
             raise self.error
         return False
@@ -203,8 +219,7 @@ def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: Syn
     hasher.start()  # hashing the inputs overlaps the processing (hashlib releases the GIL)
     with PointTableWriter(out, schema=POINT_SCHEMA, metadata={"capture": str(capture), "stage": "sync"},
                           compression=compression, writer_options={"write_statistics": ["t"]}) as w, \
-            _Worker(w.write, "sync-parquet-writer",
-                    before_first=lambda: (hasher.join(), w.metadata.update(fingerprint))) as writer, \
+            _Worker(w.write, "sync-parquet-writer") as writer, \
             _Worker(lambda job: _build_into(job, writer), "sync-point-builder") as builder:
         # four stages on their own threads: read+decode (prefetch) → timestamps and batches (here)
         # → per-point coordinates, times, angles (builder) → Parquet encode (writer)
@@ -217,6 +232,8 @@ def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: Syn
             raise InputError(f"{capture}: {sync.c['livox_packets']} Livox packets but no encoder packets "
                              f"(UDP port {reader_options.get('encoder_port', 10001)}): without the controller "
                              f"clock neither the whole seconds nor the mirror angle can be found")
+        hasher.join()
+        w.add_metadata(fingerprint)  # into the footer: the first row groups need not wait for the hash
     h = sync.health()
     h["reader"] = dict(getattr(reader, "stats", {}))
     write_table(timing_path, timing_series(h))
