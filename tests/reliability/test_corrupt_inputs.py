@@ -452,18 +452,18 @@ def test_interrupted_sync_leaves_no_partial_output_and_keeps_the_old_one(tmp_pat
     import signal
     import time
 
-    cap = rigdata.write_capture(tmp_path / "long.pcap", t1=25.2)
+    cap = rigdata.write_capture(tmp_path / "long.pcap", t1=45.2)  # 4 M points: ~0.5 s of work at 10 M/s
     out = tmp_path / "out.parquet"
     out.write_bytes(b"earlier result")
     env = dict(os.environ, PYTHONPATH=str(REPO))
     proc = subprocess.Popen([sys.executable, "-m", "cli.main", "sync", str(cap), "-o", str(out)], cwd=tmp_path,
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     deadline = time.monotonic() + 120
-    while not any(p.name.startswith(".out.") for p in tmp_path.iterdir()):  # the temporary output exists
+    # the temporary output appears with the first row group (1 M points in): interrupt right then
+    while not any(p.name.startswith(".out.") for p in tmp_path.iterdir()):
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline
-        time.sleep(0.02)
-    time.sleep(0.3)
+        time.sleep(0.005)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
