@@ -116,8 +116,7 @@ class BagWriter:
 
         if self.ros == 1:
             self._ctx = atomic_path(self.path)
-            self._tmp = self._ctx.__enter__()
-            self._tmp.unlink()
+            self._tmp = self._ctx.__enter__()  # not created yet: rosbags refuses an existing file
             self._writer = Writer1(self._tmp)
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
