@@ -77,6 +77,12 @@ import pyarrow.parquet, pandas  # library imports are not part of the measuremen
 from cli.common import reuse_freed_memory
 from toolkit.sync import sync_capture
 reuse_freed_memory()  # as `mirrorlidar sync` does
+import os, pathlib
+out = pathlib.Path({out!r})
+if not {replace!r}:
+    out.unlink(missing_ok=True)  # a new output (replacing one costs ext4's forced writeback, own row)
+elif not out.exists():
+    out.write_bytes(b"an earlier result")
 r0 = resource.getrusage(resource.RUSAGE_SELF)
 t = time.perf_counter()
 res = sync_capture({cap!r}, {out!r}, compression={codec!r})
@@ -85,6 +91,17 @@ r1 = resource.getrusage(resource.RUSAGE_SELF)
 cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 print(json.dumps({{"seconds": dt, "cpu_s": cpu, "points": res.health["livox"]["points_written"],
                   "peak_rss_mb": r1.ru_maxrss / 1024, "out_mb": __import__("os").path.getsize({out!r}) / 1e6}}))
+"""
+
+_STARTUP = r"""
+import sys, time, json
+sys.path.insert(0, {root!r})
+t = time.perf_counter()
+import pyarrow.parquet, pandas
+t1 = time.perf_counter()
+import toolkit.sync  # numba starts and loads the compiled kernels from its cache here
+t2 = time.perf_counter()
+print(json.dumps({{"libraries_s": t1 - t, "toolkit_sync_s": t2 - t1}}))
 """
 
 _PEER = r"""
@@ -134,17 +151,22 @@ def main() -> None:
             t = time.perf_counter()
             make_capture(cap, sec)
             print(f"generated {cap} ({cap.stat().st_size / 1e6:.0f} MB) in {time.perf_counter() - t:.1f} s")
-        out: dict[str, list[dict]] = {"fast": [], "lz4": [], "peer": []}
+        out: dict[str, list[dict]] = {"fast": [], "lz4": [], "fast, replacing": [], "peer": []}
 
-        def ours(codec: str, cap=cap, sec=sec, out=out):
-            return lambda: out[codec].append(run_child(_CHILD.format(
-                root=str(ROOT), cap=str(cap), out=str(work / f"points_{sec}s_{codec}.parquet"), codec=codec)))
+        def ours(codec: str, replace: bool = False, cap=cap, sec=sec, out=out):
+            key = codec + (", replacing" if replace else "")
+            name = f"points_{sec}s_{codec}{'_replace' if replace else ''}.parquet"
+            return lambda: out[key].append(run_child(_CHILD.format(
+                root=str(ROOT), cap=str(cap), out=str(work / name), codec=codec, replace=replace)))
 
         fns = {"fast": ours("fast"), "lz4": ours("lz4")}
-        if sec == lengths[0]:  # the peer on the shorter capture, alternated with ours
+        if sec == lengths[0]:  # the peer and the replace case on the shorter capture, alternated with ours
+            fns["fast, replacing"] = ours("fast", replace=True)
             fns["peer"] = lambda cap=cap, out=out: out["peer"].append(run_child(_PEER.format(cap=str(cap))))
         interleave(fns, runs=runs, warmup=1)  # alternation only: the children time themselves
-        for codec in ("fast", "lz4"):
+        for codec in ("fast", "fast, replacing", "lz4"):
+            if not out[codec]:
+                continue
             res = out[codec][1:]  # the warm-up run is not counted
             pts = res[0]["points"]
             st = _stats(res)
@@ -158,14 +180,29 @@ def main() -> None:
             st = _stats(pr)
             peer_row = {"capture_s": sec, "time": st, "rate": pr[0]["points"] / st["median"] / 1e6}
 
+    # one-off cost of a process: imports, numba's start-up and loading the cached kernels, and the
+    # whole `mirrorlidar sync` command timed from outside (interpreter start included)
+    startup = [run_child(_STARTUP.format(root=str(ROOT))) for _ in range(3)]
+    cap0 = work / f"capture_{lengths[0]}s.pcap"
+    cli_out = work / f"points_{lengths[0]}s_cli.parquet"
+    cli_s = []
+    for _ in range(3):
+        cli_out.unlink(missing_ok=True)
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "cli.main", "sync", str(cap0), "-o", str(cli_out)], cwd=ROOT, check=True,
+                       capture_output=True)
+        cli_s.append(time.perf_counter() - t)
+    lib_s = statistics.median(r["libraries_s"] for r in startup)
+    sync_import_s = statistics.median(r["toolkit_sync_s"] for r in startup)
+
     fast = [r for r in rows if r["codec"] == "fast"]
     lines = [
         "Synthetic capture: Livox data type 0 (100 000 points/s) + 1 kHz encoder, 200 RPM, 25 ppm Livox drift, "
         "0.25 ms arrival jitter, 0.3 % drops, 0.1 % duplicates. End to end in a fresh process: read, demultiplex, "
-        "decode, PPS repair, angles, health, input SHA-256, Parquet written atomically (timed inside the process: "
-        "interpreter start and imports excluded). "
+        "decode, PPS repair, angles, health, input SHA-256, Parquet written atomically to a new file (timed inside "
+        "the process: interpreter start and imports excluded; the one-off start-up is given below). "
         f"{runs} runs per row after one warm-up, alternated run by run with the other rows of the same capture; "
-        "CPU s are user + system of all threads.", "",
+        "CPU s are user + system of all threads. The row `fast, replacing` writes over an existing output.", "",
         "| capture | codec | pcap MB | points | wall s | M points/s | CPU s | M points/CPU-s | output MB | peak RSS MB |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -178,11 +215,16 @@ def main() -> None:
               f"parses the frames and unpacks the Livox header (no decode, sync or output): {fmt_time(peer_row['time'])}, "
               f"{peer_row['rate']:.2f} M points/s; ours (fast) / peer = **{best['rate'] / peer_row['rate']:.1f}×**.",
               "",
-              "For comparison, before the threaded pipeline and the `fast` codec (commit 8101371) the 60 s capture ran "
-              "at 4.4 M points/s (lz4, 1.94 CPU-s) on a quiet machine.", "",
+              f"Start-up, once per process (median of 3 fresh processes): importing pyarrow and pandas {lib_s:.2f} s, "
+              f"then `import toolkit.sync` {sync_import_s:.2f} s (numba starts and loads the compiled record-framing and "
+              f"per-point kernels from its cache; the first run after installing compiles them, a few seconds). The "
+              f"whole command `mirrorlidar sync` on the {lengths[0]} s capture, timed from outside with the interpreter "
+              f"start: {statistics.median(cli_s):.2f} s ({min(cli_s):.2f}–{max(cli_s):.2f}).", "",
+              "For comparison, on the 60 s capture: 4.4 M points/s before the threaded pipeline (commit 8101371), "
+              "5.9 M points/s with it but NumPy per-point work and a Python record-framing loop (commit 2688e28).", "",
               "The default codec `fast` stores coordinates and angles plain (dictionary + lz4 would shrink the 1 mm-grid "
-              "coordinates ~3.5× but doubles the encode time), time byte-stream-split + lz4, intensity lz4, flags "
-              "dictionary; `--compression lz4` (the second row of each capture) and `zstd` remain for smaller files.", ""]
+              "coordinates ~3.5× but doubles the encode time), time byte-stream-split + lz4, intensity and flags plain "
+              "+ lz4; `--compression lz4` (dictionary + lz4 everywhere) and `zstd` remain for smaller files.", ""]
     ok_rate = all(r["rate"] >= 10 for r in fast)
     rss = [r["rss"] for r in fast]
     lines.append(targets_table([
@@ -192,16 +234,19 @@ def main() -> None:
          f"{fast[-1]['capture_s']} s (1 h: see sync_memory.md)", rss[-1] <= 1.5 * rss[0]),
     ]))
     behind = []
+    long = fast[-1]
+    cpu_per_m = long["cpu"] / long["points"] * 1e6
     if not ok_rate:
-        long = fast[-1]
-        cores = long["cpu"] / long["time"]["median"]
         behind.append(
             f"Throughput is below the 10 M points/s target: on the {long['capture_s']} s capture the run needs "
-            f"{long['cpu'] / long['points'] * 1e6:.3f} CPU-s per M points (read + frame loop, timestamp repair, "
-            f"decode + point times + angles, Parquet encode, input SHA-256: four pipeline stages and a hashing thread), but keeps only "
-            f"{cores:.2f} of the 2 cores busy: the stages wait on each other and, most likely (not proven), on the GIL between NumPy calls. "
-            f"At full use of both cores this CPU work would allow {2 / (long['cpu'] / long['points'] * 1e6):.0f} M "
-            f"points/s; the shortfall is the overlap of the threads, not the work itself.")
+            f"{cpu_per_m:.3f} CPU-s per M points and keeps {long['cpu'] / long['time']['median']:.2f} of the 2 cores busy.")
+    rep = [r for r in rows if r["codec"] == "fast, replacing"]
+    if rep and rep[0]["rate"] < best["rate"]:
+        behind.append(
+            f"Writing over an existing output is slower ({rep[0]['rate']:.1f} against {best['rate']:.1f} M points/s on the "
+            f"{best['capture_s']} s capture): ext4 forces the new file to disk when it is renamed over the old one "
+            f"(its auto_da_alloc safeguard for replace-by-rename), about 0.1 s per 200 MB. That is the price of the "
+            f"atomic replace, which keeps the old result intact until the new one is complete.")
     lines += ["", behind_section(behind)]
     path = write_results("sync", "Sync: pcap → Parquet (`mirrorlidar sync`)", "\n".join(lines), ("pyarrow", "dpkt"))
     print(path.read_text())

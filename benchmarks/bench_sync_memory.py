@@ -34,7 +34,7 @@ def main() -> None:
     if not cap.exists():
         make_capture(cap, args.seconds)
     gen_s = time.perf_counter() - t
-    r = run_child(_CHILD.format(root=str(ROOT), cap=str(cap), out=str(out), codec="fast"))
+    r = run_child(_CHILD.format(root=str(ROOT), cap=str(cap), out=str(out), codec="fast", replace=False))
     size_gb = cap.stat().st_size / 1e9
     out_gb = out.stat().st_size / 1e9
     met = "met" if r["peak_rss_mb"] <= 2048 else "**not met**"
