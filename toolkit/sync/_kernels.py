@@ -16,8 +16,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, types
 
-# flag bits, as in toolkit.sync.pipeline (kept as literals: the kernel cannot import them lazily)
-_NO_ANGLE, _UNHOMED, _NOMINAL_RATE, _EMPTY = 1, 2, 8, 64
+from toolkit.sync.flags import FLAG_EMPTY as _EMPTY
+from toolkit.sync.flags import FLAG_NO_ANGLE as _NO_ANGLE
+from toolkit.sync.flags import FLAG_NOMINAL_RATE as _NOMINAL_RATE
+from toolkit.sync.flags import FLAG_UNHOMED as _UNHOMED
+
 _TWO_PI = 2 * np.pi
 _BELOW_TWO_PI = float(np.nextafter(2 * np.pi, 0.0))
 

@@ -20,7 +20,7 @@ def build_health(sync) -> dict:
     ppm = (rates - 1.0) * 1e6
     delivered = c["points_delivered"]
     kept = c["points_written"] - (c["points_empty"] if sync.cfg.keep_empty else 0)
-    from toolkit.sync.pipeline import FLAG_NAMES
+    from toolkit.sync.flags import FLAG_NAMES
 
     return {
         "method": sync.cfg.method,

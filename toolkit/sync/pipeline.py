@@ -24,6 +24,15 @@ from toolkit.io.capture import CaptureChunk, LidarPackets, PacketSelection
 from toolkit.io.encoder import EncoderSamples
 from toolkit.sync._kernels import cartesian_points
 from toolkit.sync.angles import AngleTable, EncoderTrack
+from toolkit.sync.flags import (
+    FLAG_DISAGREE,
+    FLAG_EMPTY,
+    FLAG_LATE,
+    FLAG_NO_ANGLE,
+    FLAG_NOMINAL_RATE,
+    FLAG_PRELOCK,
+    FLAG_UNHOMED,
+)
 from toolkit.sync.timestamps import (
     NS,
     UNKNOWN,
@@ -35,17 +44,6 @@ from toolkit.sync.timestamps import (
 )
 
 log = logging.getLogger(__name__)
-
-FLAG_NO_ANGLE = 1  # no bracketing encoder samples within max_gap_s: angle is NaN
-FLAG_UNHOMED = 2  # encoder not homed yet: angle relative to the power-up position
-FLAG_PRELOCK = 4  # free-running Livox clock mapped by a fit (prelock="fit")
-FLAG_NOMINAL_RATE = 8  # Livox clock rate not measured for this second (median/nominal used)
-FLAG_LATE = 16  # packet arrived after later points were written (row out of time order)
-FLAG_DISAGREE = 32  # helper register and robust estimator disagree on the whole second
-FLAG_EMPTY = 64  # no return (x = y = z = 0), only with keep_empty
-FLAG_NAMES = {FLAG_NO_ANGLE: "no_angle", FLAG_UNHOMED: "unhomed", FLAG_PRELOCK: "prelock_fit",
-              FLAG_NOMINAL_RATE: "nominal_rate", FLAG_LATE: "late", FLAG_DISAGREE: "methods_disagree",
-              FLAG_EMPTY: "empty"}
 
 
 class SyncConfig(BaseModel):
