@@ -102,31 +102,55 @@ def project(points: np.ndarray, theta: np.ndarray, mirror_plane: np.ndarray, axi
     paper model. Work is done in cache-sized blocks of rows (a loop over blocks, not points).
     """
     P, th = _check(points, theta, model)
-    plane = np.asarray(mirror_plane, dtype=float)
-    axis_T = np.asarray(axis_T, dtype=float)
+    plane_of_angle = _PlaneOfAngle(np.asarray(mirror_plane, dtype=float), np.asarray(axis_T, dtype=float))
     out = np.empty_like(P)
     for start in range(0, P.shape[0], _BLOCK_ROWS):
         block = slice(start, start + _BLOCK_ROWS)
-        out[block] = _project_block(P[block], th[block], plane, axis_T, model)
+        _project_block(P[block], th[block], plane_of_angle, model, out[block])
     return out
 
 
-def _project_block(P: np.ndarray, th: np.ndarray, plane: np.ndarray, axis_T: np.ndarray,
-                   model: str) -> np.ndarray:
-    planes = mirror_plane_at(plane, axis_T, th)
-    n, d = planes[:, :3], planes[:, 3]
-    if model == "physical":
-        e = np.einsum("ij,ij->i", n, P)
-        e += d
+class _PlaneOfAngle:
+    """The mirror plane at angle θ as n_θ = a + b·cos θ + c·sin θ and d_θ = e − f·cos θ − g·sin θ.
+
+    Eq. 7–9 expanded: R_cal·Rx(θ)·n is linear in cos θ and sin θ, so a block of angles needs six
+    products per component instead of a 3×3 product per point (`mirror_plane_at` is the same
+    plane computed the direct way).
+    """
+
+    def __init__(self, mirror_plane: np.ndarray, axis_T: np.ndarray) -> None:
+        R, t, n = axis_T[:3, :3], axis_T[:3, 3], mirror_plane[:3]
+        self.a = R[:, 0] * n[0]
+        self.b = R[:, 1] * n[1] + R[:, 2] * n[2]
+        self.c = R[:, 2] * n[1] - R[:, 1] * n[2]
+        self.e, self.f, self.g = mirror_plane[3] - self.a @ t, self.b @ t, self.c @ t
+
+    def at(self, theta: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+        """([n_x, n_y, n_z], d) at angles θ."""
+        cos, sin = np.cos(theta), np.sin(theta)
+        n = [self.a[k] + self.b[k] * cos + self.c[k] * sin for k in range(3)]
+        return n, self.e - self.f * cos - self.g * sin
+
+
+def _project_block(P: np.ndarray, th: np.ndarray, plane_of_angle: _PlaneOfAngle, model: str,
+                   out: np.ndarray) -> None:
+    n, d = plane_of_angle.at(th)
+    p = (P[:, 0], P[:, 1], P[:, 2])
+    if model == "physical":  # reflection across the plane: p − 2(n·p + d)·n
+        e = n[0] * p[0] + n[1] * p[1] + n[2] * p[2] + d
         e *= -2.0
-        return P + e[:, None] * n
-    L = np.linalg.norm(P, axis=1)
+        for k in range(3):
+            out[:, k] = p[k] + e * n[k]
+        return
+    L = np.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
     with np.errstate(invalid="ignore", divide="ignore"):
-        b = P / L[:, None]
-        s = np.einsum("ij,ij->i", n, b)
-        t = -d / s
-        r_d = 2.0 * s[:, None] * n - b
-        return -(t[:, None] * b + r_d * (L - np.abs(t))[:, None])
+        inv_L = 1.0 / L
+        b = [pk * inv_L for pk in p]  # unit ray (eq. 5)
+        s = n[0] * b[0] + n[1] * b[1] + n[2] * b[2]
+        t = -d / s  # hit point t·b on the mirror (eq. 6)
+        rest = L - np.abs(t)  # length left after the mirror, along the reflected ray (eq. 10–11)
+        for k in range(3):
+            out[:, k] = -(t * b[k] + (2.0 * s * n[k] - b[k]) * rest)
 
 
 @dataclass
