@@ -109,6 +109,19 @@ def test_nominal_central_ray_leaves_at_105_degrees():
     assert angle == pytest.approx(105.0, abs=1e-9)
 
 
+def test_mirror_plane_equals_eq_7_to_9_with_explicit_matrices():
+    """[n d]_θ = [n d]·(M_cal·Rx(θ))⁻¹ (eq. 7–9) with one 4×4 matrix per angle, inverted."""
+    plane = mirror.nominal_mirror_plane(0.4)
+    axis_T = mirror.axis_pose(*AXIS)
+    theta = np.linspace(-7, 7, 61)
+    got = mirror.mirror_plane_at(plane, axis_T, theta)
+    for th, row in zip(theta, got, strict=True):
+        rx = np.eye(4)
+        rx[1:3, 1:3] = [[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]]
+        want = plane @ np.linalg.inv(axis_T @ rx)
+        np.testing.assert_allclose(row, want, rtol=0, atol=1e-14)
+
+
 def test_mirror_plane_stays_unit_and_passes_axis():
     plane = mirror.nominal_mirror_plane(0.2)
     planes = mirror.mirror_plane_at(plane, mirror.axis_pose(*AXIS), np.linspace(0, 6, 50))

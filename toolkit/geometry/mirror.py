@@ -56,29 +56,15 @@ def angle_from_counts(count: np.ndarray, counts_per_rev: int = COUNTS_PER_REV) -
     return 2.0 * np.pi * np.asarray(count, dtype=float) / counts_per_rev
 
 
-def _rotate_about_x(v: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """Rx(θ)·v for one vector v (3,) and angles θ (N,) → (N,3), without building N matrices."""
-    c, s = np.cos(theta), np.sin(theta)
-    out = np.empty((theta.shape[0], 3))
-    out[:, 0] = v[0]
-    out[:, 1] = c * v[1] - s * v[2]
-    out[:, 2] = s * v[1] + c * v[2]
-    return out
-
-
 def mirror_plane_at(mirror_plane: np.ndarray, axis_T: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """Mirror plane in the Livox frame at encoder angles θ (N,) → (N,4) (eq. 7–9).
 
-    [n d]_θ = [n d]·(M_cal·Rx(θ))⁻¹, i.e. n_θ = R_cal·Rx(θ)·n and d_θ = d − n_θ·t_cal.
+    [n d]_θ = [n d]·(M_cal·Rx(θ))⁻¹, i.e. n_θ = R_cal·Rx(θ)·n and d_θ = d − n_θ·t_cal
+    (computed as `_PlaneOfAngle`, linear in cos θ and sin θ).
     """
     theta = np.atleast_1d(np.asarray(theta, dtype=float))
-    plane = np.asarray(mirror_plane, dtype=float)
-    axis_T = np.asarray(axis_T, dtype=float)
-    n = _rotate_about_x(plane[:3], theta) @ axis_T[:3, :3].T
-    out = np.empty((theta.shape[0], 4))
-    out[:, :3] = n
-    out[:, 3] = plane[3] - n @ axis_T[:3, 3]
-    return out
+    n, d = _PlaneOfAngle(np.asarray(mirror_plane, dtype=float), np.asarray(axis_T, dtype=float)).at(theta)
+    return np.column_stack([*n, d])
 
 
 def _check(points: np.ndarray, theta: np.ndarray, model: str) -> tuple[np.ndarray, np.ndarray]:
@@ -114,8 +100,7 @@ class _PlaneOfAngle:
     """The mirror plane at angle θ as n_θ = a + b·cos θ + c·sin θ and d_θ = e − f·cos θ − g·sin θ.
 
     Eq. 7–9 expanded: R_cal·Rx(θ)·n is linear in cos θ and sin θ, so a block of angles needs six
-    products per component instead of a 3×3 product per point (`mirror_plane_at` is the same
-    plane computed the direct way).
+    products per component instead of a 3×3 product per point.
     """
 
     def __init__(self, mirror_plane: np.ndarray, axis_T: np.ndarray) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -36,7 +37,8 @@ def codec_options(compression: str, schema: pa.Schema) -> dict[str, object]:
     (Livox coordinates lie on a 1 mm grid, so dictionary + lz4 shrinks them ~3.5×, but that
     doubles the write time, which bounds sync's throughput); the time column, smooth in row
     order, gets byte-stream-split + lz4 (~9:1); intensity and narrow integer columns (flags,
-    mostly one value) plain + lz4 (a dictionary would take 2.4× as long for the same ~1 % size).
+    mostly one value) plain + lz4 (a dictionary took 2.4× as long; either way the column is
+    well under 1 % of the file).
     About 33 bytes a point; "lz4" (dictionary + lz4 on every column) is ~30 % smaller. Any
     Parquet reader opens either.
     """
@@ -78,7 +80,9 @@ class PointTableWriter:
 
     The schema is fixed by the first chunk (or by `schema=`); later chunks are cast to it.
     `metadata` (str → str) is stored in the file's key-value metadata; `inputs` (role → path)
-    adds their SHA-256 (`input_fingerprints`) so `stale_inputs` can detect outdated results.
+    adds their SHA-256 (`input_fingerprints`) so `stale_inputs` can detect outdated results. The
+    inputs are hashed in a background thread while rows are written (hashlib releases the GIL)
+    and the digests go into the file footer at close, so no row group waits for them.
     `compression` is one of `CODECS` (see `codec_options`); `writer_options` are passed on to
     `pyarrow.parquet.ParquetWriter` and override the codec's choices.
     """
@@ -97,8 +101,7 @@ class PointTableWriter:
         self.path = Path(path)
         self.row_group_rows = int(row_group_rows)
         self.metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
-        if inputs:
-            self.metadata.update(input_fingerprints(inputs))
+        self._fingerprints = _Background(input_fingerprints, dict(inputs)) if inputs else None
         self.compression = compression
         self.writer_options = dict(writer_options or {})  # extra pyarrow.parquet.ParquetWriter options
         self.rows_written = 0
@@ -108,12 +111,6 @@ class PointTableWriter:
         self._tmp: Path | None = None
         self._buf: list[pa.Table] = []
         self._buf_rows = 0
-        self._footer_metadata: dict[str, str] = {}
-
-    def add_metadata(self, entries: Mapping[str, str]) -> None:
-        """Key-value metadata known only after rows were written (e.g. an input hash computed
-        alongside): stored in the file footer at close, read back by `read_table_metadata`."""
-        self._footer_metadata.update({str(k): str(v) for k, v in entries.items()})
 
     def __enter__(self) -> PointTableWriter:
         self._ctx = atomic_path(self.path)
@@ -177,13 +174,36 @@ class PointTableWriter:
                         schema = schema.with_metadata(self.metadata)
                     self._writer = self._open_writer(schema)
             if self._writer is not None:
-                if exc_type is None and self._footer_metadata:
-                    self._writer.add_key_value_metadata(self._footer_metadata)
+                if exc_type is None and self._fingerprints is not None:
+                    self._writer.add_key_value_metadata(self._fingerprints.result())
                 self._writer.close()
         except BaseException as err:
             self._ctx.__exit__(type(err), err, err.__traceback__)
             raise
         self._ctx.__exit__(exc_type, exc, tb)
+
+
+class _Background:
+    """`fn(*args)` in a daemon thread; `result()` waits for it and re-raises its error here."""
+
+    def __init__(self, fn, *args) -> None:
+        self._value: object = None
+        self._error: BaseException | None = None
+
+        def run() -> None:
+            try:
+                self._value = fn(*args)
+            except BaseException as exc:
+                self._error = exc
+
+        self._thread = threading.Thread(target=run, name="input-hash", daemon=True)
+        self._thread.start()
+
+    def result(self):
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._value
 
 
 def write_table(
@@ -258,8 +278,8 @@ def table_num_rows(path: str | os.PathLike) -> int:
 
 
 def read_table_metadata(path: str | os.PathLike) -> dict[str, str]:
-    """The key-value metadata stored by `PointTableWriter` (`metadata=` and `add_metadata`; the
-    file footer's entries, pandas/arrow keys removed)."""
+    """The key-value metadata stored by `PointTableWriter` (`metadata=` and the `inputs=` digests:
+    the file footer's entries, pandas/arrow keys removed)."""
     md = _open(path).metadata.metadata or {}
     out = {k.decode(): v.decode() for k, v in md.items()}
     return {k: v for k, v in out.items() if k not in ("pandas", "ARROW:schema")}

@@ -149,17 +149,16 @@ _BY_RECORD_SIZE = {13: _points13, 14: _points14}
 
 def cartesian_points(rows: np.ndarray, row_of: np.ndarray, record_size: int, offset_s: np.ndarray,
                      t0: np.ndarray, inv_rate: np.ndarray, pflags: np.ndarray, drop_empty: bool,
-                     ts: np.ndarray, rev: np.ndarray, bad: np.ndarray, all_homed: bool, homed: np.ndarray,
-                     *out: np.ndarray) -> tuple[int, int, int, int, int]:
+                     ts: np.ndarray, rev: np.ndarray, slopes: np.ndarray, bad: np.ndarray, all_homed: bool,
+                     homed: np.ndarray, *out: np.ndarray) -> tuple[int, int, int, int, int]:
     """Fill the output columns `out` (t, x, y, z, intensity, angle, flags) from packets
     ``rows[row_of[j]]`` (point records of `record_size` bytes, 13 or 14: int32 x, y, z mm, uint8
     reflectivity), packet j at time ``t0[j]``, without the GIL.
 
-    `ts`, `rev` are the encoder table (`AngleTable`); `bad` marks intervals without an angle
-    (True at i: none between ts[i] and ts[i+1]). Returns (rows written, empty returns, written
-    without angle, written unhomed, written at a nominal rate).
+    `ts`, `rev`, `slopes` are the encoder table (`AngleTable`; `slopes()` is np.interp's
+    per-interval slope, so no division per point); `bad` marks intervals without an angle (True
+    at i: none between ts[i] and ts[i+1]). Returns (rows written, empty returns, written without
+    angle, written unhomed, written at a nominal rate).
     """
-    # np.interp's per-interval slopes, computed as it does (same bits); no division per point
-    slopes = (rev[1:] - rev[:-1]) / (ts[1:] - ts[:-1]) if ts.size >= 2 else np.zeros(0)
     return _BY_RECORD_SIZE[record_size](rows, row_of, offset_s, t0, inv_rate, pflags, drop_empty, ts, rev,
                                         slopes, bad, all_homed, homed, *out)

@@ -60,6 +60,12 @@ class AngleTable:
         mask[self.bad] = True
         return mask
 
+    def slopes(self) -> np.ndarray:
+        """Revolutions per second of each interval, computed as `np.interp` does (same bits)."""
+        if self.ts.size < 2:
+            return np.zeros(0)
+        return (self.rev[1:] - self.rev[:-1]) / (self.ts[1:] - self.ts[:-1])
+
     def angle_at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(angle rad in [0, 2π) or NaN, ok mask, homed mask) at controller times `t_s`."""
         t_s = np.asarray(t_s, np.float64)

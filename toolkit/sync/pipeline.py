@@ -118,27 +118,30 @@ class PointJob:
         cols = {"t": np.empty(n), "x": np.empty(n), "y": np.empty(n), "z": np.empty(n),
                 "intensity": np.empty(n, np.float32), "angle": np.empty(n), "flags": np.empty(n, np.uint16)}
         offset_s, inv_rate, pflags = self.pk.point_offset_ns * 1e-9, 1.0 / self.rate, self.pflags.astype(np.uint16)
-        no_angle = tab.no_angle_mask()
+        no_angle, slopes = tab.no_angle_mask(), tab.slopes()
         m = p = 0
         counts = np.zeros(4, np.int64)  # empty, no angle, unhomed, nominal rate
         for rows, row_of in runs:  # consecutive stretches of packets, each written on from row m
             q = p + len(row_of)
             res = cartesian_points(rows, row_of, record_size, offset_s, self.t0[p:q], inv_rate[p:q], pflags[p:q],
-                                   self.drop_empty, tab.ts, tab.rev, no_angle, tab.all_homed, tab.homed,
+                                   self.drop_empty, tab.ts, tab.rev, slopes, no_angle, tab.all_homed, tab.homed,
                                    *(c[m:] for c in cols.values()))
             m += res[0]
             counts += res[1:]
             p = q
-        n_empty, n_bad, n_unhomed, n_nominal = (int(v) for v in counts)
-        self.c["points_delivered"] += n - n_empty
-        self.c["points_empty"] += n_empty
+        self._count(n, *(int(v) for v in counts), written=m)
         if m == 0:
             return None
-        self.c["points_written"] += m
-        self.c["points_no_angle"] += n_bad
-        self.c["points_unhomed"] += n_unhomed
-        self.c["points_nominal_rate"] += n_nominal
         return {k: v[:m] for k, v in cols.items()} if m < n else cols
+
+    def _count(self, points: int, empty: int, no_angle: int, unhomed: int, nominal: int, written: int) -> None:
+        """Add a job's point counts to the synchroniser's counters."""
+        self.c["points_delivered"] += points - empty
+        self.c["points_empty"] += empty
+        self.c["points_written"] += written
+        self.c["points_no_angle"] += no_angle
+        self.c["points_unhomed"] += unhomed
+        self.c["points_nominal_rate"] += nominal
 
     def build_numpy(self) -> dict | None:
         """`build` with NumPy operations only (any point layout)."""
@@ -147,9 +150,7 @@ class PointJob:
         x, y, z, refl, empty = pk.flat_columns(drop_empty=drop)
         t = (self.t0[:, None] + (pk.point_offset_ns * 1e-9)[None, :] * (1.0 / self.rate)[:, None]).reshape(-1)
         flags = np.repeat(pflags, n)
-        n_empty = int(np.count_nonzero(empty))
-        self.c["points_delivered"] += int(t.size - n_empty)
-        self.c["points_empty"] += n_empty
+        n_all, n_empty = t.size, int(np.count_nonzero(empty))
         if drop:
             if n_empty:
                 keep = np.flatnonzero(~empty)
@@ -157,6 +158,7 @@ class PointJob:
         else:
             flags |= np.where(empty, FLAG_EMPTY, 0).astype(np.uint16)
         if t.size == 0:
+            self._count(n_all, n_empty, 0, 0, 0, written=0)
             return None
         ang, ok, homed = self.table.angle_at(t)
         bad = ~ok
@@ -165,11 +167,8 @@ class PointJob:
         if n_bad or n_unhomed:
             flags |= np.where(bad, FLAG_NO_ANGLE, 0).astype(np.uint16) | \
                 np.where(unhomed, FLAG_UNHOMED, 0).astype(np.uint16)
-        self.c["points_written"] += int(t.size)
-        self.c["points_no_angle"] += n_bad
-        self.c["points_unhomed"] += n_unhomed
-        if np.any(pflags & FLAG_NOMINAL_RATE):
-            self.c["points_nominal_rate"] += int(np.count_nonzero(flags & FLAG_NOMINAL_RATE))
+        n_nominal = int(np.count_nonzero(flags & FLAG_NOMINAL_RATE)) if np.any(pflags & FLAG_NOMINAL_RATE) else 0
+        self._count(n_all, n_empty, n_bad, n_unhomed, n_nominal, written=int(t.size))
         return {"t": t, "x": x, "y": y, "z": z, "intensity": refl.astype(np.float32), "angle": ang, "flags": flags}
 
 

@@ -24,7 +24,7 @@ import pyarrow as pa
 from toolkit.errors import InputError
 from toolkit.io.atomic import write_json_atomic
 from toolkit.io.capture import CaptureChunk, open_capture
-from toolkit.io.tables import PointTableWriter, input_fingerprints, write_table
+from toolkit.io.tables import PointTableWriter, write_table
 from toolkit.sync.pipeline import PointJob, SyncConfig, Synchronizer
 
 log = logging.getLogger(__name__)
@@ -214,11 +214,9 @@ def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: Syn
     inputs = {"capture": capture} if Path(capture).is_file() else {}
     if encoder_log is not None:
         inputs["encoder"] = encoder_log
-    fingerprint: dict = {}
-    hasher = threading.Thread(target=lambda: fingerprint.update(input_fingerprints(inputs)), daemon=True)
-    hasher.start()  # hashing the inputs overlaps the processing (hashlib releases the GIL)
     with PointTableWriter(out, schema=POINT_SCHEMA, metadata={"capture": str(capture), "stage": "sync"},
-                          compression=compression, writer_options={"write_statistics": ["t"]}) as w, \
+                          compression=compression, writer_options={"write_statistics": ["t"]},
+                          inputs=inputs) as w, \
             _Worker(w.write, "sync-parquet-writer") as writer, \
             _Worker(lambda job: _build_into(job, writer), "sync-point-builder") as builder:
         # four stages on their own threads: read+decode (prefetch) → timestamps and batches (here)
@@ -232,8 +230,6 @@ def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: Syn
             raise InputError(f"{capture}: {sync.c['livox_packets']} Livox packets but no encoder packets "
                              f"(UDP port {reader_options.get('encoder_port', 10001)}): without the controller "
                              f"clock neither the whole seconds nor the mirror angle can be found")
-        hasher.join()
-        w.add_metadata(fingerprint)  # into the footer: the first row groups need not wait for the hash
     h = sync.health()
     h["reader"] = dict(getattr(reader, "stats", {}))
     write_table(timing_path, timing_series(h))
