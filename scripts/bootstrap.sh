@@ -36,7 +36,7 @@ fi
 if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   echo "bootstrap: installing mirrorlidar and its dependencies into .venv"
   .venv/bin/python -m pip install -q --upgrade pip
-  .venv/bin/python -m pip install -q -e '.[dev]'
+  .venv/bin/python -m pip install -q -e '.[dev,distributed]'
   touch "$STAMP"
 fi
 .venv/bin/python -c "import open3d, gtsam, kiss_icp, toolkit" >/dev/null
