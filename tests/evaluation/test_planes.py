@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import re
 
 import numpy as np
 import pytest
@@ -166,3 +167,40 @@ def test_automatic_mode_finds_room_planes():
     assert normals == [(0.0, 0.0, 1.0), (0.0, 1.0, 0.0), (1.0, 0.0, 0.0)]
     for f in res.features:
         assert f.sigma_ref < 0.003 and f.n_sys > 100
+
+
+def test_tables_escape_names_flag_few_points_and_explain_cumulative(tmp_path):
+    import json
+
+    ref, sys_, feats, _ = _scene(5)
+    long = "W" * 300
+    feats[0].name = "a&b <img src=x> 50%_#"
+    feats[2].name = long
+    res = evaluate_planes(ref, sys_, feats, sensor=SENSOR, min_system_points=1000)
+    paths = res.save(tmp_path)
+    tex = (tmp_path / "table.tex").read_text()
+    assert r"a\&b \textless{}img src=x\textgreater{} 50\%\_\#" in tex and "<img" not in tex
+    md = (tmp_path / "table.md").read_text()
+    assert r"a\&b \<img src=x\> 50%\_\#" in md and not re.search(r"(?<!\\)<img", md)
+    assert "&lt;img" in (tmp_path / "table.html").read_text()
+    # the far feature's ~100 system points < 1000: flagged (with a star) in every table and in planes.json
+    js = json.loads((tmp_path / "planes.json").read_text())
+    flags = {r["feature"]: r["few_points"] for r in js["rows"]}
+    assert flags == {feats[0].name: False, feats[1].name: False, long: True, "cumulative": False}
+    assert js["min_system_points"] == 1000 and "fewer than 1000 system points" in js["note"]
+    assert f"| {long} \\* |" in md
+    # the note says how the cumulative row was made, with the spacings used
+    assert "resampled" in js["note"] and f"{res.spacing_sys_m * 1000:.1f} mm" in js["note"]
+    # a 300-character name still gets its figure, under a short unique file name
+    fig = paths[f"fig_{long}"]
+    assert fig.is_file() and len(fig.name) < 100
+
+
+def test_min_points_from_config():
+    from toolkit.evaluation.planes import MIN_SYSTEM_POINTS, min_points_from_config
+
+    assert min_points_from_config({"features": []}) == MIN_SYSTEM_POINTS
+    assert min_points_from_config({"min_system_points": 50}) == 50
+    for bad in (-1, 2.5, "x", True):
+        with pytest.raises(InputError, match="min_system_points"):
+            min_points_from_config({"min_system_points": bad}, "f.yaml")

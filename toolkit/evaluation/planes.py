@@ -38,6 +38,10 @@ log = logging.getLogger(__name__)
 
 TABLE_COLUMNS = ("feature", "mu_ref_m", "sigma_ref_m", "mu_sys_m", "sigma_sys_m", "n_ref", "n_sys", "distance_m")
 MIN_POINTS = 3
+#: default of the features YAML's ``min_system_points``: a feature hit by fewer system points
+#: than this is flagged in every table (its σ_sys is not a trustworthy precision figure)
+MIN_SYSTEM_POINTS = 100
+_STEM_CHARS = 60  # file-name part taken from a feature name (the rest is a hash: names may be long)
 
 
 @dataclass
@@ -103,6 +107,15 @@ def features_from_config(config: dict, source: str = "features") -> tuple[list[P
     return out, sensor
 
 
+def min_points_from_config(config: dict, source: str = "features") -> int:
+    """The YAML's top-level ``min_system_points`` (default :data:`MIN_SYSTEM_POINTS`): the
+    threshold under which a feature is flagged as having too few system points."""
+    v = config.get("min_system_points", MIN_SYSTEM_POINTS) if isinstance(config, dict) else MIN_SYSTEM_POINTS
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise InputError(f"{source}: min_system_points must be a non-negative integer, got {v!r}")
+    return int(v)
+
+
 @dataclass
 class FeatureFit:
     """One row of Table 1 plus the arrays behind it (distances, points, plane)."""
@@ -131,39 +144,58 @@ class PlanesResult:
     cumulative: dict
     spacing_ref_m: float
     spacing_sys_m: float
+    min_system_points: int = MIN_SYSTEM_POINTS
+
+    def few_points(self, n_sys: int) -> bool:
+        """True when a feature has fewer system points than the flag threshold."""
+        return n_sys < self.min_system_points
 
     def rows(self) -> list[dict]:
-        """Table rows (metres) in :data:`TABLE_COLUMNS` order, the cumulative row last."""
+        """Table rows (metres) in :data:`TABLE_COLUMNS` order plus ``few_points``, the cumulative
+        row last."""
         rows = [{"feature": f.name, "mu_ref_m": f.mu_ref, "sigma_ref_m": f.sigma_ref, "mu_sys_m": f.mu_sys,
-                 "sigma_sys_m": f.sigma_sys, "n_ref": f.n_ref, "n_sys": f.n_sys, "distance_m": f.distance}
-                for f in self.features]
-        rows.append({"feature": "cumulative", **self.cumulative})
+                 "sigma_sys_m": f.sigma_sys, "n_ref": f.n_ref, "n_sys": f.n_sys, "distance_m": f.distance,
+                 "few_points": self.few_points(f.n_sys)} for f in self.features]
+        rows.append({"feature": "cumulative", **self.cumulative, "few_points": False})
         return rows
 
+    def note(self) -> str:
+        """What a reader needs beside the table: how the cumulative row was made, what is flagged."""
+        text = ("cumulative: every feature resampled to one point per in-plane grid cell "
+                f"({_len(self.spacing_ref_m, 'mm')} for the reference, {_len(self.spacing_sys_m, 'mm')} for the "
+                "system: the sparsest feature's mean spacing), then pooled, so far features weigh as much as "
+                "near ones; its n are the resampled counts, not the sum of the rows.")
+        few = [f.name for f in self.features if self.few_points(f.n_sys)]
+        if few:
+            text += (f" * fewer than {self.min_system_points} system points (min_system_points): "
+                     + ", ".join(few) + ".")
+        return text
+
     def to_csv(self) -> str:
-        """``table.csv`` text (full precision; NaN written as empty)."""
+        """``table.csv`` text (full precision; NaN written as empty; the flags are in planes.json)."""
         lines = [",".join(TABLE_COLUMNS)]
         for r in self.rows():
             lines.append(",".join(_csv_cell(r[c]) for c in TABLE_COLUMNS))
         return "\n".join(lines) + "\n"
 
     def to_markdown(self) -> str:
-        """Table 1 as Markdown (mm / cm / m as in the paper)."""
+        """Table 1 as Markdown (mm / cm / m as in the paper); names escaped."""
         head = ["Planar feature", "μ_ref", "σ_ref", "μ_sys", "σ_sys", "n_ref", "n_sys", "Distance to observation"]
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for r in self.rows():
-            lines.append("| " + " | ".join(_pretty(r)) + " |")
+            lines.append("| " + " | ".join(_md_escape(c) for c in _pretty(r, self)) + " |")
+        lines += ["", _md_escape(self.note())]
         return "\n".join(lines) + "\n"
 
     def to_latex(self) -> str:
-        """Table 1 as a LaTeX tabular."""
+        """Table 1 as a LaTeX tabular; names escaped."""
         head = [r"Planar feature", r"$\mu_{ref}$", r"$\sigma_{ref}$", r"$\mu_{sys}$", r"$\sigma_{sys}$",
                 r"$n_{ref}$", r"$n_{sys}$", r"Distance"]
         lines = [r"\begin{tabular}{lrrrrrrr}", r"\hline", " & ".join(head) + r" \\", r"\hline"]
         for r in self.rows():
-            cells = [c.replace("%", r"\%").replace("_", r"\_").replace("—", "--") for c in _pretty(r)]
-            lines.append(" & ".join(cells) + r" \\")
-        lines += [r"\hline", r"\end{tabular}"]
+            lines.append(" & ".join(_latex_escape(c) for c in _pretty(r, self)) + r" \\")
+        lines += [r"\hline", r"\multicolumn{8}{p{0.9\linewidth}}{\footnotesize " + _latex_escape(self.note())
+                  + r"} \\", r"\end{tabular}"]
         return "\n".join(lines) + "\n"
 
     def to_html(self) -> str:
@@ -173,13 +205,14 @@ class PlanesResult:
         lines = ['<table class="planes">', "<thead><tr>" + "".join(f"<th>{h}</th>" for h in head) + "</tr></thead>",
                  "<tbody>"]
         for r in self.rows():
-            lines.append("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in _pretty(r)) + "</tr>")
-        lines += ["</tbody>", "</table>"]
+            lines.append("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in _pretty(r, self)) + "</tr>")
+        lines += ["</tbody>", f"<caption>{html.escape(self.note())}</caption>", "</table>"]
         return "\n".join(lines) + "\n"
 
     def summary(self) -> dict:
         """``planes.json``: the rows plus each feature's plane and eigenvalues."""
         return {"rows": self.rows(), "spacing_ref_m": self.spacing_ref_m, "spacing_sys_m": self.spacing_sys_m,
+                "min_system_points": self.min_system_points, "note": self.note(),
                 "planes": {f.name: {"plane": f.plane, "eigenvalues": f.eigenvalues} for f in self.features}}
 
     def save(self, outdir: str | os.PathLike) -> dict[str, Path]:
@@ -195,7 +228,7 @@ class PlanesResult:
         write_json_atomic(paths["json"], self.summary())
         for f in self.features:
             fig = feature_figure(f)
-            stem = "feature_" + "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in f.name)
+            stem = feature_stem(f.name)
             paths[f"fig_{f.name}"], _ = save_figure(fig, out, stem)
             close(fig)
         return paths
@@ -207,13 +240,15 @@ def evaluate_planes(
     features: Sequence[PlanarFeature],
     sensor: np.ndarray | None = None,
     spacing_m: float | None = None,
+    min_system_points: int = MIN_SYSTEM_POINTS,
 ) -> PlanesResult:
     """Table 1 for `features`: PCA plane on the `reference` points (N,3), distances of the
     reference and of the system `cloud` (M,3) points to it, and the cumulative row.
 
     `spacing_m` is the common in-plane grid of the cumulative resampling; by default the
     coarsest mean point spacing over the features (per cloud), so every feature is thinned to
-    the density of the sparsest one.
+    the density of the sparsest one. Features with fewer than `min_system_points` system
+    points are flagged (``few_points``) in every table.
     """
     reference = np.asarray(reference, dtype=float)
     cloud = np.asarray(cloud, dtype=float)
@@ -239,7 +274,7 @@ def evaluate_planes(
         fits.append(FeatureFit(feat.name, plane, float(rd.mean()), float(rd.std()), _mean(sd), _std(sd),
                                int(ref.shape[0]), int(sys_.shape[0]), dist, w, ref, sys_, rd, sd))
     cumulative, sp_ref, sp_sys = _cumulative(fits, spacing_m)
-    return PlanesResult(fits, cumulative, sp_ref, sp_sys)
+    return PlanesResult(fits, cumulative, sp_ref, sp_sys, int(min_system_points))
 
 
 def mean_spacing(points: np.ndarray, plane: np.ndarray) -> float:
@@ -346,6 +381,22 @@ def detect_planar_features(
     return found
 
 
+def feature_stem(name: str) -> str:
+    """File stem ``feature_<name>`` safe on every file system: other characters become ``_``,
+    and a long name is cut and completed by a hash, so two names never share a file."""
+    import hashlib
+
+    safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name)
+    if len(safe) > _STEM_CHARS:
+        safe = safe[:_STEM_CHARS] + "-" + hashlib.sha1(name.encode("utf-8")).hexdigest()[:10]
+    return "feature_" + safe
+
+
+def short_name(name: str, limit: int = 40) -> str:
+    """A feature name cut to `limit` characters for figure titles (the tables carry it whole)."""
+    return name if len(name) <= limit else name[: limit - 1] + "…"
+
+
 def feature_figure(f: FeatureFit):
     """Fig. 4-like view: reference in grey, the system's points coloured by distance to the plane."""
     fig = new_figure(7.0, 5.0)
@@ -360,7 +411,7 @@ def feature_figure(f: FeatureFit):
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("u [m]")
     ax.set_ylabel("v [m]")
-    ax.set_title(f"feature {f.name}: μ_sys={f.mu_sys * 100:.2f} cm, σ_sys={f.sigma_sys * 100:.2f} cm, "
+    ax.set_title(f"feature {short_name(f.name)}: μ_sys={f.mu_sys * 100:.2f} cm, σ_sys={f.sigma_sys * 100:.2f} cm, "
                  f"n={f.n_sys}")
     return fig
 
@@ -397,7 +448,24 @@ def _len(v: float, unit: str) -> str:
     return f"{'0.0' if text == '-0.0' else text} {unit}"
 
 
-def _pretty(r: dict) -> list[str]:
-    return [str(r["feature"]), _len(r["mu_ref_m"], "mm"), _len(r["sigma_ref_m"], "mm"), _len(r["mu_sys_m"], "cm"),
+_MD_SPECIAL = str.maketrans({c: "\\" + c for c in "\\`*_[]<>#|&"})
+_LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
+                  "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
+                  "<": r"\textless{}", ">": r"\textgreater{}", "—": "--"}
+
+
+def _md_escape(text: str) -> str:
+    """Markdown with every character that could start markup (or raw HTML) backslash-escaped."""
+    return text.replace("\n", " ").translate(_MD_SPECIAL)
+
+
+def _latex_escape(text: str) -> str:
+    """LaTeX text with its special characters spelt as commands."""
+    return "".join(_LATEX_SPECIAL.get(ch, ch) for ch in text.replace("\n", " "))
+
+
+def _pretty(r: dict, res: PlanesResult | None = None) -> list[str]:
+    flag = " *" if res is not None and r.get("few_points") else ""
+    return [str(r["feature"]) + flag, _len(r["mu_ref_m"], "mm"), _len(r["sigma_ref_m"], "mm"), _len(r["mu_sys_m"], "cm"),
             _len(r["sigma_sys_m"], "cm"), str(r["n_ref"]), str(r["n_sys"]),
             "—" if not np.isfinite(r["distance_m"]) else f"{r['distance_m']:.0f} m"]
