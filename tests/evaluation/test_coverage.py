@@ -131,3 +131,29 @@ def test_comparison_saves(tmp_path):
     assert set(js["sensors"]) == {"livox", "vlp16"} and "150" in js["ranges"]["livox"]["share_beyond"]
     for f in ("coverage.csv", "coverage.png", "coverage.svg", "coverage_map_livox.png", "coverage_map_vlp16.svg"):
         assert (tmp_path / f).exists(), f
+
+
+def test_resolution_checked_against_memory_before_allocation():
+    import resource
+
+    from toolkit.errors import InputError
+    from toolkit.evaluation.coverage import MAX_GRID_CELLS, MIRROR_RIG
+
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    for fov, res_deg in ((MIRROR_RIG, 0.005), (LIVOX_MID40, 0.001), (VLP16, 0.001)):
+        need = CellGrid.cells_needed(fov, math.radians(res_deg))
+        assert need > MAX_GRID_CELLS
+        with pytest.raises(InputError, match=r"limit is [\d,]+ cells") as info:
+            angular_coverage(np.array([[1.0, 0, 0]]), np.zeros(1), fov, resolution_deg=res_deg)
+        assert "\n" not in str(info.value)
+        # the resolution it proposes does fit
+        suggested = float(str(info.value).rsplit("at least ", 1)[1].rstrip("°"))
+        assert CellGrid.cells_needed(fov, math.radians(suggested * 1.001)) <= MAX_GRID_CELLS
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0 < 200_000  # kB: nothing was allocated
+    # the number of cells predicted is the number built
+    for fov in (LIVOX_MID40, MIRROR_RIG):
+        g = CellGrid(fov, math.radians(0.5))
+        assert g.inside.size == CellGrid.cells_needed(fov, math.radians(0.5))
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(InputError, match="positive finite"):
+            CellGrid(VLP16, math.radians(bad))

@@ -24,10 +24,17 @@ from pathlib import Path
 
 import numpy as np
 
+from toolkit.errors import InputError
 from toolkit.evaluation.figures import close, new_figure, save_figure
 from toolkit.io.atomic import atomic_path, write_json_atomic
 
 log = logging.getLogger(__name__)
+
+#: the largest cell grid built (cells of the square/band grid, inside the field of view or not):
+#: a grid costs ~40 bytes a cell while it is built and evaluated (centres, masks, first-hit
+#: times, the map image), so this bounds it near 1 GiB; 0.5° cells of the rig's band are ~60 k
+MAX_GRID_CELLS = 25_000_000
+_BYTES_PER_CELL = 40
 
 
 @dataclass(frozen=True)
@@ -100,10 +107,17 @@ class CellGrid:
     """Equal-area cells of a field of view at a nominal angular `resolution` (radians)."""
 
     def __init__(self, fov: FieldOfView, resolution: float):
-        if not resolution > 0:
-            raise ValueError("resolution must be positive")
+        if not (math.isfinite(resolution) and resolution > 0):
+            raise InputError(f"coverage resolution must be a positive finite angle, got {math.degrees(resolution)}°")
         self.fov = fov
         self.resolution = float(resolution)
+        cells = self.cells_needed(fov, resolution)
+        if cells > MAX_GRID_CELLS:
+            raise InputError(
+                f"coverage resolution {math.degrees(resolution):g}° needs {cells:,.0f} cells "
+                f"(~{cells * _BYTES_PER_CELL / 2**30:.1f} GiB) for the {fov.describe().split(' about')[0]} field of "
+                f"view; the limit is {MAX_GRID_CELLS:,} cells (~{MAX_GRID_CELLS * _BYTES_PER_CELL / 2**30:.1f} GiB): "
+                f"use a resolution of at least {math.degrees(resolution) * math.sqrt(cells / MAX_GRID_CELLS):.3g}°")
         if fov.kind == "cone":
             r_max = 2 * math.sin(fov.half_angle / 2)  # Lambert azimuthal radius of the rim
             self.n = int(math.ceil(r_max / resolution))
@@ -119,6 +133,14 @@ class CellGrid:
             s_c = self.s_lo + (np.arange(self.n_s) + 0.5) * (self.s_hi - self.s_lo) / self.n_s
             self.inside = np.broadcast_to((s_c >= self.s_lo) & (s_c <= self.s_hi), self.shape).copy()
         self.n_cells = int(self.inside.sum())
+
+    @staticmethod
+    def cells_needed(fov: FieldOfView, resolution: float) -> float:
+        """Cells of the grid a `resolution` (radians) asks for, before any is allocated."""
+        if fov.kind == "cone":
+            return (2 * math.ceil(2 * math.sin(fov.half_angle / 2) / resolution)) ** 2
+        return math.ceil(2 * math.pi / resolution) * math.ceil((math.sin(fov.el_max) - math.sin(fov.el_min))
+                                                               / resolution)
 
     @property
     def cell_solid_angle(self) -> float:
@@ -316,14 +338,14 @@ def coverage_map(sc: SensorCoverage):
     if sc.fov.kind == "cone":
         r = sc.grid.n * sc.grid.resolution
         im = ax.imshow(img.T, origin="lower", extent=(-r, r, -r, r), cmap="viridis", interpolation="nearest")
-        ax.set_xlabel("Lambert azimuthal x")
-        ax.set_ylabel("Lambert azimuthal y")
+        ax.set_xlabel("Lambert azimuthal x = 2 sin(θ/2) cos φ (θ off-axis angle) [unitless]")
+        ax.set_ylabel("Lambert azimuthal y = 2 sin(θ/2) sin φ [unitless]")
         ax.set_aspect("equal")
     else:
         im = ax.imshow(img.T, origin="lower", aspect="auto", cmap="viridis", interpolation="nearest",
                        extent=(-180, 180, sc.grid.s_lo, sc.grid.s_hi))
         ax.set_xlabel("azimuth about the axis [°]")
-        ax.set_ylabel("sin(elevation)")
+        ax.set_ylabel("sin(elevation) [unitless]")
     fig.colorbar(im, ax=ax, label="first hit [s]")
     ax.set_title(f"{sc.name}: {100 * sc.coverage[-1]:.1f}% of {sc.n_cells} cells after {sc.duration:.2f} s")
     return fig
