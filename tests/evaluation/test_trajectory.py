@@ -114,3 +114,54 @@ def test_bad_inputs():
     far = Trajectory(est.t + 1000.0, est.poses)
     with pytest.raises(InputError):
         evaluate_trajectory(truth, far)
+
+
+def _line(n=200, v=(1.0, 0.0, 0.0)):
+    t = np.arange(n) * 0.1
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    poses[:, :3, 3] = np.outer(t, v)
+    return Trajectory(t, poses)
+
+
+@pytest.mark.parametrize("kind", ["straight", "identical", "stationary"])
+@pytest.mark.parametrize("align", ["se3", "sim3"])
+def test_degenerate_paths_fall_back_to_origin_alignment(kind, align, tmp_path):
+    ref = _line(v=(0.0, 0.0, 0.0)) if kind == "stationary" else _line()
+    est = Trajectory(ref.t.copy(), ref.poses.copy())
+    if kind != "identical":  # the estimate in another frame, with a known offset of 2 cm in y
+        est.poses[:, :3, 3] += [0.0, 0.02, 0.0]
+        est.poses = np.einsum("ij,njk->nik", np.linalg.inv(T_FRAME), est.poses)
+    res = evaluate_trajectory(ref, est, align=align, reference_name="ref.tum", estimate_name="est.tum")
+    assert res.alignment == "origin" and res.settings["alignment_requested"] == align
+    assert any("undetermined" in w for w in res.warnings)
+    # origin alignment maps the first estimate pose onto the first reference pose: the constant
+    # offset vanishes, so the APE is ~0 whatever the frame
+    assert res.ape.statistics["rmse"] < 1e-6
+    if kind == "stationary":  # nothing moves 1 m: RPE over consecutive frames, said so
+        assert res.settings["rpe_unit"] == "frames" and any("consecutive" in w for w in res.warnings)
+    res.save(tmp_path)
+    js = json.loads((tmp_path / "trajectory.json").read_text())
+    assert js["alignment"] == "origin" and js["warnings"] == res.warnings
+    assert js["reference"] == "ref.tum" and js["estimate"] == "est.tum"
+
+
+def test_shared_timestamps_refused_for_every_alignment():
+    truth = _truth(50)
+    est, _ = _estimate(truth, T_FRAME)
+    est.t[10] = est.t[11]
+    for align in ("none", "se3", "origin"):
+        with pytest.raises(InputError, match=r"estimate e\.tum: 2 poses share one timestamp"):
+            evaluate_trajectory(truth, est, align=align, estimate_name="e.tum")
+    ref = Trajectory(np.r_[truth.t[:1], truth.t[:-1]], truth.poses)
+    with pytest.raises(InputError, match="reference: 2 poses share"):
+        evaluate_trajectory(ref, _estimate(truth, T_FRAME)[0])
+
+
+def test_records_which_input_was_which(tmp_path):
+    truth = _truth(100)
+    est, _ = _estimate(truth, T_FRAME)
+    res = evaluate_trajectory(truth, est, reference_name="/data/truth_tum.txt", estimate_name="/run/traj.txt")
+    res.save(tmp_path)
+    js = json.loads((tmp_path / "trajectory.json").read_text())
+    assert (js["reference"], js["estimate"]) == ("/data/truth_tum.txt", "/run/traj.txt")
+    assert js["alignment"] == js["alignment_requested"] == "se3" and js["warnings"] == []

@@ -4,6 +4,15 @@ Nothing here re-implements evo: poses are associated by time (``evo.core.sync``)
 is aligned with Umeyama's method (``PoseTrajectory3D.align``), and the metrics are evo's
 ``APE`` and ``RPE`` objects. The result carries the statistics, the per-pose errors and the
 aligned trajectories, and saves tables and figures.
+
+Degenerate inputs (documented fallbacks, each recorded in ``trajectory.json``'s ``warnings``):
+Umeyama's fit (``se3``, ``sim3``, ``scale``) is undetermined when the matched reference or
+estimate positions span less than a plane (a straight, stationary or single-point path:
+evo raises ``GeometryException``); the estimate is then aligned by its first pose (``origin``,
+the alignment that needs no spread) and ``alignment`` says so beside ``alignment_requested``.
+An RPE delta in metres that no pair of poses reaches (a stationary path) falls back to
+consecutive frames. Estimate or reference poses that share one timestamp are refused: time
+association would pick one of them arbitrarily.
 """
 
 from __future__ import annotations
@@ -52,12 +61,16 @@ class TrajectoryResult:
     estimate_aligned: Trajectory = field(repr=False)
     settings: dict = field(default_factory=dict)
 
+    warnings: list[str] = field(default_factory=list)
+
     def summary(self) -> dict:
-        """``trajectory.json``: APE/RPE statistics, alignment and settings."""
+        """``trajectory.json``: APE/RPE statistics, alignment (requested and applied), the two
+        inputs (``reference`` and ``estimate``: their names, when the caller gave them),
+        settings and warnings."""
         return {"ape": {"relation": self.ape.name, "unit": self.ape.unit, **self.ape.statistics},
                 "rpe": {"relation": self.rpe.name, "unit": self.rpe.unit, **self.rpe.statistics},
                 "alignment": self.alignment, "alignment_matrix": self.alignment_matrix, "scale": self.scale,
-                "n_matched": self.n_matched, **self.settings}
+                "n_matched": self.n_matched, **self.settings, "warnings": list(self.warnings)}
 
     def table(self) -> list[dict]:
         """Rows (metric, rmse, mean, median, std, min, max) for reports."""
@@ -91,13 +104,17 @@ class TrajectoryResult:
         ax = fig.add_subplot()
         r = self.reference.positions
         e = self.estimate_aligned.positions
-        ax.plot(r[:, 0], r[:, 1], "k--", lw=1, label="reference")
+        ref_name = self.settings.get("reference")
+        ax.plot(r[:, 0], r[:, 1], "k--", lw=1, label="reference" + (f" ({Path(ref_name).name})" if ref_name else ""))
         sc = ax.scatter(e[:, 0], e[:, 1], c=self.ape.errors, s=4, cmap="jet", lw=0)
         fig.colorbar(sc, ax=ax, label=f"APE [{self.ape.unit}]")
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.legend(loc="best")
+        est_name = self.settings.get("estimate")
+        if est_name:
+            ax.plot([], [], "o", color="#1f77b4", ms=3, label=f"estimate ({Path(est_name).name})")
         ax.set_title(f"aligned ({self.alignment}), APE rmse {self.ape.statistics['rmse']:.3f} {self.ape.unit}")
         return fig
 
@@ -125,6 +142,8 @@ def evaluate_trajectory(
     rpe_delta: float = 1.0,
     rpe_unit: str = "m",
     rpe_all_pairs: bool = False,
+    reference_name: str | None = None,
+    estimate_name: str | None = None,
 ) -> TrajectoryResult:
     """APE and RPE (evo) of `estimate` against `reference`.
 
@@ -132,9 +151,13 @@ def evaluate_trajectory(
     ``origin`` (first poses coincide) or ``none``. Poses are associated by nearest timestamp
     within `max_diff` seconds (`t_offset` added to the estimate's times). `relation`: ``trans``
     (m), ``rot_deg`` or ``full`` (dimensionless). RPE uses `rpe_delta` in `rpe_unit` ``m``
-    (travelled distance) or ``frames``.
+    (travelled distance) or ``frames``. `reference_name` / `estimate_name` (e.g. the file
+    paths) are recorded in the summary, so a result says which input was which. Degenerate
+    paths fall back as the module docstring describes, with a warning.
     """
     from evo.core import metrics, sync
+    from evo.core.filters import FilterException
+    from evo.core.geometry import GeometryException
     from evo.core.metrics import PoseRelation, Unit
     from evo.core.trajectory import TrajectoryException
 
@@ -144,6 +167,12 @@ def evaluate_trajectory(
         raise InputError(f"pose relation {relation!r}: choose one of {', '.join(RELATIONS)}")
     if rpe_unit not in ("m", "frames"):
         raise InputError(f"RPE delta unit {rpe_unit!r}: choose m or frames")
+    for traj, what, name in ((reference, "reference", reference_name), (estimate, "estimate", estimate_name)):
+        dup = _duplicate_times(traj.t)
+        if dup:
+            raise InputError(f"{what}{f' {name}' if name else ''}: {dup[0]} poses share one timestamp "
+                             f"(first at t = {dup[1]:.9f} s); time association would pick one arbitrarily")
+    warnings: list[str] = []
     ref_e, est_e = reference.to_evo(), estimate.to_evo()
     try:
         ref_s, est_s = sync.associate_trajectories(ref_e, est_e, max_diff=max_diff, offset_2=t_offset)
@@ -155,15 +184,26 @@ def evaluate_trajectory(
     est_a = copy.deepcopy(est_s)
     T = np.eye(4)
     scale = 1.0
+    applied = align
     try:
         if align in ("se3", "sim3", "scale"):
-            R, t, s = est_a.align(ref_s, correct_scale=align == "sim3", correct_only_scale=align == "scale")
-            scale = float(s)
-            if align != "scale":
-                T[:3, :3] = s * R
-                T[:3, 3] = t
+            try:
+                R, t, s = est_a.align(ref_s, correct_scale=align == "sim3", correct_only_scale=align == "scale")
+            except (GeometryException, np.linalg.LinAlgError) as exc:
+                est_a = copy.deepcopy(est_s)
+                applied = "origin"
+                warnings.append(f"{align} alignment is undetermined ({exc}: the matched positions span less "
+                                "than a plane, e.g. a straight or stationary path); aligned by the first pose "
+                                "(origin) instead")
+                log.warning("trajectory: %s", warnings[-1])
+                T = np.asarray(est_a.align_origin(ref_s), dtype=float)
             else:
-                T[:3, :3] *= s
+                scale = float(s)
+                if align != "scale":
+                    T[:3, :3] = s * R
+                    T[:3, 3] = t
+                else:
+                    T[:3, :3] *= s
         elif align == "origin":
             T = np.asarray(est_a.align_origin(ref_s), dtype=float)
     except (TrajectoryException, np.linalg.LinAlgError, ValueError) as exc:
@@ -174,23 +214,47 @@ def evaluate_trajectory(
     ape.process_data((ref_s, est_a))
     rpe = metrics.RPE(pr, delta=rpe_delta if rpe_unit == "m" else int(rpe_delta),
                       delta_unit=Unit.meters if rpe_unit == "m" else Unit.frames, all_pairs=rpe_all_pairs)
+    rpe_used = (rpe_delta, rpe_unit)
     try:
-        rpe.process_data((ref_s, est_a))
-    except metrics.MetricsException as exc:
+        try:
+            rpe.process_data((ref_s, est_a))
+        except FilterException as exc:
+            if rpe_unit != "m":
+                raise metrics.MetricsException(str(exc)) from None
+            warnings.append(f"no pair of poses is {rpe_delta:g} m apart along the reference ({exc}); RPE over "
+                            "consecutive frames instead")
+            log.warning("trajectory: %s", warnings[-1])
+            rpe = metrics.RPE(pr, delta=1, delta_unit=Unit.frames, all_pairs=rpe_all_pairs)
+            rpe.process_data((ref_s, est_a))
+            rpe_used = (1, "frames")
+    except (metrics.MetricsException, FilterException) as exc:
         raise InputError(f"RPE with delta {rpe_delta} {rpe_unit}: {exc}") from None
     ts = np.asarray(ref_s.timestamps, dtype=float)
     rpe_t = ts[np.asarray(rpe.delta_ids, dtype=int)] if len(rpe.delta_ids) else np.zeros(0)
     res = TrajectoryResult(
         ape=PoseErrors(f"APE {pr.value}", ape.unit.value, _stats(ape), np.asarray(ape.error, float), ts),
         rpe=PoseErrors(f"RPE {pr.value}", rpe.unit.value, _stats(rpe), np.asarray(rpe.error, float), rpe_t),
-        alignment=align, alignment_matrix=T, scale=scale, n_matched=n,
+        alignment=applied, alignment_matrix=T, scale=scale, n_matched=n,
         reference=Trajectory.from_evo(ref_s), estimate_aligned=Trajectory.from_evo(est_a),
-        settings={"max_diff_s": max_diff, "t_offset_s": t_offset, "rpe_delta": rpe_delta, "rpe_unit": rpe_unit,
-                  "rpe_all_pairs": rpe_all_pairs},
+        settings={"reference": reference_name, "estimate": estimate_name, "alignment_requested": align,
+                  "max_diff_s": max_diff, "t_offset_s": t_offset, "rpe_delta": rpe_used[0], "rpe_unit": rpe_used[1],
+                  "rpe_delta_requested": rpe_delta, "rpe_unit_requested": rpe_unit, "rpe_all_pairs": rpe_all_pairs},
+        warnings=warnings,
     )
     log.info("trajectory: %d poses, APE rmse %.4f, RPE rmse %.4f", n, res.ape.statistics["rmse"],
              res.rpe.statistics["rmse"])
     return res
+
+
+def _duplicate_times(t: np.ndarray) -> tuple[int, float] | None:
+    """(number of poses sharing a timestamp with another, the first such time) or None."""
+    t = np.asarray(t, dtype=float)
+    if t.size < 2:
+        return None
+    u, counts = np.unique(t, return_counts=True)
+    if counts.max() < 2:
+        return None
+    return int(counts[counts > 1].sum()), float(u[np.argmax(counts > 1)])
 
 
 def _stats(metric) -> dict:
