@@ -1,0 +1,72 @@
+"""What every stage command shares: ``-o/--output``, ``--config FILE``, ``--allow-empty``,
+deprecated spellings, and turning flags + YAML into the stage's config.
+
+A command collects the flags the user gave (None when not given) as a dict of config fields,
+and `build_config` merges them over the ``--config`` YAML (flags win) and validates the result
+through the stage's pydantic config: a bad value is one line naming the option (exit 2).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import click
+
+from toolkit.stages._base import StageConfig
+
+
+def deprecation(old: str, new: str) -> None:
+    click.echo(f"Warning: {old} is deprecated and will be removed in the next release; use {new}", err=True)
+
+
+def deprecated_alias(old: str, new: str, dest: str, **kwargs) -> Callable:
+    """A hidden option `old` that fills `dest` (the new option's parameter) with a deprecation note."""
+
+    def callback(ctx: click.Context, param: click.Parameter, value):
+        if value is None or value == () or value is False:
+            return None
+        deprecation(old, new)
+        ctx.meta.setdefault("deprecated_values", {})[dest] = value
+        return None
+
+    return click.option(old, f"_deprecated_{dest}", hidden=True, expose_value=False, callback=callback,
+                        help=f"Deprecated spelling of {new}.", **kwargs)
+
+
+def stage_options(output_help: str) -> Callable:
+    """Decorator: -o/--output (+ hidden deprecated --out), --config FILE and --allow-empty."""
+
+    def deco(f: Callable) -> Callable:
+        @functools.wraps(f)
+        def wrapper(*args, **kwargs):
+            ctx = click.get_current_context()
+            for dest, value in ctx.meta.get("deprecated_values", {}).items():
+                if kwargs.get(dest) in (None, (), False):
+                    kwargs[dest] = value
+            return f(*args, **kwargs)
+
+        wrapper = click.option("--allow-empty", is_flag=True, default=None,
+                               help="Accept an empty or all-NaN result (otherwise an error, exit 2).")(wrapper)
+        wrapper = click.option("--config", "config_file", type=click.Path(dir_okay=False), default=None,
+                               help="YAML with the same fields as the flags (paths relative to it); "
+                                    "flags given on the command line override it.")(wrapper)
+        wrapper = deprecated_alias("--out", "-o/--output", "output", type=click.Path())(wrapper)
+        return click.option("-o", "--output", type=click.Path(), default=None, help=output_help)(wrapper)
+
+    return deco
+
+
+def build_config(cls: type[StageConfig], config_file: str | None, values: Mapping[str, Any],
+                 names: dict[str, str] | None = None) -> StageConfig:
+    """The stage config from ``--config`` (if given) with the given flags on top; output required."""
+    given = {k: v for k, v in values.items() if v is not None and v != ()}
+    names = {k: "--" + k.replace("_", "-") for k in cls.model_fields} | (names or {})
+    if config_file is not None:
+        cfg = cls.from_yaml(config_file, given, names)
+    else:
+        cfg = cls.build(given, "options", names)
+    if cfg.output is None:
+        raise click.UsageError("Missing option '-o' / '--output' (or an output field in --config).")
+    return cfg
