@@ -38,8 +38,13 @@ def mirror_theta(t, rpm, ripple=0.004, k=3.0, theta0=1.234):
 
 def make_capture(path, seconds=3.0, rpm=200.0, drift_ppm=25.0, start_s=17.25, seed=0, drop=0.003, dup=0.001,
                  jitter_s=0.00025, prelock_s=0.0, missed_pps=(), seq0=2**32 - 1500, empty_frac=0.05,
-                 host_offset=1.7e9, host_drift_ppm=-8.0, burst_delay=None):
-    """Write a pcap with Livox + encoder streams; returns Truth."""
+                 host_offset=1.7e9, host_drift_ppm=-8.0, burst_delay=None, host_steps=()):
+    """Write a pcap with Livox + encoder streams; returns Truth.
+
+    `host_steps`: ((controller time s, step s), ...) — the host clock is stepped by `step` for
+    every datagram arriving after that time (a leap second, an NTP step); records stay in
+    arrival order, so a step back makes the pcap timestamps go backwards.
+    """
     rng = np.random.default_rng(seed)
     rate = 1 + drift_ppm * 1e-6
     t0, t1 = start_s, start_s + seconds
@@ -100,5 +105,9 @@ def make_capture(path, seconds=3.0, rpm=200.0, drift_ppm=25.0, start_s=17.25, se
     payloads = [pay[i, :lengths[i]].tobytes() for i in range(pay.shape[0])]
     sport = np.r_[np.full(li.size, 65000), np.full(ei.size, 10000)]
     dport = np.r_[np.full(li.size, 56001), np.full(ei.size, 10001)]
-    write_pcap_arrays(path, host, sport, dport, payloads, sort=True)
+    order = np.argsort(host, kind="stable")  # arrival order, by the unstepped host clock
+    host = host[order]
+    for at, step in host_steps:
+        host = host + np.where(host >= host_offset + at * (1 + host_drift_ppm * 1e-6), step, 0.0)
+    write_pcap_arrays(path, host, sport[order], dport[order], [payloads[i] for i in order], sort=False)
     return Truth(t_pt, np.mod(mirror_theta(t_pt - t0, rpm), 2 * np.pi), xyz, ldel, locked, e_us, ldup, edup)

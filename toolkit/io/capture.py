@@ -253,6 +253,9 @@ class CaptureChunk:
     lidar: LidarPackets | None
     encoder: enc_io.EncoderSamples | None
     n_foreign: int = 0  # lidar-port datagrams that are not Livox packets of the capture's data type
+    #: file offset of each encoder sample's record (arrival order shared with `lidar.file_offset`),
+    #: None when the source has no common arrival order of both streams (LVX, bags)
+    encoder_offset: np.ndarray | None = None
 
 
 def lidar_packets_from_rows(rows: np.ndarray, host_time: np.ndarray, file_offset: np.ndarray | None = None
@@ -337,12 +340,14 @@ class PcapCapture:
             lid, foreign = dec(block["livox"])
             e = block["encoder"]
             enc = None
+            enc_offset = np.zeros(0, np.int64)
             if len(e):
                 mask, rows = e.rows(enc_io.PACKET_SIZE)
                 enc = enc_io.decode_encoder_packets(rows, e.host_time[mask])
+                enc_offset = np.delete(e.file_offset[mask], enc.malformed_index)
                 enc.n_malformed += int((~mask).sum())
             seen |= lid is not None or enc is not None
-            yield CaptureChunk(lid, enc, foreign)
+            yield CaptureChunk(lid, enc, foreign, enc_offset)
         dec.check()
         if not seen:
             raise InputError(f"{self.path}: no Livox (UDP port {self.ports['livox']}) or encoder (UDP port "

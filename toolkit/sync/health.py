@@ -48,6 +48,7 @@ def build_health(sync) -> dict:
         "pps": {"livox_wraps": c["wraps"], "missed_pps": c["missed_pps"], "encoder": sync.track.pps_summary(),
                 "helper_loads": sync.helper.loads, "helper_corrections": sync.helper.corrections},
         "rotation_rpm": sync.track.rpm_summary(),
+        "host_clock": sync.hostclock.summary(),
         "time_fit": {"residual_ms": sync.resid.summary(1e3),
                      "transit_lag_ms": None if sync.lag is None else sync.lag * 1e3},
         "methods": {"selected": sync.cfg.method, "disagreeing_packets": c["disagree_packets"],

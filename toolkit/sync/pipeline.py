@@ -33,6 +33,7 @@ from toolkit.sync.flags import (
     FLAG_PRELOCK,
     FLAG_UNHOMED,
 )
+from toolkit.sync.hostclock import HostClockSteps
 from toolkit.sync.timestamps import (
     NS,
     UNKNOWN,
@@ -61,6 +62,7 @@ class SyncConfig(BaseModel):
     max_livox_drift_ppm: float = Field(1000.0, gt=0)
     livox_drift_ppm: float = 0.0  # assumed Livox clock drift until one is measured at a PPS wrap
     series_packets: int = Field(3000, ge=0)  # arrival-order samples kept for the Fig. 7 diagram
+    host_step_threshold_s: float = Field(0.1, gt=0, allow_inf_nan=False)  # host-clock steps above it are undone
 
 
 class _Stat:
@@ -185,6 +187,7 @@ class Synchronizer:
         self.track = EncoderTrack(cfg.counts_per_rev, cfg.encoder_rate_hz, cfg.max_gap_s, cfg.smooth_window,
                                   cfg.count_offset, cfg.reorder_window_s)
         self.clock = HostClockMap()
+        self.hostclock = HostClockSteps(cfg.host_step_threshold_s)
         self.helper = HelperRegister()
         self.rate: LidarRate | None = None
         self.lag: float | None = None
@@ -211,13 +214,19 @@ class Synchronizer:
     # ------------------------------------------------------------------------------------ input
     def feed(self, chunk: CaptureChunk) -> list:
         """Process one chunk; returns the point tables (or `PointJob`s, when deferred) that became final."""
+        out: list = []
+        for part in self.hostclock.feed(chunk):  # host-clock steps undone first (held for a look-ahead)
+            self._feed_chunk(part)
+            out.extend(self._emit_ready(final=False))
+        return out
+
+    def _feed_chunk(self, chunk: CaptureChunk) -> None:
         self.c["livox_foreign"] += chunk.n_foreign
         enc = chunk.encoder
         if enc is not None and len(enc):
             self._feed_encoder(enc)
         if chunk.lidar is not None and len(chunk.lidar):
             self._feed_lidar(chunk.lidar, enc)
-        return self._emit_ready(final=False)
 
     def _feed_encoder(self, enc: EncoderSamples) -> None:
         self.track.add(enc)
@@ -456,6 +465,8 @@ class Synchronizer:
 
     def finish(self) -> list:
         """Flush everything still pending (end of the capture)."""
+        for part in self.hostclock.finish():
+            self._feed_chunk(part)
         return self._emit_ready(final=True)
 
     # ------------------------------------------------------------------------------------ health
