@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import TypeVar
 
 from toolkit.errors import InputError
-from toolkit.io.atomic import write_json_atomic
+from toolkit.io.atomic import _umask, write_json_atomic
 from toolkit.stages._base import STAGE_JSON, StageConfig, StageResult, read_stage_json, stage_json_path
 
 log = logging.getLogger(__name__)
@@ -163,6 +163,7 @@ def execute(config: StageConfig, compute: Callable[[Path | None], R]) -> R:
     remove_stale(final)
     final.parent.mkdir(parents=True, exist_ok=True)
     tmpdir = Path(tempfile.mkdtemp(prefix=f".{final.name}{TMP_TAG}", dir=final.parent))
+    os.chmod(tmpdir, 0o777 & ~_umask())  # mkdtemp's 0700 would stay on a renamed output folder
     try:
         hasher = _Hasher(inputs)
         tmp_out = tmpdir / final.name if config.OUTPUT_KIND == "file" else tmpdir

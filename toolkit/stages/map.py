@@ -1,0 +1,329 @@
+"""Stage ``map``: motion unwarping, submaps, NDT and the factor graph (paper §5).
+
+The driver that used to live in ``cli/map.py``: the mapping YAML (``toolkit.mapping.config``),
+the trajectory sources (CSV, bag odometry, EKF over wheel odometry + IMU, KISS-ICP), the lidar
+stream (mirror point table through `toolkit.stages.projection`, or a VLP-16 pcap), and the
+outputs ``trajectory_tum.txt``, ``map.ply`` (+ ``map.las``) and ``graph.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import ClassVar, Literal
+
+import numpy as np
+from pydantic import Field
+
+from toolkit.errors import InputError
+from toolkit.stages._base import StageConfig, StageResult, arg_path
+from toolkit.stages._runner import execute
+
+log = logging.getLogger(__name__)
+
+
+def load_config(path: str | Path):
+    """Read and validate the mapping YAML; paths are resolved relative to it and must exist."""
+    from pydantic import ValidationError
+
+    from toolkit.io.config_yaml import load_yaml, validation_error
+    from toolkit.mapping.config import MapConfig
+
+    p = Path(path)
+    data = load_yaml(p, "mapping config")
+    if not isinstance(data, dict):
+        raise InputError(f"{p}: expected a mapping of sections (lidar, trajectory, mapping, output)")
+    try:
+        cfg = MapConfig.model_validate(data)
+    except ValidationError as exc:
+        raise validation_error(exc, str(p)) from None
+    base = p.resolve().parent
+
+    def resolve(v: str | None) -> str | None:
+        return None if v is None else str((base / v).resolve())
+
+    for sec, names in (("lidar", ("points", "calibration", "pcap", "time_offset_file")), ("trajectory", ("csv", "bag"))):
+        obj = getattr(cfg, sec)
+        for n in names:
+            v = resolve(getattr(obj, n))
+            if v is not None and not Path(v).exists():
+                raise InputError(f"{p}: {sec}.{n}: file not found: {v}")
+            setattr(obj, n, v)
+    return cfg
+
+
+# ----------------------------------------------------------------------------------- inputs
+def _read_csv_trajectory(path: str, offset: float):
+    from toolkit.unwarp import Trajectory
+
+    try:
+        a = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except ValueError as exc:
+        raise InputError(f"{path}: not a t,x,y,z,qx,qy,qz,qw CSV ({exc})") from None
+    if a.shape[1] != 8:
+        raise InputError(f"{path}: expected 8 columns t,x,y,z,qx,qy,qz,qw, found {a.shape[1]}")
+    a[:, 0] += offset
+    keep = np.r_[True, np.diff(a[:, 0]) > 0]
+    return Trajectory.from_tum(a[keep])
+
+
+def _trajectory_from_bag(cfg):
+    from toolkit.io.rosbag import read_odometry
+    from toolkit.unwarp import Trajectory
+
+    t, poses, _ = read_odometry(cfg.bag, cfg.odometry_topic)
+    if len(t) < 2:
+        raise InputError(f"{cfg.bag}: topic {cfg.odometry_topic}: fewer than two odometry messages")
+    t = t + cfg.time_offset_s
+    keep = np.r_[True, np.diff(t) > 0]
+    return Trajectory(t[keep], poses[keep])
+
+
+def _imu(cfg):
+    from scipy.spatial.transform import Rotation
+
+    from toolkit.io.rosbag import read_imu
+
+    t, q, w, a = read_imu(cfg.bag, cfg.imu_topic)
+    if len(t) < 2:
+        raise InputError(f"{cfg.bag}: topic {cfg.imu_topic}: fewer than two IMU messages")
+    return t + cfg.time_offset_s, Rotation.from_quat(q), w, a
+
+
+def _ekf_from_bag(cfg):
+    from toolkit.io.rosbag import read_odometry
+    from toolkit.sim.robot import AhrsReadings, WheelOdometry, ekf_localization
+    from toolkit.unwarp import Trajectory
+
+    t, poses, twist = read_odometry(cfg.bag, cfg.wheel_topic)
+    if len(t) < 2:
+        raise InputError(f"{cfg.bag}: topic {cfg.wheel_topic}: fewer than two wheel odometry messages")
+    t = t + cfg.time_offset_s
+    odom = WheelOdometry(t, Trajectory(t, poses), twist[:, 0], twist[:, 5])
+    ti, q, w, a = _imu(cfg)
+    imu = AhrsReadings(ti, q, w, a, np.ones(len(ti), bool))
+    return ekf_localization(odom, imu)
+
+
+def _attitude(cfg, trajectory):
+    from toolkit.unwarp import Trajectory
+
+    if cfg.attitude in ("none", "accelerometer"):
+        return None
+    if cfg.attitude == "trajectory":
+        return trajectory
+    t, q, _, _ = _imu(cfg.trajectory)
+    poses = np.tile(np.eye(4), (len(t), 1, 1))
+    poses[:, :3, :3] = q.as_matrix()
+    keep = np.r_[True, np.diff(t) > 0]
+    return Trajectory(t[keep], poses[keep])
+
+
+def iter_sensor_chunks(cfg) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(points in the sensor frame, t, sweep angle) chunks of the lidar stream, filtered."""
+    lid = cfg.lidar
+    if lid.kind == "mirror":
+        from toolkit.io.calibration_file import load_calibration
+        from toolkit.io.tables import iter_table_chunks
+        from toolkit.stages.projection import project_chunk
+
+        calib = load_calibration(lid.calibration)
+        row = 0
+        for ch in iter_table_chunks(lid.points, columns=["t", "x", "y", "z", "angle"], chunk_rows=lid.chunk_rows):
+            n = len(ch["t"])
+            sel = np.flatnonzero((row + np.arange(n)) % lid.decimate == 0)
+            row += n
+            pc = project_chunk({k: v[sel] for k, v in ch.items()}, calib)
+            P = np.column_stack([pc["x"], pc["y"], pc["z"]])
+            r = np.linalg.norm(P, axis=1)
+            ok = np.isfinite(r) & (r >= lid.min_range_m) & (r <= lid.max_range_m)
+            yield P[ok], pc["t"][ok], pc["angle"][ok]
+    else:
+        from toolkit.io.velodyne import iter_velodyne_pcap
+
+        offset = lid.time_offset_s
+        if lid.time_offset_file:
+            offset = float(json.loads(Path(lid.time_offset_file).read_text())["utc_minus_controller_s"])
+        row = 0
+        for vp in iter_velodyne_pcap(lid.pcap):
+            P = np.column_stack([vp.x, vp.y, vp.z])
+            t = vp.t - offset
+            n = len(t)
+            sel = (row + np.arange(n)) % lid.decimate == 0
+            row += n
+            r = np.linalg.norm(P, axis=1)
+            ok = sel & np.isfinite(r) & (r >= lid.min_range_m) & (r <= lid.max_range_m)
+            ang = np.mod(np.arctan2(P[:, 0], P[:, 1]), 2 * np.pi)
+            order = np.argsort(t[ok], kind="stable")
+            yield P[ok][order], t[ok][order], ang[ok][order]
+
+
+# ------------------------------------------------------------------------------------- stage
+class MapStageConfig(StageConfig):
+    """``mirrorlidar map CONFIG.yaml -o OUTDIR``: the mapping YAML (its own pydantic model,
+    ``toolkit.mapping.config.MapConfig``) and the output folder."""
+
+    COMMAND: ClassVar[tuple[str, ...]] = ("map",)
+    INPUTS: ClassVar[tuple[str, ...]] = ("map_config",)
+    OUTPUT_KIND: ClassVar[Literal["file", "folder"]] = "folder"
+
+    map_config: Path = Field(description="Mapping YAML (lidar, trajectory, attitude, mapping, output sections).")
+
+    def input_files(self) -> dict[str, Path]:
+        out = super().input_files()
+        try:
+            cfg = load_config(self.map_config)
+        except InputError:
+            return out
+        for sec, names in (("lidar", ("points", "calibration", "pcap", "time_offset_file")),
+                           ("trajectory", ("csv", "bag"))):
+            for n in names:
+                v = getattr(getattr(cfg, sec), n)
+                if v is not None:
+                    out[f"{sec}.{n}"] = Path(v)
+        return out
+
+    def cli_args(self) -> list[str]:
+        return [arg_path(self.map_config)]
+
+
+class MapResult(StageResult):
+    """The optimised trajectory, the map points and the factor graph summary (graph.json)."""
+
+    CONFIG = MapStageConfig
+
+    def __init__(self, config: MapStageConfig, statistics: dict, trajectory, xyz: np.ndarray,
+                 fields: dict[str, np.ndarray], graph: dict, las: bool = False) -> None:
+        super().__init__(config, statistics)
+        self.trajectory, self.xyz, self.fields, self.graph, self.las = trajectory, xyz, fields, graph, las
+
+    def is_empty(self) -> bool:
+        return len(self.xyz) == 0
+
+    def empty_reason(self) -> str:
+        return f"{self.config.map_config}: the map holds no point"
+
+    def save(self, path) -> list[Path]:
+        from toolkit.io.atomic import write_json_atomic
+        from toolkit.io.clouds import write_cloud
+        from toolkit.io.trajectory import write_tum
+
+        out = Path(path)
+        out.mkdir(parents=True, exist_ok=True)
+        write_tum(out / "trajectory_tum.txt", self.trajectory)
+        write_cloud(out / "map.ply", self.xyz, self.fields)
+        files = [out / "trajectory_tum.txt", out / "map.ply"]
+        if self.las:
+            write_cloud(out / "map.las", self.xyz, self.fields)
+            files.append(out / "map.las")
+        write_json_atomic(out / "graph.json", self.graph)
+        return files + [out / "graph.json"]
+
+    @classmethod
+    def _load(cls, path: Path, config: StageConfig) -> MapResult:
+        from toolkit.io.clouds import read_cloud
+        from toolkit.io.trajectory import read_tum
+
+        c = read_cloud(path / "map.ply")
+        graph = json.loads((path / "graph.json").read_text(encoding="utf-8"))
+        stats = dict(graph.get("summary", {}))
+        return cls(config, stats, read_tum(path / "trajectory_tum.txt"), c.xyz,  # type: ignore[arg-type]
+                   {k: np.asarray(v) for k, v in c.fields.items()}, graph, (path / "map.las").is_file())
+
+
+def build(cfg, progress=None) -> tuple[dict, object, np.ndarray, dict, dict]:
+    """The whole mapping computation from a validated MapConfig (nothing written):
+    (summary, trajectory (TUM type), map xyz, map fields, graph.json dict)."""
+    from toolkit.geometry.tait_bryan import pose_from_tait_bryan
+    from toolkit.io.trajectory import Trajectory as TumTrajectory
+    from toolkit.mapping.kiss import iter_sweeps, kiss_icp_odometry
+    from toolkit.mapping.pipeline import build_map, corrected_trajectory, map_points
+    from toolkit.mapping.submaps import SubmapBuilder
+
+    t_start = time.perf_counter()
+    ext = pose_from_tait_bryan(np.asarray(cfg.lidar.extrinsic_tait_bryan, dtype=np.float64))
+    tr = cfg.trajectory
+    secs = {}
+    if tr.source == "csv":
+        traj = _read_csv_trajectory(tr.csv, tr.time_offset_s)
+    elif tr.source == "bag":
+        traj = _trajectory_from_bag(tr)
+    elif tr.source == "ekf":
+        traj = _ekf_from_bag(tr)
+    else:
+        t0 = time.perf_counter()
+        sweeps = iter_sweeps(iter_sensor_chunks(cfg))
+        gyro = None
+        if tr.kiss_gyro and tr.bag is not None:
+            t_imu, _, w_imu, _ = _imu(tr)
+            gyro = (t_imu, w_imu)
+        traj = kiss_icp_odometry(sweeps, ext, voxel_size=tr.kiss_voxel_m, max_range=tr.kiss_max_range_m,
+                                 min_range=cfg.lidar.min_range_m, progress=progress,
+                                 sweeps_per_frame=tr.kiss_sweeps_per_frame, gyro=gyro)
+        if tr.bag is not None:  # the map frame: the platform odometry's frame at the first frame
+            traj = traj.transformed(left=_trajectory_from_bag(tr).interpolate(traj.t[:1])[0])
+        secs["kiss_icp"] = time.perf_counter() - t0
+    attitude = _attitude(cfg, traj)
+    accel = None
+    if cfg.attitude == "accelerometer":
+        t_imu, _, _, f_imu = _imu(cfg.trajectory)
+        accel = (t_imu, f_imu)
+    opts = cfg.mapping.options(ahrs=attitude is not None or accel is not None, map_voxel_m=cfg.output.map_voxel_m)
+    t0 = time.perf_counter()
+    builder = SubmapBuilder(traj, opts.submap_distance_m, ext, voxel_m=opts.submap_voxel_m)
+    n_in = 0
+    chunks = iter_sensor_chunks(cfg)
+    for P, t, _ in (progress(chunks, desc="unwarp", unit="chunk") if progress else chunks):
+        builder.add(P, t)
+        n_in += len(t)
+    subs = builder.finish()
+    secs["unwarp_submaps"] = time.perf_counter() - t0
+    if len(subs) < 2:
+        raise InputError(f"{cfg.lidar.points or cfg.lidar.pcap}: the lidar stream and the trajectory overlap in "
+                         f"fewer than two submaps ({n_in} points)")
+    result = build_map(subs, attitude, opts, progress=progress, trajectory=traj, accelerometer=accel)
+    secs.update(result.seconds)
+    t0 = time.perf_counter()
+    final = corrected_trajectory(traj, result)
+    xyz, ids, tt = map_points(subs, result, cfg.output.map_voxel_m)
+    fields = {"submap_id": ids.astype(np.int32), "t": tt}
+    secs["map_points"] = time.perf_counter() - t0
+    secs["total"] = time.perf_counter() - t_start
+    graph = result.graph_json()
+    graph["seconds"] = secs
+    graph["input"] = {"lidar_kind": cfg.lidar.kind, "trajectory_source": tr.source, "attitude": cfg.attitude,
+                      "points_used": n_in, "map_points": int(len(xyz)),
+                      "duration_s": float(traj.t[-1] - traj.t[0])}
+    acc = sum(1 for m in result.matches if m.accepted)
+    summary = {"nodes": len(subs), "ndt_candidates": len(result.matches), "ndt_accepted": acc,
+               "loop_closures": graph["factors"]["ndt_loop"], "map_points": int(len(xyz)), "points_used": n_in,
+               "seconds": secs["total"], "duration_s": graph["input"]["duration_s"]}
+    return summary, TumTrajectory(final.t, final.poses), xyz, fields, graph
+
+
+def run_map(config: MapStageConfig, progress=None) -> MapResult:
+    """Map from the YAML named by `config`; written into ``config.output`` when given."""
+    cfg = load_config(config.map_config)
+
+    def compute(out: Path | None) -> MapResult:
+        summary, traj, xyz, fields, graph = build(cfg, progress=progress)
+        return MapResult(config, summary, traj, xyz, fields, graph, las=cfg.output.las)
+
+    return execute(config, compute)
+
+
+def map_from_config(cfg, out_dir: str | Path, progress=None, map_config: str | Path | None = None) -> dict:
+    """A validated MapConfig mapped into `out_dir` (the former ``cli.map.run_map``); returns the summary.
+
+    With `map_config` (the YAML it came from) the folder gets its stage.json as from `run_map`.
+    """
+    config = MapStageConfig(map_config=Path(map_config) if map_config else Path("map.yaml"), output=Path(out_dir))
+
+    def compute(out: Path | None) -> MapResult:
+        summary, traj, xyz, fields, graph = build(cfg, progress=progress)
+        return MapResult(config, summary, traj, xyz, fields, graph, las=cfg.output.las)
+
+    return execute(config, compute).statistics
