@@ -1,7 +1,7 @@
-"""Matplotlib (Agg) figures for the report, saved atomically as PNG; blank-figure check.
+"""Matplotlib figures for the report, saved atomically as PNG; blank-figure check.
 
-Figures are made with :class:`matplotlib.figure.Figure` directly (no pyplot global state), so
-building many reports in one process leaks nothing.
+Figures are :class:`matplotlib.figure.Figure` objects on their own Agg canvas (no pyplot, no
+global backend change at import), so building many reports in one process leaks nothing.
 """
 
 from __future__ import annotations
@@ -9,13 +9,11 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg", force=False)
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-
-from toolkit.io.atomic import atomic_path  # noqa: E402
+from toolkit.io.atomic import atomic_path
 
 BLUE = "#3a7dc9"
 RED = "#c0392b"
@@ -25,6 +23,7 @@ GREY = "#7f8c8d"
 def new_figure(width: float = 6.4, height: float = 3.8, ncols: int = 1, nrows: int = 1, **subplot_kw):
     """A constrained-layout figure and its axes (an array when there is more than one)."""
     fig = Figure(figsize=(width, height), dpi=110, layout="constrained")
+    FigureCanvasAgg(fig)
     axes = fig.subplots(nrows, ncols, squeeze=True, **subplot_kw)
     return fig, axes
 

@@ -54,3 +54,20 @@ def test_ceiling_mask_drops_only_a_ceiling():
     outdoor = rng.uniform(0, 30, 1000)  # no slab: nothing removed (but the top 0.5 % outliers)
     assert ceiling_mask(outdoor).mean() == 1.0
     assert ceiling_mask(np.zeros(500)).all()  # a flat cloud is all "slab": kept whole
+
+
+def test_importing_figure_modules_leaves_the_global_backend_alone():
+    import subprocess
+    import sys
+
+    code = ("import sys, matplotlib\n"
+            "matplotlib.rcParams['backend'] = 'svg'\n"
+            "import toolkit.evaluation.figures, toolkit.evaluation.c2c, toolkit.evaluation.planes\n"
+            "import reports.figures, reports.build\n"
+            "from toolkit.evaluation.figures import new_figure, save_figure, close\n"
+            "fig = new_figure(); fig.add_subplot().plot([0, 1]); import tempfile, pathlib\n"
+            "d = pathlib.Path(tempfile.mkdtemp()); save_figure(fig, d, 'x'); close(fig)\n"
+            "assert (d / 'x.png').stat().st_size > 500\n"
+            "print(matplotlib.rcParams['backend'], 'matplotlib.pyplot' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["svg", "False"]

@@ -1,24 +1,27 @@
-"""Matplotlib (Agg) helpers shared by the evaluations: every figure is saved as PNG and SVG."""
+"""Matplotlib helpers shared by the evaluations: every figure is saved as PNG and SVG.
+
+Figures are :class:`matplotlib.figure.Figure` objects drawn on their own Agg canvas, never
+pyplot's: importing this module does not touch the global backend (a user's interactive
+session keeps its own), and no figure is registered anywhere, so nothing leaks.
+"""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg", force=False)
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from toolkit.io.atomic import atomic_path  # noqa: E402
+from toolkit.io.atomic import atomic_path
 
 
 def new_figure(width: float = 6.4, height: float = 4.4):
     """A figure not registered with pyplot's global state (no leaks across many saves)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(width, height), dpi=120, layout="constrained")
+    FigureCanvasAgg(fig)  # its own canvas: savefig never needs pyplot's backend
     return fig
 
 
@@ -52,5 +55,11 @@ def histogram_figure(values: np.ndarray, xlabel: str, title: str, bins: int = 10
 
 
 def close(fig) -> None:
-    """Release a figure made by :func:`new_figure` (or by pyplot)."""
-    plt.close(fig)
+    """Release a figure made by :func:`new_figure` (or by pyplot, if a caller made one there)."""
+    import sys
+
+    pyplot = sys.modules.get("matplotlib.pyplot")  # only if someone already imported it
+    if pyplot is not None and getattr(fig.canvas, "manager", None) is not None:  # a pyplot figure
+        pyplot.close(fig)
+    else:
+        fig.clear()
