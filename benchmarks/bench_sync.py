@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 def make_capture(path: Path, seconds: int, seed: int = 0) -> int:
     """Stream a synthetic capture of `seconds` to `path` one second at a time; returns Livox points."""
+    from toolkit.constants import COUNTS_PER_REV
     from toolkit.io.encoder import encode_encoder_packets
     from toolkit.io.livox import encode_livox_packets
     from toolkit.io.pcap import PcapWriter
@@ -50,8 +51,8 @@ def make_capture(path: Path, seconds: int, seed: int = 0) -> int:
             lp = encode_livox_packets(frac, xyz, 100, data_type=0, timestamp_type=4)
             n_points += lp.shape[0] * 100
             e_us = np.arange(int(t0 * 1000), int((t0 + 1) * 1000)) * 1000
-            pos = np.floor((1.234 + 2 * np.pi * 200 / 60 * (e_us * 1e-6 - start)) / (2 * np.pi) * 15200)
-            ep = encode_encoder_packets(np.arange(e_us.size) + s * 1000, e_us, np.mod(pos, 15200).astype(np.int64),
+            pos = np.floor((1.234 + 2 * np.pi * 200 / 60 * (e_us * 1e-6 - start)) / (2 * np.pi) * COUNTS_PER_REV)
+            ep = encode_encoder_packets(np.arange(e_us.size) + s * 1000, e_us, np.mod(pos, COUNTS_PER_REV).astype(np.int64),
                                         1 | 4 * ((e_us % 1_000_000) < 50_000))
 
             def deliver(send, lat):

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from toolkit.constants import COUNTS_PER_REV
 from toolkit.errors import InputError
 from toolkit.io.encoder import (
     ENCODER_DTYPE,
@@ -32,7 +33,7 @@ def test_round_trip_and_seq_wrap(tmp_path):
     n = 5000
     seq = np.arange(n, dtype=np.int64) + (1 << 32) - 100  # wraps inside
     t = np.arange(n, dtype=np.uint64) * 1000 + 123
-    c = rng.integers(0, 15200, n)
+    c = rng.integers(0, COUNTS_PER_REV, n)
     f = rng.integers(0, 8, n)
     pk = encode_encoder_packets(seq, t, c, f)
     s = decode_encoder_packets(pk)

@@ -16,6 +16,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
+from toolkit.constants import COUNTS_PER_REV
 from toolkit.errors import InputError
 from toolkit.io.clouds import lzf_compress, lzf_decompress, read_cloud, write_cloud
 from toolkit.io.csvlog import LOG_COLUMNS, LOG_HEADER, read_log, write_log
@@ -82,7 +83,7 @@ def test_encoder_decode_counts_bad_magic(n, edits, seed):
     rng = np.random.default_rng(seed)
     seq = rng.integers(0, 2**32, n)
     tus = rng.integers(0, 2**40, n)
-    cnt = rng.integers(0, 15200, n)
+    cnt = rng.integers(0, COUNTS_PER_REV, n)
     mat = encode_encoder_packets(seq, tus, cnt).copy()
     if n:
         raw = bytearray(mat.tobytes())

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from toolkit.constants import COUNTS_PER_REV
 from toolkit.io.encoder import FLAG_HOMED, FLAG_PPS, FLAG_ZERO_PULSE, encode_encoder_packets
 from toolkit.io.livox import encode_livox_packets
 from toolkit.io.lvx import write_lvx
@@ -19,7 +20,7 @@ from toolkit.io.pcap import write_pcap_arrays
 T0, T1 = 5.2, 7.6
 HOST_OFFSET = 1.7e9
 RPM = 180.0
-CPR = 15200
+CPR = COUNTS_PER_REV
 
 
 def livox_packets(seed: int = 0, t1: float = T1) -> tuple[np.ndarray, np.ndarray]:

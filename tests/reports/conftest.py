@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from toolkit.constants import COUNTS_PER_REV
 from toolkit.io.clouds import write_cloud
 
 
@@ -45,7 +46,7 @@ def make_run(root: Path, seed: int = 1, n_map: int = 12000) -> Path:
                  "damping": 1e-3, "accepted": True} for i in range(12)]
         (run / "calibration" / f"calib_{model}.json").write_text(json.dumps({
             "model": model, "mirror_plane": [0.0, 0.6088, 0.7934, -0.119],
-            "axis": {"py": 0.001, "pz": -0.002, "fi": 0.003, "ka": 0.001}, "counts_per_rev": 15200,
+            "axis": {"py": 0.001, "pz": -0.002, "fi": 0.003, "ka": 0.001}, "counts_per_rev": COUNTS_PER_REV,
             "stations": {"s2": {"pose_tait_bryan": [1, 2, 0.5, 0, 1.5707, 0.1], "role": "calibration",
                                 "rms_m": rms, "n_correspondences": 5000},
                          "s1": {"pose_tait_bryan": [4, 2, 0.5, 0, 1.5707, 0.2], "role": "validation",

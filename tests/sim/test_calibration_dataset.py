@@ -9,6 +9,7 @@ import open3d as o3d
 import pytest
 import yaml
 
+from toolkit.constants import COUNTS_PER_REV
 from toolkit.geometry.plane import fit_plane_pca
 from toolkit.geometry.tait_bryan import pose_from_tait_bryan
 from toolkit.io.calibration_file import load_calibration
@@ -64,7 +65,7 @@ def test_noisy_logs_have_livox_noise(dataset):
     assert r.std() == pytest.approx(0.02, rel=0.1)
     # host-side angle: interpolated encoder counts, within a count or two of the truth
     dth = (log["angle"] - exact["angle"] + np.pi) % (2 * np.pi) - np.pi
-    assert np.abs(dth).max() < 2.5 * 2 * np.pi / 15200
+    assert np.abs(dth).max() < 2.5 * 2 * np.pi / COUNTS_PER_REV
     P = calib.project(xyz, log["angle"], calib.station_pose("s2"))
     Q = calib.project(np.column_stack([exact["x"], exact["y"], exact["z"]]), exact["angle"], calib.station_pose("s2"))
     assert np.median(np.linalg.norm(P - Q, axis=1)) < 0.04

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from toolkit.constants import COUNTS_PER_REV
 from toolkit.io import encoder as enc_io
 from toolkit.io import livox as livox_io
 from toolkit.io import pcap as pcap_io
@@ -58,9 +59,9 @@ def test_encoder_stream_to_spec(capture):
     t = t_us * 1e-6 - rig.clock.controller_start_s
     from toolkit.sim.rig import mirror_angle
 
-    expect = np.floor(mirror_angle(rig, t) / (2 * np.pi) * 15200).astype(np.int64) % 15200
+    expect = np.floor(mirror_angle(rig, t) / (2 * np.pi) * COUNTS_PER_REV).astype(np.int64) % COUNTS_PER_REV
     np.testing.assert_array_equal(count, expect)
-    assert np.all(count < 15200) and np.all(flags & 1)
+    assert np.all(count < COUNTS_PER_REV) and np.all(flags & 1)
     # zero-pulse flag exactly on the packets where the count wrapped (consecutive packets)
     consecutive = np.diff(seq_u) == 1
     wrapped = np.diff(count) < 0
@@ -157,7 +158,7 @@ def test_spherical_packets_lvx_and_csv(tmp_path):
     assert len(log["x"]) == len(truth["x"])
     np.testing.assert_allclose(log["t"], truth["t_controller"], atol=1e-9)
     dth = (log["angle"] - truth["angle"] + np.pi) % (2 * np.pi) - np.pi
-    assert np.abs(dth).max() < 2.5 * 2 * np.pi / 15200
+    assert np.abs(dth).max() < 2.5 * 2 * np.pi / COUNTS_PER_REV
 
 
 def test_homing_before_the_first_zero_pulse():

@@ -12,11 +12,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from toolkit.constants import COUNTS_PER_REV
 from toolkit.io.encoder import encode_encoder_packets
 from toolkit.io.livox import encode_livox_packets
 from toolkit.io.pcap import write_pcap_arrays
 
-N_CPR = 15200
+N_CPR = COUNTS_PER_REV
 
 
 @dataclass

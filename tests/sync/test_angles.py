@@ -2,10 +2,11 @@
 
 import numpy as np
 
+from toolkit.constants import COUNTS_PER_REV
 from toolkit.io.encoder import FLAG_HOMED, decode_encoder_packets, encode_encoder_packets
 from toolkit.sync.angles import EncoderTrack, local_quadratic
 
-N = 15200
+N = COUNTS_PER_REV
 
 
 def _samples(theta_fn, t0=5.0, seconds=2.0, drop=0.0, seed=0, flags=FLAG_HOMED):

@@ -15,6 +15,7 @@ from typing import Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from toolkit.constants import COUNTS_PER_REV, NOMINAL_TILT_DEG
 from toolkit.errors import InputError
 
 
@@ -85,7 +86,7 @@ class SolverConfig(_Strict):
     coarse_points_per_station: int = Field(8000, ge=100, description="points per station at all but the last radius")
     normal_knn: int = Field(20, ge=5, le=200)
     azimuth_step_deg: float = Field(10.0, gt=0.0, le=90.0)
-    nominal_tilt_deg: float = Field(52.5, gt=0.0, lt=90.0, description="mirror tilt of the design (no initial mirror)")
+    nominal_tilt_deg: float = Field(NOMINAL_TILT_DEG, gt=0.0, lt=90.0, description="mirror tilt of the design (no initial mirror)")
     nominal_distance_m: float = Field(0.15, gt=0.0, description="where the mirror crosses the optical axis")
     refine_initial: bool = Field(True, description="also refine a given initial mirror's tilt/azimuth by the NN score")
     tilt_search_deg: float = Field(4.0, ge=0.0, le=20.0, description="tilt searched ± this about the nominal (0: off)")
@@ -116,7 +117,9 @@ class CalibrationConfig(_Strict):
 
     ground_truth: Path
     model: Literal["physical", "paper"] = "physical"
-    counts_per_rev: int = Field(15200, ge=1)
+    counts_per_rev: int = Field(COUNTS_PER_REV, ge=1)
+    encoder_harmonics: int | None = Field(
+        None, ge=0, le=8, description="harmonics K of the encoder error (0: off; absent: 2 when the data allow)")
     initial: InitialConfig | None = None
     stations: list[StationConfig]
     validation: list[StationConfig] = Field(default_factory=list)

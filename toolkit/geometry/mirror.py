@@ -23,12 +23,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from toolkit.constants import COUNTS_PER_REV, NOMINAL_DISTANCE_M, NOMINAL_TILT_DEG
 from toolkit.geometry.se3 import skew
 from toolkit.geometry.tait_bryan import pose_from_tait_bryan, rot_x
 
-COUNTS_PER_REV = 15200
-NOMINAL_TILT_DEG = 52.5
-NOMINAL_DISTANCE_M = 0.15
 MODELS = ("physical", "paper")
 
 _EY = skew(np.array([0.0, 1.0, 0.0]))
@@ -54,6 +52,34 @@ def nominal_mirror_plane(normal_azimuth_rad: float = 0.0,
 def angle_from_counts(count: np.ndarray, counts_per_rev: int = COUNTS_PER_REV) -> np.ndarray:
     """Encoder angle θ = 2π·count / counts_per_rev (DESIGN.md §3)."""
     return 2.0 * np.pi * np.asarray(count, dtype=float) / counts_per_rev
+
+
+def encoder_angle(reading: np.ndarray, harmonics: np.ndarray | None = None) -> np.ndarray:
+    """Mirror angle θ from the encoder reading r with harmonic errors (issue 17):
+    θ = r + Σ_k (a_k cos k·r + b_k sin k·r), k = 1..K, `harmonics` = (a_1, b_1, a_2, b_2, ...).
+
+    A ring encoder mounted off-centre errs by a first harmonic, an elliptic ring by a second.
+    The constant term is left out: it is the mirror normal's azimuth about the axis.
+    """
+    r = np.asarray(reading, dtype=float)
+    if harmonics is None or len(harmonics) == 0:
+        return r
+    h = np.asarray(harmonics, dtype=float).reshape(-1, 2)
+    out = r.copy()
+    for k, (a, b) in enumerate(h, start=1):  # loop over K (≤ a few), vectorised over points
+        out += a * np.cos(k * r) + b * np.sin(k * r)
+    return out
+
+
+def harmonic_basis(reading: np.ndarray, n_harmonics: int) -> np.ndarray:
+    """dθ/d(a_1, b_1, ..., a_K, b_K) at readings r: (N, 2K) columns cos k·r, sin k·r."""
+    r = np.asarray(reading, dtype=float).reshape(-1)
+    k = np.arange(1, n_harmonics + 1)
+    kr = r[:, None] * k[None, :]
+    out = np.empty((r.shape[0], 2 * n_harmonics))
+    out[:, 0::2] = np.cos(kr)
+    out[:, 1::2] = np.sin(kr)
+    return out
 
 
 def mirror_plane_at(mirror_plane: np.ndarray, axis_T: np.ndarray, theta: np.ndarray) -> np.ndarray:

@@ -35,7 +35,6 @@ log = logging.getLogger(__name__)
 
 MAGIC = b"ENC1"
 PACKET_SIZE = 24
-COUNTS_PER_REV = 15200
 FLAG_HOMED = 0x01
 FLAG_ZERO_PULSE = 0x02
 FLAG_PPS = 0x04

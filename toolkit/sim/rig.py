@@ -22,13 +22,12 @@ from collections.abc import Callable
 
 import numpy as np
 
+from toolkit.constants import COUNTS_PER_REV
 from toolkit.geometry import mirror as mirror_model
 from toolkit.sim import livox
 from toolkit.sim.scenes import Scene
 
 log = logging.getLogger(__name__)
-
-COUNTS_PER_REV = 15200
 
 #: truth calibration of the simulated rig (mirror frame plane + axis), near the nominal design
 TRUE_MIRROR_PLANE = tuple(float(v) for v in mirror_model.nominal_mirror_plane(np.radians(-63.0), 52.3, 0.1486))

@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from toolkit.io.encoder import COUNTS_PER_REV, FLAG_HOMED, FLAG_PPS, EncoderSamples
+from toolkit.constants import COUNTS_PER_REV
+from toolkit.io.encoder import FLAG_HOMED, FLAG_PPS, EncoderSamples
 
 log = logging.getLogger(__name__)
 

@@ -20,6 +20,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, Field
 
+from toolkit.constants import COUNTS_PER_REV
 from toolkit.io.capture import CaptureChunk, LidarPackets, PacketSelection
 from toolkit.io.encoder import EncoderSamples
 from toolkit.sync._kernels import cartesian_points
@@ -51,7 +52,7 @@ class SyncConfig(BaseModel):
     """Options of the sync stage."""
 
     method: Literal["robust", "helper"] = "robust"
-    counts_per_rev: int = Field(15200, gt=0)
+    counts_per_rev: int = Field(COUNTS_PER_REV, gt=0)
     encoder_rate_hz: float = Field(1000.0, gt=0)
     max_gap_s: float = Field(0.005, gt=0)
     smooth_window: int = Field(9, ge=0)
