@@ -118,8 +118,6 @@ class CalibrationConfig(_Strict):
     ground_truth: Path
     model: Literal["physical", "paper"] = "physical"
     counts_per_rev: int = Field(COUNTS_PER_REV, ge=1)
-    encoder_harmonics: int | None = Field(
-        None, ge=0, le=8, description="harmonics K of the encoder error (0: off; absent: 2 when the data allow)")
     initial: InitialConfig | None = None
     stations: list[StationConfig]
     validation: list[StationConfig] = Field(default_factory=list)

@@ -30,8 +30,8 @@ from toolkit.calibration.initialise import MirrorSearch, design_from_plane, sear
 from toolkit.calibration.optimise import Observations, OptimiseOutcome, optimise
 from toolkit.calibration.parameters import N_CALIB, N_POSE, MirrorParams
 from toolkit.calibration.result import CalibrationResult, IterationRecord, StationResult
-from toolkit.constants import COUNTS_PER_REV
 from toolkit.errors import InputError
+from toolkit.geometry.mirror import COUNTS_PER_REV, project
 from toolkit.geometry.tait_bryan import pose_from_tait_bryan
 
 log = logging.getLogger(__name__)

@@ -54,34 +54,6 @@ def angle_from_counts(count: np.ndarray, counts_per_rev: int = COUNTS_PER_REV) -
     return 2.0 * np.pi * np.asarray(count, dtype=float) / counts_per_rev
 
 
-def encoder_angle(reading: np.ndarray, harmonics: np.ndarray | None = None) -> np.ndarray:
-    """Mirror angle θ from the encoder reading r with harmonic errors (issue 17):
-    θ = r + Σ_k (a_k cos k·r + b_k sin k·r), k = 1..K, `harmonics` = (a_1, b_1, a_2, b_2, ...).
-
-    A ring encoder mounted off-centre errs by a first harmonic, an elliptic ring by a second.
-    The constant term is left out: it is the mirror normal's azimuth about the axis.
-    """
-    r = np.asarray(reading, dtype=float)
-    if harmonics is None or len(harmonics) == 0:
-        return r
-    h = np.asarray(harmonics, dtype=float).reshape(-1, 2)
-    out = r.copy()
-    for k, (a, b) in enumerate(h, start=1):  # loop over K (≤ a few), vectorised over points
-        out += a * np.cos(k * r) + b * np.sin(k * r)
-    return out
-
-
-def harmonic_basis(reading: np.ndarray, n_harmonics: int) -> np.ndarray:
-    """dθ/d(a_1, b_1, ..., a_K, b_K) at readings r: (N, 2K) columns cos k·r, sin k·r."""
-    r = np.asarray(reading, dtype=float).reshape(-1)
-    k = np.arange(1, n_harmonics + 1)
-    kr = r[:, None] * k[None, :]
-    out = np.empty((r.shape[0], 2 * n_harmonics))
-    out[:, 0::2] = np.cos(kr)
-    out[:, 1::2] = np.sin(kr)
-    return out
-
-
 def mirror_plane_at(mirror_plane: np.ndarray, axis_T: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """Mirror plane in the Livox frame at encoder angles θ (N,) → (N,4) (eq. 7–9).
 

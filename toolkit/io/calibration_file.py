@@ -15,10 +15,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from toolkit.errors import InputError
-from toolkit.geometry.mirror import axis_pose, encoder_angle, project
+from toolkit.geometry.mirror import COUNTS_PER_REV, axis_pose, project
 from toolkit.geometry.tait_bryan import pose_from_tait_bryan
 from toolkit.io.atomic import write_json_atomic
-from toolkit.constants import COUNTS_PER_REV
 
 
 class Axis(BaseModel):
