@@ -1,7 +1,8 @@
 """`mirrorlidar evaluate ...`: the paper's evaluation (Table 1, Fig. 4, 12, 16–22) on files.
 
-Thin over :mod:`toolkit.evaluation`: read the inputs, call the evaluation, let its result save
-itself (outputs per DESIGN.md §4), print a short summary.
+Each subcommand is parse -> stage config -> stage call -> print; the stages live in
+`toolkit.stages` (planes, c2c, dem, trajectory, coverage) and write their outputs and
+stage.json (DESIGN.md §4).
 """
 
 from __future__ import annotations
@@ -9,10 +10,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-import numpy as np
 
+from cli._stage import build_config, deprecated_alias, stage_options
 from cli.common import echo_table, parse_floats
-from toolkit.errors import InputError
 
 
 @click.group(name="evaluate")
@@ -20,278 +20,220 @@ def command() -> None:
     """Evaluate clouds and trajectories: planar features, C2C, DEM, trajectory errors, coverage."""
 
 
-def _read(path: str, what: str):
-    from toolkit.io.clouds import read_cloud
-
-    cloud = read_cloud(path)
-    if len(cloud) == 0:
-        raise InputError(f"{path}: {what} cloud has no points")
-    return cloud
-
-
-def _vec3(text: str | None, what: str) -> np.ndarray | None:
-    return None if text is None else np.array(parse_floats(text, 3, what))
+def _floats(text: str | None, n: int, what: str) -> list[float] | None:
+    return None if text is None else parse_floats(text, n, what)
 
 
 # ------------------------------------------------------------------------------------------ planes
 @command.command(name="planes")
-@click.option("--reference", required=True, type=click.Path(dir_okay=False), help="Reference (TLS) cloud.")
-@click.option("--cloud", required=True, type=click.Path(dir_okay=False), help="The system's cloud (same frame).")
+@click.option("--reference", type=click.Path(dir_okay=False), help="Reference (TLS) cloud.")
+@click.option("--cloud", "clouds", multiple=True, type=click.Path(dir_okay=False),
+              help="The system's cloud (same frame); repeat to pool several (e.g. one per station).")
 @click.option("--features", type=click.Path(dir_okay=False), default=None,
               help="Planar features YAML (boxes or centre + radius); omit with --auto.")
-@click.option("--auto", "auto", is_flag=True, help="Find planar features in the reference (RANSAC + DBSCAN).")
-@click.option("--sensor", default=None, help="Observing sensor position x,y,z (orients normals, distances).")
-@click.option("--spacing", type=float, default=None,
+@click.option("--auto", "auto", is_flag=True, default=None,
+              help="Find planar features in the reference (RANSAC + DBSCAN).")
+@click.option("--sensor", default=None,
+              help="Observing sensor position x,y,z (orients normals, gives distance_m) for features without "
+                   "their own.")
+@click.option("--stations-from", type=click.Path(dir_okay=False), default=None,
+              help="Calibration JSON: without a sensor, each feature is seen from the nearest of its stations.")
+@click.option("--stations", default=None, help="With --stations-from: only these stations (comma-separated).")
+@click.option("--spacing-m", "spacing_m", type=float, default=None,
               help="Common in-plane grid (m) for the cumulative row [default: sparsest feature's spacing].")
-@click.option("--auto-threshold", type=float, default=0.02, show_default=True, help="RANSAC distance (m).")
-@click.option("--auto-min-points", type=int, default=500, show_default=True)
-@click.option("--auto-max-planes", type=int, default=10, show_default=True)
-@click.option("-o", "--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")
-def planes_cmd(reference: str, cloud: str, features: str | None, auto: bool, sensor: str | None,
-               spacing: float | None, auto_threshold: float, auto_min_points: int, auto_max_planes: int,
-               out: str) -> None:
+@deprecated_alias("--spacing", "--spacing-m", "spacing_m", type=float)
+@click.option("--auto-threshold-m", "auto_threshold_m", type=float, default=None,
+              help="RANSAC distance (m) for --auto [default 0.02].")
+@deprecated_alias("--auto-threshold", "--auto-threshold-m", "auto_threshold_m", type=float)
+@click.option("--auto-min-points", type=int, default=None,
+              help="Fewest reference points of a feature found by --auto [default 500].")
+@click.option("--auto-max-planes", type=int, default=None, help="Most features found by --auto [default 10].")
+@stage_options("Output folder: table.csv/.md/.tex/.html, planes.json, feature figures, stage.json.")
+def planes_cmd(reference, clouds, features, auto, sensor, stations_from, stations, spacing_m, auto_threshold_m,
+               auto_min_points, auto_max_planes, output, config_file, allow_empty) -> None:
     """Planar features (Table 1): PCA planes on the reference, N(mu, sigma) of both clouds' distances."""
-    import yaml
+    from toolkit.stages.planes import PlanesConfig, run_planes
 
-    from toolkit.evaluation.planes import detect_planar_features, evaluate_planes, features_from_config
-
-    if (features is None) == (not auto):
-        raise InputError("give either --features FEATURES.yaml or --auto")
-    if spacing is not None and spacing <= 0:
-        raise InputError(f"--spacing: must be positive, got {spacing}")
-    ref = _read(reference, "reference").xyz
-    sys_ = _read(cloud, "system").xyz
-    s = _vec3(sensor, "--sensor")
-    if features is not None:
-        p = Path(features)
-        if not p.is_file():
-            raise InputError(f"{features}: file not found")
-        try:
-            cfg = yaml.safe_load(p.read_text(encoding="utf-8"))
-        except yaml.YAMLError as exc:
-            raise InputError(f"{features}: not valid YAML ({str(exc).splitlines()[0]})") from None
-        feats, yaml_sensor = features_from_config(cfg, features)
-        if s is None:
-            s = yaml_sensor
-    else:
-        feats = detect_planar_features(ref, distance_threshold=auto_threshold, min_points=auto_min_points,
-                                       max_planes=auto_max_planes)
-        if not feats:
-            raise InputError(f"{reference}: no planar feature with {auto_min_points} points found")
-    res = evaluate_planes(ref, sys_, feats, sensor=s, spacing_m=spacing)
-    res.save(out)
+    values = {"reference": reference, "clouds": list(clouds) or None, "features": features, "auto": auto,
+              "sensor": _floats(sensor, 3, "--sensor"), "stations_from": stations_from,
+              "stations": [s for s in stations.split(",") if s] if stations else None, "spacing_m": spacing_m,
+              "auto_threshold_m": auto_threshold_m, "auto_min_points": auto_min_points,
+              "auto_max_planes": auto_max_planes, "output": output, "allow_empty": allow_empty}
+    cfg = build_config(PlanesConfig, config_file, values, {"clouds": "--cloud"})
+    res = run_planes(cfg)
     click.echo(res.to_markdown())
-    click.echo(f"wrote {Path(out) / 'table.csv'} (+ .md .tex .html, feature figures)")
+    click.echo(f"wrote {Path(cfg.output) / 'table.csv'} (+ .md .tex .html, feature figures)")
 
 
 # --------------------------------------------------------------------------------------------- c2c
 @command.command(name="c2c")
-@click.argument("compared", type=click.Path(dir_okay=False))
-@click.argument("reference", type=click.Path(dir_okay=False))
-@click.option("--max-distance", type=float, default=None,
+@click.argument("compared", required=False, type=click.Path(dir_okay=False))
+@click.argument("reference", required=False, type=click.Path(dir_okay=False))
+@click.option("--max-distance-m", "max_distance_m", type=float, default=None,
               help="Search bound (m); farther points get this distance (CloudCompare -MAX_DIST).")
-@click.option("--method", type=click.Choice(["nearest", "local_plane", "m3c2"]), default="nearest",
-              show_default=True, help="nearest = CloudCompare C2C; local_plane = signed distance to a k-NN "
-              "least-squares plane; m3c2 = M3C2 via py4dgeo (optional dependency).")
-@click.option("--normal-radius", type=float, default=0.5, show_default=True, help="M3C2 normal radius (m).")
-@click.option("--cylinder-radius", type=float, default=0.25, show_default=True, help="M3C2 cylinder radius (m).")
-@click.option("-k", "--neighbours", "k", type=int, default=6, show_default=True, help="k for local_plane.")
+@deprecated_alias("--max-distance", "--max-distance-m", "max_distance_m", type=float)
+@click.option("--method", type=click.Choice(["nearest", "local_plane", "m3c2"]), default=None,
+              help="nearest = CloudCompare C2C (default); local_plane = signed distance to a k-NN "
+                   "least-squares plane; m3c2 = M3C2 via py4dgeo (optional dependency).")
+@click.option("--normal-radius-m", "normal_radius_m", type=float, default=None,
+              help="M3C2 normal radius (m) [default 0.5].")
+@deprecated_alias("--normal-radius", "--normal-radius-m", "normal_radius_m", type=float)
+@click.option("--cylinder-radius-m", "cylinder_radius_m", type=float, default=None,
+              help="M3C2 cylinder radius (m) [default 0.25].")
+@deprecated_alias("--cylinder-radius", "--cylinder-radius-m", "cylinder_radius_m", type=float)
+@click.option("-k", "--neighbours", "neighbours", type=int, default=None, help="k for local_plane [default 6].")
 @click.option("--viewpoint", default=None,
               help="local_plane: x,y,z the normals face [default 0,0,0]; m3c2: orientation vector [0,0,1].")
 @click.option("--export", type=click.Path(dir_okay=False), default=None,
               help="Also write the compared cloud with a distance field (.ply .las .laz .pcd).")
-@click.option("-o", "--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")
-def c2c_cmd(compared: str, reference: str, max_distance: float | None, method: str, normal_radius: float,
-            cylinder_radius: float, k: int, viewpoint: str | None, export: str | None, out: str) -> None:
+@stage_options("Output folder: c2c.json, distances.parquet, c2c_histogram.png/.svg, stage.json.")
+def c2c_cmd(compared, reference, max_distance_m, method, normal_radius_m, cylinder_radius_m, neighbours,
+            viewpoint, export, output, config_file, allow_empty) -> None:
     """Cloud-to-cloud distances of COMPARED to REFERENCE, CloudCompare style (Fig 12, 18)."""
-    from toolkit.evaluation.c2c import c2c_distances
+    from toolkit.stages.c2c import C2CConfig, run_c2c
 
-    if max_distance is not None and max_distance <= 0:
-        raise InputError(f"--max-distance: must be positive, got {max_distance}")
-    if k < 3:
-        raise InputError(f"--neighbours: needs at least 3, got {k}")
-    if export is not None and Path(export).suffix.lower() not in (".ply", ".las", ".laz", ".pcd"):
-        raise InputError(f"--export {export}: use .ply, .las, .laz or .pcd")
-    c = _read(compared, "compared").xyz
-    r = _read(reference, "reference").xyz
-    if method == "m3c2":
-        from toolkit.evaluation.c2c import m3c2_distances
-
-        if normal_radius <= 0 or cylinder_radius <= 0:
-            raise InputError("--normal-radius and --cylinder-radius must be positive")
-        try:
-            res = m3c2_distances(c, r, normal_radius=normal_radius, cylinder_radius=cylinder_radius,
-                                 max_distance=max_distance or 1.0, orientation=_vec3(viewpoint, "--viewpoint"),
-                                 keep_points=export is not None)
-        except ImportError as exc:
-            raise InputError(str(exc)) from None
-    else:
-        res = c2c_distances(c, r, max_distance=max_distance, method=method, k=k,
-                            viewpoint=_vec3(viewpoint, "--viewpoint"), keep_points=export is not None)
-    res.save(out, export=export)
-    s = res.summary()
+    values = {"compared": compared, "reference": reference, "max_distance_m": max_distance_m, "method": method,
+              "normal_radius_m": normal_radius_m, "cylinder_radius_m": cylinder_radius_m, "neighbours": neighbours,
+              "viewpoint": _floats(viewpoint, 3, "--viewpoint"), "export": export, "output": output,
+              "allow_empty": allow_empty}
+    cfg = build_config(C2CConfig, config_file, values, {"compared": "COMPARED", "reference": "REFERENCE"})
+    res = run_c2c(cfg)
+    s = res.statistics
     echo_table([("count", s["count"]), ("mean [m]", s["mean"]), ("std [m]", s["std"]),
                 ("median [m]", s["median"]), ("rms [m]", s["rms"]), ("max [m]", s["max"]),
                 ("share < 10 cm", s["share_below"]["0.1"]), ("beyond max", s["n_beyond_max"])],
-               title=f"C2C ({method})")
-    click.echo(f"wrote {Path(out) / 'c2c.json'}, distances.parquet, c2c_histogram.png/.svg")
+               title=f"C2C ({cfg.method})")
+    click.echo(f"wrote {Path(cfg.output) / 'c2c.json'}, distances.parquet, c2c_histogram.png/.svg")
 
 
 # --------------------------------------------------------------------------------------------- dem
-def _polyline(text: str) -> np.ndarray:
-    p = Path(text)
-    if p.is_file():
-        try:
-            a = np.loadtxt(p, delimiter=None if "," not in p.read_text()[:200] else ",", ndmin=2)
-        except ValueError as exc:
-            raise InputError(f"{text}: polyline file must hold x y rows ({exc})") from None
-        return a[:, :2]
-    try:
-        a = np.array([[float(v) for v in pair.split(",")] for pair in text.replace(" ", ";").split(";") if pair])
-    except ValueError:
-        raise InputError(f"--polyline {text!r}: expected 'x1,y1;x2,y2;...' or a file of x y rows") from None
-    if a.ndim != 2 or a.shape[1] != 2 or a.shape[0] < 2:
-        raise InputError(f"--polyline {text!r}: needs at least two x,y vertices")
-    return a
-
-
 @command.command(name="dem")
-@click.argument("cloud", type=click.Path(dir_okay=False))
-@click.argument("dem", type=click.Path(dir_okay=False))
+@click.argument("cloud", required=False, type=click.Path(dir_okay=False))
+@click.argument("dem", required=False, type=click.Path(dir_okay=False))
 @click.option("--cloud-crs", default=None, help="CRS of the cloud (e.g. EPSG:4326) if its header has none.")
 @click.option("--polyline", "polylines", multiple=True,
               help="Cross section 'x1,y1;x2,y2;...' in the DEM's CRS, or a file of x y rows (repeatable).")
-@click.option("--corridor", type=float, default=2.0, show_default=True, help="Full corridor width (m).")
+@click.option("--auto-sections", is_flag=True, default=None,
+              help="Add an east-west and a north-south cross section through the cloud's median.")
+@click.option("--corridor-m", "corridor_m", type=float, default=None,
+              help="Full corridor width of the cross sections (m) [default 2].")
+@deprecated_alias("--corridor", "--corridor-m", "corridor_m", type=float)
 @click.option("--fill-gaps", type=click.Path(dir_okay=False), default=None,
               help="Write the DEM with nodata cells filled from the cloud to this GeoTIFF/ASC.")
-@click.option("-o", "--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")
-def dem_cmd(cloud: str, dem: str, cloud_crs: str | None, polylines: tuple[str, ...], corridor: float,
-            fill_gaps: str | None, out: str) -> None:
+@stage_options("Output folder: dem.json, differences.parquet, dem_difference.png/.svg, cross sections, stage.json.")
+def dem_cmd(cloud, dem, cloud_crs, polylines, auto_sections, corridor_m, fill_gaps, output, config_file,
+            allow_empty) -> None:
     """Vertical differences CLOUD - DEM, cross sections, gap filling (Fig 19-22)."""
-    from toolkit.evaluation.dem import dem_differences
-    from toolkit.evaluation.dem import fill_gaps as do_fill
-    from toolkit.io.dem import read_dem
+    from toolkit.stages.dem import DEMConfig, run_dem
 
-    if corridor <= 0:
-        raise InputError(f"--corridor: must be positive, got {corridor}")
-    c = _read(cloud, "cloud")
-    grid = read_dem(dem)
-    crs = cloud_crs if cloud_crs is not None else c.crs
-    lines = [_polyline(p) for p in polylines]
-    res = dem_differences(c.xyz, grid, cloud_crs=crs, polylines=lines, corridor_width=corridor)
-    res.save(out)
-    s = res.summary()
+    values = {"cloud": cloud, "dem": dem, "cloud_crs": cloud_crs, "polylines": list(polylines) or None,
+              "auto_sections": auto_sections, "corridor_m": corridor_m, "fill_gaps": fill_gaps, "output": output,
+              "allow_empty": allow_empty}
+    cfg = build_config(DEMConfig, config_file, values, {"cloud": "CLOUD", "dem": "DEM", "polylines": "--polyline"})
+    res = run_dem(cfg)
+    s = res.statistics
     echo_table([("count", s["count"]), ("excluded", s["excluded"]), ("mean [m]", s["mean"]),
                 ("std [m]", s["std"]), ("median [m]", s["median"]), ("rms [m]", s["rms"])], title="cloud − DEM")
-    if fill_gaps is not None:
-        g = do_fill(grid, c.xyz, cloud_crs=crs)
-        outdir = Path(fill_gaps).parent
-        g.save(outdir, name=Path(fill_gaps).name)
-        click.echo(f"filled {g.summary()['filled_cells']} nodata cells -> {fill_gaps}")
-    click.echo(f"wrote {Path(out) / 'dem.json'}, differences.parquet, dem_difference.png/.svg")
+    if res.gap_fill_summary is not None:
+        click.echo(f"filled {res.gap_fill_summary['filled_cells']} nodata cells -> {cfg.fill_gaps}")
+    click.echo(f"wrote {Path(cfg.output) / 'dem.json'}, differences.parquet, dem_difference.png/.svg")
 
 
 # -------------------------------------------------------------------------------------- trajectory
-@command.command(name="trajectory")
-@click.argument("reference", type=click.Path(dir_okay=False))
-@click.argument("estimate", type=click.Path(dir_okay=False))
-@click.option("--align", type=click.Choice(["se3", "sim3", "scale", "origin", "none"]), default="se3",
-              show_default=True, help="Alignment of the estimate before the errors (evo/Umeyama).")
-@click.option("--max-diff", type=float, default=0.01, show_default=True, help="Time association tolerance (s).")
-@click.option("--t-offset", type=float, default=0.0, show_default=True, help="Added to the estimate's times.")
-@click.option("--relation", type=click.Choice(["trans", "rot_deg", "full"]), default="trans", show_default=True)
-@click.option("--rpe-delta", type=float, default=1.0, show_default=True)
-@click.option("--rpe-unit", type=click.Choice(["m", "frames"]), default="m", show_default=True)
-@click.option("--all-pairs", is_flag=True, help="RPE over all pairs, not only consecutive ones.")
-@click.option("-o", "--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")
-def trajectory_cmd(reference: str, estimate: str, align: str, max_diff: float, t_offset: float, relation: str,
-                   rpe_delta: float, rpe_unit: str, all_pairs: bool, out: str) -> None:
-    """APE and RPE (through evo) of ESTIMATE against REFERENCE, both TUM files."""
-    from toolkit.evaluation.trajectory import evaluate_trajectory
-    from toolkit.io.trajectory import read_tum
+#: evo's pose-relation names -> ours (both accepted).
+POSE_RELATIONS = {"trans": "trans", "trans_part": "trans", "rot_deg": "rot_deg", "angle_deg": "rot_deg",
+                  "full": "full"}
+DELTA_UNITS = {"m": "m", "frames": "frames", "f": "frames"}
 
-    if max_diff <= 0 or rpe_delta <= 0:
-        raise InputError("--max-diff and --rpe-delta must be positive")
-    res = evaluate_trajectory(read_tum(reference), read_tum(estimate), align=align, max_diff=max_diff,
-                              t_offset=t_offset, relation=relation, rpe_delta=rpe_delta, rpe_unit=rpe_unit,
-                              rpe_all_pairs=all_pairs)
-    res.save(out)
-    rows = [("matched poses", res.n_matched), ("alignment", align), ("scale", res.scale)]
-    for m in (res.ape, res.rpe):
+
+@command.command(name="trajectory")
+@click.argument("reference", required=False, type=click.Path(dir_okay=False))
+@click.argument("estimate", required=False, type=click.Path(dir_okay=False))
+@click.option("-a", "--align", "align", type=click.Choice(["se3", "sim3", "scale", "origin", "none"]),
+              is_flag=False, flag_value="se3", default=None,
+              help="Align the estimate (evo/Umeyama): -a alone is SE(3) (with -s: Sim(3)); or name it: "
+                   "se3, sim3, scale, origin, none [default se3].")
+@click.option("-s", "--correct-scale", is_flag=True, default=False,
+              help="Correct the scale (evo): with -a Sim(3), alone scale only.")
+@click.option("--align-origin", is_flag=True, default=False, help="Align the first poses only (evo).")
+@click.option("--max-diff-s", "max_diff_s", type=float, default=None,
+              help="Time association tolerance (s) [default 0.01].")
+@deprecated_alias("--max-diff", "--max-diff-s", "max_diff_s", type=float)
+@click.option("--t-offset-s", "t_offset_s", type=float, default=None,
+              help="Added to the estimate's times (s) [default 0].")
+@deprecated_alias("--t-offset", "--t-offset-s", "t_offset_s", type=float)
+@click.option("-r", "--pose-relation", "pose_relation", type=click.Choice(list(POSE_RELATIONS)), default=None,
+              help="Pose relation of APE and RPE: trans (trans_part, m), rot_deg (angle_deg) or full [default trans].")
+@deprecated_alias("--relation", "-r/--pose-relation", "pose_relation", type=click.Choice(list(POSE_RELATIONS)))
+@click.option("-d", "--delta", "delta", type=float, default=None,
+              help="RPE: distance between the pose pairs, in --delta-unit [default 1].")
+@deprecated_alias("--rpe-delta", "-d/--delta", "delta", type=float)
+@click.option("-u", "--delta-unit", "delta_unit", type=click.Choice(list(DELTA_UNITS)), default=None,
+              help="Unit of --delta: m (metres travelled) or f/frames [default m].")
+@deprecated_alias("--rpe-unit", "-u/--delta-unit", "delta_unit", type=click.Choice(list(DELTA_UNITS)))
+@click.option("--all-pairs", is_flag=True, default=None, help="RPE over all pairs, not only consecutive ones.")
+@stage_options("Output folder: trajectory.json, trajectory_errors.csv, ape.csv, rpe.csv, figures, stage.json.")
+def trajectory_cmd(reference, estimate, align, correct_scale, align_origin, max_diff_s, t_offset_s, pose_relation,
+                   delta, delta_unit, all_pairs, output, config_file, allow_empty) -> None:
+    """APE and RPE (through evo) of ESTIMATE against REFERENCE, both TUM files."""
+    from toolkit.stages.trajectory import TrajectoryConfig, run_trajectory
+
+    if align_origin:
+        if align not in (None, "origin"):
+            raise click.UsageError("--align-origin excludes --align " + align)
+        align = "origin"
+    if correct_scale:
+        align = {None: "scale", "se3": "sim3", "sim3": "sim3", "scale": "scale"}.get(align)
+        if align is None:
+            raise click.UsageError("-s/--correct-scale goes with -a (Sim(3)) or alone (scale only)")
+    values = {"reference": reference, "estimate": estimate, "align": align, "max_diff_s": max_diff_s,
+              "t_offset_s": t_offset_s, "pose_relation": POSE_RELATIONS.get(pose_relation),
+              "delta": delta, "delta_unit": DELTA_UNITS.get(delta_unit), "all_pairs": all_pairs,
+              "output": output, "allow_empty": allow_empty}
+    cfg = build_config(TrajectoryConfig, config_file, values, {"reference": "REFERENCE", "estimate": "ESTIMATE",
+                                                               "align": "--align"})
+    res = run_trajectory(cfg)
+    core = res.core
+    rows = [("matched poses", core.n_matched), ("alignment", core.alignment), ("scale", core.scale)]
+    for m in (core.ape, core.rpe):
         rows += [(f"{m.name.split()[0]} rmse [{m.unit}]", m.statistics["rmse"]),
                  (f"{m.name.split()[0]} median [{m.unit}]", m.statistics["median"]),
                  (f"{m.name.split()[0]} max [{m.unit}]", m.statistics["max"])]
     echo_table(rows, title="trajectory errors (evo)")
-    click.echo(f"wrote {Path(out) / 'trajectory.json'}, trajectory_errors.csv, figures")
+    for w in res.warnings:
+        click.echo(f"Warning: {w}", err=True)
+    click.echo(f"wrote {Path(cfg.output) / 'trajectory.json'}, trajectory_errors.csv, figures")
 
 
 # ---------------------------------------------------------------------------------------- coverage
-def _fov(text: str):
-    from toolkit.evaluation.coverage import LIVOX_MID40, MIRROR_RIG, VLP16, FieldOfView
-
-    presets = {"livox": LIVOX_MID40, "rig": MIRROR_RIG, "vlp16": VLP16}
-    if text in presets:
-        return presets[text]
-    kind, _, vals = text.partition(":")
-    try:
-        v = [float(x) for x in vals.split(",")]
-        if kind == "cone" and len(v) == 4:
-            return FieldOfView.cone(v[:3], v[3])
-        if kind == "band" and len(v) == 5:
-            return FieldOfView.band(v[:3], v[3], v[4])
-    except ValueError:
-        pass
-    raise InputError(f"FOV {text!r}: use livox, rig, vlp16, cone:ax,ay,az,half_deg or band:ax,ay,az,elmin,elmax")
-
-
 @command.command(name="coverage")
 @click.option("--input", "inputs", multiple=True,
               help="NAME=FILE[:FOV]: ray directions or points (x y z, column t) in the sensor frame; "
                    "FOV livox|rig|vlp16|cone:..|band:.. [default: NAME if a preset]. Repeatable.")
-@click.option("--simulate", "sim_seconds", type=float, default=None,
+@click.option("--ranges", "ranges", multiple=True,
+              help="NAME=FILE[@x,y,z]: range statistics of the points' distances from x,y,z [default origin]. "
+                   "Repeatable.")
+@click.option("--simulate-seconds", "simulate_seconds", type=float, default=None,
               help="Simulate the bare Livox, the mirror rig and the VLP-16 for this many seconds.")
-@click.option("--rpm", type=float, default=100.0, show_default=True, help="Mirror speed for --simulate.")
-@click.option("--resolution", type=float, default=0.2, show_default=True, help="Cell size (degrees).")
-@click.option("-o", "--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")
-def coverage_cmd(inputs: tuple[str, ...], sim_seconds: float | None, rpm: float, resolution: float, out: str) -> None:
+@deprecated_alias("--simulate", "--simulate-seconds", "simulate_seconds", type=float)
+@click.option("--rpm", type=float, default=None, help="Mirror speed (RPM) of the simulated rig [default 100].")
+@click.option("--resolution-deg", "resolution_deg", type=float, default=None,
+              help="Cell size (degrees) [default 0.2].")
+@deprecated_alias("--resolution", "--resolution-deg", "resolution_deg", type=float)
+@stage_options("Output folder: coverage.json, coverage.csv, figures, stage.json.")
+def coverage_cmd(inputs, ranges, simulate_seconds, rpm, resolution_deg, output, config_file, allow_empty) -> None:
     """Angular coverage of the field of view against integration time, and ranges."""
-    from toolkit.evaluation.coverage import SENSORS, coverage_comparison, pattern_directions
-    from toolkit.io.clouds import read_cloud
+    from toolkit.stages.coverage import CoverageConfig, run_coverage
 
-    if not inputs and sim_seconds is None:
-        raise InputError("give --input NAME=FILE[:FOV] (repeatable) or --simulate SECONDS")
-    if not 0 < resolution <= 10:
-        raise InputError(f"--resolution: must be in (0, 10] degrees, got {resolution}")
-    sensors: dict = {}
-    ranges: dict = {}
-    if sim_seconds is not None:
-        if not 0 < sim_seconds <= 60:
-            raise InputError(f"--simulate: must be in (0, 60] seconds, got {sim_seconds}")
-        for s in SENSORS:
-            t, d, fov = pattern_directions(s, sim_seconds, rpm=rpm if s == "rig" else None)
-            sensors[s] = (d, t, fov)
-    for spec in inputs:
-        name, eq, rest = spec.partition("=")
-        if not eq or not name or not rest:
-            raise InputError(f"--input {spec!r}: expected NAME=FILE[:FOV]")
-        path, _, fov_text = rest.partition(":")
-        fov = _fov(fov_text or name)
-        cloud = read_cloud(path)
-        if "t" not in cloud.fields:
-            raise InputError(f"{path}: needs a time column 't'")
-        r = np.linalg.norm(cloud.xyz, axis=1)
-        ok = r > 0
-        if not np.allclose(r[ok], 1.0, atol=1e-3):
-            ranges[name] = r
-        sensors[name] = (cloud.xyz[ok], np.asarray(cloud.fields["t"], dtype=float)[ok], fov)
-    res = coverage_comparison(sensors, resolution_deg=resolution, ranges=ranges)
-    res.save(out)
+    values = {"inputs": list(inputs) or None, "ranges": list(ranges) or None, "simulate_seconds": simulate_seconds,
+              "rpm": rpm, "resolution_deg": resolution_deg, "output": output, "allow_empty": allow_empty}
+    cfg = build_config(CoverageConfig, config_file, values, {"inputs": "--input"})
+    res = run_coverage(cfg)
     rows = []
-    for k, v in res.sensors.items():
-        s = v.summary()
-        rows.append((f"{k}: covered after {s['duration_s']:.3g} s", f"{100 * s['final_coverage']:.1f} %"))
-        rows.append((f"{k}: time to 90 %", s["time_to_90pct_s"]))
-    for k, v in res.ranges.items():
+    for k, v in res.statistics["sensors"].items():
+        rows.append((f"{k}: covered after {v['duration_s']:.3g} s", f"{100 * v['final_coverage']:.1f} %"))
+        rows.append((f"{k}: time to 90 %", v["time_to_90pct_s"]))
+    for k, v in res.statistics["ranges"].items():
         rows.append((f"{k}: max range [m]", v.get("max_m", float("nan"))))
-    echo_table(rows, title=f"angular coverage ({resolution:g}° cells)")
-    click.echo(f"wrote {Path(out) / 'coverage.json'}, coverage.csv, figures")
+    echo_table(rows, title=f"angular coverage ({cfg.resolution_deg:g}° cells)")
+    click.echo(f"wrote {Path(cfg.output) / 'coverage.json'}, coverage.csv, figures")

@@ -136,6 +136,8 @@ def validation_error(exc: ValidationError, source: str, names: dict[str, str] | 
         where = names[loc[0]] + where[len(loc[0]):]
     msg = str(err.get("msg", "invalid")).removeprefix("Value error, ").splitlines()[0]
     value = err.get("input")
+    if not loc:  # a check across fields: its message names them
+        return InputError(f"{source}: {msg}")
     if isinstance(value, (int, float, str)) and not isinstance(value, bool) and len(repr(value)) <= 40:
         msg += f" (got {value!r})"
     return InputError(f"{source}: {where}: {msg}")

@@ -72,6 +72,10 @@ class StageConfig(BaseModel):
                 out[name] = Path(v)
         return out
 
+    def extra_outputs(self) -> dict[str, Path]:
+        """{label: path} of outputs besides the main one (e.g. an exported cloud); none by default."""
+        return {}
+
     def cli_args(self) -> list[str]:
         """The arguments after ``mirrorlidar <COMMAND>`` that give this config, without ``-o``."""
         raise NotImplementedError

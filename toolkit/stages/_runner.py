@@ -45,6 +45,7 @@ R = TypeVar("R", bound=StageResult)
 VERSIONED = ("mirrorlidar", "numpy", "scipy", "pydantic", "pyarrow", "open3d", "kiss-icp", "gtsam", "evo",
              "laspy", "rasterio", "pyproj", "rosbags", "dpkt", "numba")
 TMP_TAG = ".stage-"
+EXTRA_DIR = ".extra"
 
 
 def versions() -> dict[str, str]:
@@ -140,6 +141,10 @@ def check_output_target(config: StageConfig) -> Path:
         raise InputError(f"{final}: exists and is not a folder; -o/--output must name a folder here")
     inputs = config.input_files()
     refuse_inputs([final], inputs)
+    for label, p in config.extra_outputs().items():
+        refuse_inputs([Path(p)], inputs, what=label)
+        if Path(p).is_dir():
+            raise InputError(f"{p}: is a folder; the {label} output must name a file")
     if kind == "file":
         refuse_inputs([stage_json_path(final, kind)], inputs)
     return final
@@ -172,12 +177,14 @@ def execute(config: StageConfig, compute: Callable[[Path | None], R]) -> R:
         files = getattr(result, "saved", None)
         if files is None:
             files = result.save(tmp_out)
+        extras = _commit_extras(tmpdir, config, inputs)
         record = {
             "stage": " ".join(config.COMMAND),
             "command": config.command(final),
             "config": resolved_config(config),
             "inputs": hasher.result(),
             "outputs": sorted(str(p.relative_to(tmpdir)) for p in tmpdir.rglob("*") if p.is_file()),
+            "extra_outputs": extras,
             "statistics": result.statistics,
             "warnings": list(result.warnings),
             "versions": versions(),
@@ -192,6 +199,50 @@ def execute(config: StageConfig, compute: Callable[[Path | None], R]) -> R:
         return result
     finally:
         shutil.rmtree(tmpdir, ignore_errors=True)
+
+
+def _inside(p: Path, folder: Path) -> bool:
+    a, b = Path(os.path.abspath(p)), Path(os.path.abspath(folder))
+    return a != b and b in a.parents
+
+
+def extra_tmp(out: Path, config: StageConfig, label: str) -> Path:
+    """Where `compute` writes the extra output `label` (``config.extra_outputs()``) while it runs.
+
+    An extra output inside a folder output goes to its place in the temporary folder; one
+    elsewhere to ``.extra/<label>/`` there, moved to its final path when the stage commits.
+    """
+    final_extra = Path(config.extra_outputs()[label])
+    tmpdir = out if config.OUTPUT_KIND == "folder" else out.parent
+    final = Path(config.output)  # type: ignore[arg-type]
+    if config.OUTPUT_KIND == "folder" and _inside(final_extra, final):
+        p = tmpdir / Path(os.path.abspath(final_extra)).relative_to(os.path.abspath(final))
+    else:
+        p = tmpdir / EXTRA_DIR / label / final_extra.name
+    p.parent.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+def _commit_extras(tmpdir: Path, config: StageConfig, inputs: dict[str, Path]) -> dict[str, str]:
+    """Move the extra outputs written outside the output to their final paths (inputs refused)."""
+    out = {}
+    for label, final_extra in config.extra_outputs().items():
+        final_extra = Path(final_extra)
+        out[label] = str(final_extra.absolute())
+        staged = tmpdir / EXTRA_DIR / label / final_extra.name
+        if not staged.is_file():
+            continue
+        refuse_inputs([final_extra], inputs, what=label)
+        final_extra.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.replace(staged, final_extra)
+        except OSError:  # another file system: copy beside it, then rename
+            from toolkit.io.atomic import atomic_path
+
+            with atomic_path(final_extra) as tmp:
+                shutil.copyfile(staged, tmp)
+    shutil.rmtree(tmpdir / EXTRA_DIR, ignore_errors=True)
+    return out
 
 
 def resolved_config(config: StageConfig) -> dict:
@@ -239,4 +290,4 @@ def _commit(tmpdir: Path, final: Path, kind: str, inputs: dict[str, Path], recor
         os.replace(src, dst)
 
 
-__all__ = ["execute", "refuse_inputs", "remove_stale", "versions", "check_output_target", "STAGE_JSON"]
+__all__ = ["execute", "extra_tmp", "refuse_inputs", "remove_stale", "versions", "check_output_target", "STAGE_JSON"]

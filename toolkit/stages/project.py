@@ -41,7 +41,7 @@ class ProjectConfig(StageConfig):
     @model_validator(mode="after")
     def _check(self) -> ProjectConfig:
         if self.station is not None and self.pose is not None:
-            raise ValueError("give either station or pose, not both")
+            raise ValueError("give either station (--station) or pose (--pose), not both")
         if self.output is not None and Path(self.output).suffix.lower() not in OUTPUT_EXTENSIONS:
             raise ValueError(f"unknown output extension {Path(self.output).suffix!r} "
                              f"(use one of {' '.join(OUTPUT_EXTENSIONS)})")
