@@ -27,8 +27,8 @@ import numpy as np
 
 from toolkit.errors import InputError
 from toolkit.evaluation.figures import close, new_figure, save_figure
+from toolkit.geometry.trajectory import Trajectory
 from toolkit.io.atomic import atomic_path, write_json_atomic
-from toolkit.io.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
 

@@ -1,8 +1,8 @@
 """Trajectories in the TUM text format (``t x y z qx qy qz qw``), as read and written by evo.
 
-Inside the toolkit a trajectory is a :class:`Trajectory`: timestamps (N,) in seconds and poses
-(N,4,4) homogeneous matrices (DESIGN.md §3). ``to_evo()`` / ``from_evo()`` bridge to evo's
-``PoseTrajectory3D`` (quaternions w-first there, x-y-z-w in the file).
+Only the file format lives here: the trajectory itself is `toolkit.geometry.Trajectory`
+(timestamps (N,) in seconds, poses (N,4,4), DESIGN.md §3), re-exported under its old name
+``toolkit.io.trajectory.Trajectory`` for existing callers.
 """
 
 from __future__ import annotations
@@ -10,63 +10,15 @@ from __future__ import annotations
 import io
 import logging
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from toolkit.errors import InputError
+from toolkit.geometry.trajectory import Trajectory
 from toolkit.io.atomic import write_text_atomic
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class Trajectory:
-    """Timestamps `t` (N,) s and `poses` (N,4,4) (body → world)."""
-
-    t: np.ndarray
-    poses: np.ndarray
-
-    def __post_init__(self) -> None:
-        self.t = np.asarray(self.t, dtype=np.float64).reshape(-1)
-        self.poses = np.asarray(self.poses, dtype=np.float64).reshape(-1, 4, 4)
-        if self.t.shape[0] != self.poses.shape[0]:
-            raise ValueError(f"{self.t.shape[0]} timestamps but {self.poses.shape[0]} poses")
-
-    def __len__(self) -> int:
-        return self.t.shape[0]
-
-    @property
-    def positions(self) -> np.ndarray:
-        return self.poses[:, :3, 3]
-
-    @classmethod
-    def from_tum_array(cls, a: np.ndarray) -> Trajectory:
-        """From rows ``t x y z qx qy qz qw`` (quaternions normalised)."""
-        a = np.asarray(a, dtype=np.float64).reshape(-1, 8)
-        poses = np.tile(np.eye(4), (a.shape[0], 1, 1))
-        if a.shape[0]:
-            poses[:, :3, :3] = Rotation.from_quat(a[:, 4:8]).as_matrix()
-        poses[:, :3, 3] = a[:, 1:4]
-        return cls(a[:, 0], poses)
-
-    def to_tum_array(self) -> np.ndarray:
-        """Rows ``t x y z qx qy qz qw`` (qw ≥ 0)."""
-        q = Rotation.from_matrix(self.poses[:, :3, :3]).as_quat() if len(self) else np.zeros((0, 4))
-        q *= np.where(q[:, 3:4] < 0, -1.0, 1.0)
-        return np.column_stack([self.t, self.positions, q])
-
-    def to_evo(self):
-        """evo ``PoseTrajectory3D`` with the same poses and timestamps."""
-        from evo.core.trajectory import PoseTrajectory3D
-
-        return PoseTrajectory3D(poses_se3=list(self.poses), timestamps=self.t.copy())
-
-    @classmethod
-    def from_evo(cls, traj) -> Trajectory:
-        return cls(np.asarray(traj.timestamps, dtype=float), np.asarray(traj.poses_se3, dtype=float))
 
 
 def read_tum(path: str | os.PathLike) -> Trajectory:
@@ -124,3 +76,6 @@ def write_tum(path: str | os.PathLike, traj: Trajectory) -> Path:
     np.savetxt(buf, a, fmt=["%.9f"] + ["%.17g"] * 7)
     write_text_atomic(path, buf.getvalue())
     return Path(path)
+
+
+__all__ = ["Trajectory", "read_tum", "write_tum"]

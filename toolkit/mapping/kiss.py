@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterable, Iterator
 
 import numpy as np
 
-from toolkit.unwarp.trajectory import Trajectory
+from toolkit.geometry.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
 

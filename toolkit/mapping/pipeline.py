@@ -21,10 +21,10 @@ from collections.abc import Callable
 
 import numpy as np
 
+from toolkit.geometry.trajectory import Trajectory
 from toolkit.mapping.graph import GraphOptions, GraphResult, optimize_graph
 from toolkit.mapping.ndt import NdtMatch, NdtOptions, match_ndt
 from toolkit.mapping.submaps import Submap
-from toolkit.unwarp.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
 

@@ -14,7 +14,7 @@ import logging
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from toolkit.unwarp.trajectory import Trajectory
+from toolkit.geometry.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
 

@@ -21,7 +21,7 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from toolkit.unwarp.trajectory import Trajectory
+from toolkit.geometry.trajectory import Trajectory
 
 GRAVITY = 9.80665
 

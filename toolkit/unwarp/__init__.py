@@ -5,7 +5,7 @@
   submap's reference frame; `distort` is its inverse (for building test streams).
 """
 
+from toolkit.geometry.trajectory import Trajectory  # re-exported: the one trajectory type
 from toolkit.unwarp.deskew import distort, unwarp
-from toolkit.unwarp.trajectory import Trajectory
 
 __all__ = ["Trajectory", "unwarp", "distort"]

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from toolkit.unwarp.trajectory import Trajectory
+from toolkit.geometry.trajectory import Trajectory
 
 CHUNK_POINTS = 1_000_000
 
