@@ -126,8 +126,11 @@ def test_cloud_crs_brought_into_dem_crs():
     pts = np.column_stack([lon, lat, truth + 0.1])
     res = dem_differences(pts, dem, cloud_crs="EPSG:4326")
     np.testing.assert_allclose(res.dz, 0.1, atol=1e-6)
-    # Without the CRS, lon/lat fall outside the UTM grid: nothing compared.
-    assert dem_differences(pts, dem).statistics["count"] == 0
+    # Without the CRS, lon/lat fall outside the UTM grid: nothing compared, which is an error
+    # (issue 18: no count-0 / NaN statistics with exit 0) unless the caller accepts it.
+    with pytest.raises(InputError, match="no point of the cloud lies on a valid DEM cell"):
+        dem_differences(pts, dem)
+    assert dem_differences(pts, dem, allow_empty=True).statistics["count"] == 0
     with pytest.raises(InputError):
         dem_differences(pts, dem, cloud_crs="EPSG:nonsense")
 

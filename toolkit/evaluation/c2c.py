@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from toolkit.errors import InputError
 from toolkit.evaluation.figures import close, histogram_figure, save_figure
 from toolkit.evaluation.stats import DEFAULT_PERCENTILES, DEFAULT_THRESHOLDS_M, distance_statistics
 from toolkit.io.atomic import atomic_path, write_json_atomic
@@ -53,13 +54,26 @@ class C2CResult:
 
     def summary(self) -> dict:
         """The ``c2c.json`` content (DESIGN.md §4): count, mean, std, median, rms, max,
-        percentiles, plus the share below thresholds and the method's settings."""
+        percentiles, plus the share below thresholds and the method's settings.
+
+        The top-level statistics include the capped points (each at ``max_distance``, as
+        CloudCompare reports them); ``within_max`` holds the same statistics over the points
+        whose nearest reference point lies within the cap only, ``n_beyond_max`` and
+        ``share_beyond_max`` count the capped ones (issue 19), and ``n_undefined`` the points
+        with no defined distance (NaN: e.g. a degenerate local plane)."""
         s = dict(self.statistics)
         s["method"] = self.method
         s["max_distance"] = self.max_distance
         s["k"] = self.k
-        s["n_beyond_max"] = int(np.count_nonzero(self.beyond_max))
+        n_beyond = int(np.count_nonzero(self.beyond_max))
+        s["n_beyond_max"] = n_beyond
         s["n_undefined"] = int(np.count_nonzero(~np.isfinite(self.distances)))
+        defined = int(self.distances.size) - s["n_undefined"]
+        s["share_beyond_max"] = n_beyond / defined if defined else float("nan")
+        if self.max_distance is not None:
+            pct = [float(k[1:]) for k in self.statistics.get("percentiles", {})]
+            thr = [float(k) for k in self.statistics.get("share_below", {})]
+            s["within_max"] = distance_statistics(self.distances[~self.beyond_max], pct, thr)
         if self.level_of_detection is not None:
             lod = self.level_of_detection[np.isfinite(self.level_of_detection)]
             s["level_of_detection_median"] = float(np.median(lod)) if lod.size else float("nan")
@@ -163,9 +177,8 @@ def c2c_distances(
     if method not in METHODS:
         raise ValueError(f"unknown C2C method {method!r}; choose from {METHODS}")
     if method == "local_plane" and Q.shape[0] < 3:
-        raise ValueError("local_plane needs at least 3 reference points")
-    if max_distance is not None and not (max_distance > 0):
-        raise ValueError(f"max_distance must be positive, got {max_distance}")
+        raise InputError(f"local_plane needs at least 3 reference points, the reference has {Q.shape[0]}")
+    check_max_distance(max_distance)
     if tree is None:
         # Unbalanced, non-compact build: ~2x faster to build, same exact answers.
         tree = cKDTree(Q, balanced_tree=False, compact_nodes=False)
@@ -187,6 +200,11 @@ def c2c_distances(
         beyond[sl] = miss
     stats = distance_statistics(dist, percentiles, thresholds)
     log.info("c2c %s: %d points, mean %.4f m, %d beyond max", method, n, stats["mean"], beyond.sum())
+    n_undef = n - stats["count"]
+    if n_undef:
+        log.warning("c2c %s: %d of %d points have no defined distance (fewer than 3 reference neighbours "
+                    "within the bound, or coincident/collinear neighbours); they are NaN and left out of "
+                    "the statistics", method, n_undef, n)
     return C2CResult(distances=dist, method=method, max_distance=max_distance, beyond_max=beyond,
                      statistics=stats, k=kk if method == "local_plane" else None,
                      compared_xyz=P if keep_points else None)
@@ -228,14 +246,28 @@ def m3c2_distances(
                      level_of_detection=np.asarray(unc["lodetection"], dtype=np.float64))
 
 
-def local_plane_fit(neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Batched PCA planes: neighbours (N,k,3) -> (centroids (N,3), unit normals (N,3)),
-    normal = eigenvector of the smallest eigenvalue of each covariance."""
+def check_max_distance(max_distance: float | None) -> None:
+    """`max_distance` must be None or a finite positive number (metres): InputError otherwise."""
+    if max_distance is not None and not (np.isfinite(max_distance) and max_distance > 0):
+        raise InputError(f"max distance must be a positive finite number of metres, got {max_distance}")
+
+
+# A local plane is defined only when its neighbours span two directions: the middle eigenvalue of
+# their covariance must not vanish against the largest (coincident or collinear neighbours,
+# e.g. duplicated reference points, leave the normal arbitrary).
+_PLANE_RANK_TOL = 1e-10
+
+
+def local_plane_fit(neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Batched PCA planes: neighbours (N,k,3) -> (centroids (N,3), unit normals (N,3),
+    defined (N,) bool); normal = eigenvector of the smallest eigenvalue of each covariance,
+    `defined` False where the neighbours are coincident or collinear (no unique plane)."""
     c = neighbours.mean(axis=1)
     X = neighbours - c[:, None, :]
     cov = np.einsum("nki,nkj->nij", X, X)
-    _, V = np.linalg.eigh(cov)
-    return c, V[:, :, 0]
+    w, V = np.linalg.eigh(cov)
+    defined = w[:, 1] > _PLANE_RANK_TOL * np.maximum(w[:, 2], np.finfo(float).tiny)
+    return c, V[:, :, 0], defined
 
 
 def _local_plane_chunk(tree, Q, P, k, bound, vp, workers):
@@ -253,13 +285,13 @@ def _local_plane_chunk(tree, Q, P, k, bound, vp, workers):
         # Replace missing neighbours by the nearest one (duplicates do not tilt a PCA plane much,
         # but they do change it; they are only used when fewer than k lie within the bound).
         idx_ok = np.where(v_ok, idx_ok, idx_ok[:, :1])
-        c, nrm = local_plane_fit(Q[idx_ok])
+        c, nrm, defined = local_plane_fit(Q[idx_ok])
         flip = np.einsum("ni,ni->n", vp - c, nrm) < 0
         nrm[flip] *= -1
-        out[ok] = np.einsum("ni,ni->n", P[ok] - c, nrm)
-    few = ~ok & ~miss
-    if few.any():  # 1–2 neighbours within the bound: no plane, fall back to the nearest distance
-        out[few] = d[few, 0]
+        out[ok] = np.where(defined, np.einsum("ni,ni->n", P[ok] - c, nrm), np.nan)
+    # 1–2 neighbours within the bound: no plane, so no signed distance (NaN, counted as
+    # undefined; an unsigned nearest distance among signed ones would bias the statistics).
+    out[~ok & ~miss] = np.nan
     return out, miss
 
 

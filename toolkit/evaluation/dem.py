@@ -39,7 +39,7 @@ def bilinear(dem: DEM, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.nda
     (no extrapolation) or with a nodata cell among the four neighbours.
     """
     fr, fc = dem.fractional_index(x, y)
-    h, w = dem.z.shape
+    h, w = dem.full_shape or dem.z.shape
     # A point exactly on the last row/column of centres uses the last full cell.
     r0 = np.where(fr == h - 1, h - 2, np.floor(fr)).astype(np.int64)
     c0 = np.where(fc == w - 1, w - 2, np.floor(fc)).astype(np.int64)
@@ -49,10 +49,37 @@ def bilinear(dem: DEM, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.nda
     tr = fr - r0
     tc = fc - c0
     z = dem.z
+    oy, ox = dem.offset
+    if oy or ox or dem.full_shape is not None:  # a window of the raster (io.dem.read_dem_window)
+        # fr - r0 above used the full raster's indices, so the weights are those of the whole DEM;
+        # only the lookup moves into the window.
+        r0 = np.where(inside, r0 - oy, 0)
+        c0 = np.where(inside, c0 - ox, 0)
+        if inside.any() and (r0.min() < 0 or c0.min() < 0 or r0.max() > z.shape[0] - 2
+                             or c0.max() > z.shape[1] - 2):
+            raise ValueError("bilinear: point outside the DEM window it was given")
     z00, z01, z10, z11 = z[r0, c0], z[r0, c0 + 1], z[r0 + 1, c0], z[r0 + 1, c0 + 1]
     val = (z00 * (1 - tr) * (1 - tc) + z01 * (1 - tr) * tc + z10 * tr * (1 - tc) + z11 * tr * tc)
     valid = inside & np.isfinite(val)
     return np.where(valid, val, np.nan), valid
+
+
+def resolve_cloud_crs(option: str | None, header: str | None, path: str | os.PathLike | None = None):
+    """The cloud's CRS: the `option` (``--cloud-crs``) or the file `header`'s; both given and
+    different is an InputError (which one is right cannot be guessed)."""
+    from pyproj import CRS
+    from pyproj.exceptions import CRSError
+
+    if option is None or header is None:
+        return option if option is not None else header
+    try:
+        a, b = CRS.from_user_input(option), CRS.from_user_input(header)
+    except CRSError as exc:
+        raise InputError(f"cloud CRS {option!r} not understood: {exc}") from None
+    if a != b:
+        raise InputError(f"--cloud-crs {option} contradicts the CRS in the header of {path or 'the cloud'} "
+                         f"({b.to_string()}); drop the option or fix the file")
+    return option
 
 
 def to_dem_crs(xyz: np.ndarray, cloud_crs, dem_crs) -> np.ndarray:
@@ -192,9 +219,12 @@ def dem_differences(
     polylines: Sequence[np.ndarray] | None = None,
     corridor_width: float = 2.0,
     names: Sequence[str] | None = None,
+    allow_empty: bool = False,
 ) -> DEMResult:
     """Vertical differences of a cloud (N,3) to `dem` (see module doc) and, for each polyline
-    ((K,2) in the DEM's CRS), a cross section of full width `corridor_width` metres."""
+    ((K,2) in the DEM's CRS), a cross section of full width `corridor_width` metres.
+    No point on the DEM (wrong CRS, other area, all nodata under the cloud) is an InputError
+    unless `allow_empty`."""
     P = np.asarray(xyz, dtype=float)
     if P.ndim != 2 or P.shape[1] != 3:
         raise ValueError(f"cloud points must be (N,3), got {P.shape}")
@@ -202,6 +232,8 @@ def dem_differences(
     v, valid = bilinear(dem, P[:, 0], P[:, 1])
     dz = np.where(valid, P[:, 2] - v, np.nan)
     stats = distance_statistics(dz)
+    if stats["count"] == 0 and not allow_empty:
+        raise InputError(no_overlap_message(P, dem, cloud_crs))
     res = DEMResult(dz=dz, statistics=stats, xyz=P, dem=dem)
     for i, pl in enumerate(polylines or []):
         name = names[i] if names is not None else f"S{i + 1}"
@@ -210,13 +242,27 @@ def dem_differences(
     return res
 
 
+def no_overlap_message(P: np.ndarray, dem: DEM, cloud_crs) -> str:
+    """Why no point was compared: the cloud's and the DEM's extents, in the DEM's CRS."""
+    fin = np.isfinite(P).all(axis=1)
+    ext = (f"[{P[fin, 0].min():.6g}, {P[fin, 1].min():.6g}] – [{P[fin, 0].max():.6g}, {P[fin, 1].max():.6g}]"
+           if fin.any() else "no finite point")
+    xmin, ymin, xmax, ymax = dem.bounds()
+    crs = dem.crs.to_string() if dem.crs is not None else "none"
+    return (f"no point of the cloud lies on a valid DEM cell: cloud {ext} (CRS {cloud_crs or 'unknown'}, "
+            f"brought into the DEM's), DEM [{xmin:.6g}, {ymin:.6g}] – [{xmax:.6g}, {ymax:.6g}] (CRS {crs}); "
+            f"check the CRS (--cloud-crs) and that the DEM covers the cloud")
+
+
 def cross_section(xyz: np.ndarray, dem: DEM, polyline: np.ndarray, width: float, name: str = "S1") -> CrossSection:
     """Points within ``width / 2`` of a polyline (DEM CRS) and the DEM profile along it."""
     pl = np.asarray(polyline, dtype=float)
     if pl.ndim != 2 or pl.shape[1] != 2 or pl.shape[0] < 2:
         raise InputError(f"cross section {name}: polyline needs at least 2 (x, y) vertices, got shape {pl.shape}")
-    if not width > 0:
-        raise InputError(f"cross section {name}: corridor width must be positive, got {width}")
+    if not np.isfinite(pl).all():
+        raise InputError(f"cross section {name}: polyline has a non-finite coordinate")
+    if not (np.isfinite(width) and width > 0):
+        raise InputError(f"cross section {name}: corridor width must be positive and finite, got {width}")
     geodesic = bool(dem.crs is not None and dem.crs.is_geographic)
     xy = np.asarray(xyz, dtype=float)[:, :2]
     if geodesic:

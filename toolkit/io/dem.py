@@ -24,11 +24,17 @@ DEM_EXTENSIONS = (".tif", ".tiff", ".asc")
 
 @dataclass
 class DEM:
-    """Heights `z` (rows, cols) float64, NaN = nodata; `transform` an ``affine.Affine``."""
+    """Heights `z` (rows, cols) float64, NaN = nodata; `transform` an ``affine.Affine``.
+
+    A window of a larger raster (`read_dem_window`) keeps the full raster's `transform` and
+    `full_shape`, and `offset` (row, col) of its first cell in it; a whole DEM has offset (0, 0).
+    """
 
     z: np.ndarray
     transform: object
     crs: object | None = None  # pyproj.CRS
+    offset: tuple[int, int] = (0, 0)
+    full_shape: tuple[int, int] | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -87,11 +93,52 @@ def read_dem(path: str | os.PathLike, band: int = 1) -> DEM:
         raise InputError(f"{p}: not a readable raster ({str(exc).splitlines()[0]})") from None
     z = np.asarray(raw.filled(np.nan) if np.ma.is_masked(raw) else raw.data, dtype=np.float64)
     z[~np.isfinite(z)] = np.nan
-    if transform.is_identity:
-        log.warning("%s: no georeferencing (identity transform); using pixel coordinates", p)
-    if z.shape[0] < 2 or z.shape[1] < 2:
-        raise InputError(f"{p}: DEM must have at least 2 x 2 cells, has {z.shape[0]} x {z.shape[1]}")
+    check_grid(p, transform, z.shape)
+    if not np.isfinite(z).any():
+        raise InputError(f"{p}: every one of the {z.size} DEM cells is nodata")
     return DEM(z=z, transform=transform, crs=crs)
+
+
+def check_grid(path: Path, transform, shape: tuple[int, int]) -> None:
+    """A usable raster grid: at least 2 x 2 cells and an invertible, finite affine transform
+    (a zero cell size makes every point's cell index infinite)."""
+    if transform.is_identity:
+        log.warning("%s: no georeferencing (identity transform); using pixel coordinates", path)
+    if shape[0] < 2 or shape[1] < 2:
+        raise InputError(f"{path}: DEM must have at least 2 x 2 cells, has {shape[0]} x {shape[1]}")
+    coeffs = np.array(transform[:6], dtype=float)
+    det = transform.a * transform.e - transform.b * transform.d
+    if not np.all(np.isfinite(coeffs)) or not (np.isfinite(det) and abs(det) > 0):
+        raise InputError(f"{path}: DEM cell size is zero or not finite (geotransform {tuple(coeffs.tolist())})")
+
+
+def read_dem_window(path: str | os.PathLike, bounds: tuple[float, float, float, float], band: int = 1) -> DEM:
+    """The cells of a GeoTIFF/ASC grid that cover `bounds` (xmin, ymin, xmax, ymax in the
+    DEM's CRS) plus one cell all round, read with a rasterio window so a large DEM is never
+    loaded whole. The result keeps the *full* raster's transform and shape and records the
+    window's offset, so bilinear interpolation on it is bit-identical to the whole DEM's."""
+    import rasterio
+    from pyproj import CRS
+    from rasterio.windows import Window
+
+    p = Path(path)
+    with rasterio.Env(AAIGRID_DATATYPE="Float64"), rasterio.open(p) as ds:
+        t = ds.transform
+        inv = ~t
+        xs = np.array([bounds[0], bounds[2], bounds[0], bounds[2]], dtype=float)
+        ys = np.array([bounds[1], bounds[1], bounds[3], bounds[3]], dtype=float)
+        cols = inv.a * xs + inv.b * ys + inv.c
+        rows = inv.d * xs + inv.e * ys + inv.f
+        r0 = int(np.clip(np.floor(rows.min()) - 1, 0, ds.height))
+        r1 = int(np.clip(np.ceil(rows.max()) + 1, 0, ds.height))
+        c0 = int(np.clip(np.floor(cols.min()) - 1, 0, ds.width))
+        c1 = int(np.clip(np.ceil(cols.max()) + 1, 0, ds.width))
+        raw = ds.read(band, window=Window(c0, r0, max(c1 - c0, 0), max(r1 - r0, 0)), masked=True)
+        crs = CRS.from_wkt(ds.crs.to_wkt()) if ds.crs is not None else None
+        full = (ds.height, ds.width)
+    z = np.asarray(raw.filled(np.nan) if np.ma.is_masked(raw) else raw.data, dtype=np.float64)
+    z[~np.isfinite(z)] = np.nan
+    return DEM(z=z, transform=t, crs=crs, offset=(r0, c0), full_shape=full)
 
 
 def write_dem(path: str | os.PathLike, dem: DEM, nodata: float = -9999.0, dtype: str = "float32") -> Path:
