@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from toolkit.sim.robot import RobotNoise, ahrs, drive_path, ekf_localization, wheel_odometry
+from toolkit.odometry import ekf_localization
+from toolkit.sim.robot import RobotNoise, ahrs, drive_path, wheel_odometry
 
 WAYPOINTS = np.array([[0.0, 0.0], [24.0, 0.0], [24.0, 10.0], [0.0, 10.0]])
 
