@@ -70,3 +70,58 @@ def build_config(cls: type[StageConfig], config_file: str | None, values: Mappin
     if cfg.output is None:
         raise click.UsageError("Missing option '-o' / '--output' (or an output field in --config).")
     return cfg
+
+
+def model_options(model: type, prefix: str, help_texts: Mapping[str, str] | None = None,
+                  renamed: Mapping[str, tuple[str, float]] | None = None, exclude: tuple[str, ...] = ()) -> Callable:
+    """Decorator: one option per field of the pydantic `model`, default None (= the model's default).
+
+    The option is ``--field-name`` (or ``renamed[field] = (option, factor)``, whose value is
+    divided by `factor` into the field's unit); booleans become ``--x/--no-x``; Literal fields a
+    choice. The values arrive as keyword arguments ``<prefix><field>``; `nested_values` collects
+    them. The model's defaults and descriptions are the single source, so a field added to the
+    model is an option at once.
+    """
+    import typing
+
+    help_texts = dict(help_texts or {})
+    renamed = dict(renamed or {})
+
+    def deco(f: Callable) -> Callable:
+        for name, field in reversed(list(model.model_fields.items())):
+            if name in exclude:
+                continue
+            ann = field.annotation
+            args = [a for a in typing.get_args(ann) if a is not type(None)]
+            if typing.get_origin(ann) is typing.Union and len(args) == 1:
+                ann = args[0]
+            opt, factor = renamed.get(name, ("--" + name.replace("_", "-"), 1.0))
+            default = field.get_default(call_default_factory=True)
+            if factor != 1.0 and isinstance(default, (int, float)):
+                default = default * factor
+            text = help_texts.get(name) or field.description or name.replace("_", " ")
+            text = f"{text} [default {default}]"
+            dest = prefix + name
+            if ann is bool:
+                f = click.option(f"{opt}/--no-{opt[2:]}", dest, default=None, help=text)(f)
+            elif typing.get_origin(ann) is typing.Literal:
+                f = click.option(opt, dest, type=click.Choice([str(a) for a in typing.get_args(ann)]),
+                                 default=None, help=text)(f)
+            elif ann in (int, float, str):
+                f = click.option(opt, dest, type=ann, default=None, help=text)(f)
+        return f
+
+    return deco
+
+
+def nested_values(kwargs: dict, prefix: str, renamed: Mapping[str, tuple[str, float]] | None = None) -> dict:
+    """Pop the `model_options` values out of `kwargs`: {field: value} of those given."""
+    renamed = dict(renamed or {})
+    out = {}
+    for key in [k for k in kwargs if k.startswith(prefix)]:
+        v = kwargs.pop(key)
+        name = key[len(prefix):]
+        if v is not None:
+            factor = renamed.get(name, ("", 1.0))[1]
+            out[name] = v / factor if factor != 1.0 else v
+    return out

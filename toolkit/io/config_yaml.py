@@ -132,8 +132,13 @@ def validation_error(exc: ValidationError, source: str, names: dict[str, str] | 
     err = exc.errors()[0]
     loc = tuple(err.get("loc", ()))
     where = field_path(loc)
-    if names and loc and isinstance(loc[0], str) and loc[0] in names:
-        where = names[loc[0]] + where[len(loc[0]):]
+    if names:  # the longest dotted prefix the caller has a spelling for
+        parts = where.split(".")
+        for k in range(len(parts), 0, -1):
+            head = ".".join(parts[:k])
+            if head in names:
+                where = ".".join([names[head], *parts[k:]])
+                break
     msg = str(err.get("msg", "invalid")).removeprefix("Value error, ").splitlines()[0]
     value = err.get("input")
     if not loc:  # a check across fields: its message names them

@@ -50,6 +50,8 @@ class StageConfig(BaseModel):
     COMMAND: ClassVar[tuple[str, ...]] = ()
     INPUTS: ClassVar[tuple[str, ...]] = ()
     OUTPUT_KIND: ClassVar[Literal["file", "folder"]] = "folder"
+    #: Inputs whose SHA-256 the stage computes itself (its result's ``input_sha256``), not the runner.
+    SELF_HASHED: ClassVar[tuple[str, ...]] = ()
 
     output: Path | None = Field(None, description="Output file or folder; None computes in memory only.")
     allow_empty: bool = Field(False, description="Accept an empty or all-NaN result instead of failing.")
@@ -173,6 +175,7 @@ class StageResult:
         self.warnings: list[str] = []
         self.record: dict | None = None  # the stage.json once written or loaded
         self.saved: list[Path] | None = None  # files the stage wrote while computing (streamed outputs)
+        self.input_sha256: dict[str, str] = {}  # digests of the config's SELF_HASHED inputs
 
     def save(self, path: str | os.PathLike) -> list[Path]:
         raise NotImplementedError

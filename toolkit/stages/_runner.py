@@ -107,20 +107,26 @@ def _sha256(path: Path) -> str | None:
 
 
 class _Hasher(threading.Thread):
-    def __init__(self, inputs: dict[str, Path]) -> None:
+    def __init__(self, inputs: dict[str, Path], skip: tuple[str, ...] = ()) -> None:
         super().__init__(name="stage-input-hashes", daemon=True)
-        self.inputs, self.digests, self.error = inputs, {}, None
+        self.inputs, self.digests, self.error, self.skip = inputs, {}, None, skip
         self.start()
 
     def run(self) -> None:
         try:
             for label, p in self.inputs.items():
-                self.digests[label] = _sha256(p)
+                if label not in self.skip:
+                    self.digests[label] = _sha256(p)
         except OSError as exc:  # a vanished input: recorded as unknown, the stage reports its own error
             self.error = exc
 
-    def result(self) -> dict[str, dict]:
+    def result(self, given: dict[str, str] | None = None) -> dict[str, dict]:
+        """{label: {path, sha256, bytes}}; `given` digests (computed by the stage itself) fill the skipped."""
         self.join()
+        self.digests.update({k: v for k, v in (given or {}).items() if k in self.inputs})
+        for label in self.skip:  # the stage did not report it after all: hash it now
+            if label in self.inputs and self.digests.get(label) is None:
+                self.digests[label] = _sha256(self.inputs[label])
         out = {}
         for label, p in self.inputs.items():
             entry: dict = {"path": str(p.absolute()), "sha256": self.digests.get(label)}
@@ -170,7 +176,7 @@ def execute(config: StageConfig, compute: Callable[[Path | None], R]) -> R:
     tmpdir = Path(tempfile.mkdtemp(prefix=f".{final.name}{TMP_TAG}", dir=final.parent))
     os.chmod(tmpdir, 0o777 & ~_umask())  # mkdtemp's 0700 would stay on a renamed output folder
     try:
-        hasher = _Hasher(inputs)
+        hasher = _Hasher(inputs, config.SELF_HASHED)
         tmp_out = tmpdir / final.name if config.OUTPUT_KIND == "file" else tmpdir
         result = compute(tmp_out)
         _check_empty(config, result)
@@ -182,7 +188,7 @@ def execute(config: StageConfig, compute: Callable[[Path | None], R]) -> R:
             "stage": " ".join(config.COMMAND),
             "command": config.command(final),
             "config": resolved_config(config),
-            "inputs": hasher.result(),
+            "inputs": hasher.result(result.input_sha256),
             "outputs": sorted(str(p.relative_to(tmpdir)) for p in tmpdir.rglob("*") if p.is_file()),
             "extra_outputs": extras,
             "statistics": result.statistics,
