@@ -227,3 +227,89 @@ def _write_vlp16(out: Path, scene, truth: Trajectory, duration: float, cfg: Mapp
     write_json_atomic(out / "vlp16_time.json", {"utc_minus_controller_s": vcfg.utc_offset_s - t_ctrl0,
                                                 "utc_offset_s_at_controller_0": vcfg.utc_offset_s,
                                                 "controller_start_s": t_ctrl0})
+
+
+# ---------------------------------------------------------------------------------------------
+# a fast-turn scan sequence (issue 16): whole scans 0.5 s apart, no IMU, turns up to 45° per scan
+
+@dataclasses.dataclass
+class ScanSequence:
+    """Sensor-frame scans (each (N,3), taken at one instant) with their times and the truth."""
+
+    scans: list[np.ndarray]
+    times: np.ndarray
+    truth: Trajectory
+
+
+def fast_turn_poses(period_s: float = 0.5, step_m: float = 0.6, max_turn_deg: float = 45.0,
+                    height_m: float = 0.8) -> Trajectory:
+    """Sensor poses of a loop around a block of the NPP hall (10…40 m × 10…16 m), one per scan.
+
+    Each scan moves `step_m` along the heading, then turns: the 90° corners are taken in
+    `max_turn_deg` steps (two 45° steps by default, one corner in three 30° steps), and the long
+    sides carry a zig-zag of ±`max_turn_deg` (left, then right twice, then left again) so the
+    heading changes between consecutive scans reach `max_turn_deg` on straights as well.
+    """
+    steps: list[tuple[float, float]] = []  # (forward m, then yaw change deg)
+    sides = [30.0, 6.0, 30.0, 6.0]
+    for k, length in enumerate(sides):
+        n = int(round(length / step_m))
+        moves = [(step_m, 0.0)] * n
+        if length > 10:  # zig-zag in the middle of a long side (lateral offset returns to zero)
+            mid = n // 2
+            a = max_turn_deg
+            zig = [(0.0, a), (step_m / 2, -a), (0.0, -a), (step_m / 2, a)]
+            moves = moves[:mid] + zig + moves[mid + 1:]
+        steps += moves
+        corner = [30.0] * 3 if k == 1 else [max_turn_deg] * int(np.ceil(90.0 / max_turn_deg))
+        corner = [90.0 / len(corner)] * len(corner)
+        steps += [(0.0, c) for c in corner]
+    x, y, yaw = 10.0, 10.0, 0.0
+    poses = [pose_from_tait_bryan(np.array([x, y, height_m, 0.0, 0.0, yaw]))]
+    for fwd, dyaw in steps[:-1]:
+        x, y = x + fwd * np.cos(yaw), y + fwd * np.sin(yaw)
+        yaw += np.radians(dyaw)
+        poses.append(pose_from_tait_bryan(np.array([x, y, height_m, 0.0, 0.0, yaw])))
+    t = np.arange(len(poses)) * period_s
+    return Trajectory(t, np.stack(poses))
+
+
+def multibeam_scan(scene, pose: np.ndarray, n_rays: int, rng: np.random.Generator,
+                   elevation_deg: tuple[float, float] = (-25.0, 15.0), noise_m: float = 0.02,
+                   max_range_m: float = 60.0) -> np.ndarray:
+    """One instantaneous 360° scan (sensor frame, hits only) of a multi-beam lidar at `pose`."""
+    az = rng.uniform(0.0, 2 * np.pi, n_rays)
+    el = np.radians(rng.uniform(elevation_deg[0], elevation_deg[1], n_rays))
+    d = np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    dist, *_ = scene.cast(np.tile(pose[:3, 3], (n_rays, 1)), d @ pose[:3, :3].T)
+    ok = np.isfinite(dist) & (dist > 0.5) & (dist < max_range_m)
+    dist = dist[ok] + rng.normal(0.0, noise_m, int(ok.sum()))
+    return d[ok] * dist[:, None]
+
+
+def fast_turn_sequence(seed: int = 0, n_rays: int = 30_000, period_s: float = 0.5,
+                       max_turn_deg: float = 45.0, scene=None) -> ScanSequence:
+    """The fast-turn sequence: scans `period_s` apart along `fast_turn_poses`, no IMU (issue 16)."""
+    from toolkit.sim.scenes import build_scene
+
+    scene = build_scene("npp") if scene is None else scene
+    truth = fast_turn_poses(period_s=period_s, max_turn_deg=max_turn_deg)
+    rng = np.random.default_rng(seed)
+    scans = [multibeam_scan(scene, T, n_rays, rng) for T in truth.poses]
+    return ScanSequence(scans, truth.t.copy(), truth)
+
+
+def write_scan_folder(out_dir: str | os.PathLike, seq: ScanSequence, ext: str = ".pcd") -> Path:
+    """Write `seq` as a scan folder (scan0.pcd, scan1.pcd, …, times.txt, truth_tum.txt)."""
+    from toolkit.io.atomic import write_text_atomic
+    from toolkit.io.clouds import write_cloud
+    from toolkit.io.trajectory import Trajectory as TumTrajectory
+    from toolkit.io.trajectory import write_tum
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for k, scan in enumerate(seq.scans):
+        write_cloud(out / f"scan{k}{ext}", scan)
+    write_text_atomic(out / "times.txt", "".join(f"{t:.6f}\n" for t in seq.times))
+    write_tum(out / "truth_tum.txt", TumTrajectory(seq.truth.t, seq.truth.poses))
+    return out

@@ -1,0 +1,358 @@
+"""Scan odometry that judges every registration and recovers from failures (issue 16).
+
+KISS-ICP predicts each frame with a constant velocity and never checks the result: a sensor that
+turns 45° between two scans 0.5 s apart is predicted with no rotation, ICP converges to a wrong
+minimum and the run silently loses track. Here every frame goes through five steps, each a call
+into KISS-ICP's own C++ pieces (voxelisation, voxel-hash local map, adaptive threshold, robust
+point-to-point ICP) or Open3D:
+
+1. predict: the last good pose moved by the motion model (constant velocity, or the relative
+   motion of the given prior poses);
+2. register: KISS-ICP's ICP from the prediction with its adaptive threshold;
+3. judge (`judge`): fitness = share of the frame's points within `inlier_m` of the local map, and
+   the size of the correction against the motion model; a frame passes when fitness ≥
+   `min_fitness` and the correction is within `max_correction_m` / `max_correction_deg`;
+4. recover (on failure): re-register from the last good pose without the prediction, over
+   heading hypotheses (`heading_hypotheses_deg` about the sensor's z axis, each from the last
+   position and from the predicted one) with a coarse-to-fine ICP; if none passes, Open3D's
+   global registration (FPFH features + RANSAC) against the local map, refined by the same ICP.
+   A recovery is accepted only when it is consistent: it passes the judgement, and no other
+   hypothesis that converged somewhere else (more than `distinct_m` / `distinct_deg` away) fits
+   within `ambiguity_margin` of it;
+5. update: the local map takes the frame only when its pose was accepted. A frame that could
+   not be recovered keeps the predicted pose, is marked ``failed`` in its health record, is not
+   added to the map, and the failure is counted in the summary and logged as a warning.
+
+The hand-written part is only the judgement and the hypothesis search: no library offers a
+checked, self-recovering frame-to-map odometry.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Callable, Iterable
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from toolkit.geometry.trajectory import Trajectory
+
+log = logging.getLogger(__name__)
+
+#: the health record's `method` values
+METHODS = ("first", "tracking", "prior", "hypotheses", "global", "failed")
+
+
+@dataclasses.dataclass(frozen=True)
+class RecoveryOptions:
+    """Options of the checked odometry (the `map` config's `odometry:` block)."""
+
+    voxel_m: float = 0.5
+    min_range_m: float = 1.0
+    max_range_m: float = 60.0
+    max_points_per_voxel: int = 20
+    initial_threshold_m: float = 2.0
+    min_motion_m: float = 0.1
+    inlier_m: float = 0.3
+    min_fitness: float = 0.55
+    max_correction_m: float = 1.0
+    max_correction_deg: float = 10.0
+    heading_hypotheses_deg: tuple[float, ...] = (0, 15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 135, -135, 180)
+    coarse_m: float = 2.0
+    ambiguity_margin: float = 0.05
+    distinct_m: float = 1.0
+    distinct_deg: float = 5.0
+    global_registration: bool = True
+    fpfh_radius_m: float = 2.5
+    ransac_iterations: int = 200_000
+
+    def __post_init__(self) -> None:
+        for name in ("voxel_m", "max_range_m", "inlier_m", "coarse_m", "initial_threshold_m"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"odometry.{name}: must be a positive finite number, got {v}")
+        if not 0.0 < self.min_fitness <= 1.0:
+            raise ValueError(f"odometry.min_fitness: must be in (0, 1], got {self.min_fitness}")
+        if self.max_range_m <= self.min_range_m:
+            raise ValueError("odometry.max_range_m must be larger than odometry.min_range_m")
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameHealth:
+    """How one frame was registered."""
+
+    index: int
+    t: float
+    method: str
+    fitness: float
+    correction_m: float
+    correction_deg: float
+    tracking_fitness: float
+    recovered: bool
+    accepted: bool
+
+    def as_dict(self) -> dict:
+        """JSON-friendly record (health.json)."""
+        d = dataclasses.asdict(self)
+        for k in ("fitness", "correction_m", "correction_deg", "tracking_fitness"):
+            d[k] = round(float(d[k]), 6)
+        return d
+
+
+@dataclasses.dataclass
+class OdometryResult:
+    """Poses (world←sensor, the first frame's pose is the given initial pose) and frame health."""
+
+    trajectory: Trajectory
+    health: list[FrameHealth]
+
+    @property
+    def failed(self) -> list[int]:
+        """Indices of frames that could not be registered."""
+        return [h.index for h in self.health if not h.accepted]
+
+    @property
+    def recovered(self) -> list[int]:
+        """Indices of frames registered by the recovery search."""
+        return [h.index for h in self.health if h.recovered and h.accepted]
+
+    def summary(self) -> str:
+        """One line: frames, how many were recovered, how many failed."""
+        n = len(self.health)
+        by = {m: sum(h.method == m for h in self.health) for m in METHODS}
+        text = (f"odometry: {n} frames, {n - len(self.failed)} registered "
+                f"({by['tracking'] + by['prior']} tracked, {by['hypotheses']} recovered by heading hypotheses, "
+                f"{by['global']} by global registration), {len(self.failed)} failed")
+        if self.failed:
+            text += f" (frames {_ranges(self.failed)})"
+        return text
+
+    def health_json(self) -> dict:
+        """health.json content: the summary and one record per frame."""
+        return {"summary": self.summary(), "frames": len(self.health), "failed": self.failed,
+                "recovered": self.recovered, "per_frame": [h.as_dict() for h in self.health]}
+
+
+def _ranges(ix: list[int]) -> str:
+    out, start, prev = [], None, None
+    for i in ix:
+        if start is None:
+            start = prev = i
+        elif i == prev + 1:
+            prev = i
+        else:
+            out.append(f"{start}" if start == prev else f"{start}-{prev}")
+            start = prev = i
+    if start is not None:
+        out.append(f"{start}" if start == prev else f"{start}-{prev}")
+    return ", ".join(out)
+
+
+def _angle_deg(T: np.ndarray) -> float:
+    return float(np.degrees(np.linalg.norm(Rotation.from_matrix(T[:3, :3]).as_rotvec())))
+
+
+def _yaw(T: np.ndarray, deg: float) -> np.ndarray:
+    R = np.eye(4)
+    R[:3, :3] = Rotation.from_euler("z", deg, degrees=True).as_matrix()
+    return T @ R
+
+
+class CheckedOdometry:
+    """Frame-to-map odometry over KISS-ICP's local map, with per-frame judgement and recovery."""
+
+    def __init__(self, options: RecoveryOptions = RecoveryOptions(), initial_pose: np.ndarray | None = None):
+        from kiss_icp.mapping import VoxelHashMap
+        from kiss_icp.pybind import kiss_icp_pybind
+        from kiss_icp.registration import Registration
+
+        self.options = o = options
+        self.local_map = VoxelHashMap(voxel_size=o.voxel_m, max_distance=o.max_range_m,
+                                      max_points_per_voxel=o.max_points_per_voxel)
+        self.registration = Registration(max_num_iterations=500, convergence_criterion=1e-4, max_num_threads=0)
+        self.threshold = kiss_icp_pybind._AdaptiveThreshold(initial_threshold=o.initial_threshold_m,
+                                                            min_motion_th=o.min_motion_m, max_range=o.max_range_m)
+        self.last_pose = np.eye(4) if initial_pose is None else np.asarray(initial_pose, dtype=np.float64)
+        self.last_delta = np.eye(4)
+        self._tree = None
+        self._index = 0
+
+    # ---------------------------------------------------------------- steps
+    def preprocess(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Range-crop and voxelise a frame: (map points at voxel/2, ICP source at 1.5·voxel)."""
+        from kiss_icp.voxelization import voxel_down_sample
+
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        r = np.linalg.norm(p, axis=1)
+        p = p[np.isfinite(r) & (r >= self.options.min_range_m) & (r <= self.options.max_range_m)]
+        frame = voxel_down_sample(p, self.options.voxel_m * 0.5)
+        return frame, voxel_down_sample(frame, self.options.voxel_m * 1.5)
+
+    def align(self, source: np.ndarray, guess: np.ndarray, max_distance: float, kernel: float) -> np.ndarray:
+        """KISS-ICP's robust ICP of `source` (sensor frame) against the local map from `guess`."""
+        return self.registration.align_points_to_map(points=source, voxel_map=self.local_map, initial_guess=guess,
+                                                     max_correspondance_distance=max_distance, kernel=kernel)
+
+    def fitness(self, source: np.ndarray, pose: np.ndarray) -> float:
+        """Share of `source` points (moved by `pose`) within `inlier_m` of the local map."""
+        from scipy.spatial import cKDTree
+
+        if self._tree is None:
+            self._tree = cKDTree(self.local_map.point_cloud())
+        world = source @ pose[:3, :3].T + pose[:3, 3]
+        d, _ = self._tree.query(world, distance_upper_bound=self.options.inlier_m, workers=-1)
+        return float(np.mean(np.isfinite(d))) if len(d) else 0.0
+
+    def judge(self, fitness: float, prediction: np.ndarray, pose: np.ndarray) -> tuple[bool, float, float]:
+        """(passes, correction m, correction deg) of a registration against its prediction."""
+        corr = np.linalg.inv(prediction) @ pose
+        cm, cd = float(np.linalg.norm(corr[:3, 3])), _angle_deg(corr)
+        o = self.options
+        ok = bool(np.all(np.isfinite(pose)) and fitness >= o.min_fitness
+                  and cm <= o.max_correction_m and cd <= o.max_correction_deg)
+        return ok, cm, cd
+
+    def recover(self, source: np.ndarray, frame: np.ndarray, prediction: np.ndarray
+                ) -> tuple[str, np.ndarray, float] | None:
+        """Re-register without the prediction (heading hypotheses, then global); None if no
+        consistent result."""
+        o = self.options
+        fine = 3.0 * max(self.threshold._compute_threshold(), o.inlier_m)
+        starts = [self.last_pose]
+        moved = self.last_pose.copy()
+        moved[:3, 3] = prediction[:3, 3]
+        if np.linalg.norm(moved[:3, 3] - self.last_pose[:3, 3]) > 0.5 * o.inlier_m:
+            starts.append(moved)
+        results = []
+        for base in starts:
+            for h in o.heading_hypotheses_deg:
+                T = self.align(source, _yaw(base, h), o.coarse_m, o.coarse_m / 3.0)
+                T = self.align(source, T, fine, fine / 3.0)
+                results.append((self.fitness(source, T), T))
+        best = self._consistent(results)
+        if best is not None:
+            return "hypotheses", best[1], best[0]
+        if o.global_registration:
+            T = self._global(frame)
+            if T is not None:
+                T = self.align(source, T, o.coarse_m, o.coarse_m / 3.0)
+                T = self.align(source, T, fine, fine / 3.0)
+                f = self.fitness(source, T)
+                if f >= o.min_fitness:
+                    results.append((f, T))
+                    best = self._consistent(results)
+                    if best is not None:
+                        return "global", best[1], best[0]
+        return None
+
+    def _consistent(self, results: list[tuple[float, np.ndarray]]) -> tuple[float, np.ndarray] | None:
+        o = self.options
+        results = sorted(results, key=lambda r: -r[0])
+        f0, T0 = results[0]
+        if not f0 >= o.min_fitness:
+            return None
+        for f, T in results[1:]:
+            d = np.linalg.inv(T0) @ T
+            if np.linalg.norm(d[:3, 3]) > o.distinct_m or _angle_deg(d) > o.distinct_deg:
+                if f > f0 - o.ambiguity_margin:
+                    log.info("recovery ambiguous: fitness %.3f vs %.3f elsewhere", f0, f)
+                    return None
+                break
+        return f0, T0
+
+    def _global(self, frame: np.ndarray) -> np.ndarray | None:
+        """Open3D FPFH + RANSAC of the frame against the local map (world←sensor guess)."""
+        import open3d as o3d
+
+        o = self.options
+        reg = o3d.pipelines.registration
+        v = o.voxel_m
+
+        def cloud(p: np.ndarray):
+            pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)).voxel_down_sample(v)
+            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
+            f = reg.compute_fpfh_feature(pc, o3d.geometry.KDTreeSearchParamHybrid(radius=o.fpfh_radius_m, max_nn=100))
+            return pc, f
+
+        near = self.local_map.point_cloud()
+        near = near[np.linalg.norm(near - self.last_pose[:3, 3], axis=1) < o.max_range_m]
+        if len(near) < 100 or len(frame) < 100:
+            return None
+        src, fs = cloud(frame)
+        tgt, ft = cloud(near)
+        res = reg.registration_ransac_based_on_feature_matching(
+            src, tgt, fs, ft, True, 1.5 * v, reg.TransformationEstimationPointToPoint(False), 3,
+            [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(1.5 * v)],
+            reg.RANSACConvergenceCriteria(o.ransac_iterations, 0.999))
+        T = np.asarray(res.transformation)
+        return T if res.fitness > 0 and np.all(np.isfinite(T)) else None
+
+    # ---------------------------------------------------------------- one frame
+    def register(self, points: np.ndarray, t: float, motion: np.ndarray | None = None) -> tuple[np.ndarray, FrameHealth]:
+        """Register one frame (sensor-frame points at time `t`); `motion` replaces the constant
+        velocity prediction (last←this, e.g. from prior poses). Returns (pose, health)."""
+        k = self._index
+        self._index += 1
+        frame, source = self.preprocess(points)
+        if self.local_map.empty():
+            self._update(frame, self.last_pose, None)
+            return self.last_pose.copy(), FrameHealth(k, t, "first", 1.0, 0.0, 0.0, 1.0, False, True)
+        prediction = self.last_pose @ (self.last_delta if motion is None else motion)
+        sigma = self.threshold._compute_threshold()
+        pose = self.align(source, prediction, 3.0 * sigma, sigma)
+        fit = self.fitness(source, pose)
+        ok, cm, cd = self.judge(fit, prediction, pose)
+        if ok:
+            self._update(frame, pose, np.linalg.inv(prediction) @ pose)
+            return pose, FrameHealth(k, t, "tracking" if motion is None else "prior", fit, cm, cd, fit, False, True)
+        found = self.recover(source, frame, prediction)
+        if found is None:
+            log.warning("odometry: frame %d (t=%.3f s) failed: tracking fitness %.3f, correction %.2f m / %.1f°, "
+                        "no consistent recovery; pose carried from the prediction, frame left out of the map",
+                        k, t, fit, cm, cd)
+            self.last_pose = prediction
+            self.last_delta = np.eye(4)
+            return prediction.copy(), FrameHealth(k, t, "failed", fit, cm, cd, fit, True, False)
+        method, pose, f = found
+        corr = np.linalg.inv(prediction) @ pose
+        self._update(frame, pose, None)
+        log.info("odometry: frame %d recovered by %s (fitness %.3f, tracking fitness %.3f)", k, method, f, fit)
+        return pose, FrameHealth(k, t, method, f, float(np.linalg.norm(corr[:3, 3])), _angle_deg(corr), fit, True, True)
+
+    def _update(self, frame: np.ndarray, pose: np.ndarray, deviation: np.ndarray | None) -> None:
+        if deviation is not None:  # a recovery's jump is no model deviation of normal tracking
+            self.threshold._update_model_deviation(model_deviation=deviation)
+        self.local_map.update(frame, pose)
+        self._tree = None
+        self.last_delta = np.linalg.inv(self.last_pose) @ pose
+        self.last_pose = pose
+
+
+def checked_odometry(frames: Iterable[tuple[np.ndarray, float]], options: RecoveryOptions = RecoveryOptions(),
+                     initial_pose: np.ndarray | None = None, priors: np.ndarray | None = None,
+                     progress: Callable | None = None, total: int | None = None) -> OdometryResult:
+    """Register (points, t) frames in order; one pose (world←sensor) and one health record each.
+
+    `priors` (N,4,4): rough poses per frame (e.g. `--initial-poses`); their relative motion
+    replaces the constant-velocity prediction and the first one is the initial pose.
+    """
+    if priors is not None:
+        priors = np.asarray(priors, dtype=np.float64)
+        initial_pose = priors[0] if initial_pose is None else initial_pose
+    odo = CheckedOdometry(options, initial_pose)
+    times, poses, health = [], [], []
+    it = progress(frames, total=total, desc="odometry", unit="frame") if progress else frames
+    for k, (pts, t) in enumerate(it):
+        motion = None
+        if priors is not None and k > 0:
+            motion = np.linalg.inv(priors[k - 1]) @ priors[k]
+        pose, h = odo.register(pts, float(t), motion)
+        times.append(float(t))
+        poses.append(pose)
+        health.append(h)
+    if len(times) < 2:
+        raise ValueError("odometry: fewer than two frames")
+    res = OdometryResult(Trajectory(np.asarray(times), np.stack(poses)), health)
+    (log.warning if res.failed else log.info)(res.summary())
+    return res
