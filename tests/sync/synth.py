@@ -112,3 +112,52 @@ def make_capture(path, seconds=3.0, rpm=200.0, drift_ppm=25.0, start_s=17.25, se
         host = host + np.where(host >= host_offset + at * (1 + host_drift_ppm * 1e-6), step, 0.0)
     write_pcap_arrays(path, host, sport[order], dport[order], [payloads[i] for i in order], sort=False)
     return Truth(t_pt, np.mod(mirror_theta(t_pt - t0, rpm), 2 * np.pi), xyz, ldel, locked, e_us, ldup, edup)
+
+
+def _classic_records(path):
+    """(ts_sec, ts_usec, frame bytes) of a little-endian µs classic pcap, parsed independently."""
+    import struct
+
+    data = open(path, "rb").read()
+    assert struct.unpack_from("<I", data, 0)[0] == 0xA1B2C3D4
+    pos, out = 24, []
+    while pos + 16 <= len(data):
+        sec, usec, incl, _ = struct.unpack_from("<IIII", data, pos)
+        out.append((sec, usec, data[pos + 16:pos + 16 + incl]))
+        pos += 16 + incl
+    return out
+
+
+def pcap_to_pcapng(src, dst, sections=2, encoder_port=10001):
+    """Rewrite a classic pcap of make_capture as pcapng: in each section, the Livox stream on an
+    Ethernet interface with nanosecond if_tsresol and the encoder stream on a second, raw-IPv4
+    interface (µs); the sections alternate byte order and split the records evenly."""
+    import struct
+
+    recs = _classic_records(src)
+
+    def block(e, btype, body):
+        body += b"\0" * (-len(body) % 4)
+        n = len(body) + 12
+        return struct.pack(e + "II", btype, n) + body + struct.pack(e + "I", n)
+
+    def idb(e, linktype, tsresol):
+        opts = struct.pack(e + "HH", 9, 1) + bytes([tsresol]) + b"\0\0\0" + struct.pack(e + "HH", 0, 0)
+        return block(e, 1, struct.pack(e + "HHI", linktype, 0, 65535) + opts)
+
+    out = bytearray()
+    bounds = np.linspace(0, len(recs), sections + 1).astype(int)
+    for k in range(sections):
+        e = "<" if k % 2 == 0 else ">"
+        out += block(e, 0x0A0D0D0A, struct.pack(e + "IHHq", 0x1A2B3C4D, 1, 0, -1))
+        out += idb(e, 1, 9) + idb(e, 101, 6)
+        for sec, usec, frame in recs[bounds[k]:bounds[k + 1]]:
+            dport = int.from_bytes(frame[36:38], "big")
+            if dport == encoder_port:
+                iface, ts, frame = 1, sec * 1_000_000 + usec, frame[14:]
+            else:
+                iface, ts = 0, (sec * 1_000_000 + usec) * 1000
+            body = struct.pack(e + "IIIII", iface, ts >> 32, ts & 0xFFFFFFFF, len(frame), len(frame)) + frame
+            out += block(e, 6, body)
+    with open(dst, "wb") as fh:
+        fh.write(bytes(out))

@@ -2,16 +2,31 @@
 
 A failed or interrupted run therefore never leaves a half-written file under the final name
 and never damages an earlier result with the same name.
+
+- ``atomic_path(path)``: one file.
+- ``atomic_paths(paths)``: several files that belong together (a point table and its sidecars):
+  all are written under temporary names first and renamed only when every one is complete, with
+  Ctrl-C held off during the renames, so an interrupted or failed run (a full disk included)
+  leaves either all the new files or all the old ones.
+- ``remove_stale_parts(path)``: temporary files of an earlier run on the same output that was
+  killed (SIGKILL, power loss) before it could clean up. Temporary names carry the writer's
+  process id, so only those of processes that no longer run are removed.
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
+import re
+import signal
 import tempfile
 import threading
-from collections.abc import Iterator
+import time
+from collections.abc import Iterator, Sequence
 from pathlib import Path
+
+log = logging.getLogger(__name__)
 
 
 @contextlib.contextmanager
@@ -29,7 +44,7 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     final = Path(path)
     final.parent.mkdir(parents=True, exist_ok=True)
     ext = suffix if suffix is not None else "".join(final.suffixes[-1:])
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.stem}.", suffix=f".part{ext}", dir=final.parent)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.stem}.{os.getpid()}-", suffix=f".part{ext}", dir=final.parent)
     os.close(fd)
     tmp = Path(tmp_name)
     tmp.unlink()
@@ -43,6 +58,116 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+
+
+def _reserve(final: Path, ext: str) -> Path:
+    """A free temporary name beside `final` (created by the writer itself, see atomic_path)."""
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.stem}.{os.getpid()}-", suffix=f".part{ext}", dir=final.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    tmp.unlink()
+    return tmp
+
+
+@contextlib.contextmanager
+def _interrupts_deferred() -> Iterator[None]:
+    """Hold Ctrl-C (SIGINT) until the block is done, then deliver it (main thread only: other
+    threads never receive it)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+    try:
+        old = signal.signal(signal.SIGINT, lambda signum, frame: got.append(signum))
+    except ValueError:  # not the main interpreter
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+        if got:
+            if callable(old):
+                old(signal.SIGINT, None)
+            elif old != signal.SIG_IGN:
+                raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def atomic_paths(paths: Sequence[str | os.PathLike], suffixes: Sequence[str | None] | None = None
+                 ) -> Iterator[list[Path]]:
+    """Yield temporary paths for several files; rename all of them onto `paths` on success.
+
+    Nothing is renamed until the block has finished (so a full disk or an error while writing
+    any of them leaves all earlier files as they were), and the renames run with Ctrl-C held
+    off, so they are not separated by an interrupt. On any exception every temporary file is
+    removed.
+    """
+    finals = [Path(p) for p in paths]
+    sfx = list(suffixes) if suffixes is not None else [None] * len(finals)
+    tmps = []
+    for final, s in zip(finals, sfx, strict=True):
+        final.parent.mkdir(parents=True, exist_ok=True)
+        tmps.append(_reserve(final, s if s is not None else "".join(final.suffixes[-1:])))
+    try:
+        yield tmps
+        mode = 0o666 & ~_umask()
+        for tmp in tmps:
+            if not tmp.exists():
+                tmp.touch()
+            os.chmod(tmp, mode)
+        with _interrupts_deferred():
+            for tmp, final in zip(tmps, finals, strict=True):
+                os.replace(tmp, final)
+    except BaseException:
+        for tmp in tmps:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+        raise
+
+
+_PID = re.compile(r"\.(\d+)-[^.]*\.part")
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+def remove_stale_parts(path: str | os.PathLike, legacy_age_s: float = 3600.0) -> list[Path]:
+    """Remove the temporary files of killed earlier runs writing `path` (or its sidecars named
+    ``<stem>.*``); returns what was removed. A temporary name without a process id (written before
+    names carried one) is removed when older than `legacy_age_s`."""
+    final = Path(path)
+    folder = final.parent if str(final.parent) else Path(".")
+    if not folder.is_dir():
+        return []
+    removed = []
+    head = f".{final.stem}."
+    now = time.time()
+    for f in folder.iterdir():
+        name = f.name
+        if not (name.startswith(head) or name.startswith("." + head)) or ".part" not in name:
+            continue
+        pids = [int(x) for x in _PID.findall(name)]
+        try:
+            stale = (not _alive(pids[0])) if pids else (now - f.lstat().st_mtime > legacy_age_s)
+            if stale and f.is_file():
+                f.unlink()
+                removed.append(f)
+        except OSError:
+            continue
+    if removed:
+        log.info("removed %d temporary files of an earlier, killed run: %s", len(removed),
+                 ", ".join(p.name for p in removed))
+    return removed
 
 
 _UMASK_LOCK = threading.Lock()

@@ -268,15 +268,61 @@ def lidar_packets_from_rows(rows: np.ndarray, host_time: np.ndarray, file_offset
                         interval, points=dec.points, data_type=dec.data_type, file_offset=file_offset)
 
 
-class _LivoxDecoder:
-    """Keeps the data type of the first Livox packets and decodes batches of that type."""
+#: a PPS stamp (ns since the last edge) beyond this is no Livox stamp: a missed PPS lets the fraction
+#: pass 1 s by whole seconds, garbage (a random 64-bit word) is nowhere near it
+MAX_PPS_FRACTION_NS = 3600 * 1_000_000_000
 
-    def __init__(self, path):
+
+def _gps_stamp_ok(raw: np.ndarray) -> np.ndarray:
+    """Plausible GPS stamps (timestamp_type 3: month 1-12, day 1-31, hour 0-23, µs within the hour)."""
+    us = raw[:, 4].astype(np.int64) | raw[:, 5].astype(np.int64) << 8 | raw[:, 6].astype(np.int64) << 16 | \
+        raw[:, 7].astype(np.int64) << 24
+    return (raw[:, 1] >= 1) & (raw[:, 1] <= 12) & (raw[:, 2] >= 1) & (raw[:, 2] <= 31) & (raw[:, 3] < 24) & \
+        (us < 3_600_000_000)
+
+
+class _LivoxDecoder:
+    """Validates and decodes the Livox stream of one device; keeps the data type of its first packets.
+
+    A datagram is a packet of the capture's Livox stream when it has the stream's length, protocol
+    version 5, a data type of that length and a plausible stamp (PPS fraction below an hour, GPS
+    date fields in range); other datagrams on the port are counted (``foreign``), not decoded.
+    Packets of a timestamp type the toolkit does not support are dropped and counted (an error only
+    when the whole capture is of that type). Several devices on one port are told apart by their
+    source (IPv4 address and UDP port; the device index in LVX): the one chosen by `lidar` (its
+    address ``IP`` or ``IP:PORT``, or for LVX its broadcast code / serial number), by default the one
+    sending the most packets in the first block; the others are counted per device in `stats`.
+    """
+
+    def __init__(self, path, lidar: str | None = None, names: dict[int, str] | None = None,
+                 stats: dict | None = None):
         self.path = path
+        self.lidar = None if lidar is None else str(lidar)
+        self.names = names
+        self.stats = {} if stats is None else stats
         self.length: int | None = None
+        self.data_type: int | None = None
+        self.device: int | None = None
         self.datagrams = 0
         self.valid = 0
         self.first_offset: int | None = None
+        self.bad_ts: tuple[int, int] | None = None  # (file offset, timestamp type) of the first unsupported
+        self.n_bad_ts = 0
+
+    def _name(self, key: int) -> str:
+        if self.names is not None:
+            return self.names.get(key, f"device {key}")
+        import ipaddress
+
+        return f"{ipaddress.IPv4Address(key >> 16)}:{key & 0xFFFF}"
+
+    def _matches(self, key: int) -> bool:
+        name = self._name(key)
+        return self.lidar in (name, name.rsplit(":", 1)[0]) or (self.names is not None and self.lidar == str(key))
+
+    def _count(self, key: str, n: int) -> None:
+        if n:
+            self.stats[key] = self.stats.get(key, 0) + int(n)
 
     def __call__(self, batch: pcap_io.UdpBatch) -> tuple[LidarPackets | None, int]:
         if len(batch) == 0:
@@ -293,30 +339,88 @@ class _LivoxDecoder:
             self.length = int(max(cand)[1])
         mask, rows = batch.rows(self.length)
         foreign = int((~mask).sum())
+        idx = np.flatnonzero(mask)
         if rows.shape[0] == 0:
             return None, foreign
-        good = rows[:, 0] == 5  # SDK v1 protocol version
-        bad_type = ~np.isin(rows[:, 9], livox_io.data_types_for_length(self.length))
-        good &= ~bad_type
+        # what is not a Livox SDK v1 point packet of this stream's length at all
+        good = (rows[:, 0] == 5) & np.isin(rows[:, 9], livox_io.data_types_for_length(self.length))
+        if self.data_type is not None:
+            good &= rows[:, 9] == self.data_type
+        elif np.any(good):  # 1362 B is types 2 and 4: keep the first one seen
+            self.data_type = int(rows[np.flatnonzero(good)[0], 9])
+            good &= rows[:, 9] == self.data_type
+        foreign += int((~good).sum())
+        # packets of an unsupported timestamp type: dropped and counted
+        ts = rows[:, 8]
+        bad_ts = good & ~np.isin(ts, livox_io.SUPPORTED_TIMESTAMP_TYPES)
+        if np.any(bad_ts):
+            self.n_bad_ts += int(bad_ts.sum())
+            self._count("livox_unsupported_timestamp_type", int(bad_ts.sum()))
+            if self.bad_ts is None:
+                i = int(np.flatnonzero(bad_ts)[0])
+                self.bad_ts = (int(batch.file_offset[idx[i]]) + 8, int(ts[i]))
+            good &= ~bad_ts
+        # implausible stamps: malformed packets, rejected (never merged into the stream)
+        stamp = rows[:, 10:18]
+        pps = good & (ts == livox_io.TS_PPS)
+        if np.any(pps):
+            frac = np.ascontiguousarray(stamp[pps]).view("<u8").reshape(-1)
+            bad = np.zeros(good.shape, bool)
+            bad[np.flatnonzero(pps)[frac >= MAX_PPS_FRACTION_NS]] = True
+            gps = good & (ts == livox_io.TS_GPS)
+            if np.any(gps):
+                bad[np.flatnonzero(gps)[~_gps_stamp_ok(stamp[gps])]] = True
+            self._count("livox_invalid_packets", int(bad.sum()))
+            good &= ~bad
+        # one device: by source address (or LVX device index)
+        src_ip = batch.src_ip[idx].astype(np.int64) if batch.src_ip is not None else np.zeros(idx.size, np.int64)
+        key = (src_ip << 16) | batch.src_port[idx].astype(np.int64)
+        if np.any(good):
+            uk, cnt = np.unique(key[good], return_counts=True)
+            seen = self.stats.setdefault("livox_devices", {})
+            for k, c in zip(uk.tolist(), cnt.tolist(), strict=True):
+                seen[self._name(k)] = seen.get(self._name(k), 0) + c
+            if self.device is None:
+                pick = [k for k in uk.tolist() if self._matches(k)] if self.lidar is not None else \
+                    [int(uk[np.argmax(cnt)])]
+                if pick:
+                    self.device = pick[0]
+                    self.stats["livox_device"] = self._name(self.device)
+            other = good & (key != (-1 if self.device is None else self.device))
+            self._count("livox_other_device_packets", int(other.sum()))
+            good &= ~other
         if not np.all(good):
-            foreign += int((~good).sum())
-            rows = rows[good]
-            mask = np.flatnonzero(mask)[good]
-        types = np.unique(rows[:, 9])
-        if types.size > 1:  # 1362 B is types 2 and 4: keep the first one seen
-            keep = rows[:, 9] == rows[0, 9]
-            foreign += int((~keep).sum())
-            rows, mask = rows[keep], np.flatnonzero(mask)[keep]
+            rows, idx = rows[good], idx[good]
         if rows.shape[0] == 0:
             return None, foreign
         self.valid += rows.shape[0]
-        return lidar_packets_from_rows(rows, batch.host_time[mask], batch.file_offset[mask]), foreign
+        return lidar_packets_from_rows(rows, batch.host_time[idx], batch.file_offset[idx]), foreign
 
     def check(self) -> None:
         """Raise when the Livox stream carried datagrams but none was a usable Livox packet."""
-        if self.datagrams and not self.valid:
-            raise InputError(f"{self.path}: byte offset {self.first_offset}: none of the {self.datagrams} datagrams "
-                             f"on the Livox port is a Livox SDK v1 point packet (unknown data type or length)")
+        if not self.datagrams or self.valid:
+            return
+        if self.lidar is not None and self.device is None and self.stats.get("livox_devices"):
+            raise InputError(f"{self.path}: no Livox device {self.lidar!r} on the Livox port; devices seen: "
+                             f"{', '.join(sorted(self.stats['livox_devices']))}")
+        if self.bad_ts is not None:
+            off, typ = self.bad_ts
+            raise InputError(f"{self.path}: byte offset {off}: Livox timestamp_type {typ} is not supported "
+                             f"(supported: {', '.join(map(str, livox_io.SUPPORTED_TIMESTAMP_TYPES))}); "
+                             f"all {self.n_bad_ts} packets have it")
+        raise InputError(f"{self.path}: byte offset {self.first_offset}: none of the {self.datagrams} datagrams "
+                         f"on the Livox port is a Livox SDK v1 point packet (unknown data type or length)")
+
+
+def _port(value, name: str) -> int:
+    """A UDP port number (1-65535), else an InputError naming the option."""
+    try:
+        port = int(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: {value!r} is not a UDP port number") from None
+    if not 1 <= port <= 65535 or port != value:
+        raise InputError(f"{name}: {value!r} is not a UDP port number (1-65535)")
+    return port
 
 
 class PcapCapture:
@@ -325,16 +429,17 @@ class PcapCapture:
     kind = "pcap"
 
     def __init__(self, path: str | os.PathLike, livox_port: int = 56001, encoder_port: int = 10001,
-                 by: str = "dst", chunk_bytes: int = 8 << 20, **_):
+                 by: str = "dst", chunk_bytes: int = 8 << 20, lidar: str | None = None, **_):
         self.path = Path(path)
-        self.ports = {"livox": int(livox_port), "encoder": int(encoder_port)}
+        self.ports = {"livox": _port(livox_port, "livox_port"), "encoder": _port(encoder_port, "encoder_port")}
+        self.lidar = lidar
         self.by = by
         self.chunk_bytes = chunk_bytes
         self.stats: dict = {}  # reader counters (records, truncated_records, ...), filled while reading
 
     def iter_chunks(self) -> Iterator[CaptureChunk]:
         """Chunks in file (arrival) order."""
-        dec = _LivoxDecoder(self.path)
+        dec = _LivoxDecoder(self.path, self.lidar, stats=self.stats)
         seen = False
         for block in pcap_io.iter_streams(self.path, self.ports, self.by, self.chunk_bytes, self.stats):
             lid, foreign = dec(block["livox"])
@@ -376,21 +481,28 @@ class LvxCapture:
     kind = "lvx"
 
     def __init__(self, path: str | os.PathLike, encoder_log: str | os.PathLike | None = None,
-                 lvx_start: float | None = None, encoder_port: int = 10001, chunk_frames: int = 100, **_):
+                 lvx_start: float | None = None, encoder_port: int = 10001, chunk_frames: int = 100,
+                 lidar: str | None = None, **_):
         if encoder_log is None:
             raise InputError(f"{path}: an LVX capture needs the encoder log (--encoder FILE)")
+        if lvx_start is not None and not np.isfinite(lvx_start):
+            raise InputError(f"lvx_start: {lvx_start!r} is not a finite host time in seconds")
         self.path, self.encoder_log = Path(path), Path(encoder_log)
-        self.lvx_start, self.encoder_port, self.chunk_frames = lvx_start, encoder_port, chunk_frames
+        self.lvx_start, self.chunk_frames = lvx_start, chunk_frames
+        self.encoder_port = _port(encoder_port, "encoder_port")
+        self.lidar = lidar
+        self.stats: dict = {}
 
     def iter_chunks(self) -> Iterator[CaptureChunk]:
         """Encoder samples first (bounded: 1 kHz × 24 B), then the LVX frames in order."""
-        from toolkit.io.lvx import iter_lvx
+        from toolkit.io.lvx import iter_lvx, read_lvx_header
 
+        names = {d.index: d.lidar_sn or f"device {d.index}" for d in read_lvx_header(self.path).devices}
         enc = enc_io.EncoderSamples.concatenate(list(_encoder_chunks(self.encoder_log, self.encoder_port)))
         start = self.lvx_start
         if start is None:
             start = float(enc.host_time[0]) if len(enc) else 0.0
-        dec = _LivoxDecoder(self.path)
+        dec = _LivoxDecoder(self.path, self.lidar, names, self.stats)
         lids = [None]
         for batch in iter_lvx(self.path, self.chunk_frames):
             batch.host_time = batch.host_time + start

@@ -210,6 +210,9 @@ def read_lvx_header(path: str | os.PathLike) -> LvxHeader:
         ext_en = 0 if v0 else d[34]
         ext = struct.unpack_from("<6f", d, 34 if v0 else 35)
         devices.append(LvxDevice(sn, hub, d[32], d[33], ext_en, tuple(float(x) for x in ext)))
+    if not 1 <= duration <= 10_000:  # Livox Viewer writes 50 ms; 0 would put every frame at one time
+        raise InputError(f"{path}: byte offset 24: LVX frame_duration {duration} ms is not a frame duration "
+                         f"(1-10000 ms)")
     return LvxHeader(version, int(duration), devices, pos + count * size)
 
 
@@ -239,7 +242,7 @@ def iter_lvx(path: str | os.PathLike, chunk_frames: int = 200) -> Iterator[UdpBa
                 fh.seek(pos)
                 fhdr = fh.read(hsize)
                 cur, nxt, index = struct.unpack_from("<QQQ", fhdr)
-                if cur != pos or nxt <= pos or nxt > fsize:
+                if cur != pos or nxt < pos + hsize or nxt > fsize:  # forward only: no loops
                     if nxt > fsize and cur == pos:
                         log.warning("%s: byte offset %d: last frame truncated, read up to the file end", path, pos)
                         nxt = fsize

@@ -1,7 +1,8 @@
 """pcap / pcapng capture files of UDP streams (Ethernet/IPv4/UDP; DESIGN.md §4).
 
 Writing produces classic libpcap files (µs or ns resolution, linktype Ethernet), atomically.
-Reading accepts classic pcap (either byte order, µs or ns) and pcapng (framing by dpkt), with
+Reading accepts classic pcap (either byte order, µs or ns) and pcapng (any number of sections and
+interfaces, each with its own link type and timestamp resolution), with
 Ethernet (optionally 802.1Q-tagged), Linux cooked (SLL/SLL2), BSD loopback and raw-IP link
 layers. The classic reader frames records with a compiled, GIL-free loop (``_framing``);
 link/IP/UDP headers are parsed with NumPy over whole blocks, so whole captures stream in
@@ -213,6 +214,7 @@ class UdpBatch:
     payload_length: np.ndarray  # int64
     file_offset: np.ndarray  # int64 byte offset of the record in the file
     buffer: np.ndarray  # uint8
+    src_ip: np.ndarray | None = None  # uint32 IPv4 source address (None: not an IP source, e.g. LVX)
 
     def __len__(self) -> int:
         return int(self.host_time.shape[0])
@@ -220,7 +222,8 @@ class UdpBatch:
     def select(self, mask) -> UdpBatch:
         """Datagrams where `mask` is true (or at the given indices)."""
         return UdpBatch(self.host_time[mask], self.src_port[mask], self.dst_port[mask], self.payload_offset[mask],
-                        self.payload_length[mask], self.file_offset[mask], self.buffer)
+                        self.payload_length[mask], self.file_offset[mask], self.buffer,
+                        None if self.src_ip is None else self.src_ip[mask])
 
     def rows(self, length: int) -> tuple[np.ndarray, np.ndarray]:
         """(mask, (n, length) uint8 matrix) of the datagrams whose payload has `length` bytes."""
@@ -284,7 +287,8 @@ def _parse_frames(buf: np.ndarray, rec_pos: np.ndarray, cap_len: np.ndarray, hos
         log.warning("%s: %d UDP datagrams truncated by the capture snaplen", path, int(truncated.sum()))
     skipped = int(n - ok.sum())
     batch = UdpBatch(host_time[ok], _be16(pad, udp[ok]).astype(np.uint16), _be16(pad, udp[ok] + 2).astype(np.uint16),
-                     (udp[ok] + 8).astype(np.int64), plen[ok].astype(np.int64), file_base[ok].astype(np.int64), buf)
+                     (udp[ok] + 8).astype(np.int64), plen[ok].astype(np.int64), file_base[ok].astype(np.int64), buf,
+                     ((_be16(pad, l3[ok] + 12) << 16) | _be16(pad, l3[ok] + 14)).astype(np.uint32))
     return batch, skipped
 
 
@@ -352,40 +356,176 @@ def _iter_classic(path, fh, endian: str, scale: float, linktype: int, chunk_byte
         log.info("%s: %d non-UDP/IPv4 frames skipped", path, skipped_total)
 
 
-def _iter_pcapng(path, fh, chunk_records: int, stats: dict) -> Iterator[UdpBatch]:
-    import dpkt
+_SUPPORTED_LINKTYPES = (LINKTYPE_NULL, LINKTYPE_ETHERNET, LINKTYPE_RAW, LINKTYPE_SLL, LINKTYPE_IPV4, LINKTYPE_SLL2)
+_SHB, _IDB, _OPB, _SPB, _EPB = 0x0A0D0D0A, 1, 2, 3, 6
+_MAX_BLOCK = _MAX_RECORD + 4096  # a packet block: record + headers and options
 
-    try:
-        reader = dpkt.pcapng.Reader(fh)
-    except (ValueError, dpkt.dpkt.UnpackError) as exc:
-        raise InputError(f"{path}: byte offset 0: not a readable pcapng file ({exc})") from None
-    linktype = reader.datalink()
-    times: list[float] = []
-    frames: list[bytes] = []
 
-    def flush():
-        lens = np.fromiter((len(f) for f in frames), np.int64, count=len(frames))
-        starts = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
-        buf = np.frombuffer(b"".join(frames), np.uint8)
-        batch, skipped = _parse_frames(buf, starts, lens, np.asarray(times, np.float64),
-                                       np.full(len(frames), -1), linktype, path)
-        stats["records"] = stats.get("records", 0) + len(frames)
+@dataclass
+class _Interface:
+    """An interface description block of a pcapng section."""
+
+    linktype: int
+    units: int  # timestamp units per second (10^n or 2^n, from if_tsresol; default µs)
+    offset_s: int  # if_tsoffset
+
+
+def _idb(path, buf: np.ndarray, p: int, blen: int, endian: str, file_pos: int) -> _Interface:
+    """Link type and timestamp resolution/offset of an interface description block at `p`."""
+    linktype = struct.unpack_from(endian + "H", buf, p + 8)[0]
+    units, offset = 1_000_000, 0
+    q, end = p + 16, p + blen - 4
+    while q + 4 <= end:
+        code, olen = struct.unpack_from(endian + "HH", buf, q)
+        if code == 0:
+            break
+        if q + 4 + olen > end:
+            raise InputError(f"{path}: byte offset {file_pos + q}: pcapng interface option overruns its block")
+        if code == 9 and olen >= 1:  # if_tsresol: 10^-v, or 2^-(v & 0x7f) with the top bit set
+            v = int(buf[q + 4])
+            e = v & 0x7F
+            if e > 30 if v & 0x80 else e > 15:
+                raise InputError(f"{path}: byte offset {file_pos + q}: pcapng if_tsresol {v} is out of range")
+            units = (1 << e) if v & 0x80 else 10 ** e
+        elif code == 14 and olen >= 8:  # if_tsoffset (seconds)
+            offset = struct.unpack_from(endian + "q", buf, q + 4)[0]
+        q += 4 + olen + (-olen % 4)
+    return _Interface(int(linktype), units, int(offset))
+
+
+def _iter_pcapng(path, fh, chunk_bytes: int, stats: dict) -> Iterator[UdpBatch]:
+    """pcapng, walked block by block (hand-written: dpkt's reader knows one interface of one
+    section only; captures of several interfaces, each with its own link type and if_tsresol,
+    and several sections are common). Enhanced, simple (no time: skipped) and obsolete packet
+    blocks; a truncated last block is ignored with a warning; a block length that cannot be
+    right (not a multiple of 4, shorter than a block, a packet block beyond 256 KiB) is an error
+    naming its byte offset; other blocks, of any size, are skipped without being read."""
+    size = os.fstat(fh.fileno()).st_size
+    file_pos = 0  # file offset of buf[0]
+    tail = np.zeros(0, np.uint8)
+    endian = "<"
+    ifaces: list[_Interface] = []  # of the current section
+    all_ifaces: list[_Interface] = []  # every section's, indexed by the records' `iface`
+    section_base = 0
+    skip = 0
+    while True:
+        if skip:
+            fh.seek(skip, os.SEEK_CUR)
+            file_pos += skip
+            skip = 0
+        buf, got = _read_block(fh, tail, chunk_bytes)
+        if buf.size == 0:
+            break
+        rec_iface, rec_hi, rec_lo, rec_pos, rec_len, rec_file = [], [], [], [], [], []
+        p = 0
+        n = buf.size
+        while p + 12 <= n:  # block framing: the only per-packet loop
+            btype = struct.unpack_from("<I", buf, p)[0]
+            if btype == _SHB:
+                magic = bytes(buf[p + 8:p + 12])
+                if magic == b"\x4d\x3c\x2b\x1a":
+                    endian = "<"
+                elif magic == b"\x1a\x2b\x3c\x4d":
+                    endian = ">"
+                else:
+                    raise InputError(f"{path}: byte offset {file_pos + p}: pcapng section header with a bad "
+                                     f"byte-order magic {magic.hex()}")
+            else:
+                btype = struct.unpack_from(endian + "I", buf, p)[0]
+            blen = struct.unpack_from(endian + "I", buf, p + 4)[0]
+            if blen < 12 or blen % 4:
+                raise InputError(f"{path}: byte offset {file_pos + p}: corrupt pcapng block length {blen}")
+            if file_pos + p + blen > size:
+                log.warning("%s: byte offset %d: truncated last pcapng block (%d of %d bytes) ignored", path,
+                            file_pos + p, size - file_pos - p, blen)
+                stats["truncated_records"] = stats.get("truncated_records", 0) + 1
+                stats["truncated_bytes"] = stats.get("truncated_bytes", 0) + size - file_pos - p
+                p = n
+                got = 0
+                break
+            if btype in (_EPB, _OPB, _SPB, _IDB, _SHB) and blen > _MAX_BLOCK:
+                raise InputError(f"{path}: byte offset {file_pos + p}: corrupt pcapng block length {blen} "
+                                 f"(more than {_MAX_BLOCK} bytes for a packet or header block)")
+            if p + blen > n:
+                if btype in (_EPB, _OPB, _SPB, _IDB, _SHB):
+                    break  # read on
+                skip = p + blen - n  # any other block: skipped without reading it
+                p = n
+                break
+            if btype == _SHB:
+                ifaces = []
+                section_base = len(all_ifaces)
+                stats["pcapng_sections"] = stats.get("pcapng_sections", 0) + 1
+            elif btype == _IDB:
+                iface = _idb(path, buf, p, blen, endian, file_pos)
+                ifaces.append(iface)
+                all_ifaces.append(iface)
+            elif btype in (_EPB, _OPB):
+                if btype == _EPB:
+                    iid, hi, lo, cap = struct.unpack_from(endian + "IIII", buf, p + 8)
+                else:
+                    iid, _, hi, lo, cap = struct.unpack_from(endian + "HHIII", buf, p + 8)
+                if iid >= len(ifaces):
+                    raise InputError(f"{path}: byte offset {file_pos + p}: pcapng packet of interface {iid}, "
+                                     f"which the section does not describe")
+                if 28 + cap + 4 > blen:
+                    raise InputError(f"{path}: byte offset {file_pos + p}: pcapng packet length {cap} overruns "
+                                     f"its block ({blen} bytes)")
+                rec_iface.append(section_base + iid)
+                rec_hi.append(hi)
+                rec_lo.append(lo)
+                rec_pos.append(p + 28)
+                rec_len.append(cap)
+                rec_file.append(file_pos + p)
+            elif btype == _SPB:
+                stats["skipped_no_time"] = stats.get("skipped_no_time", 0) + 1
+            p += blen
+        if rec_pos:
+            yield _pcapng_batch(path, buf, all_ifaces, rec_iface, rec_hi, rec_lo, rec_pos, rec_len, rec_file,
+                                stats)
+        tail = buf[p:] if p < n else np.zeros(0, np.uint8)
+        file_pos += p
+        if not got and not skip:
+            if tail.size:
+                log.warning("%s: byte offset %d: truncated last pcapng block (%d bytes) ignored", path, file_pos,
+                            tail.size)
+                stats["truncated_records"] = stats.get("truncated_records", 0) + 1
+                stats["truncated_bytes"] = stats.get("truncated_bytes", 0) + int(tail.size)
+            break
+
+
+def _pcapng_batch(path, buf, ifaces, rec_iface, rec_hi, rec_lo, rec_pos, rec_len, rec_file, stats) -> UdpBatch:
+    """UDP datagrams of pcapng packet records in `buf`, each parsed by its interface's link type,
+    in file order."""
+    iface = np.asarray(rec_iface, np.int64)
+    raw = (np.asarray(rec_hi, np.uint64) << np.uint64(32)) | np.asarray(rec_lo, np.uint64)
+    pos, cap, foff = (np.asarray(a, np.int64) for a in (rec_pos, rec_len, rec_file))
+    units = np.array([f.units for f in ifaces], np.uint64)[iface]
+    offs = np.array([f.offset_s for f in ifaces], np.float64)[iface]
+    sec = raw // units
+    host = (sec.astype(np.float64) + offs) + (raw - sec * units).astype(np.float64) / units.astype(np.float64)
+    stats["records"] = stats.get("records", 0) + int(iface.size)
+    parts = []
+    for lt in np.unique([f.linktype for f in ifaces]):
+        sel = np.flatnonzero(np.array([f.linktype == lt for f in ifaces], bool)[iface])
+        if sel.size == 0:
+            continue
+        if int(lt) not in _SUPPORTED_LINKTYPES:
+            stats["skipped_non_udp"] = stats.get("skipped_non_udp", 0) + int(sel.size)
+            stats["skipped_linktypes"] = sorted(set(stats.get("skipped_linktypes", [])) | {int(lt)})
+            continue
+        b, skipped = _parse_frames(buf, pos[sel], cap[sel], host[sel], foff[sel], int(lt), path)
         stats["skipped_non_udp"] = stats.get("skipped_non_udp", 0) + skipped
-        times.clear()
-        frames.clear()
-        return batch
-
-    try:
-        for ts, frame in reader:
-            times.append(ts)
-            frames.append(frame)
-            if len(frames) >= chunk_records:
-                yield flush()
-    except (ValueError, struct.error) as exc:
-        log.warning("%s: pcapng read stopped early: %s", path, exc)
-        stats["truncated_records"] = stats.get("truncated_records", 0) + 1
-    if frames:
-        yield flush()
+        parts.append(b)
+    if not parts:
+        return UdpBatch(*(np.zeros(0, t) for t in (np.float64, np.uint16, np.uint16, np.int64, np.int64, np.int64)),
+                        buf, np.zeros(0, np.uint32))
+    if len(parts) == 1:
+        return parts[0]
+    cat = {k: np.concatenate([getattr(b, k) for b in parts]) for k in
+           ("host_time", "src_port", "dst_port", "payload_offset", "payload_length", "file_offset", "src_ip")}
+    order = np.argsort(cat["file_offset"], kind="stable")
+    return UdpBatch(**{k: v[order] for k, v in cat.items()}, buffer=buf)
 
 
 def iter_udp_batches(path: str | os.PathLike, chunk_bytes: int = _DEFAULT_CHUNK,
@@ -406,7 +546,7 @@ def iter_udp_batches(path: str | os.PathLike, chunk_bytes: int = _DEFAULT_CHUNK,
             return
         if head[:4] == b"\x0a\x0d\x0d\x0a":
             fh.seek(0)
-            yield from _iter_pcapng(path, fh, max(1024, chunk_bytes // 1024), stats)
+            yield from _iter_pcapng(path, fh, chunk_bytes, stats)
             return
         raise InputError(f"{path}: byte offset 0: not a pcap or pcapng file (magic {head[:4].hex()})")
 

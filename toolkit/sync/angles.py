@@ -32,6 +32,7 @@ class EncoderStats:
 
     received: int = 0
     malformed: int = 0
+    out_of_range: int = 0  # count outside [0, counts_per_rev): rejected
     duplicates: int = 0
     reorders: int = 0
     drops: int = 0
@@ -151,6 +152,12 @@ class EncoderTrack:
         self.stats.malformed += s.n_malformed
         if len(s) == 0:
             return
+        wild = s.count >= self.n  # no position of this encoder (e.g. 0xFFFFFFFF): never a sample
+        if np.any(wild):
+            self.stats.out_of_range += int(wild.sum())
+            s = s.select(~wild)
+            if len(s) == 0:
+                return
         t = s.time_us.astype(np.int64)
         runmax = np.maximum.accumulate(np.r_[self._arrival_max, t])[:-1]
         self.stats.reorders += int(np.sum(t < runmax))

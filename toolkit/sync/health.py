@@ -9,7 +9,11 @@ controller time and PPS line). ``health_rows(health) -> list[(key, value)]`` is 
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 
 def build_health(sync) -> dict:
@@ -22,7 +26,21 @@ def build_health(sync) -> dict:
     kept = c["points_written"] - (c["points_empty"] if sync.cfg.keep_empty else 0)
     from toolkit.sync.flags import FLAG_NAMES
 
+    rpm = sync.track.rpm_summary()
+    warnings = []
+    fastest = max(abs(rpm["min"]), abs(rpm["max"])) if rpm["max"] is not None else None
+    if fastest is not None and fastest > sync.cfg.max_rpm:
+        # the count is unwrapped per sample: above ±counts_per_rev/2 per sample the speed aliases
+        alias = 60.0 * sync.cfg.encoder_rate_hz / 2
+        warnings.append(f"implausible mirror speed {fastest:.0f} RPM (limit {sync.cfg.max_rpm:.0f}): the encoder "
+                        f"count aliases beyond {alias:.0f} RPM at {sync.cfg.encoder_rate_hz:g} Hz, so the angles "
+                        f"may be wrong")
+        log.warning("%s", warnings[-1])
+    if st.out_of_range:
+        warnings.append(f"{st.out_of_range} encoder packets with a count outside [0, {sync.cfg.counts_per_rev}) "
+                        f"rejected")
     return {
+        "warnings": warnings,
         "method": sync.cfg.method,
         "flags": {str(bit): name for bit, name in FLAG_NAMES.items()},
         "livox": {
@@ -32,7 +50,10 @@ def build_health(sync) -> dict:
             "prelock_packets": c["prelock_packets"], "prelock_excluded": c["prelock_excluded"],
             "prelock_fit": c["prelock_fit"],
             "points_delivered": delivered, "points_empty": c["points_empty"], "points_written": c["points_written"],
-            "points_kept_fraction": (kept / delivered) if delivered else None,
+            "points_lost": c["points_lost"], "repeated_stamps": c["livox_repeated_stamps"],
+            # of the points with a return that reached the host, the share written (packets left out
+            # as unresolved or pre-lock count; network duplicates of written packets do not)
+            "points_kept_fraction": (kept / (delivered + c["points_lost"])) if delivered + c["points_lost"] else None,
             "points_no_angle": c["points_no_angle"], "points_unhomed": c["points_unhomed"],
             "points_nominal_rate": c["points_nominal_rate"],
             "clock_drift_ppm": {"median": float(np.median(ppm)) if ppm.size else None,
@@ -41,13 +62,13 @@ def build_health(sync) -> dict:
                                 "rejected": sync.rate.rejected if sync.rate is not None else 0},
         },
         "encoder": {
-            "packets": st.received, "malformed": st.malformed, "duplicates": st.duplicates,
+            "packets": st.received, "malformed": st.malformed, "out_of_range": st.out_of_range, "duplicates": st.duplicates,
             "reorders": st.reorders, "drops": st.drops, "seq_anomalies": st.seq_anomalies, "gaps": st.gaps,
             "longest_gap_ms": st.longest_gap_s * 1e3, "unhomed_samples": st.unhomed,
         },
         "pps": {"livox_wraps": c["wraps"], "missed_pps": c["missed_pps"], "encoder": sync.track.pps_summary(),
                 "helper_loads": sync.helper.loads, "helper_corrections": sync.helper.corrections},
-        "rotation_rpm": sync.track.rpm_summary(),
+        "rotation_rpm": rpm,
         "host_clock": sync.hostclock.summary(),
         "time_fit": {"residual_ms": sync.resid.summary(1e3),
                      "transit_lag_ms": None if sync.lag is None else sync.lag * 1e3},

@@ -21,7 +21,7 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from toolkit.constants import COUNTS_PER_REV
-from toolkit.io.capture import CaptureChunk, LidarPackets, PacketSelection
+from toolkit.io.capture import CaptureChunk, LidarPackets, PacketSelection, _raw_rows
 from toolkit.io.encoder import EncoderSamples
 from toolkit.sync._kernels import cartesian_points
 from toolkit.sync.angles import AngleTable, EncoderTrack
@@ -32,6 +32,7 @@ from toolkit.sync.flags import (
     FLAG_NO_ANGLE,
     FLAG_NOMINAL_RATE,
     FLAG_PRELOCK,
+    FLAG_REPEATED_STAMP,
     FLAG_UNHOMED,
 )
 from toolkit.sync.hostclock import HostClockSteps
@@ -63,6 +64,8 @@ class SyncConfig(BaseModel):
     max_livox_drift_ppm: float = Field(1000.0, gt=0)
     livox_drift_ppm: float = 0.0  # assumed Livox clock drift until one is measured at a PPS wrap
     series_packets: int = Field(3000, ge=0)  # arrival-order samples kept for the Fig. 7 diagram
+    allow_empty: bool = False  # a run that writes no point is an error unless this is set
+    max_rpm: float = Field(3000.0, gt=0, allow_inf_nan=False)  # faster is implausible (aliasing): warned
     host_step_threshold_s: float = Field(0.1, gt=0, allow_inf_nan=False)  # host-clock steps above it are undone
 
 
@@ -90,6 +93,27 @@ class _Stat:
         a = np.abs(np.concatenate(self.sample))
         return {"n": self.n, "rms": float(np.sqrt(self.s2 / self.n)) * scale,
                 "p99": float(np.percentile(a, 99)) * scale, "max": self.mx * scale}
+
+
+def _signature(pk: LidarPackets) -> np.ndarray:
+    """A 64-bit digest of the first point records of each packet (up to 96 bytes): a network
+    duplicate has the same digest, a different packet that repeats the stamp (almost surely) not."""
+    if pk.points is not None:
+        raw = _raw_rows(pk.points)
+    else:
+        raw = np.ascontiguousarray(pk.xyz, np.float64).reshape(len(pk), -1).view(np.uint8)
+    k = min(96, raw.shape[1]) // 8 * 8
+    words = np.ascontiguousarray(raw[:, :k]).view("<u8")
+    mult = (np.arange(1, words.shape[1] + 1, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15)) | np.uint64(1)
+    with np.errstate(over="ignore"):
+        return np.bitwise_xor.reduce(words * mult, axis=1) if words.shape[1] else np.zeros(len(pk), np.uint64)
+
+
+def _nonempty_points(pk) -> int:
+    """Points with a return in packets (or a PacketSelection) that are not written."""
+    if len(pk) == 0:
+        return 0
+    return int(np.count_nonzero(~pk.flat_columns()[4]))
 
 
 class PointJob:
@@ -197,6 +221,7 @@ class Synchronizer:
         self._pend_pk: list[LidarPackets] = []  # their point records, in arrival-order parts
         self._pre: list[LidarPackets] = []  # free-running-clock packets
         self._recent_keys = np.zeros(0, np.int64)
+        self._recent_ids = np.zeros(0, np.uint64)
         self._last_t0 = -np.inf
         self._last_emitted: tuple[float, float] | None = None  # (t0, rate) of the latest packet written
         self._first_locked_t0: float | None = None
@@ -205,7 +230,7 @@ class Synchronizer:
                                  "livox_late", "prelock_packets", "prelock_excluded", "prelock_fit", "points_delivered",
                                  "points_empty", "points_written", "points_no_angle", "points_unhomed",
                                  "points_nominal_rate", "disagree_packets", "unresolved_packets", "missed_pps",
-                                 "wraps")}
+                                 "wraps", "livox_repeated_stamps", "points_lost")}
         self._arrival_max_key = -(1 << 62)
         self.resid = _Stat()
         self.disagree_ranges: list[list[float]] = []
@@ -263,6 +288,7 @@ class Synchronizer:
                 self._pre.append(free)
             else:
                 self.c["prelock_excluded"] += len(free)
+                self.c["points_lost"] += _nonempty_points(free)
             lid = lid.select(locked)
         if len(lid) == 0:
             return
@@ -275,7 +301,7 @@ class Synchronizer:
         if self.clock.ready:
             s_rob, resid = self._robust(lid.host_time, frac)
         new = {"frac": frac, "s_rob": s_rob, "s_help": s_help, "falls": falls, "resid": resid,
-               "host": lid.host_time}
+               "host": lid.host_time, "sig": _signature(lid)}
         self._series_lidar(lid.host_time, frac, s_help, s_rob)
         self._pend = new if self._pend is None else {k: np.concatenate([self._pend[k], v]) for k, v in new.items()}
         self._pend_pk.append(lid)  # the point records stay in their parts until written
@@ -359,19 +385,27 @@ class Synchronizer:
         unresolved = s == UNKNOWN
         if np.any(unresolved):
             self.c["unresolved_packets"] += int(unresolved.sum())
+            self.c["points_lost"] += _nonempty_points(PacketSelection(self._pend_pk, idx[unresolved]))
             idx, s = idx[~unresolved], s[~unresolved]
         r = p["resid"][idx]
         self.resid.add(r[np.isfinite(r)])
         if idx.size == 0:
             return None
         frac = p["frac"][idx]
-        # duplicates: same whole second and fraction as a packet already written or in this batch
+        # duplicates: same whole second, fraction and points as a packet already written or in this
+        # batch (a packet that only repeats the stamp is kept, flagged: its points are real)
         key = s * (4 * NS) + frac
-        uk, first = np.unique(key, return_index=True)
-        first = first[~np.isin(uk, self._recent_keys)]
+        with np.errstate(over="ignore"):
+            ident = (key.astype(np.uint64) * np.uint64(0xD6E8FEB86659FD93)) ^ p["sig"][idx]
+        uk, first = np.unique(ident, return_index=True)
+        first = first[~np.isin(uk, self._recent_ids)]
         self.c["livox_duplicates"] += int(key.size - first.size)
         first.sort()
-        idx, s, frac, key = idx[first], s[first], frac[first], key[first]
+        idx, s, frac, key, ident = idx[first], s[first], frac[first], key[first], ident[first]
+        ks, kc = np.unique(key, return_counts=True)
+        repeated = np.isin(key, ks[kc > 1]) | np.isin(key, self._recent_keys)
+        self.c["livox_repeated_stamps"] += int(repeated.sum())
+        self._recent_ids = np.concatenate([self._recent_ids, ident])[-20000:]
         # arrival-order inversions (reorders) among the packets written
         runmax = np.maximum.accumulate(np.r_[self._arrival_max_key, key])[:-1]
         self.c["livox_reorders"] += int(np.sum(key < runmax))
@@ -381,6 +415,7 @@ class Synchronizer:
         t0 = s + frac / (rate * 1e9)
         order = np.argsort(t0, kind="stable")
         idx, s, frac, rate, measured, t0 = idx[order], s[order], frac[order], rate[order], measured[order], t0[order]
+        repeated = repeated[order]
         s_help, s_rob = p["s_help"][idx], p["s_rob"][idx]
         pk = PacketSelection(self._pend_pk, idx)  # decoded from the parts when the points are built
         if self._first_locked_t0 is None:
@@ -414,7 +449,7 @@ class Synchronizer:
         if np.any(dis):
             self._record_ranges(t0[dis])
         pflags = np.where(measured, 0, FLAG_NOMINAL_RATE) | np.where(late, FLAG_LATE, 0) | \
-            np.where(dis, FLAG_DISAGREE, 0)
+            np.where(dis, FLAG_DISAGREE, 0) | np.where(repeated, FLAG_REPEATED_STAMP, 0)
         return self._points(pk, t0, rate, pflags.astype(np.uint16))
 
     def _record_ranges(self, t: np.ndarray) -> None:

@@ -22,7 +22,7 @@ import numpy as np
 import pyarrow as pa
 
 from toolkit.errors import InputError
-from toolkit.io.atomic import write_json_atomic
+from toolkit.io.atomic import atomic_paths, remove_stale_parts, write_json_atomic
 from toolkit.io.capture import CaptureChunk, open_capture
 from toolkit.io.tables import PointTableWriter, write_table
 from toolkit.sync.pipeline import PointJob, SyncConfig, Synchronizer
@@ -211,9 +211,43 @@ def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: Syn
     if progress is not None:
         chunks = progress(chunks)
     health_path, timing_path = sidecar_paths(out)
+    remove_stale_parts(out)  # a killed earlier run on this output left its temporary files
     inputs = {"capture": capture} if Path(capture).is_file() else {}
     if encoder_log is not None:
         inputs["encoder"] = encoder_log
+    # the three files are written under temporary names and renamed together at the end
+    with atomic_paths([out, health_path, timing_path]) as (tmp_out, tmp_health, tmp_timing):
+        h = _run(sync, chunks, capture, tmp_out, compression, inputs, reader_options)
+        h["reader"] = dict(getattr(reader, "stats", {}))
+        h["warnings"] = h.get("warnings", []) + _reader_warnings(h["reader"])
+        write_table(tmp_timing, timing_series(h))
+        h = {"capture": str(capture), "points": str(out), "timing_series": timing_path.name, **h}
+        h.pop("fig7")
+        write_json_atomic(tmp_health, h)
+    return SyncResult(Path(out), health_path, timing_path, h)
+
+
+def _reader_warnings(stats: dict) -> list[str]:
+    """What the capture reader left out, as health warnings (counts are in ``reader``)."""
+    out = []
+    if stats.get("livox_unsupported_timestamp_type"):
+        out.append(f"{stats['livox_unsupported_timestamp_type']} Livox packets of an unsupported timestamp type "
+                   f"dropped")
+    if stats.get("livox_invalid_packets"):
+        out.append(f"{stats['livox_invalid_packets']} malformed Livox packets (implausible stamps) rejected")
+    if stats.get("livox_other_device_packets"):
+        others = {k: v for k, v in stats.get("livox_devices", {}).items() if k != stats.get("livox_device")}
+        out.append(f"{stats['livox_other_device_packets']} packets of other Livox devices left out "
+                   f"({', '.join(f'{k}: {v}' for k, v in sorted(others.items()))}); this output is "
+                   f"{stats.get('livox_device')} (choose with --lidar)")
+    for w in out:
+        log.warning("%s", w)
+    return out
+
+
+def _run(sync: Synchronizer, chunks, capture, out: Path, compression: str, inputs: dict, reader_options: dict
+         ) -> dict:
+    """The four-thread pass over the capture into the point table `out`; returns the health."""
     with PointTableWriter(out, schema=POINT_SCHEMA, metadata={"capture": str(capture), "stage": "sync"},
                           compression=compression, writer_options={"write_statistics": ["t"]},
                           inputs=inputs) as w, \
@@ -230,10 +264,10 @@ def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: Syn
             raise InputError(f"{capture}: {sync.c['livox_packets']} Livox packets but no encoder packets "
                              f"(UDP port {reader_options.get('encoder_port', 10001)}): without the controller "
                              f"clock neither the whole seconds nor the mirror angle can be found")
-    h = sync.health()
-    h["reader"] = dict(getattr(reader, "stats", {}))
-    write_table(timing_path, timing_series(h))
-    h = {"capture": str(capture), "points": str(out), "timing_series": timing_path.name, **h}
-    h.pop("fig7")
-    write_json_atomic(health_path, h)
-    return SyncResult(Path(out), health_path, timing_path, h)
+    if not sync.c["points_written"] and not sync.cfg.allow_empty:  # (the workers are done here)
+        c = sync.c
+        raise InputError(f"{capture}: no points synchronised ({c['livox_packets']} Livox packets: "
+                         f"{c['prelock_excluded']} before PPS lock, {c['unresolved_packets']} without a whole "
+                         f"second, {c['points_empty']} empty returns); check the ports and options, or allow "
+                         f"an empty result (allow_empty)")
+    return sync.health()
