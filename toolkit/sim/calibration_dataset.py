@@ -18,8 +18,16 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import yaml
+from scipy.spatial.transform import Rotation
 
 from toolkit.geometry.tait_bryan import pose_from_tait_bryan, tait_bryan_from_pose
+from toolkit.io.atomic import write_json_atomic, write_text_atomic
+from toolkit.io.clouds import write_cloud
+from toolkit.io.csvlog import write_log
+from toolkit.io.tables import write_table
+from toolkit.sim.capture import encoder_angle_at, truth_columns, write_capture_pcap
+from toolkit.sim.dataset import write_manifest
 from toolkit.sim.rig import RigConfig, RigScan, mirror_plane_livox, scan_rig, static_pose
 from toolkit.sim.scenes import build_scene
 from toolkit.sim.tls import PARKING_TLS_STATIONS, TlsConfig, simulate_tls
@@ -47,17 +55,6 @@ class CalibrationDatasetConfig:
     rpm: float = 100.0
 
 
-def encoder_angle_at(scan: RigScan, t: np.ndarray, counts_per_rev: int) -> np.ndarray:
-    """The angle a host attaches to points at times t: encoder counts (unwrapped) linearly
-    interpolated between the 1 kHz samples, in [0, 2π) — quantisation and all."""
-    e = scan.encoder
-    tc = e.time_us.astype(np.float64) * 1e-6
-    steps = np.diff(e.count.astype(np.int64))
-    steps = (steps + counts_per_rev // 2) % counts_per_rev - counts_per_rev // 2
-    unwrapped = np.concatenate([[int(e.count[0])], int(e.count[0]) + np.cumsum(steps)])
-    return np.mod(np.interp(t, tc, unwrapped) * (2 * np.pi / counts_per_rev), 2 * np.pi)
-
-
 def exact_raw(scan: RigScan, rig: RigConfig) -> np.ndarray:
     """Noise-free raw Livox points: the true Livox-frame points reflected back across the true
     mirror plane at the true angle (the reflection is its own inverse)."""
@@ -68,8 +65,6 @@ def exact_raw(scan: RigScan, rig: RigConfig) -> np.ndarray:
 
 def perturb_pose(T: np.ndarray, offset_m: float, offset_deg: float, rng: np.random.Generator) -> np.ndarray:
     """T moved by `offset_m` in a random direction and turned by `offset_deg` about a random axis."""
-    from scipy.spatial.transform import Rotation
-
     u = rng.normal(size=3)
     u /= np.linalg.norm(u)
     w = rng.normal(size=3)
@@ -101,15 +96,6 @@ def simulate_calibration(out_dir: str | os.PathLike, seed: int = 0, cfg: Calibra
                          rig: RigConfig | None = None,
                          progress: Callable[[str], None] | None = None) -> dict:
     """Write the five-station calibration experiment to `out_dir`; returns a summary."""
-    import yaml
-
-    from toolkit.io.atomic import write_json_atomic, write_text_atomic
-    from toolkit.io.clouds import write_cloud
-    from toolkit.io.csvlog import write_log
-    from toolkit.io.tables import write_table
-    from toolkit.sim.capture import truth_columns, write_capture_pcap
-    from toolkit.sim.dataset import write_manifest
-
     cfg = cfg or CalibrationDatasetConfig()
     rig = rig or RigConfig()
     rig.rpm = cfg.rpm

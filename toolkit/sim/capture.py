@@ -12,14 +12,21 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
+from pathlib import Path
 
 import numpy as np
 
+from toolkit.geometry.tait_bryan import pose_from_tait_bryan
 from toolkit.io import encoder as enc_io
 from toolkit.io import livox as livox_io
 from toolkit.io import pcap as pcap_io
+from toolkit.io.csvlog import write_log
+from toolkit.io.lvx import write_lvx
+from toolkit.io.tables import write_table
 from toolkit.sim import livox
-from toolkit.sim.rig import NetworkConfig, RigConfig, RigScan
+from toolkit.sim.dataset import write_manifest
+from toolkit.sim.rig import NetworkConfig, RigConfig, RigScan, scan_rig, static_pose
+from toolkit.sim.scenes import TERRAIN_SIZE, build_scene, terrain_height
 
 log = logging.getLogger(__name__)
 
@@ -180,15 +187,11 @@ def truth_columns(scan: RigScan, livox_dropped: np.ndarray | None = None, return
 
 def default_pose(scene) -> np.ndarray:
     """A standing pose (world-from-Livox, Livox pointing up) for a capture in `scene`."""
-    from toolkit.geometry.tait_bryan import pose_from_tait_bryan
-
     if scene.stations:
         return pose_from_tait_bryan(scene.stations.get("s2", next(iter(scene.stations.values()))))
     if scene.path is not None:
         x, y = scene.path[0]
         return pose_from_tait_bryan([x, y, 0.9, 0.0, np.radians(-90.0), 0.0])
-    from toolkit.sim.scenes import TERRAIN_SIZE, terrain_height
-
     c = TERRAIN_SIZE / 2
     z = float(terrain_height(np.array(c), np.array(c)))
     return pose_from_tait_bryan([c, c, z + 2.5, 0.0, np.radians(-90.0), 0.0])
@@ -196,8 +199,6 @@ def default_pose(scene) -> np.ndarray:
 
 def write_capture_lvx(path: str | os.PathLike, scan: RigScan, rig: RigConfig, seed: int = 0) -> int:
     """Write the scan's Livox packets (as delivered to the host) into an LVX v1.1 file."""
-    from toolkit.io.lvx import write_lvx
-
     rng = np.random.default_rng(seed + 7919)
     dl = deliver(scan.packets.send_time, rig.network.livox_latency_s, rig.network, rig, rng)
     order = np.argsort(dl.host_time, kind="stable")
@@ -205,12 +206,21 @@ def write_capture_lvx(path: str | os.PathLike, scan: RigScan, rig: RigConfig, se
     return int(len(order))
 
 
+def encoder_angle_at(scan: RigScan, t: np.ndarray, counts_per_rev: int) -> np.ndarray:
+    """The angle a host attaches to points at times t: encoder counts (unwrapped) linearly
+    interpolated between the 1 kHz samples, in [0, 2π) — quantisation and all."""
+    e = scan.encoder
+    tc = e.time_us.astype(np.float64) * 1e-6
+    steps = np.diff(e.count.astype(np.int64))
+    steps = (steps + counts_per_rev // 2) % counts_per_rev - counts_per_rev // 2
+    unwrapped = np.concatenate([[int(e.count[0])], int(e.count[0]) + np.cumsum(steps)])
+    return np.mod(np.interp(t, tc, unwrapped) * (2 * np.pi / counts_per_rev), 2 * np.pi)
+
+
 def reference_log_columns(scan: RigScan, rig: RigConfig) -> dict:
     """Reference CSV log columns of the returned points: raw point at the packet's 1 mm, the
     encoder angle a host attaches (counts interpolated between 1 kHz samples), time on the
     controller clock."""
-    from toolkit.sim.calibration_dataset import encoder_angle_at
-
     h = scan.hit
     t_ctrl = scan.t[h] + rig.clock.controller_start_s
     raw = np.rint(scan.raw[h] * 1000.0) / 1000.0
@@ -225,13 +235,6 @@ def simulate_capture(out_dir: str | os.PathLike, scene_name: str = "parking", se
                      progress=None) -> dict:
     """Write DIR/capture.pcap, DIR/truth.parquet (+ encoder_truth.parquet) and DIR/manifest.json;
     optionally DIR/capture.lvx (LVX v1.1) and DIR/capture.csv (reference log)."""
-    from pathlib import Path
-
-    from toolkit.io.tables import write_table
-    from toolkit.sim.dataset import write_manifest
-    from toolkit.sim.rig import scan_rig, static_pose
-    from toolkit.sim.scenes import build_scene
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rig = rig or RigConfig()
@@ -245,8 +248,6 @@ def simulate_capture(out_dir: str | os.PathLike, scene_name: str = "parking", se
         write_capture_lvx(out / "capture.lvx", scan, rig, seed=seed)
         files.append("capture.lvx")
     if csv:
-        from toolkit.io.csvlog import write_log
-
         write_log(out / "capture.csv", reference_log_columns(scan, rig))
         files.append("capture.csv")
     write_table(out / "truth.parquet", truth_columns(scan, res.livox.dropped,

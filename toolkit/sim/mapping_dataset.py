@@ -111,7 +111,7 @@ def write_mapping_dataset(out_dir: str | os.PathLike, seed: int = 0,
     from toolkit.io.tables import PointTableWriter
     from toolkit.io.trajectory import Trajectory as TumTrajectory
     from toolkit.io.trajectory import write_tum
-    from toolkit.sim.calibration_dataset import encoder_angle_at
+    from toolkit.sim.capture import encoder_angle_at
     from toolkit.sim.dataset import write_manifest
     from toolkit.sim.rig import RigConfig, scan_rig
     from toolkit.sim.scenes import build_scene
