@@ -2,7 +2,8 @@
 
 Calibration stations solve mirror plane, axis and their poses jointly; validation stations are
 then registered with the calibration fixed (eq. 3) and reported separately. One line per
-iteration on stderr (unless --quiet), a summary table at the end, the JSON written atomically.
+iteration on stderr (unless --quiet), a summary table at the end. The stage is
+`toolkit.stages.calibrate.run_calibrate`; `-o DIR` writes calib_<model>.json per fitted model.
 """
 
 from __future__ import annotations
@@ -10,10 +11,10 @@ from __future__ import annotations
 import math
 
 import click
-import numpy as np
 
+from cli._stage import build_config, stage_options
 from cli.common import echo_table, progress
-from toolkit.errors import InputError
+from toolkit.stages.calibrate import CalibrateConfig, run_calibrate
 
 
 def _iteration_printer(quiet: bool, total: int):
@@ -30,50 +31,34 @@ def _iteration_printer(quiet: bool, total: int):
 
 
 @click.command(name="calibrate")
-@click.argument("config_path", metavar="CONFIG.yaml", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Calibration JSON to write.")
+@click.argument("calibration_config", metavar="CONFIG.yaml", required=False, type=click.Path(dir_okay=False))
 @click.option("--model", type=click.Choice(["physical", "paper"]), default=None,
               help="Mirror model (overrides the config's).")
-@click.option("--compare-models", is_flag=True,
+@click.option("--compare-models", is_flag=True, default=None,
               help="Also fit the other mirror model and report which fits the data better.")
 @click.option("--residual", type=click.Choice(["point_to_plane", "point_to_point"]), default=None,
               help="Residual (overrides the config's solver.residual).")
 @click.option("--iterations", type=int, default=None, help="Iteration cap (overrides solver.iterations).")
+@click.option("--residuals", is_flag=True, default=None,
+              help="Also write each model's per-point residuals against the ground truth (Parquet).")
 @click.option("-q", "--quiet", is_flag=True, help="No per-iteration lines.")
-def command(config_path: str, output: str, model: str | None, compare_models: bool, residual: str | None,
-            iterations: int | None, quiet: bool) -> None:
+@stage_options("Calibration JSON to write (.json), or a folder for calib_<model>.json of every fitted model.")
+def command(calibration_config, model, compare_models, residual, iterations, residuals, quiet, output, config_file,
+            allow_empty) -> None:
     """Calibrate the mirror plane and rotation axis from static stations against a TLS cloud."""
-    from toolkit.calibration import load_config
     from toolkit.calibration.optimise import ConvergenceError
-    from toolkit.io.calibration_file import save_calibration
 
-    config = load_config(config_path)
-    updates = {}
-    if residual is not None:
-        updates["residual"] = residual
-    if iterations is not None:
-        if iterations < 1:
-            raise InputError(f"--iterations: must be >= 1, got {iterations}")
-        updates["iterations"] = iterations
-    if updates:
-        config.solver = config.solver.model_copy(update=updates)
-    if model is not None:
-        config.model = model
-    total = config.solver.iterations * (1 + len(config.validation))
+    values = {"calibration_config": calibration_config, "model": model, "compare_models": compare_models,
+              "residual": residual, "iterations": iterations, "residuals": residuals, "output": output,
+              "allow_empty": allow_empty}
+    cfg = build_config(CalibrateConfig, config_file, values, {"calibration_config": "CONFIG.yaml"})
+    core = cfg.core_config()
+    total = core.solver.iterations * (1 + len(core.validation)) * len(cfg.models(core.model))
     try:
-        fits = _fit(config, compare_models, quiet, total)
+        res = run_calibrate(cfg, _iteration_printer(quiet, total))
     except ConvergenceError as exc:
         raise click.ClickException(f"calibration did not converge: {exc}") from None
-    result = fits[config.model]
-
-    calib = result.to_calibration()
-    if len(fits) > 1:
-        better = min(fits, key=lambda k: fits[k].rms_m)
-        comparison = {k: {"rms_m": r.rms_m, "n_correspondences": r.n_correspondences,
-                          "iterations": r.iterations, "validation_rms_m": _validation_rms(r)}
-                      for k, r in fits.items()}
-        calib = type(calib).model_validate(calib.model_dump() | {"model_comparison": comparison | {"better": better}})
-    save_calibration(output, calib)
+    result = res.fits[res.model]
 
     rows: list[tuple[str, object]] = [
         ("model", result.model),
@@ -92,33 +77,9 @@ def command(config_path: str, output: str, model: str | None, compare_models: bo
         tb = s.pose_tait_bryan
         rows.append((f"{s.name} ({s.role})", f"rms {s.rms_m * 1000:.2f} mm, n {s.n_correspondences}, "
                      f"xyz {tb[0]:.3f} {tb[1]:.3f} {tb[2]:.3f}"))
-    if len(fits) > 1:
-        for k, r in fits.items():
-            rows.append((f"model {k}", f"rms {r.rms_m * 1000:.2f} mm, validation rms "
-                         f"{_validation_rms(r) * 1000:.2f} mm"))
-        rows.append(("better model", min(fits, key=lambda k: fits[k].rms_m)))
-    echo_table(rows, title=f"calibration written to {output}")
-
-
-def _fit(config, compare_models: bool, quiet: bool, total: int) -> dict:
-    """{model: CalibrationResult}: the config's model, and the other one when comparing."""
-    from toolkit.calibration import calibrate, problem_from_config
-    from toolkit.calibration.pipeline import calibrate_problem
-
-    if not compare_models:
-        return {config.model: calibrate(config, _iteration_printer(quiet, total))}
-    problem = problem_from_config(config)
-    fits = {}
-    for m in (config.model, "paper" if config.model == "physical" else "physical"):
-        problem.model = m
-        fits[m] = calibrate_problem(problem, config.solver, _iteration_printer(quiet, total))
-    return fits
-
-
-def _validation_rms(result) -> float:
-    """Pooled RMS of the validation stations (NaN without any)."""
-    vs = result.validation_stations()
-    n = sum(s.n_correspondences for s in vs)
-    if n == 0:
-        return float("nan")
-    return float(np.sqrt(sum(s.rms_m**2 * s.n_correspondences for s in vs) / n))
+    if len(res.fits) > 1:
+        for k, s in res.statistics["models"].items():
+            rows.append((f"model {k}", f"rms {s['rms_m'] * 1000:.2f} mm, validation rms "
+                         f"{s['validation_rms_m'] * 1000:.2f} mm"))
+        rows.append(("better model", res.statistics["better"]))
+    echo_table(rows, title=f"calibration written to {cfg.output}")

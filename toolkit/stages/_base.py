@@ -57,6 +57,10 @@ class StageConfig(BaseModel):
     allow_empty: bool = Field(False, description="Accept an empty or all-NaN result instead of failing.")
 
     # ------------------------------------------------------------------ inputs and the command line
+    def output_kind(self) -> Literal["file", "folder"]:
+        """Whether this config's output is a file or a folder (``OUTPUT_KIND`` unless the stage decides)."""
+        return self.OUTPUT_KIND
+
     def input_files(self) -> dict[str, Path]:
         """{label: path} of every input file this config names (labels `field` or `field[i]`)."""
         out: dict[str, Path] = {}
@@ -195,7 +199,7 @@ class StageResult:
     def load(cls: type[R], path: str | os.PathLike) -> R:
         """Read a saved result back: its stage.json (config) and its result files."""
         p = Path(path)
-        record = read_stage_json(p, cls.CONFIG.OUTPUT_KIND)
+        record = read_stage_json(p, "folder" if p.is_dir() else "file")
         try:
             config = cls.CONFIG.model_validate(record["config"])
         except (KeyError, ValidationError) as exc:

@@ -140,13 +140,13 @@ class _Hasher(threading.Thread):
 def check_output_target(config: StageConfig) -> Path:
     """The output as a path, checked against its kind and the inputs before anything runs."""
     final = Path(config.output)  # type: ignore[arg-type]
-    kind = config.OUTPUT_KIND
+    kind = config.output_kind()
+    inputs = config.input_files()
+    refuse_inputs([final], inputs)
     if kind == "file" and final.is_dir():
         raise InputError(f"{final}: is a folder; -o/--output must name a file here")
     if kind == "folder" and final.exists() and not final.is_dir():
         raise InputError(f"{final}: exists and is not a folder; -o/--output must name a folder here")
-    inputs = config.input_files()
-    refuse_inputs([final], inputs)
     for label, p in config.extra_outputs().items():
         refuse_inputs([Path(p)], inputs, what=label)
         if Path(p).is_dir():
@@ -177,7 +177,7 @@ def execute(config: StageConfig, compute: Callable[[Path | None], R]) -> R:
     os.chmod(tmpdir, 0o777 & ~_umask())  # mkdtemp's 0700 would stay on a renamed output folder
     try:
         hasher = _Hasher(inputs, config.SELF_HASHED)
-        tmp_out = tmpdir / final.name if config.OUTPUT_KIND == "file" else tmpdir
+        tmp_out = tmpdir / final.name if config.output_kind() == "file" else tmpdir
         result = compute(tmp_out)
         _check_empty(config, result)
         files = getattr(result, "saved", None)
@@ -197,9 +197,9 @@ def execute(config: StageConfig, compute: Callable[[Path | None], R]) -> R:
             "started_utc": started.isoformat(timespec="seconds"),
             "wall_time_s": round(time.perf_counter() - t0, 3),
         }
-        record_path = stage_json_path(tmp_out, config.OUTPUT_KIND)
+        record_path = stage_json_path(tmp_out, config.output_kind())
         write_json_atomic(record_path, record)
-        _commit(tmpdir, final, config.OUTPUT_KIND, inputs, record_path.name)
+        _commit(tmpdir, final, config.output_kind(), inputs, record_path.name)
         result.record = record
         log.info("%s -> %s in %.1f s", record["stage"], final, record["wall_time_s"])
         return result
@@ -219,9 +219,9 @@ def extra_tmp(out: Path, config: StageConfig, label: str) -> Path:
     elsewhere to ``.extra/<label>/`` there, moved to its final path when the stage commits.
     """
     final_extra = Path(config.extra_outputs()[label])
-    tmpdir = out if config.OUTPUT_KIND == "folder" else out.parent
+    tmpdir = out if config.output_kind() == "folder" else out.parent
     final = Path(config.output)  # type: ignore[arg-type]
-    if config.OUTPUT_KIND == "folder" and _inside(final_extra, final):
+    if config.output_kind() == "folder" and _inside(final_extra, final):
         p = tmpdir / Path(os.path.abspath(final_extra)).relative_to(os.path.abspath(final))
     else:
         p = tmpdir / EXTRA_DIR / label / final_extra.name
