@@ -100,12 +100,12 @@ def test_history_covariance_and_json(tmp_path, result):
     assert calib.model == "physical" and calib.iterations == result.iterations
     np.testing.assert_allclose(calib.mirror_plane, result.mirror_plane)
     np.testing.assert_allclose(calib.station_pose("s2"), result.stations["s2"].pose, atol=1e-9)
-    extra = calib.model_extra
-    assert extra["stations"] if "stations" in extra else True
+    assert set(calib.stations) == set(result.stations) == {"s1", "s2", "s3"}
     assert calib.stations["s1"].model_extra["role"] == "validation"
+    assert calib.stations["s2"].model_extra["role"] == "calibration"
     assert calib.stations["s2"].model_extra["n_correspondences"] == result.stations["s2"].n_correspondences
     assert np.array(calib.stations["s2"].model_extra["covariance_se3"]).shape == (6, 6)
-    assert len(extra["history"]) == len(result.history)
+    assert len(calib.model_extra["history"]) == len(result.history)
 
 
 def test_physical_model_fits_physical_data_better_than_the_paper_form(scene, data, result):

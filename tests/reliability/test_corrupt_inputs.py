@@ -367,8 +367,6 @@ def _yaml_case(tmp_path: Path, text: str) -> Path:
 def test_calibrate_bad_yaml(tmp_path, text, needle):
     cfg = _yaml_case(tmp_path, text)
     r = run("calibrate", cfg, "-o", tmp_path / "out.json")
-    if r.exit_code == 2 and "No such command" in r.output:
-        pytest.skip("calibrate command not built yet")
     assert_input_error(r, "calib.yaml", needle)
     assert outputs(tmp_path) == []
 

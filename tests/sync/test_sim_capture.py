@@ -10,10 +10,9 @@ import numpy as np
 import pytest
 
 from toolkit.io.tables import read_table
+from toolkit.sim import capture as sim_capture
+from toolkit.sim import rig as sim_rig
 from toolkit.sync import SyncConfig, sync_capture
-
-sim_capture = pytest.importorskip("toolkit.sim.capture")
-sim_rig = pytest.importorskip("toolkit.sim.rig")
 
 
 def _key(x, y, z):
