@@ -88,17 +88,24 @@ def test_reflection_is_its_own_inverse():
     np.testing.assert_allclose(back, raw, atol=1e-12)
 
 
-def test_paper_model_differs_from_physical():
-    """Eq. 11 as printed mirrors the beam's hit point through the origin: not the physical point."""
-    plane = mirror.nominal_mirror_plane(0.3)
-    axis_T = mirror.axis_pose(*AXIS)
-    b = _livox_rays(200)
-    theta = RNG.uniform(0, 2 * np.pi, 200)
-    hits, L = _ray_trace(b, theta, plane, axis_T, _room())
-    P_paper = mirror.project(b * L[:, None], theta, plane, axis_T, model="paper")
-    err = np.linalg.norm(P_paper - hits, axis=1)
-    # |-P_int - P_int| = 2·|P_int| ≈ 0.3–0.4 m, and the direction differs too.
-    assert np.median(err) > 0.2
+def test_paper_model_is_eq_11_on_a_hand_computed_point():
+    """Eq. 11 as printed, P = −(P_int + r^d·(L − |P_int|)) with r^d = 2(b·n)n − b, worked by hand.
+
+    Mirror n = (1, 0, 1)/√2 through (0.2, 0, 0) (d = −0.2/√2), axis at the origin, a 10 m ray
+    along x: b·n = 1/√2, t = −d/(b·n) = 0.2, P_int = (0.2, 0, 0), r^d = (1, 0, 1) − (1, 0, 0) =
+    (0, 0, 1), so P = −((0.2, 0, 0) + 9.8·(0, 0, 1)) = (−0.2, 0, −9.8); the physical point is
+    P_int + (b − 2(b·n)n)·(L − t) = (0.2, 0, −9.8). At θ = 90° the plane turns with Rx(θ) to
+    n = (1, −1, 0)/√2, r^d = (0, −1, 0) and P = (−0.2, 9.8, 0) (physical (0.2, 9.8, 0)): the
+    printed form puts the mirror hit at −P_int.
+    """
+    s = np.sqrt(0.5)
+    plane = np.array([s, 0.0, s, -0.2 * s])
+    raw = np.array([[10.0, 0.0, 0.0], [10.0, 0.0, 0.0]])
+    theta = np.array([0.0, np.pi / 2])
+    paper = mirror.project(raw, theta, plane, np.eye(4), model="paper")
+    np.testing.assert_allclose(paper, [[-0.2, 0.0, -9.8], [-0.2, 9.8, 0.0]], atol=1e-12)
+    physical = mirror.project(raw, theta, plane, np.eye(4), model="physical")
+    np.testing.assert_allclose(physical, [[0.2, 0.0, -9.8], [0.2, 9.8, 0.0]], atol=1e-12)
 
 
 def test_nominal_central_ray_leaves_at_105_degrees():
