@@ -55,9 +55,11 @@ def bilinear(dem: DEM, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.nda
         # only the lookup moves into the window.
         r0 = np.where(inside, r0 - oy, 0)
         c0 = np.where(inside, c0 - ox, 0)
-        if inside.any() and (r0.min() < 0 or c0.min() < 0 or r0.max() > z.shape[0] - 2
-                             or c0.max() > z.shape[1] - 2):
+        if inside.any() and (r0[inside].min() < 0 or c0[inside].min() < 0 or r0[inside].max() > z.shape[0] - 2
+                             or c0[inside].max() > z.shape[1] - 2):
             raise ValueError("bilinear: point outside the DEM window it was given")
+        if not inside.any():  # (also for an empty window) nothing to interpolate
+            return np.full(inside.shape, np.nan), inside
     z00, z01, z10, z11 = z[r0, c0], z[r0, c0 + 1], z[r0 + 1, c0], z[r0 + 1, c0 + 1]
     val = (z00 * (1 - tr) * (1 - tc) + z01 * (1 - tr) * tc + z10 * tr * (1 - tc) + z11 * tr * tc)
     valid = inside & np.isfinite(val)

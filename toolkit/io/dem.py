@@ -56,18 +56,21 @@ class DEM:
         return row - 0.5, col - 0.5
 
     def cell_centers(self) -> tuple[np.ndarray, np.ndarray]:
-        """World x, y of every cell centre, each (rows, cols)."""
+        """World x, y of every cell centre (of this window, for a window), each (rows, cols)."""
         r, c = np.mgrid[0 : self.z.shape[0], 0 : self.z.shape[1]]
         t = self.transform
-        cc, rr = c + 0.5, r + 0.5
+        cc, rr = c + 0.5 + self.offset[1], r + 0.5 + self.offset[0]
         return t.a * cc + t.b * rr + t.c, t.d * cc + t.e * rr + t.f
 
     def bounds(self) -> tuple[float, float, float, float]:
-        """(xmin, ymin, xmax, ymax) of the raster's outer cell edges."""
+        """(xmin, ymin, xmax, ymax) of the raster's (or window's) outer cell edges."""
         t = self.transform
         h, w = self.z.shape
-        xs = np.array([0, w, 0, w]) * t.a + np.array([0, 0, h, h]) * t.b + t.c
-        ys = np.array([0, w, 0, w]) * t.d + np.array([0, 0, h, h]) * t.e + t.f
+        r0, c0 = self.offset
+        cs = np.array([c0, c0 + w, c0, c0 + w])
+        rs = np.array([r0, r0, r0 + h, r0 + h])
+        xs = cs * t.a + rs * t.b + t.c
+        ys = cs * t.d + rs * t.e + t.f
         return float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max())
 
 
@@ -110,6 +113,26 @@ def check_grid(path: Path, transform, shape: tuple[int, int]) -> None:
     det = transform.a * transform.e - transform.b * transform.d
     if not np.all(np.isfinite(coeffs)) or not (np.isfinite(det) and abs(det) > 0):
         raise InputError(f"{path}: DEM cell size is zero or not finite (geotransform {tuple(coeffs.tolist())})")
+
+
+def read_dem_header(path: str | os.PathLike) -> DEM:
+    """A DEM's grid and CRS without its cells (``z`` empty, ``full_shape`` the raster's)."""
+    import rasterio
+    from pyproj import CRS
+
+    p = Path(path)
+    if p.suffix.lower() not in DEM_EXTENSIONS:
+        raise InputError(f"{p}: unknown DEM extension {p.suffix!r} (known: {' '.join(DEM_EXTENSIONS)})")
+    if not p.is_file():
+        raise InputError(f"{p}: file not found")
+    try:
+        with rasterio.open(p) as ds:
+            t, shape = ds.transform, (ds.height, ds.width)
+            crs = CRS.from_wkt(ds.crs.to_wkt()) if ds.crs is not None else None
+    except rasterio.errors.RasterioIOError as exc:
+        raise InputError(f"{p}: not a readable raster ({str(exc).splitlines()[0]})") from None
+    check_grid(p, t, shape)
+    return DEM(z=np.empty((0, 0)), transform=t, crs=crs, full_shape=shape)
 
 
 def read_dem_window(path: str | os.PathLike, bounds: tuple[float, float, float, float], band: int = 1) -> DEM:

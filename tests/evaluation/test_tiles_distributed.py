@@ -1,0 +1,62 @@
+"""The same tiled evaluation on a Dask distributed cluster gives identical results (issue 20)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from toolkit.evaluation.c2c import c2c_distances
+from toolkit.evaluation.tiles import c2c_distances_tiled
+from toolkit.io.clouds import read_cloud, write_cloud
+
+distributed = pytest.importorskip("distributed", reason="the 'distributed' extra (dask[distributed]) is not installed")
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  silence_logs=40) as c:
+        yield c
+
+
+def _pair(seed=0):
+    rng = np.random.default_rng(seed)
+    ref = np.column_stack([rng.uniform(0, 40, (30_000, 2)), rng.normal(0, 0.01, 30_000)])
+    cmp_ = np.column_stack([rng.uniform(0, 40, (6_000, 2)), rng.normal(0, 0.02, 6_000)])
+    cmp_[:100, 2] += rng.uniform(2, 20, 100)
+    return ref, cmp_
+
+
+@pytest.mark.parametrize("max_distance", [None, 1.0])
+def test_local_cluster_equals_local_and_in_memory(cluster, tmp_path, max_distance):
+    ref, cmp_ = _pair()
+    a = c2c_distances(cmp_, ref, max_distance=max_distance)
+    local = c2c_distances_tiled(cmp_, ref, max_distance=max_distance, tile_m=6.0)
+    remote = c2c_distances_tiled(cmp_, ref, max_distance=max_distance, tile_m=6.0, scheduler=cluster.scheduler_address)
+    np.testing.assert_array_equal(remote.distances, a.distances)
+    np.testing.assert_array_equal(local.distances, a.distances)
+    assert remote.summary() == a.summary()
+    # Files indexed on disk: the workers read the tiles themselves.
+    write_cloud(tmp_path / "ref.laz", ref)
+    write_cloud(tmp_path / "cmp.laz", cmp_)
+    R, C = read_cloud(tmp_path / "ref.laz").xyz, read_cloud(tmp_path / "cmp.laz").xyz
+    want = c2c_distances(C, R, max_distance=max_distance).distances
+    got = c2c_distances_tiled(tmp_path / "cmp.laz", tmp_path / "ref.laz", max_distance=max_distance, tile_m=6.0,
+                              index_dir=tmp_path / "idx", scheduler=cluster.scheduler_address)
+    np.testing.assert_array_equal(got.distances, want)
+
+
+def test_scheduler_from_the_environment(cluster, monkeypatch):
+    from toolkit.parallel import map_tasks, scheduler_address
+
+    monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", cluster.scheduler_address)
+    assert scheduler_address(None) == cluster.scheduler_address
+    assert map_tasks(pow, [2, 3, 4], shared={"exp": 2}) == [4, 9, 16]
+
+
+def test_unreachable_scheduler_is_an_input_error():
+    from toolkit.errors import InputError
+    from toolkit.parallel import map_tasks
+
+    with pytest.raises(InputError, match="cannot reach the Dask scheduler"):
+        map_tasks(abs, [1, 2], scheduler="tcp://127.0.0.1:9")
