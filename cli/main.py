@@ -6,16 +6,40 @@ is not built yet simply has no module, so it does not appear in the CLI.
 
 from __future__ import annotations
 
-import gc
-import importlib
-import importlib.util
-import logging
+import os
+import signal
 import sys
-import warnings
 
-import click
 
-from toolkit.errors import InputError, PartialInputWarning
+def _interrupted_outside_a_command(signum, frame) -> None:  # noqa: ARG001 - signal handler API
+    """Ctrl-C while nothing can be half-written (start-up and imports, argument parsing, exit): one
+    line and exit 130 at once (a KeyboardInterrupt there would print a traceback, or click's
+    "Aborted!" with exit 1). While a command runs, Ctrl-C raises KeyboardInterrupt as usual so the
+    command removes its temporary files (`_Main.invoke`)."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os.write(2, b"Interrupted.\n")
+    os._exit(130)
+
+
+# First thing when this module is the program (console script or `python -m cli.main`), before the
+# heavy imports below; under a test runner that imports it the handlers stay as they are.
+_AS_PROGRAM = os.path.basename(sys.argv[0]) in ("mirrorlidar", "main.py") if sys.argv else False
+if _AS_PROGRAM:
+    signal.signal(signal.SIGINT, _interrupted_outside_a_command)
+
+import gc  # noqa: E402
+import importlib  # noqa: E402
+import importlib.util  # noqa: E402
+import logging  # noqa: E402
+import warnings  # noqa: E402
+
+import click  # noqa: E402
+
+from toolkit.errors import InputError, PartialInputWarning  # noqa: E402
 
 # Order here is the order in `mirrorlidar --help`.
 COMMAND_MODULES = ("simulate", "sync", "project", "calibrate", "map", "evaluate", "report", "reproduce")
@@ -25,6 +49,9 @@ class _Main(click.Group):
     """Group that turns user-input errors into one line and exit code 2."""
 
     def invoke(self, ctx: click.Context):  # noqa: D401 - click API
+        quiet = signal.getsignal(signal.SIGINT) is _interrupted_outside_a_command
+        if quiet:  # the command may clean up after a KeyboardInterrupt
+            signal.signal(signal.SIGINT, signal.default_int_handler)
         try:
             return super().invoke(ctx)
         except InputError as exc:
@@ -42,6 +69,9 @@ class _Main(click.Group):
                 raise
             click.echo(f"Internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", err=True)
             code = 1
+        finally:
+            if quiet:
+                signal.signal(signal.SIGINT, _interrupted_outside_a_command)
         # Exit outside the handler: with the traceback gone, the failed command's frames and the
         # readers they hold (open files, pyarrow's reader threads) close now, not during interpreter
         # shutdown, where an abandoned pyarrow reader aborts the process ("terminate called ...").
@@ -87,8 +117,12 @@ for _name in COMMAND_MODULES:
 
 
 def main() -> None:
-    """Console-script entry point."""
-    app(prog_name="mirrorlidar")
+    """Console-script entry point (Ctrl-C anywhere: exit 130 without a traceback)."""
+    signal.signal(signal.SIGINT, _interrupted_outside_a_command)
+    try:
+        app(prog_name="mirrorlidar")
+    except KeyboardInterrupt:  # raised before the handler above was in place
+        _interrupted_outside_a_command(signal.SIGINT, None)
 
 
 if __name__ == "__main__":

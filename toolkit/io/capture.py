@@ -358,7 +358,8 @@ class _LivoxDecoder:
             self._count("livox_unsupported_timestamp_type", int(bad_ts.sum()))
             if self.bad_ts is None:
                 i = int(np.flatnonzero(bad_ts)[0])
-                self.bad_ts = (int(batch.file_offset[idx[i]]) + 8, int(ts[i]))
+                where = batch.payload_file_offset if batch.payload_file_offset is not None else batch.file_offset
+                self.bad_ts = (int(where[idx[i]]) + 8, int(ts[i]))
             good &= ~bad_ts
         # implausible stamps: malformed packets, rejected (never merged into the stream)
         stamp = rows[:, 10:18]
@@ -528,13 +529,23 @@ class BagCapture:
             raise InputError(f"{path}: a bag capture needs the encoder log (--encoder FILE)")
         self.path, self.encoder_log, self.topic = Path(path), Path(encoder_log), topic
         self.encoder_port, self.timestamp_type = encoder_port, timestamp_type
+        self.stats: dict = {}
 
     def iter_chunks(self) -> Iterator[CaptureChunk]:
         """One chunk per CustomMsg, with the encoder samples up to its stamp + 1 s."""
-        from toolkit.io.rosbag import iter_livox_custom
+        from toolkit.io.rosbag import custom_topics, iter_livox_custom
 
+        topic = self.topic
+        if topic is None:  # several CustomMsg topics (a relay, a second lidar): the busiest, the others counted
+            topics = custom_topics(self.path)
+            if len(topics) > 1:
+                topic = max(sorted(topics), key=lambda t: topics[t])
+                self.stats["livox_topic"] = topic
+                self.stats["livox_other_topics"] = {t: n for t, n in topics.items() if t != topic}
+                log.warning("%s: %d Livox CustomMsg topics; reading %s (choose with topic): others %s", self.path,
+                            len(topics), topic, ", ".join(t for t in sorted(topics) if t != topic))
         enc = enc_io.EncoderSamples.concatenate(list(_encoder_chunks(self.encoder_log, self.encoder_port)))
-        for msg in iter_livox_custom(self.path, self.topic):
+        for msg in iter_livox_custom(self.path, topic):
             n = msg.xyz.shape[0]
             t_ns = msg.t_ns.copy()
             wrapped = (t_ns - msg.timebase_ns) >= (1 << 31)  # offset_time of points after a PPS reset

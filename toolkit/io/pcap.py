@@ -215,6 +215,7 @@ class UdpBatch:
     file_offset: np.ndarray  # int64 byte offset of the record in the file
     buffer: np.ndarray  # uint8
     src_ip: np.ndarray | None = None  # uint32 IPv4 source address (None: not an IP source, e.g. LVX)
+    payload_file_offset: np.ndarray | None = None  # int64 byte offset of each payload in the file
 
     def __len__(self) -> int:
         return int(self.host_time.shape[0])
@@ -223,7 +224,8 @@ class UdpBatch:
         """Datagrams where `mask` is true (or at the given indices)."""
         return UdpBatch(self.host_time[mask], self.src_port[mask], self.dst_port[mask], self.payload_offset[mask],
                         self.payload_length[mask], self.file_offset[mask], self.buffer,
-                        None if self.src_ip is None else self.src_ip[mask])
+                        None if self.src_ip is None else self.src_ip[mask],
+                        None if self.payload_file_offset is None else self.payload_file_offset[mask])
 
     def rows(self, length: int) -> tuple[np.ndarray, np.ndarray]:
         """(mask, (n, length) uint8 matrix) of the datagrams whose payload has `length` bytes."""
@@ -246,8 +248,9 @@ def _be16(buf: np.ndarray, pos: np.ndarray) -> np.ndarray:
 
 
 def _parse_frames(buf: np.ndarray, rec_pos: np.ndarray, cap_len: np.ndarray, host_time: np.ndarray,
-                  file_base: np.ndarray, linktype: int, path) -> tuple[UdpBatch, int]:
-    """Vectorised link/IPv4/UDP header parse of frames at `rec_pos` (frame start) in `buf`."""
+                  file_base: np.ndarray, linktype: int, path, header_bytes: int = 16) -> tuple[UdpBatch, int]:
+    """Vectorised link/IPv4/UDP header parse of frames at `rec_pos` (frame start) in `buf`; the
+    frame starts `header_bytes` after its record's file offset `file_base`."""
     n = rec_pos.shape[0]
     end = rec_pos + cap_len
     pad = np.concatenate([buf, np.zeros(64, np.uint8)])  # header reads past a truncated frame stay in range
@@ -288,7 +291,8 @@ def _parse_frames(buf: np.ndarray, rec_pos: np.ndarray, cap_len: np.ndarray, hos
     skipped = int(n - ok.sum())
     batch = UdpBatch(host_time[ok], _be16(pad, udp[ok]).astype(np.uint16), _be16(pad, udp[ok] + 2).astype(np.uint16),
                      (udp[ok] + 8).astype(np.int64), plen[ok].astype(np.int64), file_base[ok].astype(np.int64), buf,
-                     ((_be16(pad, l3[ok] + 12) << 16) | _be16(pad, l3[ok] + 14)).astype(np.uint32))
+                     ((_be16(pad, l3[ok] + 12) << 16) | _be16(pad, l3[ok] + 14)).astype(np.uint32),
+                     (file_base[ok] + header_bytes + (udp[ok] + 8 - rec_pos[ok])).astype(np.int64))
     return batch, skipped
 
 
@@ -435,6 +439,9 @@ def _iter_pcapng(path, fh, chunk_bytes: int, stats: dict) -> Iterator[UdpBatch]:
             blen = struct.unpack_from(endian + "I", buf, p + 4)[0]
             if blen < 12 or blen % 4:
                 raise InputError(f"{path}: byte offset {file_pos + p}: corrupt pcapng block length {blen}")
+            if btype in (_EPB, _OPB, _SPB, _IDB, _SHB) and blen > _MAX_BLOCK:
+                raise InputError(f"{path}: byte offset {file_pos + p}: corrupt pcapng block length {blen} "
+                                 f"(more than {_MAX_BLOCK} bytes for a packet or header block)")
             if file_pos + p + blen > size:
                 log.warning("%s: byte offset %d: truncated last pcapng block (%d of %d bytes) ignored", path,
                             file_pos + p, size - file_pos - p, blen)
@@ -443,15 +450,15 @@ def _iter_pcapng(path, fh, chunk_bytes: int, stats: dict) -> Iterator[UdpBatch]:
                 p = n
                 got = 0
                 break
-            if btype in (_EPB, _OPB, _SPB, _IDB, _SHB) and blen > _MAX_BLOCK:
-                raise InputError(f"{path}: byte offset {file_pos + p}: corrupt pcapng block length {blen} "
-                                 f"(more than {_MAX_BLOCK} bytes for a packet or header block)")
             if p + blen > n:
                 if btype in (_EPB, _OPB, _SPB, _IDB, _SHB):
                     break  # read on
                 skip = p + blen - n  # any other block: skipped without reading it
                 p = n
                 break
+            if struct.unpack_from(endian + "I", buf, p + blen - 4)[0] != blen:
+                raise InputError(f"{path}: byte offset {file_pos + p}: corrupt pcapng block (its trailing length "
+                                 f"differs from the leading {blen})")
             if btype == _SHB:
                 ifaces = []
                 section_base = len(all_ifaces)
@@ -514,16 +521,17 @@ def _pcapng_batch(path, buf, ifaces, rec_iface, rec_hi, rec_lo, rec_pos, rec_len
             stats["skipped_non_udp"] = stats.get("skipped_non_udp", 0) + int(sel.size)
             stats["skipped_linktypes"] = sorted(set(stats.get("skipped_linktypes", [])) | {int(lt)})
             continue
-        b, skipped = _parse_frames(buf, pos[sel], cap[sel], host[sel], foff[sel], int(lt), path)
+        b, skipped = _parse_frames(buf, pos[sel], cap[sel], host[sel], foff[sel], int(lt), path, 28)
         stats["skipped_non_udp"] = stats.get("skipped_non_udp", 0) + skipped
         parts.append(b)
     if not parts:
         return UdpBatch(*(np.zeros(0, t) for t in (np.float64, np.uint16, np.uint16, np.int64, np.int64, np.int64)),
-                        buf, np.zeros(0, np.uint32))
+                        buf, np.zeros(0, np.uint32), np.zeros(0, np.int64))
     if len(parts) == 1:
         return parts[0]
     cat = {k: np.concatenate([getattr(b, k) for b in parts]) for k in
-           ("host_time", "src_port", "dst_port", "payload_offset", "payload_length", "file_offset", "src_ip")}
+           ("host_time", "src_port", "dst_port", "payload_offset", "payload_length", "file_offset", "src_ip",
+            "payload_file_offset")}
     order = np.argsort(cat["file_offset"], kind="stable")
     return UdpBatch(**{k: v[order] for k, v in cat.items()}, buffer=buf)
 

@@ -338,11 +338,34 @@ def _parse_custom(raw: bytes, cdr: bool, where: str) -> tuple[int, int, np.ndarr
     return sec * 1_000_000_000 + nsec, int(timebase), pts
 
 
+def custom_topics(path: str | os.PathLike) -> dict[str, int]:
+    """Livox CustomMsg topics of a bag and their message counts."""
+    with _reader(path) as r:
+        out: dict[str, int] = {}
+        for c in r.connections:
+            if c.msgtype.endswith("/CustomMsg"):
+                out[c.topic] = out.get(c.topic, 0) + int(getattr(c, "msgcount", 0) or 0)
+        return out
+
+
+def _messages(reader, conns, path) -> Iterator:
+    """reader.messages(), with the errors of a damaged bag (truncated chunks, broken indexes) as InputError."""
+    k = 0
+    try:
+        for item in reader.messages(connections=conns):
+            yield item
+            k += 1
+    except InputError:
+        raise
+    except Exception as exc:  # rosbags and its decompressors raise their own types for damaged data
+        raise InputError(f"{path}: unreadable bag data after message {k} ({type(exc).__name__}: {exc})") from None
+
+
 def iter_livox_custom(path: str | os.PathLike, topic: str | None = None) -> Iterator[LivoxCustomChunk]:
     """Livox CustomMsg messages of a bag, one chunk per message."""
     with _reader(path) as r:
         conns = _connections(r, path, ("/CustomMsg",), topic, "livox CustomMsg")
-        for k, (conn, _, raw) in enumerate(r.messages(connections=conns)):
+        for k, (conn, _, raw) in enumerate(_messages(r, conns, path)):
             cdr = conn.msgtype.startswith("livox_ros_driver2") or not str(path).endswith(".bag")
             stamp, tb, pts = _parse_custom(bytes(raw), cdr, f"{path}: message {k} on {conn.topic}")
             xyz = np.stack([pts["x"], pts["y"], pts["z"]], axis=1).astype(np.float64)

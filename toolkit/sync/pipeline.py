@@ -48,6 +48,9 @@ from toolkit.sync.timestamps import (
 
 log = logging.getLogger(__name__)
 
+_DUPLICATE_WINDOW_S = 4  # whole seconds back in which a re-sent packet is recognised as a duplicate
+_DUPLICATE_MEMORY = 2_000_000  # at most this many packets remembered for it (16 MB per array)
+
 
 class SyncConfig(BaseModel):
     """Options of the sync stage."""
@@ -222,6 +225,7 @@ class Synchronizer:
         self._pre: list[LidarPackets] = []  # free-running-clock packets
         self._recent_keys = np.zeros(0, np.int64)
         self._recent_ids = np.zeros(0, np.uint64)
+        self._recent_s = np.zeros(0, np.int64)
         self._last_t0 = -np.inf
         self._last_emitted: tuple[float, float] | None = None  # (t0, rate) of the latest packet written
         self._first_locked_t0: float | None = None
@@ -402,15 +406,25 @@ class Synchronizer:
         self.c["livox_duplicates"] += int(key.size - first.size)
         first.sort()
         idx, s, frac, key, ident = idx[first], s[first], frac[first], key[first], ident[first]
+        if idx.size == 0:  # every packet a duplicate of one already written (a relayed topic, a repeated chunk)
+            return None
         ks, kc = np.unique(key, return_counts=True)
         repeated = np.isin(key, ks[kc > 1]) | np.isin(key, self._recent_keys)
         self.c["livox_repeated_stamps"] += int(repeated.sum())
-        self._recent_ids = np.concatenate([self._recent_ids, ident])[-20000:]
         # arrival-order inversions (reorders) among the packets written
         runmax = np.maximum.accumulate(np.r_[self._arrival_max_key, key])[:-1]
         self.c["livox_reorders"] += int(np.sum(key < runmax))
         self._arrival_max_key = int(max(self._arrival_max_key, key.max()))
-        self._recent_keys = np.concatenate([self._recent_keys, key])[-20000:]
+        # remembered for the duplicate test: the packets of the last few whole seconds (a bag has a
+        # pseudo-packet per point, so a count would cover a fraction of a second there)
+        self._recent_ids = np.concatenate([self._recent_ids, ident])
+        self._recent_keys = np.concatenate([self._recent_keys, key])
+        self._recent_s = np.concatenate([self._recent_s, s])
+        keep = self._recent_s >= int(self._recent_s.max()) - _DUPLICATE_WINDOW_S
+        if not keep.all() or keep.size > _DUPLICATE_MEMORY:
+            keep[: max(0, keep.size - _DUPLICATE_MEMORY)] = False
+            self._recent_ids, self._recent_keys, self._recent_s = (a[keep] for a in (
+                self._recent_ids, self._recent_keys, self._recent_s))
         rate, measured = self.rate.rate_for(s)
         t0 = s + frac / (rate * 1e9)
         order = np.argsort(t0, kind="stable")
