@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import surface_distance
 
+from tests.helpers.mapping import surface_distance
 from toolkit.evaluation.trajectory import ape_rmse_interpolated as ape_rmse
 from toolkit.mapping.pipeline import (
     MappingOptions,

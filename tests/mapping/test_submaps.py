@@ -41,7 +41,7 @@ def test_builder_points_in_reference_frame(synthetic_run):
     subs = b.finish()
     assert len(subs) >= 3
     # each point, moved by its node's truth pose, lies on the truth surface (up to range noise)
-    from conftest import surface_distance
+    from tests.helpers.mapping import surface_distance
 
     for s in subs[:3]:
         world = s.points.astype(float) @ s.pose[:3, :3].T + s.pose[:3, 3]

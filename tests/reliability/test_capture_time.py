@@ -1,6 +1,6 @@
 """Capture time reliability through `mirrorlidar sync` (issue 18): host-clock steps, timestamp types.
 
-Each case builds its bad capture here (tests/sync/synth.py writes captures with known truth),
+Each case builds its bad capture here (tests/helpers/synth.py writes captures with known truth),
 runs the CLI and grades the points against the truth: a step of the host clock, of any size and
 sign, must not move a single point by a whole second, and the health JSON says what was re-anchored.
 """
@@ -8,18 +8,15 @@ sign, must not move a single point by a whole second, and the health JSON says w
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "sync"))
-from grading import grade  # noqa: E402
-from synth import make_capture  # noqa: E402
-
-from cli.main import app  # noqa: E402
-from toolkit.io.tables import read_table  # noqa: E402
+from cli.main import app
+from tests.helpers.grading import grade
+from tests.helpers.synth import make_capture
+from toolkit.io.tables import read_table
 
 
 def run(*args):

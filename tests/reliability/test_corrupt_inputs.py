@@ -18,13 +18,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import rigdata  # noqa: E402
-
-from cli.main import app  # noqa: E402
-from toolkit.errors import InputError  # noqa: E402
-from toolkit.io.csvlog import write_log  # noqa: E402
-from toolkit.io.tables import read_table  # noqa: E402
+from cli.main import app
+from tests.helpers import rigdata
+from toolkit.errors import InputError
+from toolkit.io.csvlog import write_log
+from toolkit.io.tables import read_table
 
 REPO = Path(__file__).resolve().parents[2]
 

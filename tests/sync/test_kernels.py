@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from synth import make_capture
 
+from tests.helpers.synth import make_capture
 from toolkit.io.capture import LidarPackets, PacketSelection, lidar_packets_from_rows, open_capture
 from toolkit.io.livox import POINTS_PER_PACKET, encode_livox_packets
 from toolkit.sync import SyncConfig, Synchronizer

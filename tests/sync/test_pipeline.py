@@ -4,9 +4,9 @@ import json
 
 import numpy as np
 import pytest
-from grading import grade
-from synth import make_capture
 
+from tests.helpers.grading import grade
+from tests.helpers.synth import make_capture
 from toolkit.io.capture import open_capture
 from toolkit.io.tables import read_table
 from toolkit.sync import SyncConfig, Synchronizer, sync_capture, sync_chunks

@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
-from grading import grade
-from synth import make_capture
 
+from tests.helpers.grading import grade
+from tests.helpers.synth import make_capture
 from toolkit.errors import InputError
 from toolkit.io.capture import open_capture
 from toolkit.io.lvx import write_lvx
