@@ -135,3 +135,15 @@ def test_tiled_dem_differences_identical(tmp_path):
         np.testing.assert_array_equal(cs.index, ref_cs.index)
         np.testing.assert_array_equal(cs.dem_z, ref_cs.dem_z)
         b.save(tmp_path / "out")
+
+
+def test_cell_keys_round_trip_and_order():
+    from toolkit.io.streaming import cell_keys, key_cells
+
+    x = np.array([-1e6, -0.5, 0.0, 0.5, 3.2e5, 1e6])
+    y = np.array([7.0, -1e6, 5.6e6, -3.0, 0.0, 2.5])
+    ix, iy = key_cells(cell_keys(x, y, 0.5))
+    np.testing.assert_array_equal(ix, np.floor(x / 0.5))
+    np.testing.assert_array_equal(iy, np.floor(y / 0.5))
+    k = cell_keys(np.array([-2.0, -1.0, 1.0]), np.zeros(3), 1.0)
+    assert np.all(np.diff(k) > 0)  # keys sort like (ix, iy)

@@ -10,8 +10,9 @@ tile's points and only the reference points within the tile's bounding box grown
 - exact: a first halo ``h`` gives each point a candidate distance ``d``. A reference point
   outside the loaded box is farther than the point's distance ``m`` to the box's edge in x, y,
   so ``d <= m`` proves the candidate is the nearest neighbour. The unproven points are queried
-  again against the box grown by their largest ``d``: a real reference point lies at ``d``, so
-  the nearest lies within it, and that second query is exact for all of them.
+  again against every reference cell whose 3-D bounding box (cell square, z range of its
+  points) comes within their ``d``: a real reference point lies at ``d``, so the nearest lies
+  within it, and that second query is exact for all of them.
 
 Each point's distance is then the same number the in-memory path computes (the same nearest
 point, or one at the same distance), so per-point distances and statistics are identical
@@ -120,10 +121,12 @@ def c2c_tile(
     margin = np.minimum.reduce([P[:, 0] - qlo[0], qhi[0] - P[:, 0], P[:, 1] - qlo[1], qhi[1] - P[:, 1]])
     unproven = d >= margin * (1.0 - _PROOF_RTOL)
     if unproven.any():
+        # A real reference point lies at d, so the nearest lies within d: load every cell whose
+        # 3-D bounding box comes within d of an unproven point (a point 50 m above a surface
+        # needs the cells near its foot, not a 100 m square of them).
         S = P[unproven]
-        h2 = float(d[unproven].max()) * (1.0 + 1e-9) + 1e-9
-        slo, shi = S[:, :2].min(axis=0) - h2, S[:, :2].max(axis=0) + h2
-        d[unproven] = _nearest(S, reference.points_in_box(slo, shi), np.inf, workers)
+        r = d[unproven] * (1.0 + 1e-9) + 1e-9
+        d[unproven] = _nearest(S, reference.points_in_cells(reference.cells_near(S, r)), np.inf, workers)
     return rows, d, np.zeros(len(P), bool)
 
 

@@ -38,8 +38,8 @@ log = logging.getLogger(__name__)
 
 CHUNK_POINTS = 2_000_000  # points per streamed chunk (~100 MB with their row numbers and keys)
 IN_MEMORY_POINTS = 30_000_000  # a file with at most this many points is indexed in memory (~1.2 GB)
-_INDEX_VERSION = 1
-_OFF = np.int64(1) << 31
+_INDEX_VERSION = 2
+_OFF = np.int64(1) << 30  # |cell index| < 2^30: (ix + _OFF) << 32 stays below 2^63
 
 Transform = Callable[[np.ndarray], np.ndarray]  # (n,3) -> (n,3), e.g. into a DEM's CRS
 
@@ -49,7 +49,7 @@ def cell_keys(x: np.ndarray, y: np.ndarray, cell_m: float) -> np.ndarray:
     ix = np.floor(x / cell_m).astype(np.int64) + _OFF
     iy = np.floor(y / cell_m).astype(np.int64) + _OFF
     if ix.size and (ix.min() < 0 or ix.max() >= 2 * _OFF or iy.min() < 0 or iy.max() >= 2 * _OFF):
-        raise InputError(f"coordinates too large for a {cell_m:g} m grid (|x/cell| or |y/cell| >= 2^31)")
+        raise InputError(f"coordinates too large for a {cell_m:g} m grid (|x/cell| or |y/cell| >= 2^30)")
     return (ix << 32) | iy
 
 
@@ -87,12 +87,52 @@ class GridIndex:
         """Number of points of each cell in :meth:`keys`."""
         raise NotImplementedError
 
+    def cell_zrange(self) -> tuple[np.ndarray, np.ndarray]:
+        """(z min, z max) of the points of each cell in :meth:`keys`."""
+        raise NotImplementedError
+
     def cell_points(self, key: int) -> tuple[np.ndarray, np.ndarray]:
         """(xyz (n,3) float64, rows (n,) int64) of one cell."""
         raise NotImplementedError
 
     def _cells(self, keys: np.ndarray) -> np.ndarray:
         raise NotImplementedError
+
+    def points_in_cells(self, keys: np.ndarray) -> np.ndarray:
+        """All points of the given (existing, ascending) cells, (n,3) float64."""
+        return self._cells(np.asarray(keys, dtype=np.int64))
+
+    def cells_near(self, P: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        """Keys of the cells whose bounding box (x, y cell, z range of its points) comes within
+        `radius[i]` of some point ``P[i]``: every reference point closer than that lies in one
+        of them. Vectorised over cells x points, in blocks of points."""
+        P = np.asarray(P, dtype=float)
+        r = np.asarray(radius, dtype=float)
+        if not len(P):
+            return np.empty(0, np.int64)
+        rmax = float(r.max())
+        lo, hi = P[:, :2].min(axis=0) - rmax, P[:, :2].max(axis=0) + rmax
+        blo, bhi = np.maximum(lo, self.bounds[:2]), np.minimum(hi, self.bounds[2:])
+        if np.any(blo > bhi):
+            return np.empty(0, np.int64)
+        keys = self.keys()
+        cand = np.intersect1d(_box_keys(blo, bhi, self.cell_m), keys, assume_unique=True)
+        pos = np.searchsorted(keys, cand)
+        zlo, zhi = (z[pos] for z in self.cell_zrange())
+        ix, iy = key_cells(cand)
+        c = self.cell_m
+        eps = c * 1e-9 + 1e-9  # floor(x / c) may round a point just across its cell's edge
+        x0, x1 = ix * c - eps, (ix + 1) * c + eps
+        y0, y1 = iy * c - eps, (iy + 1) * c + eps
+        need = np.zeros(len(cand), bool)
+        step = max(1, 4_000_000 // max(len(cand), 1))
+        for s in range(0, len(P), step):  # blocks of points, bounded memory
+            q, rq = P[s:s + step], r[s:s + step]
+            dx = np.maximum(np.maximum(x0[:, None] - q[None, :, 0], q[None, :, 0] - x1[:, None]), 0.0)
+            dy = np.maximum(np.maximum(y0[:, None] - q[None, :, 1], q[None, :, 1] - y1[:, None]), 0.0)
+            dz = np.maximum(np.maximum(zlo[:, None] - q[None, :, 2], q[None, :, 2] - zhi[:, None]), 0.0)
+            need |= (dx * dx + dy * dy + dz * dz <= (rq * rq)[None, :] * (1 + 1e-12)).any(axis=1)
+        return cand[need]
 
     def points_in_box(self, lo, hi) -> np.ndarray:
         """Points with lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] (any z), (n,3) float64."""
@@ -134,6 +174,13 @@ class MemoryGridIndex(GridIndex):
     def cell_sizes(self) -> np.ndarray:
         return self._ends - self._starts
 
+    def cell_zrange(self) -> tuple[np.ndarray, np.ndarray]:
+        if not hasattr(self, "_zr"):
+            z = self.xyz[:, 2]
+            self._zr = ((np.minimum.reduceat(z, self._starts), np.maximum.reduceat(z, self._starts))
+                        if len(z) else (np.empty(0), np.empty(0)))
+        return self._zr
+
     def cell_points(self, key: int) -> tuple[np.ndarray, np.ndarray]:
         i = int(np.searchsorted(self._keys, key))
         if i == len(self._keys) or self._keys[i] != key:
@@ -167,6 +214,7 @@ class DiskGridIndex(GridIndex):
         self._parts = [_Part(p["file"], np.asarray(p["keys"], dtype=np.int64)) for p in meta["parts"]]
         self._keys = np.asarray(meta["keys"], dtype=np.int64)
         self._sizes = np.asarray(meta["sizes"], dtype=np.int64)
+        self._zr = (np.asarray(meta["zmin"], dtype=float), np.asarray(meta["zmax"], dtype=float))
         self._meta: dict[str, object] = {}
         self._lock = threading.Lock()
 
@@ -181,6 +229,9 @@ class DiskGridIndex(GridIndex):
 
     def cell_sizes(self) -> np.ndarray:
         return self._sizes
+
+    def cell_zrange(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._zr
 
     def _read(self, keys: np.ndarray, columns: list[str]) -> dict[str, np.ndarray]:
         import pyarrow.parquet as pq
@@ -303,7 +354,7 @@ def build_disk_index(
     d.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=d.name + ".part-", dir=d.parent))
     try:
-        parts, sizes, row0 = [], {}, 0
+        parts, sizes, zmin, zmax, row0 = [], {}, {}, {}, 0
         lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
         for i, P in enumerate(iter_xyz(p, chunk_points)):
             if transform is not None:
@@ -325,12 +376,16 @@ def build_disk_index(
                 for s, c in zip(starts, counts, strict=True):  # one row group per cell (a loop over cells)
                     w.write_table(table.slice(int(s), int(c)), row_group_size=int(c))
             parts.append({"file": name, "keys": uk.tolist()})
-            for key, c in zip(uk.tolist(), counts.tolist(), strict=True):
+            zlo, zhi = np.minimum.reduceat(P[:, 2], starts), np.maximum.reduceat(P[:, 2], starts)
+            for key, c, a, b in zip(uk.tolist(), counts.tolist(), zlo.tolist(), zhi.tolist(), strict=True):
                 sizes[key] = sizes.get(key, 0) + c
+                zmin[key] = min(zmin.get(key, a), a)
+                zmax[key] = max(zmax.get(key, b), b)
         keys = sorted(sizes)
         meta = {"fingerprint": fp, "cell_m": cell_m, "count": row0,
                 "bounds": [float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])],
-                "keys": keys, "sizes": [sizes[k] for k in keys], "parts": parts}
+                "keys": keys, "sizes": [sizes[k] for k in keys], "zmin": [zmin[k] for k in keys],
+                "zmax": [zmax[k] for k in keys], "parts": parts}
         (tmp / "index.json").write_text(json.dumps(meta), encoding="utf-8")
         if d.exists():
             shutil.rmtree(d)
