@@ -8,6 +8,8 @@ and never damages an earlier result with the same name.
   all are written under temporary names first and renamed only when every one is complete, with
   Ctrl-C held off during the renames, so an interrupted or failed run (a full disk included)
   leaves either all the new files or all the old ones.
+- ``interrupts_deferred()``: a block that Ctrl-C does not split (the signal is delivered after it),
+  for a sequence of renames that must not stop half-way.
 - ``remove_stale_parts(path)``: temporary files of an earlier run on the same output that was
   killed (SIGKILL, power loss) before it could clean up. Temporary names carry the writer's
   process id, so only those of processes that no longer run are removed.
@@ -70,7 +72,7 @@ def _reserve(final: Path, ext: str) -> Path:
 
 
 @contextlib.contextmanager
-def _interrupts_deferred() -> Iterator[None]:
+def interrupts_deferred() -> Iterator[None]:
     """Hold Ctrl-C (SIGINT) until the block is done, then deliver it (main thread only: other
     threads never receive it)."""
     if threading.current_thread() is not threading.main_thread():
@@ -116,7 +118,7 @@ def atomic_paths(paths: Sequence[str | os.PathLike], suffixes: Sequence[str | No
             if not tmp.exists():
                 tmp.touch()
             os.chmod(tmp, mode)
-        with _interrupts_deferred():
+        with interrupts_deferred():
             for tmp, final in zip(tmps, finals, strict=True):
                 os.replace(tmp, final)
     except BaseException:
