@@ -79,6 +79,12 @@ class Run:
         self.inputs.append(found[0])
         return found[0]
 
+    def dir(self, *parts: str) -> Path:
+        """A folder under OUT (created)."""
+        d = self.out.joinpath(*parts)
+        d.mkdir(parents=True, exist_ok=True)
+        return d
+
     def path(self, *parts: str) -> Path:
         """A path under OUT (its parent folder created)."""
         p = self.out.joinpath(*parts)

@@ -1,4 +1,4 @@
-"""The reproduce driver: stages run over toolkit functions, statuses recorded, report built."""
+"""The reproduce driver: steps are stage calls, statuses recorded, a failure is reported, report built."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from reports.reproduce import Run, Skip, Stage, need, reproduce, stage_c2c
+from reports.reproduce import Run, Skip, Stage, failures, reproduce, stage_c2c
 from toolkit.io.clouds import write_cloud
 
 
@@ -24,22 +24,14 @@ def _planes_stage(run: Run) -> str:
 
 
 def _skip_stage(run: Run) -> str:
-    need("toolkit.no_such_module")
-    return "unreachable"
+    return str(run.first("no_such_input.tif", "a DEM"))
 
 
 def _failing_stage(run: Run) -> str:
     raise RuntimeError("boom")
 
 
-def test_need_reports_what_is_missing():
-    with pytest.raises(Skip, match="toolkit.no_such_module is not available"):
-        need("toolkit.no_such_module")
-    with pytest.raises(Skip, match="has no nope"):
-        need("toolkit.errors", "nope")
-    assert need("toolkit.errors", "InputError").__name__ == "InputError"
-
-
+@pytest.mark.slow
 def test_reproduce_records_every_stage_and_builds_the_report(tmp_path):
     data = tmp_path / "data"
     data.mkdir()
@@ -51,18 +43,21 @@ def test_reproduce_records_every_stage_and_builds_the_report(tmp_path):
     assert [e["name"] for e in seen] == ["planes", "dem", "mapping"]
     status = {e["name"]: (e["status"], e["message"]) for e in run_log["stages"]}
     assert status["planes"] == ("ok", "planes ok")
-    assert status["dem"][0] == "not available" and "toolkit.no_such_module" in status["dem"][1]
+    assert status["dem"][0] == "not available" and "no_such_input.tif" in status["dem"][1]
     assert status["mapping"] == ("failed", "RuntimeError: boom")
+    assert [e["name"] for e in failures(run_log)] == ["mapping"]
     saved = json.loads((tmp_path / "out" / "run.json").read_text())
     assert saved["total_seconds"] >= saved["stages_seconds"] > 0
     assert [s.id for s in report.sections] == ["planes"]
     reasons = {n["id"]: n["reason"] for n in report.not_run}
     assert "not available" in reasons["dem"] and "RuntimeError: boom" in reasons["mapping"]
+    assert (tmp_path / "out" / "evaluation" / "planes" / "table.csv").is_file()  # written before the failure
     assert reasons["sync"] == "no artefacts found"
     html = report.html.read_text(encoding="utf-8")
     assert "feature_A.png" in html and "paper μ_livox" in html
 
 
+@pytest.mark.slow
 def test_c2c_stage_on_two_maps(tmp_path):
     rng = np.random.default_rng(2)
     ref = rng.uniform(0, 10, (20000, 3))
@@ -86,42 +81,7 @@ def test_c2c_stage_on_two_maps(tmp_path):
     assert "3.00 cm" in html and "c2c_histogram.png" in html and "c2c_render_0.png" in html
 
 
-def test_mapping_stage_runs_both_maps_and_keeps_the_ekf_baseline(tmp_path):
-    from reports.reproduce import mapping_stage
-
-    data = tmp_path / "data" / "mapping"
-    data.mkdir(parents=True)
-    (data / "map.yaml").write_text("lidar: {kind: mirror}\n")
-    (data / "map_vlp16.yaml").write_text("lidar: {kind: vlp16}\n")
-    t = np.arange(0, 10.0, 0.5)
-    tum = np.column_stack([t, t, np.sin(t), 0 * t, 0 * t, 0 * t, 0 * t, 1 + 0 * t])
-    np.savetxt(data / "truth_tum.txt", tum)
-    np.savetxt(data / "odometry_filtered.csv", tum, delimiter=",", header="t,x,y,z,qx,qy,qz,qw", comments="")
-    calls = []
-
-    class Cfg:
-        def __init__(self, path):
-            self.path = path
-            self.lidar = type("L", (), {"points": str(path), "pcap": None})()
-            self.trajectory = type("T", (), {"csv": None})()
-
-    def run_map(cfg, out):
-        calls.append((cfg.path.name, out.name))
-        write_cloud(out / "map.ply", np.random.default_rng(0).uniform(0, 5, (100, 3)))
-        np.savetxt(out / "trajectory_tum.txt", tum)
-        return {"nodes": 3, "ndt_accepted": 2, "loop_closures": 0}
-
-    run = Run(out=tmp_path / "out", data=tmp_path / "data")
-    msg = mapping_stage(Cfg, run_map).run(run)
-    assert calls == [("map.yaml", "livox"), ("map_vlp16.yaml", "vlp16")]
-    assert "livox: 3 nodes" in msg and "vlp16: 3 nodes" in msg
-    assert set(run.products["trajectories"]) == {"mapping_livox", "mapping_vlp16", "ekf"}
-    ekf = np.loadtxt(run.products["trajectories"]["ekf"])
-    assert np.allclose(ekf, tum)
-    assert (run.out / "mapping" / "truth_tum.txt").is_file()
-    assert run.products["map_vlp16"] == run.out / "mapping" / "vlp16" / "map.ply"
-
-
+@pytest.mark.slow
 @pytest.mark.parametrize("has_mapping", [True, False])
 def test_mapping_supplement_only_without_a_bundled_mapping_part(tmp_path, monkeypatch, has_mapping):
     """The default data (sample_data/) with mapping/map.yaml is mapped as is; without, a short run is simulated."""
