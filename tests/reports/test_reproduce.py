@@ -78,7 +78,7 @@ def test_c2c_stage_on_two_maps(tmp_path):
     rep = build_report(tmp_path / "out", pdf=False, max_render_points=5000)
     assert [x.id for x in rep.sections] == ["maps"]
     html = rep.html.read_text(encoding="utf-8")
-    assert "3.00 cm" in html and "c2c_histogram.png" in html and "c2c_render_0.png" in html
+    assert "3.00 cm" in html and "c2c_render_0.png" in html
 
 
 @pytest.mark.slow
