@@ -1,0 +1,242 @@
+"""The stage runner's guards (issue 18): an output is never an input, outputs appear whole with
+their stage.json, a killed run's leftovers are cleaned, empty results are errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cli.main import app
+from reports.reproduce import REPO_ROOT
+from toolkit.errors import InputError
+from toolkit.io.csvlog import write_log
+from toolkit.stages._base import StageConfig, StageResult
+from toolkit.stages._runner import execute
+
+SAMPLE = REPO_ROOT / "sample_data"
+
+
+def _cli(*args: str):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def _one_line_error(res, *words: str) -> None:
+    assert res.exit_code == 2, res.output
+    lines = [ln for ln in res.output.splitlines() if ln.strip() and not ln.startswith("Warning:")]
+    assert len(lines) == 1 and lines[0].startswith("Error:"), res.output
+    for w in words:
+        assert w in lines[0], res.output
+
+
+def _no_leftovers(folder: Path) -> None:
+    left = [p.name for p in folder.iterdir() if p.name.startswith(".") or ".part" in p.name]
+    assert not left, left
+
+
+@pytest.fixture()
+def calib(tmp_path) -> Path:
+    from toolkit.geometry.mirror import nominal_mirror_plane
+
+    p = tmp_path / "calib.json"
+    p.write_text(json.dumps({"model": "physical", "mirror_plane": nominal_mirror_plane(0.3).tolist(),
+                             "axis": {"py": 0, "pz": 0, "fi": 0, "ka": 0},
+                             "stations": {"s1": {"pose_tait_bryan": [1, 2, 0.5, 0, 0, 0.1]}}}))
+    return p
+
+
+@pytest.fixture()
+def log(tmp_path) -> Path:
+    rng = np.random.default_rng(0)
+    n = 500
+    b = rng.normal(size=(n, 3)) * [1, 0.2, 0.2] + [1, 0, 0]
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    raw = b * rng.uniform(2, 20, (n, 1))
+    raw[::50] = 0.0  # no-return rows
+    p = tmp_path / "log.csv"
+    write_log(p, {"x": raw[:, 0], "y": raw[:, 1], "z": raw[:, 2], "angle": rng.uniform(0, 2 * np.pi, n),
+                  "intensity": np.full(n, 10.0), "t": np.arange(n) * 1e-5})
+    return p
+
+
+@pytest.mark.parametrize("how", ["same", "symlink", "hardlink"])
+def test_project_refuses_to_write_over_its_log(tmp_path, log, calib, how):
+    before = log.read_bytes()
+    out = {"same": log, "symlink": tmp_path / "link.csv", "hardlink": tmp_path / "hard.csv"}[how]
+    if how == "symlink":
+        out.symlink_to(log)
+    elif how == "hardlink":
+        os.link(log, out)
+    _one_line_error(_cli("project", log, "--calibration", calib, "-o", out), "refusing to write over an input")
+    assert log.read_bytes() == before
+    _no_leftovers(tmp_path)
+
+
+@pytest.mark.parametrize("how", ["same", "symlink", "hardlink"])
+def test_calibrate_refuses_the_ground_truth_as_output(tmp_path, how):
+    src = SAMPLE / "calibration"
+    if not (src / "calib.yaml").is_file():
+        pytest.skip("sample_data/ has not been generated")
+    data = tmp_path / "cal"
+    shutil.copytree(src, data, ignore=shutil.ignore_patterns("exact"))
+    gt = data / "gt.pcd"
+    before = gt.stat().st_size, gt.read_bytes()[:4096]
+    out = {"same": gt, "symlink": tmp_path / "calib.json", "hardlink": tmp_path / "hard.json"}[how]
+    if how == "symlink":
+        out.symlink_to(gt)
+    elif how == "hardlink":
+        os.link(gt, out)
+    _one_line_error(_cli("calibrate", data / "calib.yaml", "-q", "-o", out), "ground_truth")
+    assert (gt.stat().st_size, gt.read_bytes()[:4096]) == before
+    _no_leftovers(tmp_path)
+    _no_leftovers(data)
+
+
+@pytest.mark.parametrize("how", ["same", "symlink", "hardlink"])
+def test_dem_fill_gaps_refuses_the_input_dem(tmp_path, how):
+    src = SAMPLE / "dem"
+    if not (src / "dem.tif").is_file():
+        pytest.skip("sample_data/ has not been generated")
+    dem = tmp_path / "dem.tif"
+    shutil.copyfile(src / "dem.tif", dem)
+    before = dem.read_bytes()
+    target = {"same": dem, "symlink": tmp_path / "filled.tif", "hardlink": tmp_path / "hard.tif"}[how]
+    if how == "symlink":
+        target.symlink_to(dem)
+    elif how == "hardlink":
+        os.link(dem, target)
+    _one_line_error(_cli("evaluate", "dem", src / "rig_cloud.laz", dem, "--fill-gaps", target,
+                         "-o", tmp_path / "out"), "input dem")
+    assert dem.read_bytes() == before
+    assert not (tmp_path / "out").exists()
+    _no_leftovers(tmp_path)
+
+
+@pytest.mark.parametrize("how", ["same", "symlink", "hardlink"])
+def test_c2c_export_refuses_the_compared_cloud(tmp_path, how):
+    from toolkit.io.clouds import write_cloud
+
+    rng = np.random.default_rng(1)
+    a, b = tmp_path / "a.ply", tmp_path / "b.ply"
+    write_cloud(a, rng.uniform(0, 1, (300, 3)))
+    write_cloud(b, rng.uniform(0, 1, (300, 3)))
+    before = a.read_bytes()
+    target = {"same": a, "symlink": tmp_path / "e.ply", "hardlink": tmp_path / "h.ply"}[how]
+    if how == "symlink":
+        target.symlink_to(a)
+    elif how == "hardlink":
+        os.link(a, target)
+    _one_line_error(_cli("evaluate", "c2c", a, b, "--export", target, "-o", tmp_path / "out"), "input compared")
+    assert a.read_bytes() == before
+    assert not (tmp_path / "out").exists()
+    _no_leftovers(tmp_path)
+
+
+def test_c2c_export_outside_the_folder_and_rerun_replaces_the_output(tmp_path):
+    from toolkit.io.clouds import read_cloud, write_cloud
+
+    rng = np.random.default_rng(1)
+    a, b = tmp_path / "a.ply", tmp_path / "b.ply"
+    write_cloud(a, rng.uniform(0, 1, (300, 3)))
+    write_cloud(b, rng.uniform(0, 1, (300, 3)) + [0, 0, 0.1])
+    out = tmp_path / "out"
+    r = _cli("evaluate", "c2c", a, b, "--export", tmp_path / "exp" / "d.ply", "-o", out)
+    assert r.exit_code == 0, r.output
+    d = read_cloud(tmp_path / "exp" / "d.ply").fields["distance"]
+    assert len(d) == 300 and np.all(d > 0)
+    rec = json.loads((out / "stage.json").read_text())
+    assert rec["extra_outputs"]["export"] == str(tmp_path / "exp" / "d.ply")
+    (out / "c2c_histogram.svg").unlink()  # rerun: the earlier output's files are replaced
+    (out / "mine.txt").write_text("a user's file stays")
+    r = _cli("evaluate", "c2c", a, b, "--method", "local_plane", "-o", out)
+    assert r.exit_code == 0, r.output
+    assert json.loads((out / "c2c.json").read_text())["method"] == "local_plane"
+    assert (out / "c2c_histogram.svg").is_file() and (out / "mine.txt").is_file()
+    _no_leftovers(tmp_path)
+
+
+def test_empty_log_is_an_error_unless_allowed(tmp_path, calib):
+    empty = tmp_path / "empty.csv"
+    empty.write_text("x,y,z,angle_rad,intensity,timestamp\n")
+    _one_line_error(_cli("project", empty, "--calibration", calib, "-o", tmp_path / "e.ply"), "no points",
+                    "--allow-empty")
+    assert not (tmp_path / "e.parquet").exists() and not (tmp_path / "e.stage.json").exists()
+    r = _cli("project", empty, "--calibration", calib, "-o", tmp_path / "e.parquet", "--allow-empty")
+    assert r.exit_code == 0, r.output
+    rec = json.loads((tmp_path / "e.stage.json").read_text())
+    assert rec["statistics"]["count"] == 0 and rec["warnings"] and "--allow-empty" in rec["command"]
+    _no_leftovers(tmp_path)
+
+
+def test_nan_calibration_axis_is_refused(tmp_path, log, calib):
+    d = json.loads(calib.read_text())
+    d["axis"]["py"] = float("nan")
+    calib.write_text(json.dumps(d))
+    _one_line_error(_cli("project", log, "--calibration", calib, "-o", tmp_path / "p.ply"), "axis")
+
+
+def test_project_keeps_no_return_rows_unless_asked(tmp_path, log, calib):
+    from toolkit.io.tables import read_table
+
+    assert _cli("project", log, "--calibration", calib, "-o", tmp_path / "all.parquet").exit_code == 0
+    assert _cli("project", log, "--calibration", calib, "--drop-no-return", "-o",
+                tmp_path / "ret.parquet").exit_code == 0
+    assert len(read_table(tmp_path / "all.parquet")["x"]) == 500
+    assert len(read_table(tmp_path / "ret.parquet")["x"]) == 490
+
+
+class _Cfg(StageConfig):
+    COMMAND: ClassVar[tuple[str, ...]] = ("test",)
+    OUTPUT_KIND: ClassVar = "folder"
+
+    def cli_args(self) -> list[str]:
+        return []
+
+
+class _Res(StageResult):
+    def save(self, path) -> list[Path]:
+        out = []
+        for name in ("a.json", "b.json", "sub/c.json"):
+            (path / name).parent.mkdir(parents=True, exist_ok=True)
+            (path / name).write_text(json.dumps(self.statistics))
+            out.append(path / name)
+        return out
+
+
+def test_a_failing_stage_leaves_nothing_and_stale_temporaries_are_removed(tmp_path):
+    out = tmp_path / "out"
+    stale = tmp_path / ".out.stage-killed"
+    stale.mkdir()
+    (stale / "a.json").write_text("{}")
+    part = tmp_path / ".out.x1y2.part.parquet"
+    part.write_text("half")
+
+    def boom(tmp: Path):
+        (tmp / "a.json").write_text("{}")
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError):
+        execute(_Cfg(output=out), boom)
+    assert not out.exists() and not stale.exists() and not part.exists()
+    res = execute(_Cfg(output=out), lambda tmp: _Res(_Cfg(output=out), {"count": 3}))
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == \
+        ["a.json", "b.json", "stage.json", "sub/c.json"]
+    assert res.record["outputs"] == ["a.json", "b.json", "sub/c.json"]
+    assert oct(out.stat().st_mode & 0o777) != oct(0o700)
+    _no_leftovers(tmp_path)
+
+
+def test_empty_statistics_are_refused_by_the_runner(tmp_path):
+    with pytest.raises(InputError, match="allow-empty"):
+        execute(_Cfg(output=tmp_path / "o"), lambda tmp: _Res(_Cfg(), {"count": 0}))
+    with pytest.raises(InputError, match="allow-empty"):
+        execute(_Cfg(output=tmp_path / "o"), lambda tmp: _Res(_Cfg(), {"mean": float("nan")}))
+    assert not (tmp_path / "o").exists()
+    res = execute(_Cfg(output=tmp_path / "o", allow_empty=True), lambda tmp: _Res(_Cfg(), {"count": 0}))
+    assert res.warnings and (tmp_path / "o" / "stage.json").is_file()
