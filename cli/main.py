@@ -111,9 +111,20 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
         _one_line_warning.default(message, category, filename, lineno, file, line)  # type: ignore[attr-defined]
 
 
-for _name in COMMAND_MODULES:
-    if importlib.util.find_spec(f"cli.{_name}") is not None:
-        app.add_command(importlib.import_module(f"cli.{_name}").command)
+def _lazy_commands(self: _Main, ctx: click.Context) -> list[str]:
+    return [n for n in COMMAND_MODULES if n in self.commands or importlib.util.find_spec(f"cli.{n}") is not None]
+
+
+def _lazy_command(self: _Main, ctx: click.Context, name: str) -> click.Command | None:
+    """Import a command's module only when that command is asked for: `mirrorlidar evaluate c2c`
+    should not pay for sync's compiled kernels or the report's renderers (seconds of start-up)."""
+    if name not in self.commands and name in COMMAND_MODULES and importlib.util.find_spec(f"cli.{name}") is not None:
+        self.add_command(importlib.import_module(f"cli.{name}").command, name)
+    return self.commands.get(name)
+
+
+_Main.list_commands = _lazy_commands  # type: ignore[method-assign]
+_Main.get_command = _lazy_command  # type: ignore[method-assign]
 
 
 def main() -> None:
