@@ -108,8 +108,9 @@ def make_capture(path, seconds=3.0, rpm=200.0, drift_ppm=25.0, start_s=17.25, se
     dport = np.r_[np.full(li.size, 56001), np.full(ei.size, 10001)]
     order = np.argsort(host, kind="stable")  # arrival order, by the unstepped host clock
     host = host[order]
+    unstepped = host.copy()
     for at, step in host_steps:
-        host = host + np.where(host >= host_offset + at * (1 + host_drift_ppm * 1e-6), step, 0.0)
+        host = host + np.where(unstepped >= host_offset + at * (1 + host_drift_ppm * 1e-6), step, 0.0)
     write_pcap_arrays(path, host, sport[order], dport[order], [payloads[i] for i in order], sort=False)
     return Truth(t_pt, np.mod(mirror_theta(t_pt - t0, rpm), 2 * np.pi), xyz, ldel, locked, e_us, ldup, edup)
 
@@ -161,3 +162,23 @@ def pcap_to_pcapng(src, dst, sections=2, encoder_port=10001):
             out += block(e, 6, body)
     with open(dst, "wb") as fh:
         fh.write(bytes(out))
+
+
+def rewrite_pcap(src, dst, edit):
+    """Copy a classic pcap of make_capture, replacing its records by ``edit(records)``: a list of
+    (sec, usec, frame bytearray) in, the same out (frames may be changed, dropped or added).
+    Frames are Ethernet/IPv4/UDP: source IP at 26, ports at 34 and 36, payload at 42."""
+    import struct
+
+    recs = [(sec, usec, bytearray(f)) for sec, usec, f in _classic_records(src)]
+    out = bytearray(open(src, "rb").read()[:24])
+    for sec, usec, f in edit(recs):
+        out += struct.pack("<IIII", sec, usec, len(f), len(f)) + bytes(f)
+    with open(dst, "wb") as fh:
+        fh.write(bytes(out))
+
+
+def udp_port(frame, which="dst"):
+    """UDP destination (or source) port of an Ethernet/IPv4/UDP frame."""
+    o = 36 if which == "dst" else 34
+    return int.from_bytes(frame[o:o + 2], "big")

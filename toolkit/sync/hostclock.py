@@ -41,14 +41,23 @@ log = logging.getLogger(__name__)
 
 
 def _window_max(a: np.ndarray, window: int, ahead: bool) -> np.ndarray:
-    """max(a[i:i+window]) (ahead) or max(a[i-window:i]) (behind, −inf with nothing behind)."""
+    """max(a[i:i+window]) (ahead, shorter at the end) or max(a[i-window:i]) (behind, shorter at the
+    start, −inf with nothing behind); SciPy's running maximum, O(n) whatever the window."""
+    from scipy.ndimage import maximum_filter1d
+
     n = a.size
-    pad = np.full(window, -np.inf)
+    if n == 0:
+        return a.copy()
+    fwd = maximum_filter1d(a, window, mode="constant", cval=-np.inf, origin=-(window // 2))
     if ahead:
-        v = np.lib.stride_tricks.sliding_window_view(np.r_[a, pad], window)[:n]
-    else:
-        v = np.lib.stride_tricks.sliding_window_view(np.r_[pad, a], window)[:n]
-    return v.max(axis=1)
+        return fwd
+    out = np.empty(n)
+    out[0] = -np.inf
+    k = min(window, n)
+    out[1:k] = np.maximum.accumulate(a[: k - 1])
+    if n > window:
+        out[window:] = fwd[: n - window]
+    return out
 
 
 class HostClockSteps:

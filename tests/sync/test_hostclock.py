@@ -1,0 +1,41 @@
+"""Host-clock steps (toolkit.sync.hostclock): the running maxima, and steps found wherever the
+capture's chunks happen to be cut."""
+
+import numpy as np
+import pytest
+
+from tests.helpers.grading import grade
+from tests.helpers.synth import make_capture
+from toolkit.io.capture import open_capture
+from toolkit.sync import SyncConfig, Synchronizer, sync_chunks
+from toolkit.sync.hostclock import _window_max
+
+
+@pytest.mark.parametrize("n", [1, 2, 49, 50, 51, 300])
+@pytest.mark.parametrize("w", [1, 3, 50])
+def test_window_max_is_the_brute_force_maximum(n, w):
+    a = np.random.default_rng(n * w).normal(size=n)
+    ahead = [a[i:i + w].max() for i in range(n)]
+    behind = [a[max(0, i - w):i].max() if i else -np.inf for i in range(n)]
+    np.testing.assert_array_equal(_window_max(a, w, ahead=True), ahead)
+    np.testing.assert_array_equal(_window_max(a, w, ahead=False), behind)
+
+
+@pytest.fixture(scope="module")
+def stepped(tmp_path_factory):
+    path = tmp_path_factory.mktemp("hc") / "s.pcap"
+    truth = make_capture(path, seconds=3.0, seed=71, host_steps=((18.2, -1.0), (19.3, 2.5)))
+    return path, truth
+
+
+@pytest.mark.parametrize("chunk_bytes", [20_000, 300_000, 8 << 20])
+def test_two_steps_found_at_any_chunking(stepped, chunk_bytes):
+    path, truth = stepped
+    sync = Synchronizer(SyncConfig())
+    tabs = list(sync_chunks(open_capture(path, chunk_bytes=chunk_bytes).iter_chunks(), synchronizer=sync))
+    out = {k: np.concatenate([t[k] for t in tabs]) for k in tabs[0]}
+    g = grade(out, truth)
+    assert g["whole_second_errors"] == 0 and g["n_found"] == g["n_out"] == g["unique_found"]
+    hc = sync.health()["host_clock"]
+    assert hc["steps"] == 2
+    np.testing.assert_allclose([s["step_s"] for s in hc["step_list"]], [-1.0, 2.5], atol=2e-3)
