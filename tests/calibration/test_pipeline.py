@@ -20,6 +20,8 @@ from toolkit.geometry.se3 import invert_pose, log_se3
 from toolkit.geometry.tait_bryan import pose_from_tait_bryan
 from toolkit.io.calibration_file import load_calibration, save_calibration
 
+pytestmark = pytest.mark.slow  # full calibrations (~22 s)
+
 
 @pytest.fixture(scope="module")
 def data(scene, station_poses, perturbed):
@@ -89,7 +91,7 @@ def test_history_covariance_and_json(tmp_path, result):
     assert len(cal) == result.iterations and cal[0].rms_m > cal[-1].rms_m
     assert [h.radius_m for h in cal] == sorted((h.radius_m for h in cal), reverse=True)
     C = result.covariance
-    assert C.shape == (8, 8) and np.allclose(C, C.T)
+    assert C.shape == (8 + len(result.encoder_harmonics),) * 2 and np.allclose(C, C.T)
     assert np.all(np.linalg.eigvalsh(C) > -1e-18) and np.all(np.diag(C)[3:] > 0)
     # the plane normal's covariance lies in the tangent plane of the unit sphere
     n = result.mirror_plane[:3]

@@ -19,6 +19,8 @@ from toolkit.io.calibration_file import load_calibration
 from toolkit.io.csvlog import read_log
 from toolkit.sim.calibration_dataset import CalibrationDatasetConfig, simulate_calibration
 
+pytestmark = pytest.mark.slow  # simulates and calibrates (~13 s)
+
 
 @pytest.fixture(scope="module")
 def experiment(tmp_path_factory):
@@ -68,7 +70,7 @@ def test_physical_model_fits_the_simulation_better_and_cli_reports_it(experiment
     assert cmp["paper"]["rms_m"] > 1.2 * cmp["physical"]["rms_m"]
     assert cmp["paper"]["validation_rms_m"] > cmp["physical"]["validation_rms_m"]
     assert "better model" in result.output and "it   1" in result.output
-    assert len(data["covariance"]) == 8 and data["n_correspondences"] > 1000
+    assert len(data["covariance"]) == 8 + len(data["encoder_harmonics"]) and data["n_correspondences"] > 1000
 
 
 def test_bad_config_is_one_line_exit_2(tmp_path):

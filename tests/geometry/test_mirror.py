@@ -169,3 +169,31 @@ def test_project_rejects_bad_shapes_and_models():
         mirror.project(np.zeros((3, 3)), np.zeros(2), mirror.nominal_mirror_plane(), np.eye(4))
     with pytest.raises(ValueError):
         mirror.project(np.zeros((3, 3)), np.zeros(3), mirror.nominal_mirror_plane(), np.eye(4), model="x")
+
+
+@pytest.mark.parametrize("model", ["physical", "paper"])
+def test_angle_jacobian_matches_finite_differences(model):
+    plane = mirror.nominal_mirror_plane(0.7)
+    axis = np.array(AXIS)
+    station = pose_from_tait_bryan([1.0, -2.0, 0.5, 0.1, np.pi / 2, 0.3])
+    raw = _livox_rays(40) * RNG.uniform(3, 40, (40, 1))
+    theta = RNG.uniform(0, 2 * np.pi, 40)
+    J = mirror.project_jacobians(raw, theta, plane, axis, station, model=model)
+    h = 1e-7
+
+    def world(th):
+        P = mirror.project(raw, th, plane, mirror.axis_pose(*axis), model=model)
+        return P @ station[:3, :3].T + station[:3, 3]
+
+    num = (world(theta + h) - world(theta - h)) / (2 * h)
+    np.testing.assert_allclose(J.d_theta, num, atol=2e-5, rtol=1e-5)
+
+
+def test_encoder_harmonics_correct_the_angle():
+    r = np.linspace(0, 2 * np.pi, 7)
+    h = np.radians([0.05, 0.03, 0.01, -0.02])
+    want = r + h[0] * np.cos(r) + h[1] * np.sin(r) + h[2] * np.cos(2 * r) + h[3] * np.sin(2 * r)
+    np.testing.assert_allclose(mirror.encoder_angle(r, h), want, atol=1e-15)
+    np.testing.assert_array_equal(mirror.encoder_angle(r, []), r)
+    B = mirror.harmonic_basis(r, 2)
+    np.testing.assert_allclose(r + B @ h, want, atol=1e-15)

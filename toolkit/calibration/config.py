@@ -52,15 +52,21 @@ class InitialConfig(_Strict):
 
 
 class StationConfig(_Strict):
-    """One static station: its CSV log and its initial pose (px, py, pz, om, fi, ka)."""
+    """One static station: its CSV log and its initial pose (px, py, pz, om, fi, ka).
+
+    The pose may be rough (position off by a metre or two, heading by any angle: it is searched)
+    or absent (found by global registration against the ground truth), issue 17.
+    """
 
     name: str
     log: Path
-    pose_tait_bryan: list[float]
+    pose_tait_bryan: list[float] | None = None
 
     @field_validator("pose_tait_bryan")
     @classmethod
-    def _pose(cls, v: list[float]) -> list[float]:
+    def _pose(cls, v: list[float] | None) -> list[float] | None:
+        if v is None:
+            return v
         if len(v) != 6:
             raise ValueError(f"expected 6 numbers [px, py, pz, om, fi, ka], got {len(v)}")
         if not all(math.isfinite(x) for x in v):
@@ -95,6 +101,22 @@ class SolverConfig(_Strict):
     cost_tolerance: float = Field(1e-5, gt=0.0, description="... or when the relative change of the RMS is below this")
     max_variation: float = Field(0.05, gt=0.0, le=1.0 / 3.0, description="point-to-plane: drop non-planar partners")
     seed: int = 0
+    # issue 17: initial station poses (rough or none), observability and wrong-basin checks
+    pose_search: Literal["auto", "heading", "global", "off"] = Field(
+        "auto", description="auto: heading search about a given pose, global registration without one")
+    heading_step_deg: float = Field(15.0, gt=0.0, le=90.0, description="heading hypotheses every this many degrees")
+    heading_range_deg: float = Field(45.0, ge=0.0, le=180.0, description="headings searched ± this about the given one")
+    search_radius_m: list[float] = Field(default_factory=lambda: [2.0, 1.0, 0.5, 0.25, 0.12],
+                                         description="ICP radius schedule of each pose hypothesis")
+    global_voxel_m: float = Field(0.3, gt=0.0, description="voxel of the FPFH + RANSAC registration (no pose)")
+    global_trials: int = Field(4, ge=1, le=50, description="independent RANSAC runs (hypotheses) per station")
+    min_points: int = Field(2000, ge=10, description="fewer usable points in a station is an error")
+    min_angle_coverage: float = Field(0.75, ge=0.0, le=1.0, description="share of 10° mirror-angle bins a station must fill")
+    min_inlier_share: float = Field(0.5, ge=0.0, le=1.0,
+                                    description="below this share of points within the last radius: a wrong basin (error)")
+    warn_inlier_share: float = Field(0.7, ge=0.0, le=1.0, description="below this: a warning")
+    max_condition: float = Field(1e12, gt=1.0, description="scaled normal equations beyond this condition: undetermined (error)")
+    warn_condition: float = Field(1e8, gt=1.0, description="... beyond this: weak (warning)")
 
     @field_validator("radius_m")
     @classmethod
@@ -118,6 +140,8 @@ class CalibrationConfig(_Strict):
     ground_truth: Path
     model: Literal["physical", "paper"] = "physical"
     counts_per_rev: int = Field(COUNTS_PER_REV, ge=1)
+    encoder_harmonics: int | None = Field(
+        None, ge=0, le=8, description="harmonics K of the encoder error (0: off; absent: 2 when the data allow)")
     initial: InitialConfig | None = None
     stations: list[StationConfig]
     validation: list[StationConfig] = Field(default_factory=list)

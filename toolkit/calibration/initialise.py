@@ -17,7 +17,7 @@ import numpy as np
 
 from toolkit.calibration.correspondences import GroundTruth, nn_distance
 from toolkit.calibration.parameters import MirrorParams
-from toolkit.geometry.mirror import NOMINAL_DISTANCE_M, NOMINAL_TILT_DEG, nominal_mirror_plane, project
+from toolkit.geometry.mirror import NOMINAL_DISTANCE_M, NOMINAL_TILT_DEG, nominal_mirror_plane
 from toolkit.geometry.se3 import transform_points
 
 log = logging.getLogger(__name__)
@@ -38,7 +38,7 @@ def score(gt: GroundTruth, samples: list[tuple[np.ndarray, np.ndarray, np.ndarra
     """Mean capped NN distance of all stations' sample points (raw, θ, pose) projected."""
     dists = []
     for raw, theta, pose in samples:
-        W = transform_points(pose, project(raw, theta, params.plane, params.axis_T, model))
+        W = transform_points(pose, params.project(raw, theta, model))
         W = W[np.all(np.isfinite(W), axis=1)]
         dists.append(nn_distance(gt, W, cap_m) if len(W) else np.full(len(raw), cap_m))
     return float(np.mean(np.concatenate(dists)))

@@ -6,7 +6,7 @@ For a matched raw point p (angle θ) of station s and its reference partner q wi
 * point-to-plane: r = mᵀ(Ψʳ(...) − q) ∈ R
 
 IRLS weights of a robust kernel multiply each residual. A station contributes the blocks
-H_cc (7×7), H_cs (7×6), H_ss (6×6) and gradients g_c, g_s of JᵀWJ and JᵀWr.
+H_cc (c×c), H_cs (c×6), c = 7 + 2K,, H_ss (6×6) and gradients g_c, g_s of JᵀWJ and JᵀWr.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 
 from toolkit.calibration import robust
 from toolkit.calibration.parameters import MirrorParams
-from toolkit.geometry.mirror import project, project_jacobians
+from toolkit.geometry.mirror import harmonic_basis, project_jacobians
 from toolkit.geometry.se3 import transform_points
 
 
@@ -49,7 +49,7 @@ class Pairs:
 
 def residuals(pairs: Pairs, params: MirrorParams, pose: np.ndarray, model: str) -> np.ndarray:
     """Residual vectors (K,3) or scalars (K,) at the given parameters (no Jacobians)."""
-    W = transform_points(pose, project(pairs.raw, pairs.theta, params.plane, params.axis_T, model))
+    W = transform_points(pose, params.project(pairs.raw, pairs.theta, model))
     diff = W - pairs.target
     if pairs.normal is None:
         return diff
@@ -71,8 +71,11 @@ def robust_cost(pairs: Pairs, params: MirrorParams, pose: np.ndarray, model: str
 def linearise(pairs: Pairs, params: MirrorParams, pose: np.ndarray, model: str,
               kernel: str, scale: float) -> StationBlocks:
     """Weighted normal-equation blocks of one station (Gauss-Newton on eq. 13)."""
-    jac = project_jacobians(pairs.raw, pairs.theta, params.plane, params.axis, pose, model)
-    Jc = params.reduce_jacobians(jac.d_plane, jac.d_axis)  # (K,3,7)
+    jac = project_jacobians(pairs.raw, params.angle(pairs.theta), params.plane, params.axis, pose, model)
+    d_harm = None
+    if params.n_harmonics:  # dθ/d(a_k, b_k) = (cos k·r, sin k·r) on the encoder reading r
+        d_harm = jac.d_theta[:, :, None] * harmonic_basis(pairs.theta, params.n_harmonics)[:, None, :]
+    Jc = params.reduce_jacobians(jac.d_plane, jac.d_axis, d_harm)  # (K,3,7+2K)
     Js = jac.d_pose  # (K,3,6)
     diff = jac.points - pairs.target
     if pairs.normal is None:

@@ -23,7 +23,6 @@ from toolkit.calibration.linearise import Pairs, StationBlocks, linearise, robus
 from toolkit.calibration.parameters import MirrorParams, retract_pose
 from toolkit.calibration.result import IterationRecord
 from toolkit.calibration.solver import NormalEquations, assemble, solve_step
-from toolkit.geometry.mirror import project
 from toolkit.geometry.se3 import transform_points
 
 log = logging.getLogger(__name__)
@@ -66,7 +65,7 @@ class OptimiseOutcome:
 def make_pairs(gt: GroundTruth, obs: Observations, params: MirrorParams, pose: np.ndarray,
                model: str, radius: float, solver: SolverConfig, cache: NearestCache | None = None) -> Pairs:
     """Project, transform and match one station (steps 2 of eq. 13)."""
-    W = transform_points(pose, project(obs.raw, obs.theta, params.plane, params.axis_T, model))
+    W = transform_points(pose, params.project(obs.raw, obs.theta, model))
     ok = np.all(np.isfinite(W), axis=1)
     plane = solver.residual == "point_to_plane"
     if cache is not None:  # keep the query set fixed; non-finite points are simply never matched

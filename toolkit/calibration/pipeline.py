@@ -2,7 +2,9 @@
 
 `calibrate_problem` reads like eq. 13:
 
-0. initialise — config values, or the nominal mirror with the normal's azimuth searched;
+0. check + initialise — observability of the data (points, angle coverage, encoder, ground
+   truth planes); station poses searched when rough or absent (heading × azimuth, FPFH +
+   RANSAC); config values, or the nominal mirror with the normal's azimuth searched;
 1. decimate   — min range, voxel grid, keep the raw rows;
 2. match      — nearest TLS point within a shrinking radius;
 3. linearise  — point-to-point / point-to-plane residuals, analytic Jacobians, robust weights;
@@ -24,32 +26,57 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from toolkit.calibration.config import CalibrationConfig, SolverConfig
-from toolkit.calibration.correspondences import GroundTruth
+from toolkit.calibration.correspondences import GroundTruth, nn_distance
 from toolkit.calibration.decimate import range_mask, subsample, voxel_rows
+from toolkit.calibration.initial_poses import (
+    CHECK_SHARE,
+    SearchContext,
+    given_pose_share,
+    search_calibration_poses,
+    search_validation_pose,
+    station_sample,
+)
 from toolkit.calibration.initialise import MirrorSearch, design_from_plane, search_mirror
+from toolkit.calibration.observability import (
+    Observability,
+    check_ground_truth,
+    check_inliers,
+    check_normal_equations,
+    check_station,
+)
 from toolkit.calibration.optimise import Observations, OptimiseOutcome, optimise
-from toolkit.calibration.parameters import N_CALIB, N_POSE, MirrorParams
+from toolkit.calibration.parameters import N_POSE, MirrorParams
+from toolkit.calibration.pose_search import InitialSearch
 from toolkit.calibration.result import CalibrationResult, IterationRecord, StationResult
+from toolkit.constants import COUNTS_PER_REV
 from toolkit.errors import InputError
-from toolkit.geometry.mirror import COUNTS_PER_REV, project
+from toolkit.geometry.se3 import transform_points
 from toolkit.geometry.tait_bryan import pose_from_tait_bryan
 
 log = logging.getLogger(__name__)
 
+DEFAULT_HARMONICS = 2  # encoder harmonics estimated by default (first: off-centre ring, second: ellipse)
+HARMONICS_MIN_COVERAGE = 0.9  # ... when every calibration station fills this share of the angle circle
+HARMONICS_MIN_POINTS = 25000  # ... and keeps this many decimated points (see `_harmonics_allowed`)
+POSE_NAMES = ("vx", "vy", "vz", "wx", "wy", "wz")
+
 
 @dataclass
 class StationData:
-    """A static station: raw Livox points (N,3), encoder angles (N,) and initial pose (4,4)."""
+    """A static station: raw Livox points (N,3), encoder angles (N,), initial pose (4,4) — rough,
+    or None (searched) — and optionally the point times (N,) for the encoder checks."""
 
     name: str
     raw: np.ndarray
     theta: np.ndarray
-    pose: np.ndarray
+    pose: np.ndarray | None
+    t: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.raw = np.asarray(self.raw, dtype=float).reshape(-1, 3)
         self.theta = np.asarray(self.theta, dtype=float).reshape(-1)
-        self.pose = np.asarray(self.pose, dtype=float).reshape(4, 4)
+        if self.pose is not None:
+            self.pose = np.asarray(self.pose, dtype=float).reshape(4, 4)
         if len(self.raw) != len(self.theta):
             raise ValueError(f"station {self.name}: {len(self.raw)} points but {len(self.theta)} angles")
 
@@ -65,13 +92,14 @@ class CalibrationProblem:
     initial: MirrorParams | None = None
     initial_axis: np.ndarray = field(default_factory=lambda: np.zeros(4))
     counts_per_rev: int = COUNTS_PER_REV
+    encoder_harmonics: int | None = None  # K; None: 2 when the data allow (issue 17)
 
 
 def decimate_station(st: StationData, params: MirrorParams, model: str, solver: SolverConfig,
                      rng: np.random.Generator) -> Observations:
     """Step 1: range filter, voxel grid on the projected points, cap; raw rows kept."""
     rows = np.flatnonzero(range_mask(st.raw, solver.min_range_m, solver.max_range_m))
-    P = project(st.raw[rows], st.theta[rows], params.plane, params.axis_T, model)
+    P = params.project(st.raw[rows], st.theta[rows], model)
     ok = np.all(np.isfinite(P), axis=1)
     rows, P = rows[ok], P[ok]
     rows = voxel_rows(P, solver.voxel_m, rows, rng)
@@ -79,22 +107,24 @@ def decimate_station(st: StationData, params: MirrorParams, model: str, solver: 
     return Observations(st.raw[rows], st.theta[rows])
 
 
-def _initial_params(problem: CalibrationProblem, gt: GroundTruth, solver: SolverConfig,
-                    rng: np.random.Generator) -> tuple[MirrorParams, MirrorSearch | None]:
+def _initial_params(problem: CalibrationProblem, poses: list[np.ndarray], gt: GroundTruth, solver: SolverConfig,
+                    rng: np.random.Generator, azimuth_rad: float | None = None) -> tuple[MirrorParams, MirrorSearch | None]:
     """Step 0: the given initial mirror (tilt and azimuth refined by the NN score unless
-    `solver.refine_initial` is off), or the nominal design with azimuth and tilt searched."""
+    `solver.refine_initial` is off), or the nominal design with azimuth and tilt searched
+    (only refined about `azimuth_rad` when the joint pose search found it)."""
     given = problem.initial
     if given is not None and not (solver.refine_initial and solver.tilt_search_deg > 0):
         return given, None
     samples = []
-    for st in problem.stations:
+    for st, pose in zip(problem.stations, poses, strict=True):
         rows = np.flatnonzero(range_mask(st.raw, solver.min_range_m, solver.max_range_m))
         rows = subsample(rows, solver.search_points, rng)
-        samples.append((st.raw[rows], st.theta[rows], st.pose))
+        samples.append((st.raw[rows], st.theta[rows], pose))
     if given is None:
-        az, tilt, dist, axis = None, solver.nominal_tilt_deg, solver.nominal_distance_m, problem.initial_axis
+        az, tilt, dist, axis = azimuth_rad, solver.nominal_tilt_deg, solver.nominal_distance_m, problem.initial_axis
     else:
         (az, tilt, dist), axis = design_from_plane(given.plane), given.axis
+        az = az if azimuth_rad is None else azimuth_rad
     params, search = search_mirror(gt, samples, axis, problem.model, solver.azimuth_step_deg, tilt, dist,
                                    solver.tilt_search_deg, cap_m=max(solver.radius_m), azimuth_rad=az)
     return params, search
@@ -107,22 +137,100 @@ def _station_stats(outcome: OptimiseOutcome, i: int) -> tuple[float, int]:
 
 def register_station(gt: GroundTruth, station: StationData, params: MirrorParams, model: str,
                      solver: SolverConfig, rng: np.random.Generator | None = None,
-                     callback: Callable[[IterationRecord], None] | None = None) -> tuple[StationResult, list]:
-    """Eq. 3: the pose of one station with the mirror calibration held fixed."""
+                     callback: Callable[[IterationRecord], None] | None = None,
+                     pose: np.ndarray | None = None) -> tuple[StationResult, list]:
+    """Eq. 3: the pose of one station with the mirror calibration held fixed (from `pose`, or
+    the station's own initial pose)."""
     rng = rng if rng is not None else np.random.default_rng(solver.seed)
+    start = station.pose if pose is None else pose
+    if start is None:
+        raise ValueError(f"station {station.name}: no initial pose to register from")
     obs = decimate_station(station, params, model, solver, rng)
-    out = optimise(gt, [obs], params, [station.pose], model, solver, calib_free=False,
+    out = optimise(gt, [obs], params, [start], model, solver, calib_free=False,
                    stage=f"validation:{station.name}", callback=callback)
     rms, n = _station_stats(out, 0)
     cov = out.normal_equations.covariance()
-    return (StationResult(station.name, "validation", out.poses[0], rms, n, cov, out.converged,
-                          out.iterations), out.history)
+    res = StationResult(station.name, "validation", out.poses[0], rms, n, cov, out.converged, out.iterations)
+    res.inlier_share = inlier_share(gt, obs, params, out.poses[0], model, solver.radius_m[-1])
+    return res, out.history
+
+
+def inlier_share(gt: GroundTruth, obs: Observations, params: MirrorParams, pose: np.ndarray, model: str,
+                 radius_m: float) -> float:
+    """Share of a station's decimated points within `radius_m` of the ground truth."""
+    W = transform_points(pose, params.project(obs.raw, obs.theta, model))
+    ok = np.all(np.isfinite(W), axis=1)
+    if not ok.any():
+        return 0.0
+    return float(np.mean(nn_distance(gt, W[ok], radius_m) < radius_m) * ok.mean())
+
+
+def _pre_checks(problem: CalibrationProblem, gt: GroundTruth, solver: SolverConfig,
+                rng: np.random.Generator, report: Observability) -> int:
+    """Observability before solving; returns the number of encoder harmonics to estimate."""
+    K = problem.encoder_harmonics
+    for st in problem.stations + problem.validation:
+        usable = range_mask(st.raw, solver.min_range_m, solver.max_range_m)
+        check_station(st.name, st.raw, st.theta, usable, st.t, solver.min_points, solver.min_angle_coverage,
+                      report, K or 0)
+    check_ground_truth(gt, report, rng)
+    covers = [report.stations[st.name]["angle_coverage"] for st in problem.stations]
+    if K is None:  # default: two harmonics when every calibration station fills the circle
+        K = DEFAULT_HARMONICS if min(covers) >= HARMONICS_MIN_COVERAGE else 0
+        if K == 0:
+            report.warn(f"encoder harmonics off: a calibration station covers only {min(covers):.0%} of the "
+                        f"mirror angle (at least {HARMONICS_MIN_COVERAGE:.0%} needed)")
+    return int(K)
+
+
+def _harmonics_allowed(K: int, auto: bool, observations: list[Observations], report: Observability) -> int:
+    """The default K is dropped to 0 when a station keeps fewer than `HARMONICS_MIN_POINTS`
+    decimated points: measured on the simulator (2 stations, 2 cm noise), ~16 000 points per
+    station (voxel 0.1 m) estimate harmonics 0.008° off on data without any — worse than not
+    estimating them — while ~30 000 (voxel 0.05 m) get within 0.001°."""
+    n_min = min(len(o.raw) for o in observations)
+    if auto and K and n_min < HARMONICS_MIN_POINTS:
+        report.warn(f"encoder harmonics off: a calibration station keeps only {n_min} points after decimation "
+                    f"(at least {HARMONICS_MIN_POINTS} needed; lower solver.voxel_m, e.g. 0.05, or set "
+                    "encoder_harmonics explicitly)")
+        K = 0
+    report.ground_truth["encoder_harmonics"] = int(K)
+    return K
+
+
+def _search_poses(problem: CalibrationProblem, ctx_gt: GroundTruth, solver: SolverConfig,
+                  rng: np.random.Generator, ctx: list) -> tuple[list[np.ndarray], InitialSearch | None]:
+    """Initial calibration-station poses: as given, or searched (heading × azimuth, FPFH + RANSAC)
+    when a pose is missing, when `pose_search` asks for it, or (auto) when a given pose fails
+    the quick check against the ground truth with the nominal (or given) mirror."""
+    missing = [st.name for st in problem.stations if st.pose is None]
+    if solver.pose_search == "off":
+        if missing:
+            raise InputError(f"station {missing[0]}: no pose_tait_bryan and solver.pose_search is off")
+        return [st.pose for st in problem.stations], None
+    given = problem.initial
+    if given is None:
+        az, tilt, dist, axis = None, solver.nominal_tilt_deg, solver.nominal_distance_m, problem.initial_axis
+    else:
+        (az, tilt, dist), axis = design_from_plane(given.plane), given.axis
+    samples = [station_sample(st.name, st.raw, st.theta, st.pose, solver, rng) for st in problem.stations]
+    if solver.pose_search == "auto" and not missing:
+        params, _ = _initial_params(problem, [st.pose for st in problem.stations], ctx_gt, solver, rng)
+        shares = [given_pose_share(ctx_gt, smp, params, problem.model) for smp in samples]
+        if min(shares) >= CHECK_SHARE:
+            return [st.pose for st in problem.stations], None
+        log.info("given poses fail the check (inlier shares %s): searching", ", ".join(f"{v:.2f}" for v in shares))
+    if not ctx:
+        ctx.append(SearchContext.build(ctx_gt, solver))
+    search = search_calibration_poses(ctx[0], samples, problem.model, tilt, dist, axis, az)
+    return [search.poses[st.name] for st in problem.stations], search
 
 
 def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None = None,
                       callback: Callable[[IterationRecord], None] | None = None,
                       ground_truth: GroundTruth | None = None) -> CalibrationResult:
-    """Solve eq. 13 for mirror plane, axis and calibration-station poses; then eq. 3 for the rest."""
+    """Solve eq. 13 for mirror plane, axis (, encoder harmonics) and calibration-station poses;
+    then eq. 3 for the rest. Undetermined data raise InputError; a wrong basin WrongBasinError."""
     solver = solver or SolverConfig()
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
@@ -133,33 +241,65 @@ def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None =
         return now
 
     rng = np.random.default_rng(solver.seed)
+    report = Observability()
     gt = ground_truth or GroundTruth.build(problem.ground_truth, solver.normal_knn)
     t = lap("ground_truth", t0)
-    # 0. initialise
-    params, search = _initial_params(problem, gt, solver, rng)
+    K = _pre_checks(problem, gt, solver, rng, report)
+    t = lap("checks", t)
+    # 0. initialise: station poses (searched when rough or absent), then the mirror
+    ctx: list = []
+    poses, pose_search = _search_poses(problem, gt, solver, rng, ctx)
+    t = lap("pose_search", t)
+    params, search = _initial_params(problem, poses, gt, solver, rng,
+                                     None if pose_search is None else pose_search.azimuth_rad)
     t = lap("initialise", t)
     # 1. decimate (raw rows kept)
     observations = [decimate_station(st, params, problem.model, solver, rng) for st in problem.stations]
+    K = _harmonics_allowed(K, problem.encoder_harmonics is None, observations, report)
+    params = MirrorParams(params.plane, params.axis, np.zeros(2 * K))
     t = lap("decimate", t)
     # 2–5. match, linearise, solve, update until converged
-    out = optimise(gt, observations, params, [st.pose for st in problem.stations], problem.model,
-                   solver, calib_free=True, callback=callback)
+    out = optimise(gt, observations, params, poses, problem.model, solver, calib_free=True, callback=callback)
     t = lap("optimise", t)
     params = out.params
-    cov_red = out.normal_equations.covariance()
+    ne = out.normal_equations
+    nc = params.n_reduced
+    # checks after solving: conditioning, then the wrong-basin test per station
+    check_normal_equations(ne.H.toarray(), nc, list(params.reduced_names())
+                           + [f"{st.name}.{c}" for st in problem.stations for c in POSE_NAMES],
+                           report, solver.max_condition, solver.warn_condition)
+    cov_red = ne.covariance()
     G = params.full_from_reduced()
-    cov_full = G @ cov_red[:N_CALIB, :N_CALIB] @ G.T
+    cov_full = G @ cov_red[:nc, :nc] @ G.T
     stations: dict[str, StationResult] = {}
     for i, st in enumerate(problem.stations):
         rms, n = _station_stats(out, i)
-        sl = slice(N_CALIB + N_POSE * i, N_CALIB + N_POSE * (i + 1))
-        stations[st.name] = StationResult(st.name, "calibration", out.poses[i], rms, n, cov_red[sl, sl],
-                                          out.converged, out.iterations)
-    ne = out.normal_equations
+        sl = slice(nc + N_POSE * i, nc + N_POSE * (i + 1))
+        res = StationResult(st.name, "calibration", out.poses[i], rms, n, cov_red[sl, sl], out.converged,
+                            out.iterations)
+        res.inlier_share = inlier_share(gt, observations[i], params, out.poses[i], problem.model, solver.radius_m[-1])
+        check_inliers(st.name, res.inlier_share, solver.radius_m[-1], report, solver.min_inlier_share,
+                      solver.warn_inlier_share)
+        stations[st.name] = res
     history = list(out.history)
-    # Validation stations: eq. 3, calibration fixed.
+    # Validation stations: eq. 3, calibration fixed; rough or missing poses searched first.
+    searches = {} if pose_search is None else {"calibration": pose_search}
     for st in problem.validation:
-        res, hist = register_station(gt, st, params, problem.model, solver, rng, callback)
+        start = st.pose
+        if solver.pose_search != "off":
+            smp = station_sample(st.name, st.raw, st.theta, st.pose, solver, rng)
+            if st.pose is None or solver.pose_search in ("heading", "global") or \
+                    given_pose_share(gt, smp, params, problem.model) < CHECK_SHARE:
+                if not ctx:
+                    ctx.append(SearchContext.build(gt, solver))
+                vs = search_validation_pose(ctx[0], smp, params, problem.model)
+                searches[st.name] = vs
+                start = vs.poses[st.name]
+        elif start is None:
+            raise InputError(f"station {st.name}: no pose_tait_bryan and solver.pose_search is off")
+        res, hist = register_station(gt, st, params, problem.model, solver, rng, callback, pose=start)
+        check_inliers(st.name, res.inlier_share, solver.radius_m[-1], report, solver.min_inlier_share,
+                      solver.warn_inlier_share)
         stations[st.name] = res
         history.extend(hist)
     lap("validation", t)
@@ -172,6 +312,8 @@ def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None =
         residual=solver.residual, robust=solver.robust, history=history,
         initial_azimuth_rad=None if search is None else search.azimuth_rad,
         initial_tilt_deg=None if search is None else search.tilt_deg, seconds=time.perf_counter() - t0, timings=timings,
+        encoder_harmonics=params.harmonics, covariance_parameters=list(params.names()),
+        observability=report, pose_searches=searches,
     )
 
 
@@ -189,7 +331,8 @@ def problem_from_config(config: CalibrationConfig) -> CalibrationProblem:
         raw = np.column_stack([cols["x"], cols["y"], cols["z"]])
         if len(raw) == 0:
             raise InputError(f"{s.log}: log of station {s.name} has no points")
-        return StationData(s.name, raw, cols["angle"], pose_from_tait_bryan(s.pose_tait_bryan))
+        pose = None if s.pose_tait_bryan is None else pose_from_tait_bryan(s.pose_tait_bryan)
+        return StationData(s.name, raw, cols["angle"], pose, cols.get("t"))
 
     initial = None
     axis = np.zeros(4)
@@ -202,6 +345,7 @@ def problem_from_config(config: CalibrationConfig) -> CalibrationProblem:
         ground_truth=gt, stations=[station(s) for s in config.stations],
         validation=[station(s) for s in config.validation], model=config.model,
         initial=initial, initial_axis=axis, counts_per_rev=config.counts_per_rev,
+        encoder_harmonics=config.encoder_harmonics,
     )
 
 

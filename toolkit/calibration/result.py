@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from toolkit.calibration.parameters import CALIB_NAMES
 from toolkit.geometry.tait_bryan import tait_bryan_from_pose
 from toolkit.io.calibration_file import MirrorCalibration
+
+if TYPE_CHECKING:  # annotations only (observability imports the solver, which imports this module)
+    from toolkit.calibration.observability import Observability
+    from toolkit.calibration.pose_search import InitialSearch
 
 
 @dataclass
@@ -42,6 +47,7 @@ class StationResult:
     covariance: np.ndarray | None = None  # (6,6) of the left se(3) perturbation (v, w)
     converged: bool = True
     iterations: int = 0
+    inlier_share: float | None = None  # share of decimated points within the last radius
 
     @property
     def pose_tait_bryan(self) -> np.ndarray:
@@ -61,7 +67,7 @@ class CalibrationResult:
     n_correspondences: int
     iterations: int
     converged: bool
-    covariance: np.ndarray  # (8,8) over (a, b, c, d, py, pz, fi, ka)
+    covariance: np.ndarray  # (8+2K,8+2K) over (a, b, c, d, py, pz, fi, ka, a1, b1, ...)
     residual: str
     robust: str
     history: list[IterationRecord] = field(default_factory=list)
@@ -69,6 +75,10 @@ class CalibrationResult:
     initial_tilt_deg: float | None = None
     seconds: float = 0.0
     timings: dict[str, float] = field(default_factory=dict)  # seconds per step of eq. 13
+    encoder_harmonics: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (a1, b1, ...) rad
+    covariance_parameters: list[str] = field(default_factory=lambda: list(CALIB_NAMES))
+    observability: Observability | None = None
+    pose_searches: dict[str, InitialSearch] = field(default_factory=dict)  # "calibration" + validation names
 
     def calibration_stations(self) -> list[StationResult]:
         return [s for s in self.stations.values() if s.role == "calibration"]
@@ -85,6 +95,8 @@ class CalibrationResult:
                            "converged": bool(s.converged), "iterations": int(s.iterations)}
             if s.covariance is not None:
                 entry["covariance_se3"] = np.asarray(s.covariance).tolist()
+            if s.inlier_share is not None:
+                entry["inlier_share"] = float(s.inlier_share)
             stations[s.name] = entry
         return MirrorCalibration.model_validate({
             "model": self.model,
@@ -96,7 +108,9 @@ class CalibrationResult:
             "n_correspondences": int(self.n_correspondences),
             "iterations": int(self.iterations),
             "covariance": np.asarray(self.covariance).tolist(),
-            "covariance_parameters": list(CALIB_NAMES),
+            "covariance_parameters": list(self.covariance_parameters),
+            "encoder_harmonics": [float(v) for v in self.encoder_harmonics],
+            "encoder_harmonics_deg": [float(v) for v in np.degrees(self.encoder_harmonics)],
             "converged": bool(self.converged),
             "residual": self.residual,
             "robust": self.robust,
@@ -105,5 +119,7 @@ class CalibrationResult:
             "initial_tilt_deg": None if self.initial_tilt_deg is None else float(self.initial_tilt_deg),
             "seconds": float(self.seconds),
             "timings_s": {k: float(v) for k, v in self.timings.items()},
+            "observability": None if self.observability is None else self.observability.as_dict(),
+            "initial_search": {k: v.as_dict() for k, v in self.pose_searches.items()} or None,
             "history": [h.as_dict() for h in self.history],
         })

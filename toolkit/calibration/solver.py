@@ -1,6 +1,6 @@
 """Sparse normal equations of the multi-view problem and the GN / LM step (step 4 of eq. 13).
 
-Unknowns are ordered [calibration (7) | station 1 (6) | station 2 (6) | ...]. Stations do not
+Unknowns are ordered [calibration (7 + 2K with K encoder harmonics) | station 1 (6) | station 2 (6) | ...]. Stations do not
 see each other, so H is an arrowhead: a dense calibration row/column and 6×6 diagonal station
 blocks. It is assembled with `scipy.sparse.bmat` and solved with a sparse LU (`splu`).
 For pose-only registration (eq. 3) the calibration block is simply left out.
@@ -24,8 +24,9 @@ class NormalEquations:
 
     H: sp.csc_matrix
     g: np.ndarray
-    calib_index: np.ndarray  # which of the 7 reduced calibration unknowns are free
+    calib_index: np.ndarray  # which of the reduced calibration unknowns are free
     n_stations: int
+    n_calib: int  # size of the reduced calibration vector (7 + 2K)
     cost: float
     wrr: float
     sq: float
@@ -41,11 +42,11 @@ class NormalEquations:
         return len(self.calib_index) > 0
 
     def split(self, delta: np.ndarray) -> tuple[np.ndarray | None, list[np.ndarray]]:
-        """Split a step into (7-vector calibration part or None, per-station parts)."""
+        """Split a step into (calibration part or None, per-station parts)."""
         off = len(self.calib_index)
         calib = None
         if self.calib_free:
-            calib = np.zeros(N_CALIB)
+            calib = np.zeros(self.n_calib)
             calib[self.calib_index] = delta[:off]
         poses = [delta[off + N_POSE * i: off + N_POSE * (i + 1)] for i in range(self.n_stations)]
         return calib, poses
@@ -64,12 +65,13 @@ class NormalEquations:
 def assemble(blocks: list[StationBlocks], calib_free: bool | np.ndarray = True) -> NormalEquations:
     """Arrowhead sparse H and gradient g from per-station blocks.
 
-    `calib_free`: True (all 7 calibration unknowns), False (poses only, eq. 3) or a boolean
-    mask (7,) of the calibration unknowns to solve for.
+    `calib_free`: True (all calibration unknowns), False (poses only, eq. 3) or a boolean
+    mask (7+2K,) of the calibration unknowns to solve for.
     """
     S = len(blocks)
+    nc = blocks[0].H_cc.shape[0] if blocks else N_CALIB
     if calib_free is True:
-        idx = np.arange(N_CALIB)
+        idx = np.arange(nc)
     elif calib_free is False:
         idx = np.arange(0)
     else:
@@ -77,9 +79,9 @@ def assemble(blocks: list[StationBlocks], calib_free: bool | np.ndarray = True) 
     rows: list[list] = []
     g_parts: list[np.ndarray] = []
     if len(idx):
-        H_cc = sum((b.H_cc for b in blocks), np.zeros((N_CALIB, N_CALIB)))[np.ix_(idx, idx)]
+        H_cc = sum((b.H_cc for b in blocks), np.zeros((nc, nc)))[np.ix_(idx, idx)]
         rows.append([sp.csr_matrix(H_cc)] + [sp.csr_matrix(b.H_cs[idx]) for b in blocks])
-        g_parts.append(sum((b.g_c for b in blocks), np.zeros(N_CALIB))[idx])
+        g_parts.append(sum((b.g_c for b in blocks), np.zeros(nc))[idx])
     for i, b in enumerate(blocks):
         row: list = [None] * S
         row[i] = sp.csr_matrix(b.H_ss)
@@ -87,7 +89,7 @@ def assemble(blocks: list[StationBlocks], calib_free: bool | np.ndarray = True) 
         g_parts.append(b.g_s)
     H = sp.bmat(rows, format="csc")
     return NormalEquations(
-        H=H, g=np.concatenate(g_parts), calib_index=idx, n_stations=S,
+        H=H, g=np.concatenate(g_parts), calib_index=idx, n_stations=S, n_calib=nc,
         cost=sum(b.cost for b in blocks), wrr=sum(b.wrr for b in blocks), sq=sum(b.sq for b in blocks),
         n=sum(b.n for b in blocks), n_res=sum(b.n_res for b in blocks),
     )

@@ -54,6 +54,34 @@ def angle_from_counts(count: np.ndarray, counts_per_rev: int = COUNTS_PER_REV) -
     return 2.0 * np.pi * np.asarray(count, dtype=float) / counts_per_rev
 
 
+def encoder_angle(reading: np.ndarray, harmonics: np.ndarray | None = None) -> np.ndarray:
+    """Mirror angle θ from the encoder reading r with harmonic errors (issue 17):
+    θ = r + Σ_k (a_k cos k·r + b_k sin k·r), k = 1..K, `harmonics` = (a_1, b_1, a_2, b_2, ...).
+
+    A ring encoder mounted off-centre errs by a first harmonic, an elliptic ring by a second.
+    The constant term is left out: it is the mirror normal's azimuth about the axis.
+    """
+    r = np.asarray(reading, dtype=float)
+    if harmonics is None or len(harmonics) == 0:
+        return r
+    h = np.asarray(harmonics, dtype=float).reshape(-1, 2)
+    out = r.copy()
+    for k, (a, b) in enumerate(h, start=1):  # loop over K (≤ a few), vectorised over points
+        out += a * np.cos(k * r) + b * np.sin(k * r)
+    return out
+
+
+def harmonic_basis(reading: np.ndarray, n_harmonics: int) -> np.ndarray:
+    """dθ/d(a_1, b_1, ..., a_K, b_K) at readings r: (N, 2K) columns cos k·r, sin k·r."""
+    r = np.asarray(reading, dtype=float).reshape(-1)
+    k = np.arange(1, n_harmonics + 1)
+    kr = r[:, None] * k[None, :]
+    out = np.empty((r.shape[0], 2 * n_harmonics))
+    out[:, 0::2] = np.cos(kr)
+    out[:, 1::2] = np.sin(kr)
+    return out
+
+
 def mirror_plane_at(mirror_plane: np.ndarray, axis_T: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """Mirror plane in the Livox frame at encoder angles θ (N,) → (N,4) (eq. 7–9).
 
@@ -144,6 +172,7 @@ class ProjectionJacobians:
     d_plane: np.ndarray  # (N,3,4) w.r.t. mirror plane (a, b, c, d)
     d_axis: np.ndarray  # (N,3,4) w.r.t. (py, pz, fi, ka)
     d_pose: np.ndarray  # (N,3,6) w.r.t. left se(3) perturbation (v, w) of the station pose
+    d_theta: np.ndarray | None = None  # (N,3) w.r.t. the mirror angle θ (for encoder harmonics)
 
 
 def project_jacobians(points: np.ndarray, theta: np.ndarray, mirror_plane: np.ndarray,
@@ -200,6 +229,9 @@ def project_jacobians(points: np.ndarray, theta: np.ndarray, mirror_plane: np.nd
     dn_ka = np.einsum("ij,nj->ni", R_c @ _EZ, np.einsum("nij,j->ni", Rx, n0))
     for k, dn in ((2, dn_fi), (3, dn_ka)):
         d_axis[:, :, k] = np.einsum("nij,nj->ni", A, dn) - c * (dn @ t_c)[:, None]
+    # Mirror angle: dn_θ/dθ = R_cal·Rx(θ)·[e_x]×·n (Rx and [e_x]× commute), d_θ = d − n_θ·t_cal.
+    dn_th = np.einsum("nij,j->ni", R_th, np.cross([1.0, 0.0, 0.0], n0))
+    d_theta = np.einsum("nij,nj->ni", A, dn_th) - c * (dn_th @ t_c)[:, None]
 
     if station_T is None:
         W = out
@@ -210,10 +242,11 @@ def project_jacobians(points: np.ndarray, theta: np.ndarray, mirror_plane: np.nd
         W = out @ R_s.T + T_s[:3, 3]
         d_plane = np.einsum("ij,njk->nik", R_s, d_plane)
         d_axis = np.einsum("ij,njk->nik", R_s, d_axis)
+        d_theta = d_theta @ R_s.T
     d_pose = np.empty((P.shape[0], 3, 6))
     d_pose[:, :, :3] = eye
     d_pose[:, :, 3:] = -skew(W)
-    return ProjectionJacobians(points=W, d_plane=d_plane, d_axis=d_axis, d_pose=d_pose)
+    return ProjectionJacobians(points=W, d_plane=d_plane, d_axis=d_axis, d_pose=d_pose, d_theta=d_theta)
 
 
 def reflect_to_raw(world_points_livox: np.ndarray, theta: np.ndarray, mirror_plane: np.ndarray,
@@ -224,6 +257,6 @@ def reflect_to_raw(world_points_livox: np.ndarray, theta: np.ndarray, mirror_pla
 
 __all__ = [
     "COUNTS_PER_REV", "NOMINAL_TILT_DEG", "NOMINAL_DISTANCE_M", "MODELS", "axis_pose",
-    "nominal_mirror_plane", "angle_from_counts", "mirror_plane_at", "project", "project_jacobians",
+    "nominal_mirror_plane", "angle_from_counts", "encoder_angle", "harmonic_basis", "mirror_plane_at", "project", "project_jacobians",
     "ProjectionJacobians", "reflect_to_raw",
 ]

@@ -2,6 +2,10 @@
 
 Required: `model`, `mirror_plane`, `axis`; everything else optional on input and written on
 output. The plane is normalised to a unit normal on load (eq. 5); a zero normal is an error.
+`encoder_harmonics` (a_1, b_1, a_2, b_2, ... in radians, issue 17) corrects the encoder
+reading r to the mirror angle θ = r + Σ_k (a_k cos k·r + b_k sin k·r); absent (older files)
+means none. Every user of a calibration goes through `MirrorCalibration.project`, so `project`,
+`map` and `reproduce` all apply them.
 """
 
 from __future__ import annotations
@@ -14,8 +18,9 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from toolkit.constants import COUNTS_PER_REV
 from toolkit.errors import InputError
-from toolkit.geometry.mirror import COUNTS_PER_REV, axis_pose, project
+from toolkit.geometry.mirror import axis_pose, encoder_angle, project
 from toolkit.geometry.tait_bryan import pose_from_tait_bryan
 from toolkit.io.atomic import write_json_atomic
 
@@ -60,6 +65,16 @@ class MirrorCalibration(BaseModel):
     n_correspondences: int | None = None
     iterations: int | None = None
     covariance: list[list[float]] | None = None
+    encoder_harmonics: list[float] = Field(default_factory=list)
+
+    @field_validator("encoder_harmonics")
+    @classmethod
+    def _harmonic_pairs(cls, v: list[float]) -> list[float]:
+        if len(v) % 2:
+            raise ValueError("expected (a_k, b_k) pairs: a_1, b_1, a_2, b_2, ... (radians)")
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError("encoder_harmonics values must be finite")
+        return v
 
     @field_validator("mirror_plane")
     @classmethod
@@ -84,9 +99,15 @@ class MirrorCalibration(BaseModel):
             raise InputError(f"station {name!r} is not in the calibration (known: {known})")
         return pose_from_tait_bryan(self.stations[name].pose_tait_bryan)
 
+    def mirror_angle(self, theta: np.ndarray) -> np.ndarray:
+        """Encoder angles (the logged `angle` column) → mirror angles θ, harmonics applied."""
+        return encoder_angle(theta, self.encoder_harmonics)
+
     def project(self, points: np.ndarray, theta: np.ndarray, pose: np.ndarray | None = None) -> np.ndarray:
-        """Raw Livox points + mirror angles → 3-D points (Livox frame, or `pose` applied)."""
-        P = project(points, theta, np.asarray(self.mirror_plane), self.axis_pose(), model=self.model)
+        """Raw Livox points + encoder angles → 3-D points (Livox frame, or `pose` applied);
+        the encoder harmonics, if any, correct the angles first."""
+        P = project(points, self.mirror_angle(theta), np.asarray(self.mirror_plane), self.axis_pose(),
+                    model=self.model)
         if pose is not None:
             P = P @ pose[:3, :3].T + pose[:3, 3]
         return P

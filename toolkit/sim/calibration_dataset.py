@@ -28,7 +28,7 @@ from toolkit.io.csvlog import write_log
 from toolkit.io.tables import write_table
 from toolkit.sim.capture import encoder_angle_at, truth_columns, write_capture_pcap
 from toolkit.sim.dataset import write_manifest
-from toolkit.sim.rig import RigConfig, RigScan, mirror_plane_livox, scan_rig, static_pose
+from toolkit.sim.rig import RigConfig, RigScan, encoder_reading, mirror_plane_livox, scan_rig, static_pose
 from toolkit.sim.scenes import build_scene
 from toolkit.sim.tls import PARKING_TLS_STATIONS, TlsConfig, simulate_tls
 
@@ -53,6 +53,18 @@ class CalibrationDatasetConfig:
     write_e57: bool = True
     write_truth_tables: bool = True  # truth/stationN.parquet (per point truth)
     rpm: float = 100.0
+    # issue 17: a real rig's uncertainties (all off by default; the sample stays as it was)
+    initial_heading_deg: float = 0.0  # extra heading error about the vertical (random sign)
+    initial_poses: bool = True  # False: calib.yaml gives no pose_tait_bryan at all
+    encoder_harmonics_deg: tuple = ()  # (a_1, b_1, a_2, b_2, ...) of the rig's encoder, degrees
+
+    def manifest_parameters(self) -> dict:
+        """Parameters for the manifest; the issue-17 fields only when set (byte-stable sample)."""
+        out = dataclasses.asdict(self)
+        for f in ("initial_heading_deg", "initial_poses", "encoder_harmonics_deg"):
+            if out[f] == CalibrationDatasetConfig.__dataclass_fields__[f].default:
+                del out[f]
+        return out
 
 
 def exact_raw(scan: RigScan, rig: RigConfig) -> np.ndarray:
@@ -99,6 +111,9 @@ def simulate_calibration(out_dir: str | os.PathLike, seed: int = 0, cfg: Calibra
     cfg = cfg or CalibrationDatasetConfig()
     rig = rig or RigConfig()
     rig.rpm = cfg.rpm
+    if len(cfg.encoder_harmonics_deg):
+        rig.encoder_harmonics = tuple(float(np.radians(v)) for v in cfg.encoder_harmonics_deg)
+    heading_rng = np.random.default_rng(seed + 777)  # separate stream: the default draws stay as they were
     out = Path(out_dir)
     (out / "exact").mkdir(parents=True, exist_ok=True)
     if cfg.write_truth_tables:
@@ -123,7 +138,9 @@ def simulate_calibration(out_dir: str | os.PathLike, seed: int = 0, cfg: Calibra
                                    "intensity": scan.intensity[sel].astype(np.float64), "t": t_ctrl})
         xs = sel[:: max(1, cfg.exact_decimate)]
         ex = exact_raw(scan, srig)[xs]
-        write_log(out / "exact" / log_name, {"x": ex[:, 0], "y": ex[:, 1], "z": ex[:, 2], "angle": scan.theta[xs],
+        exact_angle = np.mod(encoder_reading(srig, scan.theta[xs]), 2 * np.pi) if len(srig.encoder_harmonics) \
+            else scan.theta[xs]  # the exact reading: with the truth's harmonics it gives the true angle
+        write_log(out / "exact" / log_name, {"x": ex[:, 0], "y": ex[:, 1], "z": ex[:, 2], "angle": exact_angle,
                                              "intensity": scan.intensity[xs].astype(np.float64),
                                              "t": scan.t[xs] + srig.clock.controller_start_s})
         files.append(log_name)
@@ -135,8 +152,12 @@ def simulate_calibration(out_dir: str | os.PathLike, seed: int = 0, cfg: Calibra
         if cfg.write_pcap:
             write_capture_pcap(out / f"station{name[1:]}.pcap", scan, srig, seed=seed * 100 + k)
             files.append(f"station{name[1:]}.pcap")
-        initial[name] = tait_bryan_near(perturb_pose(T, cfg.initial_offset_m, cfg.initial_offset_deg, rng),
-                                        scene.stations[name])
+        T0 = perturb_pose(T, cfg.initial_offset_m, cfg.initial_offset_deg, rng)
+        if cfg.initial_heading_deg:
+            turn = np.radians(cfg.initial_heading_deg) * heading_rng.choice([-1.0, 1.0])
+            c, s_ = np.cos(turn), np.sin(turn)
+            T0[:3, :3] = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]) @ T0[:3, :3]
+        initial[name] = tait_bryan_near(T0, scene.stations[name])
         summary[name] = {"points": int(len(sel)), "returns": int(scan.hit.sum()), "firings": len(scan)}
 
     if progress:
@@ -151,6 +172,8 @@ def simulate_calibration(out_dir: str | os.PathLike, seed: int = 0, cfg: Calibra
         files.append("gt.e57")
 
     def entry(name: str) -> dict:
+        if not cfg.initial_poses:
+            return {"name": name, "log": f"station{name[1:]}.csv"}
         return {"name": name, "log": f"station{name[1:]}.csv", "pose_tait_bryan": [round(float(v), 6) for v in initial[name]]}
 
     config = {
@@ -161,10 +184,16 @@ def simulate_calibration(out_dir: str | os.PathLike, seed: int = 0, cfg: Calibra
         "solver": {"iterations": 50, "radius_m": [0.5, 0.3, 0.1], "min_range_m": 3.0, "voxel_m": 0.1,
                    "residual": "point_to_plane", "robust": "cauchy"},
     }
+    if not cfg.initial_poses:
+        about = "# no initial station poses: calibrate searches them globally\n"
+    elif (cfg.initial_offset_m, cfg.initial_offset_deg, cfg.initial_heading_deg) == (0.05, 0.5, 0.0):
+        about = ("# initial poses are the true ones moved ~5 cm and turned ~0.5 deg; near fi = -90 deg\n"
+                 "# that small turn can swing the Tait-Bryan om and ka a lot (gimbal lock)\n")
+    else:
+        about = (f"# initial poses are the true ones moved {cfg.initial_offset_m:g} m, turned {cfg.initial_offset_deg:g} deg"
+                 f" and {cfg.initial_heading_deg:g} deg of heading\n")
     write_text_atomic(out / "calib.yaml", "# simulated calibration experiment (mirrorlidar simulate calibration)\n"
-                      "# initial poses are the true ones moved ~5 cm and turned ~0.5 deg; near fi = -90 deg\n"
-                      "# that small turn can swing the Tait-Bryan om and ka a lot (gimbal lock)\n"
-                      + yaml.safe_dump(config, sort_keys=False, default_flow_style=None))
+                      + about + yaml.safe_dump(config, sort_keys=False, default_flow_style=None))
     features = {"features": [{"name": f["name"], "box": [float(v) for v in f["box"]]} for f in scene.features]}
     write_text_atomic(out / "features.yaml", "# planar features like Table 1 (world frame of gt.pcd)\n"
                       + "\n".join(f"# {f['name']}: {f['kind']}, about {f['distance_m']:g} m" for f in scene.features)
@@ -179,6 +208,6 @@ def simulate_calibration(out_dir: str | os.PathLike, seed: int = 0, cfg: Calibra
                     "points": int(len(tls.xyz)), "voxel_m": cfg.gt_voxel_m}
     truth["features"] = [dict(f) for f in scene.features]
     write_json_atomic(out / "truth.json", truth)
-    write_manifest(out, "calibration", {"config": dataclasses.asdict(cfg), "rig": rig.as_dict(),
+    write_manifest(out, "calibration", {"config": cfg.manifest_parameters(), "rig": rig.as_dict(),
                                         "stations": summary}, seed, truth=truth_files, files=files)
     return {"stations": summary, "gt_points": int(len(tls.xyz))}

@@ -8,7 +8,7 @@ mirror hit point and is cast into the scene with Open3D. The Livox measures the 
 path, L = t_m + distance after reflection, and reports the raw point L·b (DESIGN.md §3).
 
 Also modelled: speed ripple of the motor, encoder counts (15 200 per revolution, zero pulse,
-homing), mirror reflectance loss, sectors occluded by the rig's pillars, range noise, angular
+homing, optional harmonic errors of the ring), mirror reflectance loss, sectors occluded by the rig's pillars, range noise, angular
 noise, minimum range and a reflectivity-dependent maximum range (90 m at 10 %, 260 m at 80 %),
 the controller clock with PPS, the Livox clock drift and its pre-lock (timestamp_type 0)
 segment, and the encoder stream at 1 kHz.
@@ -87,6 +87,9 @@ class RigConfig:
     max_range_10pct_m: float = 90.0  # maximum range at 10 % apparent reflectivity
     max_range_80pct_m: float = 260.0  # ... and at 80 % (Mid-40 datasheet); a power law between
     data_type: int = 0
+    #: harmonic errors of the ring encoder (a_1, b_1, a_2, b_2, ... rad): the true angle is
+    #: θ = r + Σ_k (a_k cos k·r + b_k sin k·r) of the reading r (issue 17); off by default
+    encoder_harmonics: tuple = ()
     clock: ClockConfig = dataclasses.field(default_factory=ClockConfig)
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
 
@@ -96,12 +99,31 @@ class RigConfig:
 
     def calibration_json(self) -> dict:
         """The truth calibration in the calibration-JSON format (DESIGN.md §4)."""
-        return {"model": "physical", "mirror_plane": [float(v) for v in self.mirror_plane],
-                "axis": {k: float(v) for k, v in self.axis.items()}, "counts_per_rev": int(self.counts_per_rev)}
+        out = {"model": "physical", "mirror_plane": [float(v) for v in self.mirror_plane],
+               "axis": {k: float(v) for k, v in self.axis.items()}, "counts_per_rev": int(self.counts_per_rev)}
+        if len(self.encoder_harmonics):
+            out["encoder_harmonics"] = [float(v) for v in self.encoder_harmonics]
+        return out
 
     def as_dict(self) -> dict:
-        """Plain parameters for manifests."""
-        return dataclasses.asdict(self)
+        """Plain parameters for manifests (harmonics only when set, so older manifests stay)."""
+        out = dataclasses.asdict(self)
+        if not len(self.encoder_harmonics):
+            del out["encoder_harmonics"]
+        return out
+
+
+def encoder_reading(rig: RigConfig, theta: np.ndarray) -> np.ndarray:
+    """What the encoder reads at true mirror angles θ: the r solving θ = r + Σ_k (a_k cos k·r +
+    b_k sin k·r) (fixed-point iteration; the harmonics are far below a radian, so it contracts
+    to machine precision in a few steps). Without harmonics, θ itself."""
+    theta = np.asarray(theta, dtype=np.float64)
+    if not len(rig.encoder_harmonics):
+        return theta
+    r = theta.copy()
+    for _ in range(6):
+        r = theta - (mirror_model.encoder_angle(r, rig.encoder_harmonics) - r)
+    return r
 
 
 # ------------------------------------------------------------------------------------ motor / time
@@ -274,10 +296,11 @@ def encoder_stream(rig: RigConfig, t0: float, t1: float, rng: np.random.Generato
     time_us = np.arange(k0, k1, dtype=np.int64) * period_us
     t = time_us * 1e-6 - c.controller_start_s
     theta = mirror_angle(rig, t)
-    pos = np.floor(theta / (2 * np.pi) * rig.counts_per_rev).astype(np.int64)
+    pos = np.floor(encoder_reading(rig, theta) / (2 * np.pi) * rig.counts_per_rev).astype(np.int64)
     count = np.mod(pos, rig.counts_per_rev)
     rev = np.floor_divide(pos, rig.counts_per_rev)
-    prev_rev = np.floor_divide(np.floor(mirror_angle(rig, t - period_us * 1e-6) / (2 * np.pi) * rig.counts_per_rev)
+    prev_theta = encoder_reading(rig, mirror_angle(rig, t - period_us * 1e-6))
+    prev_rev = np.floor_divide(np.floor(prev_theta / (2 * np.pi) * rig.counts_per_rev)
                                .astype(np.int64), rig.counts_per_rev)
     zero = rev != prev_rev
     homed = np.ones(len(t), bool)
