@@ -17,13 +17,13 @@ test: install lint
 	$(BIN)/python -m pytest -q
 
 reproduce: install
-	$(BIN)/mirrorlidar reproduce --out $(OUT)
+	$(BIN)/mirrorlidar reproduce -o $(OUT)
 
 bench: install
 	$(BIN)/python benchmarks/run_all.py
 
 sample: install
-	$(BIN)/mirrorlidar simulate sample --out sample_data
+	$(BIN)/mirrorlidar simulate sample -o sample_data
 
 clean:
 	rm -rf $(OUT) .pytest_cache .ruff_cache

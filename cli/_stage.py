@@ -125,3 +125,24 @@ def nested_values(kwargs: dict, prefix: str, renamed: Mapping[str, tuple[str, fl
             factor = renamed.get(name, ("", 1.0))[1]
             out[name] = v / factor if factor != 1.0 else v
     return out
+
+
+def output_option(help_text: str, dest: str = "out", required: bool = True, default: str | None = None) -> Callable:
+    """Decorator: ``-o/--output`` into parameter `dest`, with ``--out`` kept as a hidden deprecated
+    spelling (for commands that are not stages: simulate, report, reproduce)."""
+
+    def deco(f: Callable) -> Callable:
+        @functools.wraps(f)
+        def wrapper(*args, **kwargs):
+            ctx = click.get_current_context()
+            if kwargs.get(dest) is None:
+                kwargs[dest] = ctx.meta.get("deprecated_values", {}).get(dest, default)
+            if required and kwargs[dest] is None:
+                raise click.UsageError("Missing option '-o' / '--output'.")
+            return f(*args, **kwargs)
+
+        wrapper = deprecated_alias("--out", "-o/--output", dest, type=click.Path(file_okay=False))(wrapper)
+        shown = f"{help_text} [default {default}]" if default is not None else help_text
+        return click.option("-o", "--output", dest, type=click.Path(file_okay=False), default=None, help=shown)(wrapper)
+
+    return deco

@@ -6,15 +6,15 @@ from pathlib import Path
 
 import click
 
+from cli._stage import output_option
 from toolkit.errors import InputError
 
 
 @click.command(name="report")
 @click.argument("run_dir", type=click.Path(file_okay=False))
-@click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False), default=None,
-              help="Folder for report.html/report.pdf (default: RUN_DIR).")
+@output_option("Folder for report.html/report.pdf (default: RUN_DIR).", dest="out_dir", required=False)
 @click.option("--no-pdf", is_flag=True, help="Write the HTML only.")
-@click.option("--title", default="mirrorlidar report", show_default=True)
+@click.option("--title", default="mirrorlidar report", show_default=True, help="Title of the report.")
 @click.option("--max-render-points", type=int, default=400_000, show_default=True,
               help="Points drawn per 3-D render (subsampled deterministically).")
 def command(run_dir: str, out_dir: str | None, no_pdf: bool, title: str, max_render_points: int) -> None:

@@ -14,6 +14,7 @@ from pathlib import Path
 import click
 
 import cli
+from cli._stage import output_option
 from toolkit.errors import InputError
 
 
@@ -58,10 +59,11 @@ def _check_seconds(seconds: float, name: str = "--seconds", limit: float = 3600.
 
 
 @command.command(name="capture")
-@click.option("--scene", type=click.Choice(["parking", "npp", "terrain"]), default="parking", show_default=True)
+@click.option("--scene", type=click.Choice(["parking", "npp", "terrain"]), default="parking", show_default=True,
+              help="Simulated scene: parking garage, NPP hall or open terrain.")
 @click.option("--seconds", type=float, default=2.0, show_default=True, help="Capture length.")
 @click.option("--rpm", type=float, default=100.0, show_default=True, help="Mirror speed, 1-200 RPM.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed (the same seed gives the same bytes).")
 @click.option("--data-type", type=click.Choice(["0", "1"]), default="0", show_default=True,
               help="Livox point format: 0 Cartesian, 1 spherical.")
 @click.option("--pre-lock", type=float, default=0.0, show_default=True,
@@ -74,7 +76,7 @@ def _check_seconds(seconds: float, name: str = "--seconds", limit: float = 3600.
 @click.option("--lvx", is_flag=True, help="Also write capture.lvx (LVX v1.1, Livox packets only).")
 @click.option("--csv", "csv_log", is_flag=True, help="Also write capture.csv (reference CSV log).")
 @click.option("--station", default=None, help="Parking scene: stand at this station (s1-s5; default s2).")
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@output_option("Output folder.")
 def capture_cmd(scene: str, seconds: float, rpm: float, seed: int, data_type: str, pre_lock: float,
                 drift_ppm: float, drop: float, duplicate: float, jitter_us: float, unhomed: bool, lvx: bool,
                 csv_log: bool, station: str | None, out: str) -> None:
@@ -134,11 +136,11 @@ def _stepper(total: int, desc: str):
 @click.option("--decimate", type=int, default=1, show_default=True, help="Keep every k-th point in the logs.")
 @click.option("--tls-step-deg", type=float, default=0.2, show_default=True, help="TLS angular step.")
 @click.option("--gt-voxel", type=float, default=0.03, show_default=True, help="Ground-truth voxel size (m).")
-@click.option("--rpm", type=float, default=100.0, show_default=True)
+@click.option("--rpm", type=float, default=100.0, show_default=True, help="Mirror speed, 1-200 RPM.")
 @click.option("--pcap/--no-pcap", default=True, show_default=True, help="Also write each station's raw pcap.")
 @click.option("--e57/--no-e57", default=True, show_default=True, help="Also write the ground truth as E57.")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed (the same seed gives the same bytes).")
+@output_option("Output folder.")
 def calibration_cmd(seconds: float, decimate: int, tls_step_deg: float, gt_voxel: float, rpm: float, pcap: bool,
                     e57: bool, seed: int, out: str) -> None:
     """The 5-station calibration experiment: station CSV logs, gt.pcd, calib.yaml, features.yaml, truth.json."""
@@ -165,8 +167,8 @@ def calibration_cmd(seconds: float, decimate: int, tls_step_deg: float, gt_voxel
 @click.option("--cell", type=float, default=1.0, show_default=True, help="DEM cell size (m).")
 @click.option("--als-density", type=float, default=2.0, show_default=True, help="ALS points per m².")
 @click.option("--rig-seconds", type=float, default=3.0, show_default=True, help="Rig capture length.")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed (the same seed gives the same bytes).")
+@output_option("Output folder.")
 def dem_cmd(cell: float, als_density: float, rig_seconds: float, seed: int, out: str) -> None:
     """Terrain DEM (1 m GeoTIFF, EPSG:2180, gaps under roofs/trees), ALS-like cloud, rig cloud."""
     from cli.common import echo_table
@@ -183,9 +185,8 @@ def dem_cmd(cell: float, als_density: float, rig_seconds: float, seed: int, out:
 
 
 @command.command(name="sample")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--out", "out", default="sample_data", show_default=True, type=click.Path(file_okay=False),
-              help="Output folder.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed (the same seed gives the same bytes).")
+@output_option("Output folder.", default="sample_data")
 def sample_cmd(seed: int, out: str) -> None:
     """Regenerate the small committed sample data set (same seed, same bytes)."""
     from toolkit.sim.sample import simulate_sample

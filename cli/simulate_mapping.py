@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import click
 
+from cli._stage import output_option
 from toolkit.errors import InputError
 
 
@@ -18,8 +19,8 @@ from toolkit.errors import InputError
 @click.option("--rpm", type=float, default=100.0, show_default=True, help="Mirror speed, 1-200 RPM.")
 @click.option("--vlp16", is_flag=True, help="Also simulate the VLP-16 on the robot (vlp16.pcap, map_vlp16.yaml).")
 @click.option("--pcap", is_flag=True, help="Also write the raw Livox + encoder capture (capture_NNN.pcap).")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed (the same seed gives the same bytes).")
+@output_option("Output folder.")
 def command(seconds: float | None, waypoints: str | None, rpm: float, vlp16: bool, pcap: bool, seed: int,
             out: str) -> None:
     """Husky + mirror rig (+ VLP-16) through the NPP hall: points, odometry bag/CSV, truth, map.yaml."""

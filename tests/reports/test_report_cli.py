@@ -27,7 +27,7 @@ def test_reproduce_command_on_a_dataset_without_stages(tmp_path):
     data.mkdir()
     (data / "readme.csv").write_text("nothing here\n")
     out = tmp_path / "out"
-    args = ["reproduce", "--out", str(out), "--data", str(data), "--no-pdf", "--quick"]
+    args = ["reproduce", "-o", str(out), "--data", str(data), "--no-pdf", "--quick"]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
     assert (out / "report.html").is_file() and (out / "run.json").is_file()
@@ -48,6 +48,6 @@ def test_reproduce_refuses_bad_folders(tmp_path):
     busy = tmp_path / "busy"
     busy.mkdir()
     (busy / "thesis.tex").write_text("keep me")
-    res = CliRunner().invoke(app, ["reproduce", "--out", str(busy), "--data", str(tmp_path)])
+    res = CliRunner().invoke(app, ["reproduce", "-o", str(busy), "--data", str(tmp_path)])
     assert res.exit_code == 2 and "not empty" in res.output
     assert (busy / "thesis.tex").read_text() == "keep me"

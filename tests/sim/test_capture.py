@@ -182,11 +182,11 @@ def test_cli_rejects_bad_input(tmp_path):
     from cli.main import app
 
     runner = CliRunner()
-    for args in (["simulate", "capture", "--rpm", "500", "--out", str(tmp_path)],
-                 ["simulate", "capture", "--seconds", "-1", "--out", str(tmp_path)],
+    for args in (["simulate", "capture", "--rpm", "500", "-o", str(tmp_path)],
+                 ["simulate", "capture", "--seconds", "-1", "-o", str(tmp_path)],
                  ["simulate", "livox-pattern", "-o", str(tmp_path / "x.csv")],
-                 ["simulate", "calibration", "--decimate", "0", "--out", str(tmp_path)],
-                 ["simulate", "capture", "--scene", "npp", "--station", "s1", "--out", str(tmp_path)]):
+                 ["simulate", "calibration", "--decimate", "0", "-o", str(tmp_path)],
+                 ["simulate", "capture", "--scene", "npp", "--station", "s1", "-o", str(tmp_path)]):
         res = runner.invoke(app, args)
         assert res.exit_code == 2, (args, res.output)
         assert "Error:" in res.output and len(res.output.strip().splitlines()) == 1

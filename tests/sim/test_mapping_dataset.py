@@ -35,7 +35,7 @@ def mapped(tmp_path_factory):
     data = tmp_path_factory.mktemp("mapping_ds")
     out = tmp_path_factory.mktemp("mapping_out")
     runner = CliRunner()
-    r = runner.invoke(app, ["simulate", "mapping", "--waypoints", LOOP, "--out", str(data)])
+    r = runner.invoke(app, ["simulate", "mapping", "--waypoints", LOOP, "-o", str(data)])
     assert r.exit_code == 0, r.output
     r = runner.invoke(app, ["map", str(data / "map.yaml"), "-o", str(out)])
     assert r.exit_code == 0, r.output
@@ -113,7 +113,7 @@ def test_vlp16_stream_maps_with_the_same_pipeline(tmp_path):
     data, out = tmp_path / "ds", tmp_path / "out"
     runner = CliRunner()
     r = runner.invoke(app, ["simulate", "mapping", "--waypoints", LOOP, "--seconds", "9", "--vlp16",
-                            "--out", str(data)])
+                            "-o", str(data)])
     assert r.exit_code == 0, r.output
     r = runner.invoke(app, ["map", str(data / "map_vlp16.yaml"), "-o", str(out)])
     assert r.exit_code == 0, r.output

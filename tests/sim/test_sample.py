@@ -37,7 +37,7 @@ def test_cli_writes_the_sample(tmp_path, monkeypatch):
 
     calls = []
     monkeypatch.setattr(sample, "simulate_sample", lambda out, seed=0, progress=None: calls.append((out, seed)))
-    res = CliRunner().invoke(app, ["simulate", "sample", "--out", str(tmp_path / "s"), "--seed", "3"])
+    res = CliRunner().invoke(app, ["simulate", "sample", "-o", str(tmp_path / "s"), "--seed", "3"])
     assert res.exit_code == 0, res.output
     assert calls == [(str(tmp_path / "s"), 3)]
 

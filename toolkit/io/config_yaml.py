@@ -136,8 +136,10 @@ def validation_error(exc: ValidationError, source: str, names: dict[str, str] | 
         parts = where.split(".")
         for k in range(len(parts), 0, -1):
             head = ".".join(parts[:k])
-            if head in names:
-                where = ".".join([names[head], *parts[k:]])
+            bare, bracket, index = head.partition("[")  # pose[4] -> the option --pose, element 4
+            if head in names or bare in names:
+                spelled = names[head] if head in names else names[bare] + bracket + index
+                where = ".".join([spelled, *parts[k:]])
                 break
     msg = str(err.get("msg", "invalid")).removeprefix("Value error, ").splitlines()[0]
     value = err.get("input")
