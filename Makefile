@@ -1,7 +1,8 @@
 # Two commands on a fresh Debian machine (see README):
 #   make reproduce   install everything, regenerate the paper's tables and figures from sample_data/
 #   make test        install everything, lint and run the test suite
-.PHONY: install test lint reproduce bench sample clean
+#   make test-fast   the suite without the tests marked slow (under a minute; the edit loop)
+.PHONY: install test test-fast lint reproduce bench sample clean
 
 VENV := .venv
 BIN := $(VENV)/bin
@@ -15,6 +16,9 @@ lint: install
 
 test: install lint
 	$(BIN)/python -m pytest -q
+
+test-fast: install
+	$(BIN)/python -m pytest -q -m "not slow"
 
 reproduce: install
 	$(BIN)/mirrorlidar reproduce -o $(OUT)

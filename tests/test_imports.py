@@ -17,6 +17,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -174,6 +176,7 @@ def test_the_simulator_imports_odometry_not_the_reverse():
     assert _path(graph, "toolkit.sim.robot", "toolkit.odometry.ekf")
 
 
+@pytest.mark.slow
 def test_importing_the_toolkit_leaves_matplotlib_backend_alone():
     # start from a backend nobody would pick, so a matplotlib.use("Agg") anywhere shows
     code = (

@@ -44,6 +44,7 @@ def test_c2c_command(tmp_path):
     assert (tmp_path / "out" / "c2c_histogram.svg").exists()
 
 
+@pytest.mark.slow
 def test_planes_command(tmp_path):
     rng = np.random.default_rng(1)
     ref = np.column_stack([rng.uniform(0, 4, (4000, 2)), rng.normal(0, 0.002, 4000)])
@@ -66,6 +67,7 @@ def test_planes_command(tmp_path):
     assert bad.exit_code == 2 and "--features" in bad.output
 
 
+@pytest.mark.slow
 def test_dem_command_with_crs_cross_section_and_fill(tmp_path):
     t = Affine(1.0, 0, 500000.0, 0, -1.0, 5600050.0)
     x, y = np.meshgrid(np.arange(60) + 500000.5, 5600050 - np.arange(50) - 0.5)
@@ -95,6 +97,7 @@ def test_dem_command_with_crs_cross_section_and_fill(tmp_path):
     assert bad.exit_code == 2
 
 
+@pytest.mark.slow
 def test_trajectory_command(tmp_path):
     n = 100
     poses = np.tile(np.eye(4), (n, 1, 1))
@@ -113,6 +116,7 @@ def test_trajectory_command(tmp_path):
     assert bad.exit_code == 2 and "line 1" in bad.output
 
 
+@pytest.mark.slow
 def test_coverage_command(tmp_path):
     r = _run("evaluate", "coverage", "--simulate", "0.3", "--resolution", "1.0", "-o", str(tmp_path / "o"))
     assert r.exit_code == 0, r.output

@@ -118,6 +118,7 @@ def test_range_statistics():
     assert s["count_beyond"]["100"] == int(np.sum(v > 100))
 
 
+@pytest.mark.slow
 def test_comparison_saves(tmp_path):
     rng = np.random.default_rng(3)
     d1 = _uniform_cap(rng, 20000, LIVOX_MID40.frame(), LIVOX_MID40.half_angle)

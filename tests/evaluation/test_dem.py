@@ -98,6 +98,7 @@ def test_differences_statistics_and_outputs(tmp_path):
     assert (tmp_path / "dem_difference.png").stat().st_size > 1000 and (tmp_path / "dem_difference.svg").exists()
 
 
+@pytest.mark.slow
 def test_svg_figures_keep_points_raster_and_text_vector(tmp_path):
     """The scatters are rasterised inside the SVGs: small files, axes and titles still text."""
     dem = _grid_dem()

@@ -117,6 +117,7 @@ def test_cumulative_resamples_to_common_density():
     assert abs(res_d.cumulative["mu_ref_m"]) < 1e-3
 
 
+@pytest.mark.slow
 def test_save_writes_table_1(tmp_path):
     ref, sys_, feats, _ = _scene(3)
     res = evaluate_planes(ref, sys_, feats, sensor=SENSOR)

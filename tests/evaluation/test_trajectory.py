@@ -92,6 +92,7 @@ def test_rpe_frames_equals_relative_pose_errors():
     assert org.ape.errors[0] < 0.2
 
 
+@pytest.mark.slow
 def test_rotation_relation_and_save(tmp_path):
     truth = _truth(150)
     est, _ = _estimate(truth, T_FRAME, seed=4)

@@ -50,6 +50,7 @@ def _assert_one_line_input_error(err: str, *needles: str) -> None:
         assert s in err, err
 
 
+@pytest.mark.slow
 def test_pcd_count_1e12_is_a_one_line_error(tmp_path):
     p = _pcd(tmp_path / "count.pcd", ["FIELDS x y z", "SIZE 4 4 4", "TYPE F F F", "COUNT 1000000000000 1 1",
                                        "WIDTH 1", "HEIGHT 1", "POINTS 1", "DATA binary"], b"\0" * 12)  # fmt: skip
@@ -58,6 +59,7 @@ def test_pcd_count_1e12_is_a_one_line_error(tmp_path):
     assert rss < GIB
 
 
+@pytest.mark.slow
 def test_174_byte_binary_compressed_pcd_claiming_4_gb(tmp_path):
     n = 4 * GIB // 12
     head = ("\n".join(["VERSION 0.7", "FIELDS x y z", "SIZE 4 4 4", "TYPE F F F", "COUNT 1 1 1", f"WIDTH {n}",
@@ -100,6 +102,7 @@ def test_lzf_ratio_cap_is_checked_before_allocating():
     assert 10_000 / len(comp) <= LZF_MAX_RATIO
 
 
+@pytest.mark.slow
 def test_lzf_fast_on_a_megabyte(tmp_path):
     # issue 18: 1 MB of LZF expanding to 96 MB took 11 s in the hand-written decoder
     import time
@@ -136,6 +139,7 @@ def _laz_with_count(tmp_path: Path, name: str, count: int) -> Path:
     return p
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("count", [50_000_000, 2**40])
 def test_laz_header_count_lies(tmp_path, count):
     p = _laz_with_count(tmp_path, f"lie{count}.laz", count)

@@ -178,6 +178,7 @@ print(n, peak - base)
 """
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/statm").exists(), reason="needs /proc to measure memory")
 def test_streaming_memory_is_bounded(tmp_path):
     """RSS while streaming does not grow with the log: 8x more rows, (almost) no more memory."""

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from toolkit.mapping.pipeline import accelerometer_gravity, gravity_in_body, windowed_gravity
 from toolkit.mapping.submaps import node_times
 from toolkit.unwarp import Trajectory
+
+pytestmark = pytest.mark.slow  # the synthetic mapping run (~10 s)
 
 
 def _tilt_error_deg(up_body: np.ndarray, truth: Trajectory, t: np.ndarray) -> np.ndarray:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from toolkit.mapping.kiss import iter_sweeps, kiss_icp_odometry
 
@@ -20,6 +21,7 @@ def test_sweeps_are_cut_at_angle_wraps():
         np.testing.assert_array_equal(p[:, 0], t[a:b])
 
 
+@pytest.mark.slow
 def test_kiss_icp_follows_the_truth_over_a_short_stretch(synthetic_run):
     run = synthetic_run
     sel = (run.t > 3.0) & (run.t < 15.0)
@@ -62,6 +64,7 @@ def test_gyro_delta_integrates_body_rates():
     np.testing.assert_allclose(gyro_delta(t, w, 1.0, 1.0), np.eye(3))
 
 
+@pytest.mark.slow
 def test_kiss_icp_with_gyro_follows_a_turn(synthetic_run):
     from scipy.spatial.transform import Rotation
 

@@ -23,6 +23,7 @@ def _err(T_est, T_true):
     return np.linalg.norm(E[:3, 3]), np.degrees(np.linalg.norm(Rotation.from_matrix(E[:3, :3]).as_rotvec()))
 
 
+@pytest.mark.slow
 def test_ndt_recovers_relative_pose(truth_submaps):
     opts = NdtOptions()
     subs = truth_submaps
@@ -41,6 +42,7 @@ def test_ndt_recovers_relative_pose(truth_submaps):
         assert s["accepted"] and s["correction_m"] == pytest.approx(0.3, abs=0.05)
 
 
+@pytest.mark.slow
 def test_ndt_rejects_wrong_candidate(truth_submaps):
     opts = NdtOptions()
     subs = truth_submaps

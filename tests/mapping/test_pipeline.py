@@ -17,6 +17,8 @@ from toolkit.mapping.pipeline import (
 )
 from toolkit.mapping.submaps import SubmapBuilder
 
+pytestmark = pytest.mark.slow  # the synthetic mapping run and whole maps
+
 
 @pytest.fixture(scope="module")
 def mapped(synthetic_run):

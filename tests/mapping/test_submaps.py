@@ -33,6 +33,7 @@ def test_node_times_hold_during_a_stop():
     np.testing.assert_allclose(nt, [0.0, 4.0, 8.0, 22.0, 26.0], atol=0.011)
 
 
+@pytest.mark.slow
 def test_builder_points_in_reference_frame(synthetic_run):
     run = synthetic_run
     sel = slice(0, 400_000)
@@ -56,6 +57,7 @@ def test_builder_points_in_reference_frame(synthetic_run):
     np.testing.assert_allclose(subs2[1].points, subs[1].points, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_voxel_thinning_keeps_measured_times(synthetic_run):
     run = synthetic_run
     b = SubmapBuilder(run.truth, 1.5, run.extrinsic, voxel_m=0.1)

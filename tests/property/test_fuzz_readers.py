@@ -205,6 +205,7 @@ def test_lvx_mutated(lvx_bytes, edits):
 finite = st.floats(-1e4, 1e4, allow_nan=False, allow_infinity=False)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.lists(st.tuples(*[finite] * 6), min_size=1, max_size=50), st.integers(0, 60),
        st.sampled_from(["1,2,3", "a,b,c,d,e,f", "1,2,3,4,5,6,7", "", "1,2,3,4,5,nan", "1;2;3;4;5;6", "x,y"]))  # fmt: skip
@@ -268,6 +269,7 @@ def clouds(draw):
     return xyz, fields
 
 
+@pytest.mark.slow
 @FUZZ
 @given(clouds(), st.sampled_from(["ascii", "binary", "binary_compressed"]))
 def test_pcd_round_trip_any_fields(cloud, kind):
@@ -355,6 +357,7 @@ def named_clouds(draw):
     return xyz, fields
 
 
+@pytest.mark.slow
 @FUZZ
 @given(named_clouds(), st.sampled_from([".ply", ".las", ".laz", ".parquet", ".csv", ".txt", ".pcd"]))
 def test_every_format_round_trips_any_named_fields(cloud, ext):

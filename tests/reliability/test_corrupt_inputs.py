@@ -222,6 +222,7 @@ def test_sync_failure_keeps_earlier_output(good_capture, tmp_path):
 # ----------------------------------------------------------------------------- LVX
 
 
+@pytest.mark.slow
 def test_lvx_truncated_and_corrupt(tmp_path):
     from toolkit.io.lvx import iter_lvx
 
@@ -393,6 +394,7 @@ def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
                           cwd=cwd, env=env, timeout=120)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_exit_codes_and_debug_traceback_in_a_real_process(tmp_path, calib_json):
     log = _log(tmp_path / "station.csv")
     bad = tmp_path / "bad.csv"
@@ -443,6 +445,7 @@ def test_project_output_records_input_hashes(tmp_path, calib_json):
     assert file_sha256(log) in md and file_sha256(calib_json) in md
 
 
+@pytest.mark.slow
 def test_interrupted_sync_leaves_no_partial_output_and_keeps_the_old_one(tmp_path):
     """SIGINT in the middle of a real `mirrorlidar sync` run: exit 130, old output intact, no temporaries."""
     import signal

@@ -35,6 +35,7 @@ def clouds(tmp_path):
     return tmp_path / "ref.pcd", tmp_path / "cmp.ply"
 
 
+@pytest.mark.slow
 def test_c2c_truncated_and_garbage_clouds(tmp_path, clouds):
     ref, cmp_ = clouds
     cut = tmp_path / "cut.pcd"

@@ -15,6 +15,8 @@ from reports.build import build_report
 from reports.figures import image_variance
 from reports.manifest import sha256
 
+pytestmark = pytest.mark.slow  # builds the whole report once (~16 s)
+
 TITLES = ("Capture health and timing", "Calibration of the mirror", "Table 1: planar features",
           "Mapping: factor graph", "Map comparison with the VLP-16", "DEM comparison and cross sections",
           "Trajectory errors", "Coverage of the field of view", "Manifest")

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import pytest
 from click.testing import CliRunner
 
 from cli.main import app
 
 
+@pytest.mark.slow
 def test_report_command_writes_html(run_dir, tmp_path):
     out = tmp_path / "out"
     res = CliRunner().invoke(app, ["report", str(run_dir / "evaluation" / "planes"), "-o", str(out), "--no-pdf"])
@@ -22,6 +24,7 @@ def test_report_command_bad_folder_exits_2(tmp_path):
     assert "no such folder" in res.output
 
 
+@pytest.mark.slow
 def test_reproduce_command_on_a_dataset_without_stages(tmp_path):
     data = tmp_path / "data"
     data.mkdir()
@@ -42,6 +45,7 @@ def test_reproduce_command_on_a_dataset_without_stages(tmp_path):
     assert not stale.exists() and "dem.json" not in (out / "report.html").read_text()
 
 
+@pytest.mark.slow
 def test_reproduce_refuses_bad_folders(tmp_path):
     res = CliRunner().invoke(app, ["reproduce", "--data", str(tmp_path / "missing")])
     assert res.exit_code == 2 and "no such folder" in res.output

@@ -18,6 +18,8 @@ from toolkit.io.csvlog import read_log
 from toolkit.sim.calibration_dataset import CalibrationDatasetConfig, simulate_calibration
 from toolkit.sim.scenes import build_scene
 
+pytestmark = pytest.mark.slow  # simulates a calibration experiment (~14 s)
+
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):

@@ -15,6 +15,8 @@ from toolkit.io.tables import read_table
 from toolkit.sim.capture import simulate_capture
 from toolkit.sim.rig import RigConfig
 
+pytestmark = pytest.mark.slow  # simulates captures through the CLI (~8 s)
+
 
 def _read(path):
     livox, enc = [], []

@@ -12,6 +12,8 @@ from toolkit.io.dem import read_dem
 from toolkit.sim.dem import ORIGIN_EN, DemDatasetConfig, simulate_dem
 from toolkit.sim.scenes import terrain_height
 
+pytestmark = pytest.mark.slow  # simulates a DEM survey
+
 
 @pytest.fixture(scope="module")
 def dem_dir(tmp_path_factory):

@@ -76,6 +76,7 @@ def test_ks_statistic_equals_scipy():
     assert livox.ks_statistic(a, b) == pytest.approx(stats.ks_2samp(a, b).statistic, abs=1e-12)
 
 
+@pytest.mark.slow
 def test_fitted_wedges_improve_ks(real_off_axis):
     real = real_off_axis
     fitted, ks_fit = livox.fit_wedge_angles(real, seconds=0.2, maxiter=40)

@@ -20,6 +20,8 @@ from toolkit.io.clouds import read_cloud
 from toolkit.io.trajectory import read_tum
 from toolkit.unwarp import Trajectory
 
+pytestmark = pytest.mark.slow  # simulates and maps a whole dataset (~80 s)
+
 LOOP = "10,10;17.5,10;17.5,13.5;10,13.5;10,10"
 
 

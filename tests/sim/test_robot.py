@@ -9,6 +9,8 @@ from scipy.spatial.transform import Rotation
 from toolkit.odometry import ekf_localization
 from toolkit.sim.robot import RobotNoise, ahrs, drive_path, wheel_odometry
 
+pytestmark = pytest.mark.slow  # drives and filters a long loop (~7 s)
+
 WAYPOINTS = np.array([[0.0, 0.0], [24.0, 0.0], [24.0, 10.0], [0.0, 10.0]])
 
 

@@ -14,6 +14,8 @@ from toolkit.sim.dataset import sha256
 from toolkit.sim.mapping_dataset import MappingDatasetConfig
 from toolkit.sim.sample import SAMPLE_LOOP, SampleMappingConfig, simulate_sample
 
+pytestmark = pytest.mark.slow  # builds the bundled sample twice (~60 s)
+
 REPO = Path(__file__).resolve().parents[2]
 #: the bundled mapping part's pipeline (simulate, thin points / VLP-16 / bag) on 6 s of the loop
 SHORT_MAPPING = SampleMappingConfig(dataset=MappingDatasetConfig(vlp16=True, waypoints=SAMPLE_LOOP, seconds=6.0))
