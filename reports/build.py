@@ -17,7 +17,9 @@ from pathlib import Path
 
 from reports import html as H
 from reports.manifest import build_manifest
-from reports.sections import FIGURE_DIR, Context, Section, read_json, registry
+from reports.provenance import Provenance, dataset_provenance, from_manifest, merge, of_paths, read_manifest
+from reports.sections import FIGURE_DIR, STAGE_JSON, ArtefactError, Context, Section, read_json, registry
+from reports.view3d import plotly_script
 from toolkit.io.atomic import atomic_path, write_json_atomic, write_text_atomic
 
 log = logging.getLogger(__name__)
@@ -69,6 +71,46 @@ def _manifest_html(m: dict) -> str:
     return "".join(parts)
 
 
+def run_provenance(run_dir: Path, run_log: dict, ctx: Context) -> Provenance:
+    """Origin of a run's data: the manifests of its dataset (run.json ``configuration.data`` and
+    supplements), else of its recorded inputs (run.json ``inputs``, the stages' ``stage.json``),
+    plus simulator manifests copied into the run."""
+    conf = run_log.get("configuration") or {}
+    parts: list[Provenance] = []
+
+    def here(p: str) -> Path:
+        q = Path(p)
+        return q if q.is_absolute() else run_dir / q
+
+    for d in [conf.get("data"), *(conf.get("simulated_supplements") or [])]:
+        if isinstance(d, str) and here(d).is_dir():
+            parts.append(dataset_provenance(here(d)))
+    inputs = [here(p) for p in run_log.get("inputs") or [] if isinstance(p, str)]
+    for rec in ctx.find(name=STAGE_JSON) + ctx.find(suffix="." + STAGE_JSON):
+        try:
+            d = read_json(rec)
+        except (ArtefactError, ValueError, OSError):
+            continue
+        for e in (d.get("inputs") or {}).values() if isinstance(d, dict) else []:
+            if isinstance(e, dict) and isinstance(e.get("path"), str):
+                inputs.append(Path(e["path"]))
+    if inputs and not parts:
+        parts.append(of_paths(inputs))
+    for m in ctx.find(suffix="manifest.json"):
+        if m.name != MANIFEST and read_manifest(m) is not None:
+            parts.append(from_manifest(m))
+    return merge(parts)
+
+
+def _label_section(sec: Section) -> None:
+    """Say on the section's figures what data they show (every caption, the alt text too)."""
+    if sec.provenance is None or sec.provenance.origin == "unknown":
+        tag = "data of unrecorded origin"
+    else:
+        tag = sec.provenance.short()
+    sec.html = sec.html.replace("<figcaption>", f'<figcaption><span class="prov">[{H.esc(tag)}]</span> ')
+
+
 def _reasons_from_log(run_log: dict, sec_id: str) -> str | None:
     msgs = [f"{s['name']}: {s.get('status')}{' — ' + s['message'] if s.get('message') else ''}"
             for s in run_log.get("stages", []) if sec_id in (s.get("sections") or [])
@@ -88,6 +130,9 @@ def build_report(run_dir: str | os.PathLike, out_dir: str | os.PathLike | None =
     fig_dir = out_dir / FIGURE_DIR
     run_log = read_json(run_dir / RUN_LOG) if (run_dir / RUN_LOG).is_file() else {}
     ctx = Context(run_dir=run_dir, out_dir=out_dir, fig_dir=fig_dir, max_render_points=max_render_points)
+    ctx.run_inputs = [Path(p) if Path(p).is_absolute() else run_dir / p
+                      for p in run_log.get("inputs") or [] if isinstance(p, str)]
+    ctx.provenance = run_provenance(run_dir, run_log, ctx)
     sections: list[Section] = []
     not_run: list[dict] = []
     for sec_id, sec_title, fn in registry():
@@ -102,28 +147,35 @@ def build_report(run_dir: str | os.PathLike, out_dir: str | os.PathLike | None =
             reason = _reasons_from_log(run_log, sec_id) or "no artefacts found"
             not_run.append({"id": sec_id, "title": sec_title, "reason": reason})
             continue
-        sec.id, sec.title = sec_id, sec_title
+        sec.id, sec.title = sec_id, sec.title or sec_title
+        if sec.provenance is None:
+            folders = sorted({Path(a).parent for a in sec.artefacts})
+            sec.provenance = ctx.provenance_of(folders, sec.inputs)
+        _label_section(sec)
         sec.notes.append(f"built in {time.perf_counter() - ts:.2f} s")
         sections.append(sec)
     artefacts = [a for s in sections for a in s.artefacts]
     sec_summary = [{"id": s.id, "title": s.title, "figures": [ctx.rel(f) for f in s.figures],
-                    "artefacts": [ctx.rel(a) for a in s.artefacts], "notes": s.notes} for s in sections]
+                    "artefacts": [ctx.rel(a) for a in s.artefacts], "notes": s.notes,
+                    "provenance": s.provenance.to_dict() if s.provenance else None} for s in sections]
     html_path = out_dir / "report.html"
     pdf_path = out_dir / "report.pdf" if pdf else None
     manifest_path = out_dir / MANIFEST
     # The manifest's timing covers everything up to the PDF; the PDF time is added afterwards.
     manifest = build_manifest(run_dir, sec_summary, not_run, artefacts, run_log, time.perf_counter() - t0)
+    manifest["provenance"] = ctx.provenance.to_dict()
+    if ctx.skipped:
+        manifest["skipped_files"] = ctx.skipped
     conf = run_log.get("configuration") or {}
-    data_note = ""
-    if conf.get("data"):
-        data_note = f"Dataset: {conf['data']}" + (" (freshly simulated)" if conf.get("simulated") else "")
-        if conf.get("simulated_supplements"):
-            data_note += "; simulated for this run because the dataset lacks them: " + ", ".join(
-                conf["simulated_supplements"])
-        data_note += "."
+    data_note = f"Dataset: {conf['data']}." if conf.get("data") else ""
+    if conf.get("simulated_supplements"):
+        data_note += " Simulated for this run because the dataset lacks them: " + ", ".join(
+            conf["simulated_supplements"]) + "."
+    views = "".join(v for s in sections for v in s.views3d)
     page = _env().get_template("report.html").render(
+        head_script=plotly_script() if views else "", views3d=views,
         title=title, created=manifest["created_utc"], run_dir=str(run_dir), sections=sections, data_note=data_note,
-        not_run=not_run, manifest_html=_manifest_html(manifest), css=_css())
+        provenance=ctx.provenance, not_run=not_run, manifest_html=_manifest_html(manifest), css=_css())
     write_text_atomic(html_path, page)
     if pdf_path is not None:
         tp = time.perf_counter()

@@ -55,17 +55,21 @@ def is_blank(path: str | os.PathLike, min_variance: float = 1e-4) -> bool:
 
 def histogram(values: np.ndarray, path: str | os.PathLike, xlabel: str, title: str, bins: int = 100,
               value_range: tuple[float, float] | None = None, marks: tuple[float, ...] = (),
-              scale: float = 1.0, unit: str = "m") -> Path:
-    """Histogram of finite `values` × `scale` with dashed vertical marks (in the same units)."""
+              scale: float = 1.0, unit: str = "m", mark_labels: tuple[str, ...] = ()) -> Path:
+    """Histogram of finite `values` × `scale` with dashed vertical marks (in the same units),
+    labelled by `mark_labels` (default: the value and unit)."""
     v = np.asarray(values, dtype=float).ravel()
     v = v[np.isfinite(v)] * scale
     fig, ax = new_figure()
     if v.size:
         ax.hist(v, bins=bins, range=value_range, color=BLUE, edgecolor="none")
-    for m in marks:
+    lo, hi = value_range if value_range is not None else ((float(v.min()), float(v.max())) if v.size else (0, 1))
+    for i, m in enumerate(marks):
         ax.axvline(m, color=RED, lw=1, ls="--")
-        ax.annotate(f" {m:g} {unit}", (m, 1), xycoords=("data", "axes fraction"), va="top",
-                    color=RED, fontsize=8)
+        text = mark_labels[i] if i < len(mark_labels) else f"{m:g} {unit}"
+        right = m > lo + 0.6 * (hi - lo)  # labels near the right edge read leftwards, inside the axes
+        ax.annotate(f"{text} " if right else f" {text}", (m, 0.97 - 0.06 * i), xycoords=("data", "axes fraction"),
+                    va="top", ha="right" if right else "left", color=RED, fontsize=8)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("points")
     ax.set_title(title, fontsize=10)

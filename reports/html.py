@@ -26,21 +26,35 @@ def fmt(value: object, digits: int = 4) -> str:
             return "–"
         if value != 0 and (abs(value) >= 1e6 or abs(value) < 1e-4):
             return f"{value:.{digits - 1}e}"
-        return f"{value:.{digits}g}"
+        text = f"{value:.{digits}g}"
+        return text[1:] if text.startswith("-") and float(text) == 0 else text
     return str(value)
+
+
+def fixed(value: float, digits: int) -> str:
+    """`value` with `digits` decimals, never a negative zero ("-0.0" for -0.00004 reads as a sign)."""
+    text = f"{value:.{digits}f}"
+    return text[1:] if text.startswith("-") and float(text) == 0 else text
 
 
 def mm(value: float | None, digits: int = 1) -> str:
     """Metres shown in millimetres."""
     if value is None or not isinstance(value, int | float) or not math.isfinite(value):
         return "–"
-    return f"{value * 1000:.{digits}f} mm"
+    return f"{fixed(value * 1000, digits)} mm"
 
 
 def cm(value: float | None, digits: int = 1) -> str:
     if value is None or not isinstance(value, int | float) or not math.isfinite(value):
         return "–"
-    return f"{value * 100:.{digits}f} cm"
+    return f"{fixed(value * 100, digits)} cm"
+
+
+def pct(share: float | None, digits: int = 1) -> str:
+    """A share (0–1) as a percentage."""
+    if share is None or not isinstance(share, int | float) or not math.isfinite(share):
+        return "–"
+    return f"{fixed(share * 100, digits)} %"
 
 
 def table(header: Sequence[str], rows: Iterable[Sequence[object]], caption: str = "",
@@ -91,6 +105,18 @@ def note(text: str, cls: str = "note") -> str:
     return f'<p class="{esc(cls)}">{esc(text)}</p>'
 
 
-def reference(text: str) -> str:
-    """A labelled reference to the paper's printed values."""
-    return f'<p class="reference"><span class="label">paper</span> {esc(text)}</p>'
+PAPER_LABEL = "paper (real data)"
+
+
+def reference(text: str, this_run: str | None = None, run_label: str = "this run") -> str:
+    """A labelled reference to the paper's printed values (measured there on real data),
+    optionally with what this run measured for the same quantity beside it, under `run_label`
+    (e.g. ``this run (simulated)``)."""
+    out = f'<p class="reference"><span class="label">{PAPER_LABEL}</span> {esc(text)}'
+    if this_run:
+        out += f'<br><span class="label run">{esc(run_label)}</span> {esc(this_run)}'
+    return out + "</p>"
+
+
+def warning(text: str) -> str:
+    return f'<p class="warning">{esc(text)}</p>'

@@ -71,8 +71,12 @@ def _ensure_offscreen_backend() -> None:
 
 def render_cloud(layers: list[Layer], path: str | os.PathLike, view: str = "top", title: str = "",
                  scalar_label: str = "", cmap: str = "viridis", clim: tuple[float, float] | None = None,
-                 max_points: int = 400_000, window: tuple[int, int] = (1100, 750)) -> Render:
-    """Render `layers` into a PNG at `path` from `view` ("top", "side" or "iso")."""
+                 max_points: int = 400_000, window: tuple[int, int] = (1100, 750), stack: bool = False) -> Render:
+    """Render `layers` into a PNG at `path` from `view` ("top", "side" or "iso").
+
+    `stack`: each layer is drawn on top of the ones before it whatever the depth (rendered one
+    by one from the same camera and composited), so e.g. the Livox map is never hidden under
+    the VLP-16's points (paper Figs. 9/10 draw it on top)."""
     if view not in VIEWS:
         raise ValueError(f"view must be one of {VIEWS}, got {view!r}")
     layers = [ly for ly in _prepare(layers, max_points) if len(ly.xyz)]
@@ -81,7 +85,10 @@ def render_cloud(layers: list[Layer], path: str | os.PathLike, view: str = "top"
     n = sum(len(ly.xyz) for ly in layers)
     path = Path(path)
     try:
-        _render_pyvista(layers, path, view, title, scalar_label, cmap, clim, window)
+        if stack and len(layers) > 1:
+            _render_pyvista_stacked(layers, path, view, title, window)
+        else:
+            _render_pyvista(layers, path, view, title, scalar_label, cmap, clim, window)
         return Render(path, "pyvista", n)
     except Exception as exc:  # OpenGL unavailable: draw the same view with matplotlib
         log.warning("PyVista off-screen rendering failed (%s); using matplotlib", exc)
@@ -136,6 +143,55 @@ def _render_pyvista(layers, path: Path, view, title, scalar_label, cmap, clim, w
 
     with atomic_path(path) as tmp:
         mpimg.imsave(tmp, img, format="png")
+
+
+def _set_view(plotter, view: str) -> None:
+    if view == "top":
+        plotter.view_xy()
+    elif view == "side":
+        plotter.view_xz()
+    else:
+        plotter.view_isometric()
+    plotter.reset_camera()
+
+
+def _render_pyvista_stacked(layers, path: Path, view, title, window) -> None:
+    """One-colour layers rendered separately from one camera, composited in order (last on top)."""
+    _ensure_offscreen_backend()
+    import pyvista as pv
+
+    clouds = [pv.PolyData(np.ascontiguousarray(ly.xyz)) for ly in layers]
+    plotter = pv.Plotter(off_screen=True, window_size=list(window))
+    try:  # the camera that frames every layer
+        for c in clouds:
+            plotter.add_mesh(c, point_size=1)
+        _set_view(plotter, view)
+        camera = plotter.camera_position
+    finally:
+        plotter.close()
+    out = np.ones((window[1], window[0], 3))
+    for k, (ly, cloud) in enumerate(zip(layers, clouds, strict=True)):
+        plotter = pv.Plotter(off_screen=True, window_size=list(window))
+        try:
+            plotter.add_mesh(cloud, point_size=ly.point_size, render_points_as_spheres=False,
+                             color=ly.color or "steelblue")
+            if k == len(layers) - 1:
+                plotter.add_legend(labels=[(x.label, x.color or "steelblue") for x in layers if x.label][::-1],
+                                   bcolor="white", face="rectangle", size=(0.26, 0.12), loc="upper left")
+                if title:
+                    plotter.add_text(title, font_size=10, color="black")
+            plotter.camera_position = camera
+            img = np.asarray(plotter.screenshot(transparent_background=True, return_img=True), dtype=float) / 255.0
+        finally:
+            plotter.close()
+        if img.shape[:2] != out.shape[:2]:
+            raise RuntimeError(f"stacked render sizes differ: {img.shape} vs {out.shape}")
+        a = img[..., 3:4]
+        out = out * (1 - a) + img[..., :3] * a
+    import matplotlib.image as mpimg
+
+    with atomic_path(path) as tmp:
+        mpimg.imsave(tmp, np.clip(out, 0, 1), format="png")
 
 
 def _render_matplotlib(layers, path: Path, view, title, scalar_label, cmap, clim) -> None:

@@ -210,6 +210,69 @@ def _models(ctx: Context, cals: list[tuple[Path, dict]]) -> str:
                       caption=f"Same data fitted with both mirror models; lower RMS here: {better}"))
 
 
+def tls_cloud(ctx: Context, cal_path: Path) -> Path | None:
+    """The TLS ground-truth cloud behind a calibration: its stage record's ``ground_truth``
+    input, else a run input named like one (``gt.*``, ``*tls*``)."""
+    rec = ctx.stage_inputs(cal_path.parent)
+    cands = [p for k, p in rec.items() if "ground_truth" in k or "reference" in k]
+    cands += [p for p in ctx.run_inputs if p.suffix.lower() in (".pcd", ".ply", ".las", ".laz", ".e57")
+              and (p.name.lower().startswith("gt.") or "tls" in p.name.lower())]
+    return next((p for p in cands if p.is_file()), None)
+
+
+def station_layout(ctx: Context, sec: Section, cal_path: Path, d: dict, max_points: int = 150_000) -> str:
+    """Fig. 3-like top view: the stations (position, optical axis) over the TLS cloud."""
+    from toolkit.geometry.tait_bryan import pose_from_tait_bryan
+    from toolkit.io.clouds import read_cloud
+
+    st = {n: s for n, s in (d.get("stations") or {}).items() if isinstance(s, dict)
+          and isinstance(s.get("pose_tait_bryan"), list) and len(s["pose_tait_bryan"]) == 6}
+    gt = tls_cloud(ctx, cal_path)
+    if not st or gt is None:
+        return ""
+    xyz = read_cloud(gt).xyz
+    sec.inputs.append(gt)
+    from reports.render3d import subsample
+    from reports.sections.maps import ceiling_mask
+
+    below = np.flatnonzero(ceiling_mask(xyz[:, 2]))  # a top view through the ceiling shows nothing
+    keep = below[subsample(len(below), max_points)]
+    fig, ax = F.new_figure(6.8, 5.4)
+    sc = ax.scatter(xyz[keep, 0], xyz[keep, 1], c=xyz[keep, 2], s=0.2, cmap="Greys_r", lw=0, rasterized=True)
+    fig.colorbar(sc, ax=ax, label="TLS point height z (m)", shrink=0.8)
+    roles = {"calibration": F.BLUE, "validation": F.RED}
+    counts: dict[str, int] = {}
+    span = float(np.ptp(xyz[keep, :2], axis=0).max()) if len(keep) else 1.0
+    for name, s in st.items():
+        T = pose_from_tait_bryan(np.asarray(s["pose_tait_bryan"], dtype=float))
+        role = s.get("role", "station")
+        counts[role] = counts.get(role, 0) + 1
+        c = roles.get(role, "k")
+        p, a = T[:3, 3], T[:3, 0]  # position and the Livox optical axis (X) in the world
+        ax.plot(p[0], p[1], "o", color=c, ms=6, mec="white", zorder=4)
+        ax.annotate("", (p[0] + a[0] * span * 0.06, p[1] + a[1] * span * 0.06), (p[0], p[1]),
+                    arrowprops={"arrowstyle": "->", "color": c, "lw": 1.2}, zorder=4)
+        ax.annotate(f" {name}", (p[0], p[1]), color=c, fontsize=8, zorder=5)
+    for role, c in roles.items():
+        if role in counts:
+            ax.plot([], [], "o", color=c, label=f"{role} stations ({counts[role]})")
+    pos = np.array([s["pose_tait_bryan"][:2] for s in st.values()], dtype=float)
+    lo, hi = pos.min(axis=0) - 8.0, pos.max(axis=0) + 8.0  # the stations and their surroundings
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(fontsize=7, loc="upper right")
+    ax.set_title("Station layout over the TLS cloud (Fig. 3-like, top view)", fontsize=9)
+    f = F.save_png(fig, ctx.fig(f"calib_layout_{cal_path.stem}"))
+    sec.figures.append(f)
+    roles_text = ", ".join(f"{n} {r}" for r, n in counts.items())
+    return ctx.figure(f, f"Station layout (Fig. 3-like): {len(st)} stations ({roles_text}) at their estimated poses, "
+                         f"arrows along the Livox optical axis, over {len(keep):,} of the {len(xyz):,} points of "
+                         f"the TLS cloud {gt.name} ({len(xyz) - len(below):,} ceiling points left out)")
+
+
 def build(ctx: Context) -> Section | None:
     cals = find_calibrations(ctx)
     if not cals:
@@ -219,7 +282,8 @@ def build(ctx: Context) -> Section | None:
     parts = []
     if truth is not None:
         sec.artefacts.append(truth[0])
-        parts.append(H.note(f"Simulated run: truth from {ctx.rel(truth[0])}."))
+        parts.append(H.note(f"Simulator truth from {ctx.rel(truth[0])}: the estimates below are graded against it."))
+    parts.append(station_layout(ctx, sec, cals[0][0], cals[0][1]))
     for p, d in cals:
         sec.artefacts.append(p)
         parts.append(_one(ctx, p, d, sec, truth))

@@ -28,6 +28,21 @@ def _extent(s: dict) -> str:
     return "–"
 
 
+def band_note() -> str:
+    """What the rig's field of view is, beside its coverage figures (numbers from the toolkit's
+    one definition of the nominal fields of view)."""
+    from toolkit.evaluation.coverage import LIVOX_MID40, MIRROR_RIG, VLP16
+
+    lo, hi = math.degrees(MIRROR_RIG.el_min), math.degrees(MIRROR_RIG.el_max)
+    return H.note(
+        f"The rig's elevation band: the Livox's {math.degrees(2 * LIVOX_MID40.half_angle):.1f}° cone leaves the "
+        f"mirror (tilted 52.5°) about 105° from the optical axis, so as the mirror spins the rays sweep a "
+        f"{hi - lo:.1f}° band from {lo:+.1f}° to {hi:+.1f}° about the plane perpendicular to the spin axis, all "
+        "around it (DESIGN.md §3) — not a band centred on that plane. The paper's \"38.4° × 360°\" is this band. "
+        f"The VLP-16's band is {math.degrees(VLP16.el_min):+.0f}°…{math.degrees(VLP16.el_max):+.0f}°, "
+        "centred, which is why on a horizontal axis the rig sees more of the ground and less high up.")
+
+
 def build(ctx: Context) -> Section | None:
     paths = [p for p in ctx.find(suffix=".json") if p.name.startswith("coverage")]
     if not paths:
@@ -37,7 +52,7 @@ def build(ctx: Context) -> Section | None:
     for p in paths:
         d = read_json(p)
         if not isinstance(d, dict) or "sensors" not in d:
-            parts.append(json_summary(ctx, sec, p, caption="Coverage (this run)"))
+            parts.append(json_summary(ctx, sec, p, caption=f"Coverage ({ctx.this_run})"))
             continue
         sec.artefacts.append(p)
         parts.append(f"<h3>{H.esc(ctx.rel(p))}</h3>")
@@ -50,7 +65,7 @@ def build(ctx: Context) -> Section | None:
                               "50 % after", "90 % after", "99 % after", "observed extent"], rows,
                              caption="Share of equal-area cells ("
                                      + "/".join(f"{r:g}°" for r in sorted(x for x in res if x))
-                                     + ") of the nominal field of view hit (this run)"))
+                                     + f") of the nominal field of view hit ({ctx.this_run})"))
         rr = []
         for k, r in (d.get("ranges") or {}).items():
             beyond = r.get("share_beyond") or {}
@@ -58,7 +73,8 @@ def build(ctx: Context) -> Section | None:
                        *(f"{float(beyond[t]) * 100:.2f} %" if t in beyond else "–" for t in ("50", "100", "150"))])
         if rr:
             parts.append(H.table(["source", "points", "median (m)", "p99 (m)", "max (m)", "> 50 m", "> 100 m",
-                                  "> 150 m"], rr, caption="Measured ranges (this run)"))
+                                  "> 150 m"], rr, caption=f"Measured ranges ({ctx.this_run})"))
+        parts.append(band_note())
         parts.append(stage_figures(ctx, p.parent, sec))
     parts.append(H.reference(CLAIMS["fov"] + "; range beyond 150 m (abstract)"))
     sec.html = "".join(parts)

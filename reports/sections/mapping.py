@@ -85,6 +85,12 @@ def _edges(g: dict) -> list[tuple[int, int, bool, str]]:
     return out
 
 
+def _overlapping(g: dict) -> bool:
+    """True when two drawn edges join the same pair of nodes (one line hides the other)."""
+    pairs = [tuple(sorted((i, j))) for i, j, _, _ in _edges(g)]
+    return len(pairs) != len(set(pairs))
+
+
 def _rejected_table(g: dict) -> str:
     ndt = g.get("ndt")
     rej = [m for m in (ndt.get("rejected") or [])] if isinstance(ndt, dict) else []
@@ -126,24 +132,43 @@ def build(ctx: Context) -> Section | None:
                 ax.plot(truth_a[:, 1], truth_a[:, 2], color=F.GREY, lw=2.5, alpha=0.6, label="truth")
             ax.plot(tr[:, 1], tr[:, 2], color=F.BLUE, lw=1.0, label="estimate")
             pos = _node_positions(g or {})
+            drawn = {"ndt": 0, "loop": 0, "rejected": 0, "missing": 0}
             if pos:
                 for i, j, ok, kind in _edges(g or {}):
-                    if i in pos and j in pos:
-                        loop = kind.startswith("loop") or abs(i - j) > 3
-                        ax.plot([pos[i][0], pos[j][0]], [pos[i][1], pos[j][1]],
-                                color=("g" if loop else "#999999") if ok else F.RED, lw=1.0 if loop else 0.6,
-                                ls="-" if ok else ":", zorder=1)
+                    if i not in pos or j not in pos:
+                        drawn["missing"] += 1
+                        continue
+                    loop = kind.startswith("loop") or abs(i - j) > 3
+                    drawn["rejected" if not ok else "loop" if loop else "ndt"] += 1
+                    ax.plot([pos[i][0], pos[j][0]], [pos[i][1], pos[j][1]],
+                            color=("g" if loop else "#999999") if ok else F.RED, lw=1.0 if loop else 0.6,
+                            ls="-" if ok else ":", zorder=1 if ok else 2)
                 xy = np.array([v[:2] for v in pos.values()], dtype=float)
-                ax.plot(xy[:, 0], xy[:, 1], "o", ms=2.5, color="k", label="nodes", zorder=3)
+                ax.plot(xy[:, 0], xy[:, 1], "o", ms=2.5, color="k", label=f"nodes ({len(pos)})", zorder=3)
             ax.set_aspect("equal", adjustable="datalim")
             ax.set_xlabel("x (m)")
             ax.set_ylabel("y (m)")
             ax.legend(fontsize=7)
-            ax.set_title("Trajectory and graph (top view): NDT edges grey, loop closures green, rejected red dotted",
-                         fontsize=8)
+            what = []
+            if drawn["ndt"]:
+                what.append(f"{drawn['ndt']} accepted NDT edges (grey)")
+            if drawn["loop"]:
+                what.append(f"{drawn['loop']} accepted loop closures (green)")
+            if drawn["rejected"]:
+                what.append(f"{drawn['rejected']} rejected candidates (red dotted)")
+            title = ("Trajectory and factor graph (top view)" if pos else "Trajectory (top view; no graph in "
+                     "this folder)")
+            ax.set_title(title, fontsize=9)
             f = F.save_png(fig, ctx.fig(f"mapping_trajectory_{k}"))
             sec.figures.append(f)
-            parts.append(ctx.figure(f, f"Estimated trajectory ({ctx.rel(folder / 'trajectory_tum.txt')})"))
+            caption = (f"{'Estimated' if truth_a is None else 'Estimated (blue) and true (grey)'} trajectory "
+                       f"({ctx.rel(folder / 'trajectory_tum.txt')}, {len(tr):,} poses)")
+            if pos:
+                caption += f"; {len(pos)} graph nodes" + ("; " + ", ".join(what) if what else "; no edges")
+                if drawn["missing"]:
+                    caption += f"; {drawn['missing']} edges join nodes without a position and are not drawn"
+                caption += (". Edges that join the same pair of nodes overlap" if _overlapping(g or {}) else "")
+            parts.append(ctx.figure(f, caption))
         parts.append(stage_figures(ctx, folder, sec))
     sec.html = "".join(parts)
     return sec

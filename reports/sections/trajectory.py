@@ -8,6 +8,8 @@ folder per evaluated trajectory (the folder name says which: e.g. ``trajectory_m
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from reports import html as H
 from reports.sections import Context, Section, read_json, stage_figures
 from reports.sections.generic import json_summary
@@ -41,11 +43,22 @@ def build(ctx: Context) -> Section | None:
         best = min(rows, key=lambda r: r[3] if isinstance(r[3], float) else float("inf"))
         if base and isinstance(base[0][3], float) and isinstance(best[3], float) and best[3] > 0:
             parts.append(H.note(f"APE RMSE of {best[0]} is {base[0][3] / best[3]:.1f}× lower than that of "
-                                f"{base[0][0]} (this run)."))
+                                f"{base[0][0]} ({ctx.this_run})."))
     for p in evals:
         parts.append(f"<h3>{H.esc(_label(p.parent))} — {H.esc(ctx.rel(p))}</h3>")
         tab = p.parent / "trajectory_errors.csv"
         d = read_json(p)
+        rec = ctx.stage_inputs(p.parent)
+        ref, est = rec.get("reference") or d.get("reference"), rec.get("estimate") or d.get("estimate")
+        for q in (ref, est):
+            if isinstance(q, str | Path) and Path(q).is_absolute():
+                sec.inputs.append(Path(q))
+        parts.append(H.note(f"reference: {ref or 'not recorded'}; estimate: {est or 'not recorded'}"))
+        if d.get("alignment_requested") and d.get("alignment_requested") != d.get("alignment"):
+            parts.append(H.warning(f"{d['alignment_requested']} alignment was asked for; {d.get('alignment')} was "
+                                   "applied (see the warnings)."))
+        for w in d.get("warnings") or []:
+            parts.append(H.warning(str(w)))
         if tab.is_file():
             df = pd.read_csv(tab)
             sec.artefacts.append(tab)
@@ -56,6 +69,6 @@ def build(ctx: Context) -> Section | None:
             parts.append(json_summary(ctx, sec, p))
         parts.append(stage_figures(ctx, p.parent, sec))
     for p in others:
-        parts.append(json_summary(ctx, sec, p, caption="Trajectory errors (this run)"))
+        parts.append(json_summary(ctx, sec, p, caption=f"Trajectory errors ({ctx.this_run})"))
     sec.html = "".join(parts)
     return sec

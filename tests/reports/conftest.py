@@ -23,7 +23,10 @@ def _room(rng, n, z_top=3.0):
     return np.column_stack([x, y, z])
 
 
-def make_run(root: Path, seed: int = 1, n_map: int = 12000) -> Path:
+def make_run(root: Path, seed: int = 1, n_map: int = 12000, simulated: bool = False) -> Path:
+    """A run folder; `simulated` adds the dataset manifest a simulated data set carries
+    (``data/manifest.json``, as `toolkit.sim.dataset.write_manifest` writes it) and points
+    run.json's ``configuration.data`` at it."""
     rng = np.random.default_rng(seed)
     run = root / "run"
     # sync: health JSON + timing series
@@ -126,8 +129,14 @@ def make_run(root: Path, seed: int = 1, n_map: int = 12000) -> Path:
             run / "evaluation" / f"trajectory_{name}")
     (run / "evaluation" / "coverage").mkdir(parents=True)
     (run / "evaluation" / "coverage" / "coverage.json").write_text(json.dumps({"mirror": {"1.0": 0.42}}))
+    conf: dict = {"seed": seed}
+    if simulated:
+        from toolkit.sim.dataset import write_manifest
+
+        write_manifest(run / "data", "sample", {"parts": ["mapping"]}, seed, truth=["truth_tum.txt"])
+        conf["data"] = "data"
     (run / "run.json").write_text(json.dumps({
-        "command": "test", "configuration": {"seed": seed},
+        "command": "test", "configuration": conf,
         "inputs": ["data/truth_tum.txt"],
         "stages": [{"name": "simulate", "status": "ok", "seconds": 1.0, "sections": []}]}))
     return run
@@ -136,3 +145,9 @@ def make_run(root: Path, seed: int = 1, n_map: int = 12000) -> Path:
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory) -> Path:
     return make_run(tmp_path_factory.mktemp("reports"))
+
+
+@pytest.fixture(scope="session")
+def run_factory():
+    """:func:`make_run` itself, for modules that build a variant of the run."""
+    return make_run

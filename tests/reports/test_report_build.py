@@ -18,7 +18,7 @@ from reports.manifest import sha256
 pytestmark = pytest.mark.slow  # builds the whole report once (~16 s)
 
 TITLES = ("Capture health and timing", "Calibration of the mirror", "Table 1: planar features",
-          "Mapping: factor graph", "Map comparison with the VLP-16", "DEM comparison and cross sections",
+          "Mapping: factor graph", "cloud-to-cloud distances to the VLP-16 map", "DEM comparison and cross sections",
           "Trajectory errors", "Coverage of the field of view", "Manifest")
 
 
