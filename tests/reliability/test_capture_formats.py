@@ -418,3 +418,31 @@ def test_truncated_bag_is_a_clear_error(bag_parts, tmp_path):
     r = run("sync", bag, "--encoder", d / "enc.pcap", "-o", tmp_path / "out.parquet")
     assert_one_line_error(r, "cut.bag")
     assert files(tmp_path) == ["cut.bag"]
+
+
+def test_lvx_of_two_devices_reads_one_chosen_by_serial_number(tmp_path):
+    from toolkit.io.lvx import LvxDevice, LvxWriter
+
+    lv, t_lv = rigdata.livox_packets(seed=1)
+    other, _ = rigdata.livox_packets(seed=2)
+    enc, t_enc = rigdata.encoder_packets()
+    from toolkit.io.pcap import write_pcap_arrays
+
+    write_pcap_arrays(tmp_path / "enc.pcap", t_enc + rigdata.HOST_OFFSET, 10000, 10001, enc)
+    devices = [LvxDevice("3GGDJ1000000001", index=0), LvxDevice("3GGDJ1000000002", index=1)]
+    frame = np.floor((t_lv - t_lv[0]) * 1000.0 / 50).astype(int)  # the writer's frame of each packet
+    with LvxWriter(tmp_path / "two.lvx", devices=devices) as w:
+        for f in np.unique(frame):
+            sel = frame == f
+            w.write_packets(lv[sel], t_lv[sel] - t_lv[0], device_index=0)
+            w.write_packets(other[sel][::2], t_lv[sel][::2] - t_lv[0], device_index=1)
+    start = str(t_lv[0] + rigdata.HOST_OFFSET)
+    tab, h = sync_ok(tmp_path / "two.lvx", tmp_path / "out.parquet", "--encoder", tmp_path / "enc.pcap",
+                     "--lvx-start-s", start)
+    assert h["reader"]["livox_device"] == "3GGDJ1000000001"
+    assert h["reader"]["livox_devices"]["3GGDJ1000000002"] == h["reader"]["livox_other_device_packets"] > 0
+    res = sync_capture(tmp_path / "two.lvx", tmp_path / "b.parquet", encoder_log=tmp_path / "enc.pcap",
+                       lvx_start=float(start), lidar="3GGDJ1000000002")
+    assert res.health["reader"]["livox_device"] == "3GGDJ1000000002"
+    assert res.health["livox"]["packets"] == h["reader"]["livox_other_device_packets"]
+    assert res.health["livox"]["points_written"] < tab["t"].size

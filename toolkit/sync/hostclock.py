@@ -40,15 +40,29 @@ from toolkit.io.capture import CaptureChunk
 log = logging.getLogger(__name__)
 
 
+def _running_max_ahead(a: np.ndarray, w: int) -> np.ndarray:
+    """max(a[i:i+w]) for every i (shorter windows at the end), in O(n): the van Herk / Gil-Werman
+    block scheme — prefix maxima within blocks of w, suffix maxima within blocks, one of each
+    covers any window. (Hand-written: scipy.ndimage's maximum_filter1d does the same, but importing
+    scipy.ndimage costs ~0.4 s of start-up per run.)"""
+    n = a.size
+    m = -(-n // w) * w + w  # whole blocks, one spare so every window has its prefix block
+    pad = np.full(m, -np.inf)
+    pad[:n] = a
+    blocks = pad.reshape(-1, w)
+    prefix = np.maximum.accumulate(blocks, axis=1).reshape(-1)
+    suffix = np.maximum.accumulate(blocks[:, ::-1], axis=1)[:, ::-1].reshape(-1)
+    i = np.arange(n)
+    return np.maximum(suffix[i], prefix[i + w - 1])
+
+
 def _window_max(a: np.ndarray, window: int, ahead: bool) -> np.ndarray:
     """max(a[i:i+window]) (ahead, shorter at the end) or max(a[i-window:i]) (behind, shorter at the
-    start, −inf with nothing behind); SciPy's running maximum, O(n) whatever the window."""
-    from scipy.ndimage import maximum_filter1d
-
+    start, −inf with nothing behind)."""
     n = a.size
     if n == 0:
         return a.copy()
-    fwd = maximum_filter1d(a, window, mode="constant", cval=-np.inf, origin=-(window // 2))
+    fwd = _running_max_ahead(np.asarray(a, np.float64), window)
     if ahead:
         return fwd
     out = np.empty(n)
@@ -86,7 +100,7 @@ class HostClockSteps:
         lk, ek = self._keys(chunk)
         enc = chunk.encoder
         return (ek is not None and (enc is None or enc.host_time is not None)
-                and (chunk.lidar is None or len(chunk.lidar) == 0 or (lk is not None and np.all(lk >= 0))))
+                and (chunk.lidar is None or len(chunk.lidar) == 0 or (lk is not None and lk[0] >= 0)))
 
     def feed(self, chunk: CaptureChunk) -> list[CaptureChunk]:
         """Chunks (corrected copies) that became final; the rest is held for the look-ahead."""
