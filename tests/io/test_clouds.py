@@ -406,3 +406,44 @@ def test_las_fields_named_like_standard_dimensions(tmp_path):
     las = laspy.read(tmp_path / "s.las")
     assert las.intensity.tolist() == [0, 1, 65535]  # viewers still get a usable standard intensity
     assert las.classification.tolist() == [255, 1, 2]
+
+
+def _open3d_xyz_intensity(path):
+    import open3d as o3d
+
+    t = o3d.t.io.read_point_cloud(str(path))
+    return t.point.positions.numpy().astype(np.float64), t.point.intensity.numpy().reshape(-1)
+
+
+@pytest.mark.parametrize("rel", ["livox-mid40/mid40_static_scene2.pcd", "registration/251370668.pcd",
+                                 "imm/data_processed/scan000.pcd"])  # fmt: skip
+def test_real_pcds_agree_with_open3d_and_pypcd4(realdata, rel):
+    from pypcd4 import PointCloud
+
+    path = realdata / rel
+    c = read_cloud(path, nonfinite="keep")
+    xyz, inten = _open3d_xyz_intensity(path)
+    np.testing.assert_array_equal(c.xyz, xyz)
+    np.testing.assert_array_equal(c.fields["intensity"], inten)
+    pc = PointCloud.from_path(path)
+    assert set(pc.fields) == {"x", "y", "z", *c.fields}
+    for k in pc.fields:
+        want = pc.pc_data[k]
+        got = c.xyz[:, "xyz".index(k)] if k in ("x", "y", "z") else c.fields[k]
+        np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("kind", ["ascii", "binary", "binary_compressed"])
+def test_written_pcds_read_by_open3d_and_pypcd4(tmp_path, kind):
+    from pypcd4 import PointCloud
+
+    rng = np.random.default_rng(7)
+    xyz = rng.uniform(-50, 50, (5000, 3)).astype(np.float32).astype(np.float64)
+    inten = np.repeat(rng.uniform(0, 255, 50), 100).astype(np.float32)  # runs: LZF back references
+    p = tmp_path / f"w_{kind}.pcd"
+    write_cloud(p, xyz, {"intensity": inten}, pcd_data=kind)
+    o_xyz, o_int = _open3d_xyz_intensity(p)
+    np.testing.assert_allclose(o_xyz, xyz, rtol=0, atol=1e-5 if kind == "ascii" else 0)
+    np.testing.assert_allclose(o_int, inten, rtol=1e-6)
+    pc = PointCloud.from_path(p)
+    np.testing.assert_allclose(pc.numpy(("x", "y", "z")), xyz, rtol=0, atol=1e-5 if kind == "ascii" else 0)

@@ -6,11 +6,12 @@ Scalar fields (intensity, distance, submap_id, t, ...) survive every format that
 them: PCD fields, PLY vertex properties (shown as scalar fields by CloudCompare), LAS standard
 dimensions or extra bytes, text and Parquet columns. E57 holds only intensity and colour.
 
-One module per format (`pcd`, `ply`, `las`, `e57`, `text`, `parquet`, and `lzf_codec` for
-PCD's compression). The PCD reader is our own NumPy parser because real files have inconsistent headers (e.g.
-``WIDTH 0 HEIGHT 0`` with ``POINTS 240887``); it keeps every field, reads ASCII, binary and
-binary_compressed (LZF) data, and reports a truncated or malformed file with its byte offset
-or line. Points with non-finite coordinates (PCL's "invalid" points) are dropped with a
+One module per format (`pcd`, `ply`, `las`, `e57`, `text`, `parquet`; `lzf_codec` wraps
+liblzf for PCD's compression), each imported on first use. Libraries do the formats they cover
+(laspy/lazrs, pye57, pyarrow, pandas, liblzf); the PCD and PLY headers are parsed here (see
+`pcd` for why), so real files with inconsistent headers (``WIDTH 0 HEIGHT 0`` with ``POINTS
+240887``) read, and a truncated, malformed or lying file is an InputError naming its byte
+offset or line. Every allocation a header sizes is checked against the file first. Points with non-finite coordinates (PCL's "invalid" points) are dropped with a
 `PartialInputWarning` that counts them, unless ``nonfinite="keep"`` or ``"error"``.
 """
 

@@ -1,4 +1,15 @@
-"""PCD (PCL's point-cloud format): ascii, binary and binary_compressed (LZF), every field kept."""
+"""PCD (PCL's point-cloud format): ascii, binary and binary_compressed (LZF), every field kept.
+
+Why the header parser and the record layout are ours: Open3D and pypcd4 read the well-formed
+files (tests/io/test_clouds.py checks every real PCD against both), and both read the real
+Mid-40 file's ``WIDTH 0 HEIGHT 0`` header, but on the files a reader of untrusted input must
+handle they give silent wrong answers or allocate by the header: a truncated binary PCD of 100
+points comes back as 60 points from pypcd4 and as an empty cloud with a printed warning from
+Open3D; pypcd4 sizes its reads and its LZF buffer from the header words; duplicate field names
+make pypcd4's dtype fail and ``_`` padding becomes random names; neither names the byte offset
+of a problem. So every size here is checked against the file (issue 18) before NumPy maps or
+reads the records (`np.memmap` / `np.fromfile`); the LZF codec is liblzf (`lzf_codec`).
+"""
 
 from __future__ import annotations
 
