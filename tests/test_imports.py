@@ -12,6 +12,7 @@ else to ``toolkit.a``; the implicit import of parent packages is not an edge (a 
 from __future__ import annotations
 
 import ast
+import functools
 import json
 import subprocess
 import sys
@@ -48,6 +49,7 @@ def _type_checking(node: ast.If) -> bool:
     )
 
 
+@functools.cache
 def _imports(module: str, path: Path) -> list[tuple[str, int, bool]]:
     """(imported top-level name, line, inside a function) for every executed import."""
     tree = ast.parse(path.read_text(encoding="utf-8"))
@@ -73,6 +75,7 @@ def _imports(module: str, path: Path) -> list[tuple[str, int, bool]]:
     return found
 
 
+@functools.cache
 def _graph() -> dict[str, set[str]]:
     graph: dict[str, set[str]] = {}
     for mod, path in MODULES.items():
@@ -168,12 +171,21 @@ def test_toolkit_never_imports_cli_or_reports():
     assert not bad, "\n".join(bad)
 
 
+def _reachable(graph: dict[str, set[str]], start: str) -> set[str]:
+    seen, todo = {start}, [start]
+    while todo:
+        for w in graph[todo.pop()] - seen:
+            seen.add(w)
+            todo.append(w)
+    return seen
+
+
 def test_the_simulator_imports_odometry_not_the_reverse():
     graph = _graph()
     for mod in (m for m in MODULES if m.startswith("toolkit.odometry")):
-        reach = {m for m in MODULES if m.startswith("toolkit.sim") and _path(graph, mod, m)}
+        reach = {m for m in _reachable(graph, mod) if m.startswith("toolkit.sim")}
         assert not reach, f"{mod} reaches the simulator: {sorted(reach)}"
-    assert _path(graph, "toolkit.sim.robot", "toolkit.odometry.ekf")
+    assert "toolkit.odometry.ekf" in _reachable(graph, "toolkit.sim.robot")
 
 
 @pytest.mark.slow
