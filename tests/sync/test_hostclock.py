@@ -39,3 +39,18 @@ def test_two_steps_found_at_any_chunking(stepped, chunk_bytes):
     hc = sync.health()["host_clock"]
     assert hc["steps"] == 2
     np.testing.assert_allclose([s["step_s"] for s in hc["step_list"]], [-1.0, 2.5], atol=2e-3)
+
+
+def test_chunks_are_not_held_without_bound_when_the_encoder_stops(stepped):
+    from dataclasses import replace
+
+    from toolkit.sync.hostclock import HostClockSteps
+
+    path, _ = stepped
+    chunks = list(open_capture(path, chunk_bytes=20_000).iter_chunks())
+    steps = HostClockSteps()
+    held = []
+    for c in chunks[:3] + [replace(c, encoder=None) for c in chunks[3:]]:  # the encoder stream stops
+        steps.feed(c)
+        held.append(len(steps._pending))
+    assert max(held) <= steps.max_held + 1

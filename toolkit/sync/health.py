@@ -105,4 +105,7 @@ def health_rows(h: dict) -> list[tuple[str, object]]:
         ("rotation RPM mean / std", f"{f(rpm['mean'])} / {f(rpm['std'])}"),
         ("time-fit residual ms rms / p99", f"{f(tf['rms'])} / {f(tf['p99'])}"),
         ("helper vs robust disagreeing packets", h["methods"]["disagreeing_packets"]),
+        ("host-clock steps (packets re-anchored)",
+         f"{h['host_clock']['steps']} ({sum(h['host_clock']['reanchored_packets'].values())})"),
+        *(("warning", w) for w in h.get("warnings", [])),
     ]

@@ -81,6 +81,7 @@ class HostClockSteps:
         self.threshold_s = float(threshold_s)
         self.window = int(window)
         self.min_behind = int(min_behind)
+        self.max_held = 4  # chunks held at most for the look-ahead
         self.correction = 0.0  # added to the host times of arrivals after the latest step
         self._pending: list[CaptureChunk] = []
         self._enc_keys: list[np.ndarray] = []  # per pending chunk: encoder arrival keys
@@ -107,7 +108,9 @@ class HostClockSteps:
         if not self._usable(chunk):
             return [*self._release(final=True), chunk]
         self._pending.append(chunk)
-        return self._release(final=False)
+        # bounded memory: a capture whose encoder stream stopped gets no more look-ahead; judge
+        # what is held with what there is rather than hold the rest of the capture
+        return self._release(final=len(self._pending) > self.max_held)
 
     def finish(self) -> list[CaptureChunk]:
         """Everything still held (end of the capture: the look-ahead is what there is)."""
