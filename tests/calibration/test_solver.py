@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import scipy.sparse as sp
 
 from toolkit.calibration.linearise import Pairs, linearise
@@ -74,6 +75,7 @@ def test_pose_only_and_masked_systems():
     assert np.all(np.linalg.eigvalsh(cov) > 0)
 
 
+@pytest.mark.slow
 def test_covariance_matches_monte_carlo_spread():
     """σ²·H⁻¹ predicts the spread of the solution under point-to-plane noise (eq. 13 linearised)."""
     from toolkit.geometry.mirror import project_jacobians as pj

@@ -110,6 +110,7 @@ CLOUDCOMPARE = shutil.which("CloudCompare")
 XVFB = shutil.which("xvfb-run")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(CLOUDCOMPARE is None or XVFB is None, reason="CloudCompare CLI or xvfb-run not installed")
 @pytest.mark.parametrize("max_dist", [None, 1.0])
 def test_equals_cloudcompare_cli(tmp_path, max_dist):

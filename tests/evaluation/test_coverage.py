@@ -35,6 +35,7 @@ def _uniform_band(rng, n, axis_frame, el_min, el_max):
     return np.column_stack([c * np.cos(phi), c * np.sin(phi), sz]) @ axis_frame
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fov", [LIVOX_MID40, FieldOfView.cone((0.3, -0.2, 1.0), 30.0), VLP16])
 def test_cells_are_equal_area(fov):
     rng = np.random.default_rng(0)

@@ -71,6 +71,7 @@ def _points_inside(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.nda
     return rng.uniform(500000 + 1, 500000 + 159, n), rng.uniform(5600000 + 1, 5600000 + 119, n)
 
 
+@pytest.mark.slow
 def test_differences_statistics_and_outputs(tmp_path):
     dem = _grid_dem()
     rng = np.random.default_rng(1)
@@ -187,6 +188,7 @@ def test_cross_section_geodesic_lengths():
     assert np.allclose(cs.dem_z, 200.0)
 
 
+@pytest.mark.slow
 def test_fill_gaps_with_cloud_heights(tmp_path):
     truth = _grid_dem()
     dem = DEM(z=truth.z.copy(), transform=truth.transform, crs=truth.crs)
@@ -210,6 +212,7 @@ def test_fill_gaps_with_cloud_heights(tmp_path):
     assert (tmp_path / "dem_gap_fill.png").exists() and (tmp_path / "dem_gap_fill.svg").exists()
 
 
+@pytest.mark.slow
 def test_real_lidr_dem_and_airborne_ground_points(realdata, tmp_path):
     import laspy
 

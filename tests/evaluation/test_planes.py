@@ -170,6 +170,7 @@ def test_automatic_mode_finds_room_planes():
         assert f.sigma_ref < 0.003 and f.n_sys > 100
 
 
+@pytest.mark.slow
 def test_tables_escape_names_flag_few_points_and_explain_cumulative(tmp_path):
     import json
 

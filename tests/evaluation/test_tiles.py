@@ -88,6 +88,7 @@ def test_grid_index_box_queries_equal_a_mask(tmp_path):
     assert build_disk_index(tmp_path / "p.parquet", 7.0, tmp_path / "idx").count == 1000
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("max_distance", [None, 1.0])
 def test_tiled_from_laz_files_through_disk_index(tmp_path, max_distance):
     from toolkit.io.clouds import read_cloud
@@ -113,6 +114,7 @@ def _dem(cell=1.0, shape=(70, 90), crs="EPSG:32633"):
     return dem
 
 
+@pytest.mark.slow
 def test_tiled_dem_differences_identical(tmp_path):
     dem = _dem()
     write_dem(tmp_path / "dem.tif", dem, dtype="float64")

@@ -9,6 +9,8 @@ from toolkit.evaluation.c2c import c2c_distances
 from toolkit.evaluation.tiles import c2c_distances_tiled
 from toolkit.io.clouds import read_cloud, write_cloud
 
+pytestmark = pytest.mark.slow  # starts a Dask cluster
+
 distributed = pytest.importorskip("distributed", reason="the 'distributed' extra (dask[distributed]) is not installed")
 
 

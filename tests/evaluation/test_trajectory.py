@@ -124,6 +124,7 @@ def _line(n=200, v=(1.0, 0.0, 0.0)):
     return Trajectory(t, poses)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["straight", "identical", "stationary"])
 @pytest.mark.parametrize("align", ["se3", "sim3"])
 def test_degenerate_paths_fall_back_to_origin_alignment(kind, align, tmp_path):
@@ -158,6 +159,7 @@ def test_shared_timestamps_refused_for_every_alignment():
         evaluate_trajectory(ref, _estimate(truth, T_FRAME)[0])
 
 
+@pytest.mark.slow
 def test_records_which_input_was_which(tmp_path):
     truth = _truth(100)
     est, _ = _estimate(truth, T_FRAME)

@@ -119,6 +119,7 @@ def _read_all_pcap(path: Path) -> list[int]:
     return out
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.integers(1, 30), st.integers(0, 10_000), st.floats(0, 1))
 def test_pcap_truncated_anywhere_keeps_complete_records(n, seed, frac):
@@ -136,6 +137,7 @@ def test_pcap_truncated_anywhere_keeps_complete_records(n, seed, frac):
     assert got == lengths[:complete]
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.integers(1, 20), st.integers(0, 10_000), edits_st)
 def test_pcap_mutated_bytes(n, seed, edits):

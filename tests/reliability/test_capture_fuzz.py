@@ -59,6 +59,7 @@ def _block_starts(data: bytes) -> list[int]:
     return out
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.floats(0, 1), st.sampled_from([1 << 10, 1 << 14, 1 << 20]))
 def test_pcapng_truncated_anywhere_gives_a_prefix(pcapng_bytes, frac, chunk):
@@ -72,6 +73,7 @@ def test_pcapng_truncated_anywhere_gives_a_prefix(pcapng_bytes, frac, chunk):
     assert got == full[: len(got)]
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 11), st.integers(0, 255)), min_size=1, max_size=6),
        st.sampled_from([1 << 10, 1 << 20]))

@@ -133,6 +133,7 @@ def test_remove_stale_parts_keeps_those_of_running_writers(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(alive)
 
 
+@pytest.mark.slow
 def test_sigint_at_any_moment_exits_130_without_a_traceback(captures, tmp_path):
     a, b = captures
     exe = REPO / ".venv" / "bin" / "mirrorlidar"

@@ -84,6 +84,7 @@ def _counts(o: object, prefix: str = "") -> list[tuple[str, object]]:
 # ----------------------------------------------------------------------------- pcap captures
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("name", "content", "needle"),
     [
@@ -137,6 +138,7 @@ def test_sync_truncated_capture_counted_in_health(good_capture, tmp_path):
     assert any(v for k, v in _counts(h) if "truncat" in k), h
 
 
+@pytest.mark.slow
 def test_sync_corrupt_record_length(good_capture, tmp_path):
     data = bytearray(good_capture.read_bytes())
     off, _ = _records(bytes(data))[500]
@@ -172,6 +174,7 @@ def test_sync_wrong_packet_lengths_and_unknown_types_are_counted(good_sync, tmp_
     assert len(read_table(tmp_path / "out.parquet", columns=["t"])["t"]) == h["livox"]["points_written"]
 
 
+@pytest.mark.slow
 def test_sync_all_unknown_data_types_is_an_error(tmp_path):
     lv, _ = rigdata.livox_packets()
     bad = lv.copy()
@@ -268,6 +271,7 @@ def _log(path: Path, n: int = 50) -> Path:
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("junk", "needle"),
     [("1,2,3", "line 7: expected 6 fields, found 3"), ("1,2,three,4,5,6", "line 7: field 3 is not a number"),
@@ -318,6 +322,7 @@ def test_project_bad_calibration(tmp_path, calib, needle):
     assert outputs(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_project_unknown_station_and_bad_pose(tmp_path, calib_json):
     log = _log(tmp_path / "station.csv")
     assert_input_error(run("project", log, "--calibration", calib_json, "--station", "s9", "-o", tmp_path / "out.ply"),

@@ -24,6 +24,7 @@ def test_subsample_is_deterministic_and_bounded():
     assert len(subsample(50, 100)) == 50
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("view", ["top", "side"])
 def test_render_colours_by_scalar(tmp_path, view):
     rng = np.random.default_rng(1)
@@ -56,6 +57,7 @@ def test_ceiling_mask_drops_only_a_ceiling():
     assert ceiling_mask(np.zeros(500)).all()  # a flat cloud is all "slab": kept whole
 
 
+@pytest.mark.slow
 def test_importing_figure_modules_leaves_the_global_backend_alone():
     import subprocess
     import sys

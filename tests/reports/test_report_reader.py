@@ -19,6 +19,8 @@ from reports.build import build_report
 from toolkit.evaluation.stats import distance_statistics
 from toolkit.io.clouds import read_cloud, write_cloud
 
+pytestmark = pytest.mark.slow  # builds the report and opens it in a browser (~1 min)
+
 CAP = 0.09
 
 

@@ -16,6 +16,8 @@ from click.testing import CliRunner
 from cli.main import app
 from reports.reproduce import REPO_ROOT, reproduce
 
+pytestmark = pytest.mark.slow  # runs reproduce on the bundled data, then every recorded command (~2 min)
+
 SAMPLE = REPO_ROOT / "sample_data"
 
 #: Every stage record a reproduce run on sample_data/ writes (relative to its output folder).

@@ -150,6 +150,7 @@ def test_encoder_gap_flags_points(tmp_path):
     assert g["angle_rms_deg"] <= 0.01
 
 
+@pytest.mark.slow
 def test_sync_capture_files_and_cli(nominal, tmp_path):
     from click.testing import CliRunner
 

@@ -55,6 +55,7 @@ def test_lvx_needs_encoder_log(capture):
         open_capture(d / "e.lvx")
 
 
+@pytest.mark.slow
 def test_bag_custom_msg_with_encoder_log(capture, tmp_path):
     d, truth, lv, lh = capture
     from toolkit.io.livox import decode_livox_packets
