@@ -6,10 +6,11 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 # Shared libraries that the binary wheels load (Open3D: libusb, GL, gomp; WeasyPrint: pango;
-# PyVista/VTK off-screen: X libraries and Xvfb) and pdftotext for the report tests.
+# PyVista/VTK off-screen: X libraries and Xvfb), pdftotext for the report tests and Chromium,
+# whose headless mode loads report.html and screenshots its 3-D view in the report tests.
 DEB_PACKAGES=(libusb-1.0-0 libgl1 libegl1 libgomp1 libxrender1 libxext6 libx11-6 libxi6 libxkbcommon0
               libpango-1.0-0 libpangoft2-1.0-0 libharfbuzz-subset0 libglib2.0-0 fonts-dejavu-core
-              xvfb xauth poppler-utils)
+              xvfb xauth poppler-utils chromium)
 missing=()
 for pkg in "${DEB_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")
@@ -36,7 +37,10 @@ fi
 if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   echo "bootstrap: installing mirrorlidar and its dependencies into .venv"
   .venv/bin/python -m pip install -q --upgrade pip
-  .venv/bin/python -m pip install -q -e '.[dev,distributed]'
+  # setuptools prints an informational "Editable installation" notice for every editable
+  # install (the repository's folders shadow the package on purpose here); it is no warning
+  # about this project's packaging, so it is filtered by its exact text.
+  PYTHONWARNINGS="ignore:Editable installation" .venv/bin/python -m pip install -q -e '.[dev,distributed]'
   touch "$STAMP"
 fi
 .venv/bin/python -c "import open3d, gtsam, kiss_icp, toolkit" >/dev/null
