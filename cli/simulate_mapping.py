@@ -5,6 +5,8 @@ Registered into the `simulate` group by cli/simulate.py (modules named `simulate
 
 from __future__ import annotations
 
+import math
+
 import click
 
 from cli._stage import output_option
@@ -39,6 +41,10 @@ def command(seconds: float | None, waypoints: str | None, rpm: float, vlp16: boo
             raise InputError(f"--waypoints: expected 'x,y;x,y;...', got {waypoints!r}") from None
         if len(wp) < 2 or any(len(p) != 2 for p in wp):
             raise InputError("--waypoints: need at least two 'x,y' points")
+        if not all(math.isfinite(v) for p in wp for v in p):
+            raise InputError("--waypoints: coordinates must be finite numbers")
+        if any(a == b for a, b in zip(wp[:-1], wp[1:], strict=True)):
+            raise InputError("--waypoints: two consecutive points are the same (a segment of zero length)")
     bar = progress(iter(range(10**9)), desc="mapping dataset", unit="segment")
     ds = write_mapping_dataset(out, seed=seed, cfg=MappingDatasetConfig(waypoints=wp, seconds=seconds, rpm=rpm,
                                                                         vlp16=vlp16, pcap=pcap),

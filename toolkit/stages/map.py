@@ -126,11 +126,11 @@ def iter_sensor_chunks(cfg) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray
     """(points in the sensor frame, t, sweep angle) chunks of the lidar stream, filtered."""
     lid = cfg.lidar
     if lid.kind == "mirror":
-        from toolkit.io.calibration_file import load_calibration
         from toolkit.io.tables import iter_table_chunks
+        from toolkit.stages.project import checked_calibration
         from toolkit.stages.projection import project_chunk
 
-        calib = load_calibration(lid.calibration)
+        calib = checked_calibration(lid.calibration)
         row = 0
         for ch in iter_table_chunks(lid.points, columns=["t", "x", "y", "z", "angle"], chunk_rows=lid.chunk_rows):
             n = len(ch["t"])

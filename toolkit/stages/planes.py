@@ -126,9 +126,9 @@ def assign_nearest_station(features: list, positions: np.ndarray) -> list:
 
 def station_positions(path: Path, names: list[str] | None) -> np.ndarray:
     """Positions (K,3) of the stations of a calibration JSON (all, or the ones named)."""
-    from toolkit.io.calibration_file import load_calibration
+    from toolkit.stages.project import checked_calibration
 
-    calib = load_calibration(path)
+    calib = checked_calibration(path)
     use = names if names is not None else sorted(calib.stations)
     if not use:
         raise InputError(f"{path}: the calibration holds no station poses")

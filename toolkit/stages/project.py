@@ -123,8 +123,12 @@ def resolve_pose(calib: MirrorCalibration, station: str | None, pose: list[float
 
 
 def checked_calibration(path: Path) -> MirrorCalibration:
-    """`load_calibration` plus a finite check of the axis (NaN there would project every point to NaN)."""
-    calib = load_calibration(path)
+    """`load_calibration` plus a finite check of the axis (NaN there would project every point to
+    NaN) and a one-line error for a binary file given as the calibration."""
+    try:
+        calib = load_calibration(path)
+    except UnicodeDecodeError as exc:  # e.g. a PCD or GeoTIFF given as the calibration
+        raise InputError(f"{path}: not a calibration JSON (binary data at byte {exc.start})") from None
     for k, v in calib.axis.model_dump().items():
         if not math.isfinite(v):
             raise InputError(f"{path}: axis.{k}: must be a finite number (got {v!r})")
