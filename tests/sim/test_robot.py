@@ -1,4 +1,5 @@
-"""Robot simulation graded against its own truth: path, wheel odometry, AHRS noise, EKF."""
+"""Robot simulation graded against its own truth: path, wheel odometry, AHRS noise (the EKF
+that fuses them is tested in tests/odometry/test_ekf.py)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from toolkit.odometry import ekf_localization
 from toolkit.sim.robot import RobotNoise, ahrs, drive_path, wheel_odometry
 
 pytestmark = pytest.mark.slow  # drives and filters a long loop (~7 s)
@@ -19,7 +19,7 @@ def drive():
     truth = drive_path(WAYPOINTS, loop=True, seed=4)
     odom = wheel_odometry(truth, seed=4)
     imu = ahrs(truth, seed=4)
-    return truth, odom, imu, ekf_localization(odom, imu)
+    return truth, odom, imu
 
 
 def test_path_speed_stops_and_loop(drive):
@@ -42,7 +42,7 @@ def test_path_speed_stops_and_loop(drive):
 
 
 def test_wheel_odometry_scale_error(drive):
-    truth, odom, _, _ = drive
+    truth, odom, _ = drive
     noise = RobotNoise()
     moving = np.interp(odom.t, truth.trajectory.t, truth.speed) > 0.3
     v_true = np.interp(odom.t, truth.trajectory.t, truth.speed)
@@ -51,7 +51,7 @@ def test_wheel_odometry_scale_error(drive):
 
 
 def test_ahrs_roll_pitch_noise_static_and_dynamic(drive):
-    truth, _, imu, _ = drive
+    truth, _, imu = drive
     true_rot = Rotation.from_matrix(truth.trajectory.interpolate(imu.t)[:, :3, :3])
     err = (imu.orientation * true_rot.inv()).as_euler("ZYX", degrees=True)
     e_rp = np.concatenate([err[:, 1], err[:, 2]])
@@ -61,14 +61,3 @@ def test_ahrs_roll_pitch_noise_static_and_dynamic(drive):
     # yaw drifts by about 0.5 deg/min
     drift = abs(np.polyfit(imu.t / 60.0, err[:, 0], 1)[0])
     assert drift == pytest.approx(0.5, abs=0.15)
-
-
-def test_ekf_beats_wheel_odometry(drive):
-    truth, odom, imu, ekf = drive
-    e_ekf = np.linalg.norm(ekf.positions - truth.trajectory.interpolate(ekf.t)[:, :3, 3], axis=1)
-    e_odo = np.linalg.norm(odom.trajectory.positions - truth.trajectory.interpolate(odom.t)[:, :3, 3], axis=1)
-    assert e_ekf.max() < 0.6 < e_odo.max()
-    assert e_ekf.max() > 0.05  # the filter still drifts: mapping has something to correct
-    true_rot = Rotation.from_matrix(truth.trajectory.interpolate(ekf.t)[:, :3, :3])
-    att = (ekf.rotations * true_rot.inv()).as_rotvec()
-    assert np.degrees(np.linalg.norm(att, axis=1)).max() < 3.0
