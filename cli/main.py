@@ -89,10 +89,11 @@ def app(ctx: click.Context, debug: bool, verbose: int) -> None:
 
     \b
     Typical chain:
-      mirrorlidar simulate calibration --out sim/        # or use your own rig's logs
-      mirrorlidar calibrate sim/calib.yaml -o calib.json
-      mirrorlidar project sim/station1.csv --calibration calib.json --station s1 -o s1.ply
-      mirrorlidar evaluate planes --reference sim/gt.pcd --cloud s1.ply --features sim/features.yaml -o eval/
+      mirrorlidar simulate calibration -o sim/cal        # or use your own rig's logs
+      mirrorlidar calibrate sim/cal/calib.yaml -o calib.json
+      mirrorlidar project sim/cal/station1.csv --calibration calib.json --station s1 -o s1.ply
+      mirrorlidar evaluate planes --reference sim/cal/gt.pcd --cloud s1.ply --features sim/cal/features.yaml --stations-from calib.json --stations s1 -o eval/planes
+      (the README's tour goes on: sync, map, c2c, trajectory, dem, report)
     """
     ctx.ensure_object(dict)
     ctx.obj["debug"] = debug

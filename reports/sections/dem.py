@@ -89,6 +89,10 @@ def _gap_fill(ctx: Context, sec: Section, folder: Path, dem_path: Path | None, m
     """Fig. 22-like: the DEM's nodata cells filled with the system's points, cropped to the
     window that holds the filled cells so they are visible."""
     filled_path = folder / "dem_filled.tif"
+    if not filled_path.is_file():  # the stage's --fill-gaps file, wherever its config put it
+        fg = (ctx.stage_record(folder).get("config") or {}).get("fill_gaps")
+        if isinstance(fg, str):
+            filled_path = Path(fg) if Path(fg).is_absolute() else folder / fg
     if dem_path is None or not filled_path.is_file():
         return ""
     from toolkit.io.dem import read_dem
