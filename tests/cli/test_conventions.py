@@ -123,3 +123,8 @@ def test_evo_trajectory_options(tmp_path):
     assert res.exit_code == 0, res.output
     s = json.loads((tmp_path / "o" / "trajectory.json").read_text())
     assert s["alignment"] == "sim3" and s["ape"]["rmse"] < 1e-6 and s["scale"] == pytest.approx(0.5, rel=1e-6)
+
+
+def test_zero_length_waypoint_segment_is_refused(tmp_path):
+    code, lines = _err(["simulate", "mapping", "--waypoints", "1,1;1,1", "-o", tmp_path / "m"])
+    assert code == 2 and len(lines) == 1 and "zero length" in lines[0], lines

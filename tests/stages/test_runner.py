@@ -240,3 +240,9 @@ def test_empty_statistics_are_refused_by_the_runner(tmp_path):
     assert not (tmp_path / "o").exists()
     res = execute(_Cfg(output=tmp_path / "o", allow_empty=True), lambda tmp: _Res(_Cfg(), {"count": 0}))
     assert res.warnings and (tmp_path / "o" / "stage.json").is_file()
+
+
+def test_a_binary_file_as_calibration_is_one_line(tmp_path, log):
+    pcd = tmp_path / "gt.pcd"
+    pcd.write_bytes(b"# .PCD v0.7\nVERSION 0.7\nDATA binary\n" + bytes(range(128, 256)))
+    _one_line_error(_cli("project", log, "--calibration", pcd, "-o", tmp_path / "p.ply"), "not a calibration JSON")
