@@ -158,3 +158,15 @@ def test_honest_laz_still_reads(tmp_path):
     write_cloud(p, xyz)
     c = read_cloud(p)
     assert len(c) == 2500 and np.abs(c.xyz - xyz).max() < 1e-4
+
+
+def test_e57_record_count_is_checked_before_pye57_allocates(tmp_path, monkeypatch):
+    # a lying recordCount cannot be written without redoing E57's per-page CRCs, so the header
+    # pye57 reports is made to lie instead
+    import pye57
+
+    p = tmp_path / "s.e57"
+    write_cloud(p, np.random.default_rng(3).uniform(0, 5, (200, 3)))
+    monkeypatch.setattr(pye57.ScanHeader, "point_count", property(lambda self: 10**9))
+    with pytest.raises(InputError, match=r"s.e57: E57 scan 0 of 1000000000 points .* needs 125000000 bytes"):
+        read_cloud(p)

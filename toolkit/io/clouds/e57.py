@@ -9,7 +9,7 @@ import numpy as np
 import pye57
 
 from toolkit.errors import InputError
-from toolkit.io.clouds.base import Cloud, first_line
+from toolkit.io.clouds.base import Cloud, check_claim, check_points, first_line
 
 log = logging.getLogger(__name__)
 
@@ -22,8 +22,15 @@ def read(path: Path) -> Cloud:
     try:
         xyzs, fields = [], {}
         per_scan: list[dict[str, np.ndarray]] = []
+        size = path.stat().st_size
         for i in range(e57.scan_count):
             hdr = e57.get_header(i)
+            # pye57 allocates every field's array from the XML's recordCount before decoding, so
+            # the count is checked first: a varying coordinate costs at least one bit a point in
+            # E57's bit-packed streams, so a file of B bytes holds at most 8·B points
+            check_points(path, hdr.point_count, f"E57 scan {i} recordCount")
+            check_claim(path, f"E57 scan {i} of {hdr.point_count} points (1 bit a point at least)",
+                        (hdr.point_count + 7) // 8, size, 0)
             has = set(hdr.point_fields)
             data = e57.read_scan(
                 i,
