@@ -104,3 +104,29 @@ def test_truncated_tail_is_ignored(tmp_path):
     p.write_bytes(data[:-5])
     n = sum(len(b) for b in iter_udp_batches(p))
     assert n == 9
+
+
+@pytest.mark.parametrize("chunk", [1 << 12, 1 << 16, 8 << 20])
+def test_pcapng_skips_a_big_foreign_block_at_any_chunk_size(tmp_path, chunk):
+    import struct
+
+    from tests.helpers.synth import make_capture, pcap_to_pcapng
+
+    make_capture(tmp_path / "k.pcap", seconds=0.3, seed=1)
+    pcap_to_pcapng(tmp_path / "k.pcap", tmp_path / "k.pcapng", sections=2)
+    data = (tmp_path / "k.pcapng").read_bytes()
+    p = 0
+    for _ in range(100):
+        p += struct.unpack_from("<I", data, p + 4)[0]
+    n = 12 + (3 << 20)
+    (tmp_path / "big.pcapng").write_bytes(data[:p] + struct.pack("<II", 0x40000BAD, n) + bytes(3 << 20)
+                                          + struct.pack("<I", n) + data[p:])
+
+    def payloads(f, c):
+        return [(b.host_time[i], b.payload(i)) for b in iter_udp_batches(f, chunk_bytes=c) for i in range(len(b))]
+
+    assert payloads(tmp_path / "big.pcapng", chunk) == payloads(tmp_path / "k.pcapng", 1 << 20)
+    classic = payloads(tmp_path / "k.pcap", 1 << 20)  # the same datagrams and times as the classic pcap
+    ng = payloads(tmp_path / "k.pcapng", chunk)
+    assert [x[1] for x in ng] == [x[1] for x in classic]
+    np.testing.assert_allclose([x[0] for x in ng], [x[0] for x in classic], rtol=0, atol=1e-6)
