@@ -108,13 +108,13 @@ class SolverConfig(_Strict):
     heading_range_deg: float = Field(45.0, ge=0.0, le=180.0, description="headings searched ± this about the given one")
     search_radius_m: list[float] = Field(default_factory=lambda: [2.0, 1.0, 0.5, 0.25, 0.12],
                                          description="ICP radius schedule of each pose hypothesis")
-    global_voxel_m: float = Field(0.3, gt=0.0, description="voxel of the FPFH + RANSAC registration (no pose)")
+    global_voxel_m: float = Field(0.5, gt=0.0, description="voxel of the FPFH + RANSAC registration (no pose)")
     global_trials: int = Field(4, ge=1, le=50, description="independent RANSAC runs (hypotheses) per station")
     min_points: int = Field(2000, ge=10, description="fewer usable points in a station is an error")
     min_angle_coverage: float = Field(0.75, ge=0.0, le=1.0, description="share of 10° mirror-angle bins a station must fill")
-    min_inlier_share: float = Field(0.5, ge=0.0, le=1.0,
+    min_inlier_share: float = Field(0.8, ge=0.0, le=1.0,
                                     description="below this share of points within the last radius: a wrong basin (error)")
-    warn_inlier_share: float = Field(0.7, ge=0.0, le=1.0, description="below this: a warning")
+    warn_inlier_share: float = Field(0.9, ge=0.0, le=1.0, description="below this: a warning")
     max_condition: float = Field(1e12, gt=1.0, description="scaled normal equations beyond this condition: undetermined (error)")
     warn_condition: float = Field(1e8, gt=1.0, description="... beyond this: weak (warning)")
 

@@ -29,11 +29,14 @@ from toolkit.calibration.pose_search import (
     InitialSearch,
     PoseSearch,
     StationSample,
+    distinct_best,
     joint_search,
+    merge_searches,
     rough_pose_global,
 )
 from toolkit.geometry.mirror import nominal_mirror_plane
 from toolkit.geometry.se3 import transform_points
+from toolkit.geometry.tait_bryan import pose_from_tait_bryan
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +44,7 @@ SEARCH_VOXEL_M = 0.15
 SAMPLE_ROWS = 20000  # raw rows per station kept for the searches (a random subset)
 CHECK_RADIUS_M = 0.3  # a given pose is trusted when this share of points is within this radius ...
 CHECK_SHARE = 0.8  # ... of the ground truth with the initial mirror
+GLOBAL_CANDIDATES = 4  # distinct global-registration results carried into the joint search
 
 
 @dataclass
@@ -105,11 +109,24 @@ def search_calibration_poses(ctx: SearchContext, samples: list[StationSample], m
     for st in samples:
         if st.pose is not None:
             continue
-        cands = list(np.radians(grid)) if known_az is None else [known_az - np.radians(step), known_az,
-                                                                 known_az + np.radians(step)]
-        search, az = rough_pose_global(ctx.gt, ctx.target, st, cloud_at, cands, search_radii(solver)[:-1],
-                                       seed=solver.seed)
+        # the first station without a pose scans the azimuth grid (one RANSAC each); the others
+        # register at the azimuth found, with `global_trials` RANSAC seeds
+        radii = search_radii(solver)[:-1]
+        if known_az is None:  # one RANSAC per azimuth, then more seeds at the three best azimuths
+            search, az = rough_pose_global(ctx.gt, ctx.target, st, cloud_at, list(np.radians(grid)), radii,
+                                           seed=solver.seed)
+            best_az = [np.radians(grid[i]) for i in np.argsort(-search.scores)[:3]]
+            more, az2 = rough_pose_global(ctx.gt, ctx.target, st, cloud_at, best_az, radii, seed=solver.seed + 1,
+                                          trials=max(1, solver.global_trials - 1))
+            search = merge_searches(search, more)
+            az = az if search.best < len(grid) else az2
+        else:
+            search, az = rough_pose_global(ctx.gt, ctx.target, st, cloud_at, [known_az], radii,
+                                           seed=solver.seed, trials=solver.global_trials)
         st.pose = search.pose
+        # a garage of pillars repeats itself: the runners-up that ended elsewhere stay candidates
+        T_final = np.array([pose_from_tait_bryan(v) for v in search.final])
+        st.alternatives = [T_final[i] for i in distinct_best(T_final, search.scores, GLOBAL_CANDIDATES)[1:]]
         known_az = az if known_az is None else known_az
         globals_[st.name] = search
         log.info("station %s: global registration, best inlier share %.3f (margin %.3f)", st.name,
@@ -133,8 +150,10 @@ def search_validation_pose(ctx: SearchContext, sample: StationSample, params: Mi
     g = None
     if sample.pose is None:
         g, _ = rough_pose_global(ctx.gt, ctx.target, sample, cloud_at, [None], search_radii(solver)[:-1],
-                                 seed=solver.seed)
+                                 seed=solver.seed, trials=solver.global_trials)
         sample.pose = g.pose
+        T_final = np.array([pose_from_tait_bryan(v) for v in g.final])
+        sample.alternatives = [T_final[i] for i in distinct_best(T_final, g.scores, GLOBAL_CANDIDATES)[1:]]
     out = joint_search(ctx.gt, [sample], cloud_at, None, solver.heading_step_deg,
                        solver.heading_range_deg if g is None else 45.0, search_radii(solver))
     if g is not None:

@@ -97,12 +97,12 @@ def check_station(name: str, raw: np.ndarray, theta: np.ndarray, usable: np.ndar
     if spread < np.radians(1.0):
         raise InputError(f"station {name}: the mirror angle never changes (spread {np.degrees(spread):.3f}°): "
                          "a stuck encoder or a log without angles")
-    if cover < min_coverage:
-        raise InputError(f"station {name}: mirror angles cover only {cover:.0%} of the circle "
-                         f"(at least {min_coverage:.0%} needed); is the encoder stuck or the capture too short?")
     if back > MAX_BACKWARD_SHARE:
         raise InputError(f"station {name}: {back:.0%} of the angle steps run against the spin; the encoder "
                          "angle is read or unwrapped wrongly (direction, counts per revolution)")
+    if cover < min_coverage:
+        raise InputError(f"station {name}: mirror angles cover only {cover:.0%} of the circle "
+                         f"(at least {min_coverage:.0%} needed); is the encoder stuck or the capture too short?")
     if cover < 1.0 and n_harmonics:
         report.warn(f"station {name}: mirror angles cover {cover:.0%} of the circle; encoder harmonics are "
                     "weakly determined")

@@ -34,7 +34,7 @@ import numpy as np
 
 from toolkit.calibration.correspondences import KD_WORKERS, GroundTruth
 from toolkit.geometry.se3 import exp_so3
-from toolkit.geometry.tait_bryan import tait_bryan_from_pose
+from toolkit.geometry.tait_bryan import pose_from_tait_bryan, tait_bryan_from_pose
 
 log = logging.getLogger(__name__)
 
@@ -155,7 +155,7 @@ class FeatureTarget:
     def build(cls, points: np.ndarray, voxel_m: float) -> FeatureTarget:
         return cls(voxel_m, *_fpfh(points, voxel_m))
 
-    def register(self, livox_points: np.ndarray, seed: int = 0, iterations: int = 50000) -> np.ndarray:
+    def register(self, livox_points: np.ndarray, seed: int = 0, iterations: int = 20000) -> np.ndarray:
         """Open3D FPFH + RANSAC of a Livox-frame cloud against the ground truth: a (4,4) pose."""
         import open3d as o3d
 
@@ -168,6 +168,28 @@ class FeatureTarget:
             [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(dist)],
             reg.RANSACConvergenceCriteria(iterations, 0.999))
         return np.asarray(res.transformation).copy()
+
+
+def merge_searches(a: PoseSearch, b: PoseSearch) -> PoseSearch:
+    """One search holding the hypotheses of both (same station and method)."""
+    T = np.array([pose_from_tait_bryan(v) for v in np.concatenate([a.final, b.final])])
+    T0 = np.array([pose_from_tait_bryan(v) for v in np.concatenate([a.initial, b.initial])])
+    return choose(a.station, a.method, T0, T, np.concatenate([a.scores, b.scores]), a.seconds + b.seconds)
+
+
+def distinct_best(final: np.ndarray, scores: np.ndarray, k: int, same_m: float = 0.5,
+                  same_deg: float = 10.0) -> list[int]:
+    """Indices of up to `k` best-scoring hypotheses that ended at different poses."""
+    picked: list[int] = []
+    for i in np.argsort(-scores):
+        if len(picked) == k:
+            break
+        dt = [np.linalg.norm(final[i, :3, 3] - final[j, :3, 3]) for j in picked]
+        da = [np.degrees(np.arccos(np.clip((np.trace(final[i, :3, :3].T @ final[j, :3, :3]) - 1) / 2, -1, 1)))
+              for j in picked]
+        if all(not (t < same_m and a < same_deg) for t, a in zip(dt, da, strict=True)):
+            picked.append(int(i))
+    return picked
 
 
 def choose(station: str, method: str, initial: np.ndarray, final: np.ndarray, scores: np.ndarray,
@@ -193,6 +215,7 @@ class StationSample:
     raw: np.ndarray
     theta: np.ndarray
     pose: np.ndarray | None
+    alternatives: list[np.ndarray] = field(default_factory=list)  # other rough poses to try (global search)
 
 
 @dataclass
@@ -223,19 +246,24 @@ def _wrap_deg(a: np.ndarray) -> np.ndarray:
 
 
 def rough_pose_global(gt: GroundTruth, target: FeatureTarget, sample: StationSample, cloud_at: Callable,
-                      azimuths_rad: list[float | None], radii: list[float], seed: int = 0) -> tuple[PoseSearch, float | None]:
-    """No pose: FPFH + RANSAC of the station's cloud projected at each candidate azimuth, each
-    result refined by ICP (on that azimuth's cloud) and scored by its inlier share. Returns the
-    search and the azimuth of the best hypothesis (a rough pose for the joint search)."""
+                      azimuths_rad: list[float | None], radii: list[float], seed: int = 0,
+                      trials: int = 1) -> tuple[PoseSearch, float | None]:
+    """No pose: FPFH + RANSAC (`trials` seeds) of the station's cloud projected at each candidate
+    azimuth, each result refined by ICP (on that azimuth's cloud) and scored by its inlier share.
+    Returns the search and the azimuth of the best hypothesis (a rough pose for the joint search)."""
     t0 = time.perf_counter()
-    hyps, clouds = [], []
+    hyps, clouds, az_of = [], [], []
     for k, a in enumerate(azimuths_rad):
-        hyps.append(target.register(cloud_at(a, sample.raw, sample.theta), seed + k))
-        clouds.append(cloud_at(a, sample.raw[:FINE_POINTS], sample.theta[:FINE_POINTS]))
+        full = cloud_at(a, sample.raw, sample.theta)
+        fine = cloud_at(a, sample.raw[:FINE_POINTS], sample.theta[:FINE_POINTS])
+        for j in range(trials):
+            hyps.append(target.register(full, seed + 1000 * j + k))
+            clouds.append(fine)
+            az_of.append(a)
     H = np.stack(hyps)
     T, sh = batch_icp(gt, np.stack(clouds), H, radii, iterations=5)
     search = choose(sample.name, "global", H, T, sh, time.perf_counter() - t0)
-    return search, azimuths_rad[search.best]
+    return search, az_of[search.best]
 
 
 def joint_search(gt: GroundTruth, samples: list[StationSample], cloud_at: Callable,
@@ -257,7 +285,8 @@ def joint_search(gt: GroundTruth, samples: list[StationSample], cloud_at: Callab
     coarse: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     table = np.zeros((len(grid), len(samples)))
     for s, st in enumerate(samples):
-        H = heading_hypotheses(st.pose, heading_step_deg, heading_range_deg)
+        H = np.concatenate([heading_hypotheses(P, heading_step_deg, heading_range_deg)
+                            for P in [st.pose, *st.alternatives]])
         Q = np.stack([cloud_at(None if fixed else np.radians(a), st.raw[:COARSE_POINTS], st.theta[:COARSE_POINTS])
                       for a in grid])  # (A,M,3): one cloud per azimuth
         T, sh = batch_icp(gt, np.repeat(Q, len(H), axis=0), np.tile(H, (len(grid), 1, 1)), coarse_r, iterations=5)
