@@ -84,7 +84,7 @@ class TrajectorySection(_Strict):
 class MappingSection(_Strict):
     """Submaps, NDT candidates and the factor graph."""
 
-    submap_distance_m: float = Field(1.5, gt=0.0)
+    submap_distance_m: float = Field(1.5, ge=0.05, le=1000.0)  # below 5 cm a submap holds a few points only
     submap_voxel_m: float = Field(0.05, ge=0.0)
     ndt_voxel_m: list[float] = Field(default_factory=lambda: [2.0, 1.0], min_length=1)
     ndt_source_downsample_m: float = Field(0.5, gt=0.0)

@@ -22,6 +22,7 @@ from collections.abc import Callable
 import numpy as np
 
 from toolkit.geometry.trajectory import Trajectory
+from toolkit.mapping.gicp import GicpOptions, match_gicp
 from toolkit.mapping.graph import GraphOptions, GraphResult, optimize_graph
 from toolkit.mapping.ndt import NdtMatch, NdtOptions, match_ndt
 from toolkit.mapping.submaps import Submap
@@ -48,6 +49,14 @@ class MappingOptions:
     ahrs_window: bool = True
     ahrs_correlation_s: float = 2.0
     accel_sigma_floor_deg: float = 0.02
+    matcher: str = "ndt"  # or "gicp" (toolkit.mapping.gicp), the finer matcher for single scans
+    gicp: GicpOptions = GicpOptions()
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.submap_distance_m) and self.submap_distance_m > 0):
+            raise ValueError(f"mapping.submap_distance_m: must be a positive number, got {self.submap_distance_m}")
+        if self.matcher not in ("ndt", "gicp"):
+            raise ValueError(f"mapping.matcher: ndt or gicp, got {self.matcher!r}")
 
 
 @dataclasses.dataclass
@@ -109,6 +118,10 @@ def _match_pairs(submaps: list[Submap], estimate: np.ndarray, pairs, kind: str,
     it = progress(pairs, total=len(pairs), desc=f"NDT {kind}", unit="pair") if progress else pairs
     for i, j in it:
         init = np.linalg.inv(estimate[i]) @ estimate[j]
+        if options.matcher == "gicp":
+            g = options.gicp.downsample_m
+            out.append(match_gicp(submaps[i].cloud(g), submaps[j].cloud(g), init, options.gicp, i=i, j=j, kind=kind))
+            continue
         out.append(match_ndt(submaps[i].cloud(options.ndt.target_downsample_m),
                              submaps[j].cloud(options.ndt.source_downsample_m), init, options.ndt, i=i, j=j, kind=kind))
     return out
@@ -221,13 +234,16 @@ def accelerometer_gravity(t_imu: np.ndarray, specific_force: np.ndarray, traject
 def build_map(submaps: list[Submap], attitude: Trajectory | None = None,
               options: MappingOptions = MappingOptions(), progress: Callable | None = None,
               trajectory: Trajectory | None = None,
-              accelerometer: tuple[np.ndarray, np.ndarray] | None = None) -> MappingResult:
+              accelerometer: tuple[np.ndarray, np.ndarray] | None = None,
+              odometry_poses: np.ndarray | None = None) -> MappingResult:
     """Run NDT candidates and the factor graph over `submaps` (§5, Fig. 13).
 
     `attitude`: the AHRS source of the roll/pitch priors; with the unwarping `trajectory` given,
     each node's prior is the AHRS averaged over the node's span (`windowed_gravity`), otherwise
     the sample at the node's start. `accelerometer` (t, specific force (N,3) in the body frame),
     with `trajectory`, replaces `attitude` as the tilt source (`accelerometer_gravity`).
+    `odometry_poses` (N,4,4): the poses whose relative motions are the odometry factors (e.g.
+    rough prior poses per scan); by default the submaps' own poses (the initial guess).
     """
     if len(submaps) < 2:
         raise ValueError(f"mapping needs at least 2 submaps, got {len(submaps)}")
@@ -247,17 +263,18 @@ def build_map(submaps: list[Submap], attitude: Trajectory | None = None,
     pairs = consecutive_pairs(len(submaps), options.ndt_consecutive_skip)
     matches = _match_pairs(submaps, initial, pairs, "consecutive", options, progress)
     t1 = time.perf_counter()
-    first = optimize_graph(initial, initial, matches, gravity, options.graph, g_sigma)
+    odom = initial if odometry_poses is None else np.asarray(odometry_poses, dtype=np.float64)
+    first = optimize_graph(initial, odom, matches, gravity, options.graph, g_sigma)
     matched = submaps
     for _ in range(options.refine_passes):
         matched = redeskew(submaps, initial, first.poses)
         matches = _match_pairs(matched, first.poses, pairs, "consecutive", options, progress)
-        first = optimize_graph(first.poses, initial, matches, gravity, options.graph, g_sigma)
+        first = optimize_graph(first.poses, odom, matches, gravity, options.graph, g_sigma)
     t2 = time.perf_counter()
     loops = _match_pairs(matched, first.poses, loop_candidates(first.poses, options), "loop", options, progress)
     t3 = time.perf_counter()
     matches = matches + loops
-    final = optimize_graph(first.poses, initial, matches, gravity, options.graph, g_sigma)
+    final = optimize_graph(first.poses, odom, matches, gravity, options.graph, g_sigma)
     t4 = time.perf_counter()
     n_acc = sum(m.accepted for m in matches)
     log.info("mapping: %d nodes, %d NDT candidates (%d accepted, %d loop accepted)", len(submaps), len(matches),

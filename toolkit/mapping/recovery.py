@@ -54,12 +54,15 @@ class RecoveryOptions:
     max_points_per_voxel: int = 20
     initial_threshold_m: float = 2.0
     min_motion_m: float = 0.1
-    inlier_m: float = 0.3
-    min_fitness: float = 0.55
+    inlier_m: float = 0.5
+    min_fitness: float = 0.6
     max_correction_m: float = 1.0
     max_correction_deg: float = 10.0
     heading_hypotheses_deg: tuple[float, ...] = (0, 15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 135, -135, 180)
     coarse_m: float = 2.0
+    coarse_points: int = 800
+    coarse_iterations: int = 30
+    refine_best: int = 3
     ambiguity_margin: float = 0.05
     distinct_m: float = 1.0
     distinct_deg: float = 5.0
@@ -171,6 +174,8 @@ class CheckedOdometry:
         self.local_map = VoxelHashMap(voxel_size=o.voxel_m, max_distance=o.max_range_m,
                                       max_points_per_voxel=o.max_points_per_voxel)
         self.registration = Registration(max_num_iterations=500, convergence_criterion=1e-4, max_num_threads=0)
+        self.coarse_registration = Registration(max_num_iterations=o.coarse_iterations, convergence_criterion=1e-3,
+                                                max_num_threads=0)
         self.threshold = kiss_icp_pybind._AdaptiveThreshold(initial_threshold=o.initial_threshold_m,
                                                             min_motion_th=o.min_motion_m, max_range=o.max_range_m)
         self.last_pose = np.eye(4) if initial_pose is None else np.asarray(initial_pose, dtype=np.float64)
@@ -189,9 +194,11 @@ class CheckedOdometry:
         frame = voxel_down_sample(p, self.options.voxel_m * 0.5)
         return frame, voxel_down_sample(frame, self.options.voxel_m * 1.5)
 
-    def align(self, source: np.ndarray, guess: np.ndarray, max_distance: float, kernel: float) -> np.ndarray:
+    def align(self, source: np.ndarray, guess: np.ndarray, max_distance: float, kernel: float,
+              coarse: bool = False) -> np.ndarray:
         """KISS-ICP's robust ICP of `source` (sensor frame) against the local map from `guess`."""
-        return self.registration.align_points_to_map(points=source, voxel_map=self.local_map, initial_guess=guess,
+        reg = self.coarse_registration if coarse else self.registration
+        return reg.align_points_to_map(points=source, voxel_map=self.local_map, initial_guess=guess,
                                                      max_correspondance_distance=max_distance, kernel=kernel)
 
     def fitness(self, source: np.ndarray, pose: np.ndarray) -> float:
@@ -224,12 +231,19 @@ class CheckedOdometry:
         moved[:3, 3] = prediction[:3, 3]
         if np.linalg.norm(moved[:3, 3] - self.last_pose[:3, 3]) > 0.5 * o.inlier_m:
             starts.append(moved)
-        results = []
+        # coarse: every hypothesis on a subsample with a few iterations; fine: the best few only
+        sub = source[:: max(1, len(source) // o.coarse_points)]
+        coarse = []
         for base in starts:
             for h in o.heading_hypotheses_deg:
-                T = self.align(source, _yaw(base, h), o.coarse_m, o.coarse_m / 3.0)
-                T = self.align(source, T, fine, fine / 3.0)
-                results.append((self.fitness(source, T), T))
+                T = self.align(sub, _yaw(base, h), o.coarse_m, o.coarse_m / 3.0, coarse=True)
+                coarse.append((self.fitness(sub, T), T))
+        coarse.sort(key=lambda r: -r[0])
+        results = []
+        for _, T in coarse[:o.refine_best]:
+            T = self.align(source, T, o.coarse_m, o.coarse_m / 3.0)
+            T = self.align(source, T, fine, fine / 3.0)
+            results.append((self.fitness(source, T), T))
         best = self._consistent(results)
         if best is not None:
             return "hypotheses", best[1], best[0]

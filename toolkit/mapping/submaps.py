@@ -18,6 +18,9 @@ from toolkit.geometry.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
 
+#: at most this many submaps per run (each is a factor-graph node with NDT candidates)
+MAX_NODES = 100_000
+
 
 @dataclasses.dataclass
 class Submap:
@@ -45,9 +48,12 @@ class Submap:
 
 def node_times(trajectory: Trajectory, distance_m: float) -> np.ndarray:
     """Times at which the travelled distance crosses 0, D, 2D, … (the submap starts)."""
-    if distance_m <= 0:
-        raise ValueError("submap distance must be positive")
+    if not (np.isfinite(distance_m) and distance_m > 0):
+        raise ValueError(f"submap distance must be a positive number, got {distance_m}")
     d = trajectory.travelled_distance()
+    if d[-1] / distance_m > MAX_NODES:  # issue 18: 1e-6 m asked for 3.65 GB before failing
+        raise ValueError(f"submap distance {distance_m} m over a {d[-1]:.1f} m path gives "
+                         f"{d[-1] / distance_m:.3g} submaps (limit {MAX_NODES}); use a larger mapping.submap_distance_m")
     marks = np.arange(0.0, d[-1], distance_m)
     # first knot where d >= mark; interpolate inside the step for a continuous start time
     i = np.clip(np.searchsorted(d, marks, side="left"), 1, len(d) - 1)

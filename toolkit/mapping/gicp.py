@@ -1,0 +1,61 @@
+"""Generalized-ICP candidate factors (Open3D `registration_generalized_icp`), the fine alternative
+to NDT for whole scans (issue 16: "NDT, or GICP if shown better on the same data").
+
+NDT's 1–2 m voxels blur a single multi-beam scan's sparse rings; GICP matches each point's
+local plane (covariance) instead, coarse to fine over `max_distance_m`. The result is an
+`NdtMatch` (same judgement, information matrix and graph.json record as NDT), so the factor
+graph does not care which matcher made a factor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from toolkit.mapping.ndt import NdtMatch, NdtOptions, _angle_deg, _information
+
+
+@dataclasses.dataclass(frozen=True)
+class GicpOptions:
+    """GICP candidate matching options."""
+
+    downsample_m: float = 0.2
+    max_distance_m: tuple[float, ...] = (1.5, 0.6, 0.25)
+    max_iterations: int = 60
+    min_fitness: float = 0.3
+    max_correction_m: float = 2.0
+    max_correction_deg: float = 10.0
+    info_distance_m: float = 0.3
+    info_points: int = 1500
+
+
+def match_gicp(target, source, initial: np.ndarray, options: GicpOptions = GicpOptions(),
+               i: int = -1, j: int = -1, kind: str = "consecutive") -> NdtMatch:
+    """Register Open3D cloud `source` (node j) onto `target` (node i) from `initial` (i←j)."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    T = np.asarray(initial, dtype=np.float64)
+    res = None
+    for dist in options.max_distance_m:
+        res = reg.registration_generalized_icp(
+            source, target, float(dist), T, reg.TransformationEstimationForGeneralizedICP(),
+            reg.ICPConvergenceCriteria(max_iteration=options.max_iterations))
+        T = np.asarray(res.transformation)
+    corr = np.linalg.inv(initial) @ T
+    bounded = (np.linalg.norm(corr[:3, 3]) <= options.max_correction_m
+               and _angle_deg(corr) <= options.max_correction_deg)
+    converged = bool(bounded and np.all(np.isfinite(T)))
+    fitness = float(res.fitness) if res is not None else 0.0
+    accepted = converged and fitness >= options.min_fitness
+    reason = "ok" if accepted else ("correction too large" if not converged
+                                    else f"fitness {fitness:.3f} < {options.min_fitness}")
+    info = np.zeros((6, 6))
+    if accepted:
+        info = _information(source, target, T, NdtOptions(info_distance_m=options.info_distance_m,
+                                                          info_points=options.info_points))
+        if not np.all(np.isfinite(info)) or np.linalg.matrix_rank(info) < 6:
+            accepted, reason, info = False, "degenerate information", np.zeros((6, 6))
+    return NdtMatch(i, j, kind, np.asarray(initial, dtype=np.float64), T, fitness,
+                    float(res.inlier_rmse) if res is not None else float("nan"), converged, accepted, reason, info)

@@ -1,0 +1,123 @@
+"""Mapping a sequence of whole scans (a scan folder, KITTI-style sequence or bag): checked
+odometry → one node per scan → GICP/NDT between consecutive scans and loop closures by
+proximity → factor graph (paper §5, Fig. 13, on any input; issue 16).
+
+Rough prior poses per scan (`priors`, e.g. `--initial-poses`) are the odometry's motion model
+and the graph's odometry factors (with `MappingOptions.graph` sigmas); without them the checked
+odometry's own poses are. Frames the odometry could not register get no node: their pose in the
+output trajectory is the odometry's prediction, marked failed in the health records.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from toolkit.geometry.trajectory import Trajectory
+from toolkit.mapping.pipeline import MappingOptions, MappingResult, build_map
+from toolkit.mapping.recovery import OdometryResult, RecoveryOptions, checked_odometry
+from toolkit.mapping.submaps import Submap, _first_per_voxel
+
+log = logging.getLogger(__name__)
+
+#: scan mapping defaults: GICP between single scans, loose odometry factors (rough priors)
+SCAN_GRAPH_DEFAULTS = dict(odom_sigma_m_per_m=0.1, odom_sigma_m_min=0.1, odom_sigma_deg_per_m=1.0,
+                           odom_sigma_deg_min=1.0)
+
+
+def scan_mapping_options(**overrides) -> MappingOptions:
+    """`MappingOptions` for whole scans: GICP matcher, one node per scan, loose odometry sigmas."""
+    from toolkit.mapping.graph import GraphOptions
+
+    base = dict(matcher="gicp", submap_voxel_m=0.1, ndt_consecutive_skip=2, loop_radius_m=6.0,
+                loop_min_separation_m=15.0, loop_stride=1, ahrs_priors=False,
+                graph=GraphOptions(**SCAN_GRAPH_DEFAULTS))
+    base.update(overrides)
+    return MappingOptions(**base)
+
+
+@dataclasses.dataclass
+class ScanMappingResult:
+    """Odometry (with health), the graph result over the registered scans, the final poses."""
+
+    odometry: OdometryResult
+    nodes: np.ndarray  # scan index of each graph node
+    graph: MappingResult
+    trajectory: Trajectory  # one pose per scan (optimised where the scan is a node)
+    submaps: list[Submap]
+
+
+def map_scans(frames: Sequence[tuple[np.ndarray, float]], priors: np.ndarray | None = None,
+              options: MappingOptions | None = None, odometry: RecoveryOptions = RecoveryOptions(),
+              progress: Callable | None = None) -> ScanMappingResult:
+    """Map whole scans `frames[k] -> (points (N,3) sensor frame, t)` (see the module docstring).
+
+    Each scan is read twice (odometry, then nodes), so a long folder is never held whole beyond
+    the nodes' voxelised points (`options.submap_voxel_m`).
+    """
+    opts = scan_mapping_options() if options is None else options
+    n = len(frames)
+    odo = checked_odometry((frames[k] for k in range(n)), odometry, priors=priors, progress=progress, total=n)
+    good = np.array([h.accepted for h in odo.health])
+    nodes = np.flatnonzero(good)
+    if len(nodes) < 2:
+        raise ValueError(f"mapping: only {len(nodes)} of {n} scans registered; need at least 2 ({odo.summary()})")
+    subs = []
+    it = progress(nodes, total=len(nodes), desc="nodes", unit="scan") if progress else nodes
+    for node_id, k in enumerate(it):
+        pts, t = frames[int(k)]
+        r = np.linalg.norm(pts, axis=1)
+        pts = pts[(r >= odometry.min_range_m) & (r <= odometry.max_range_m)]
+        if opts.submap_voxel_m > 0 and len(pts):
+            pts = pts[_first_per_voxel(pts, opts.submap_voxel_m)]
+        subs.append(Submap(node_id, float(t), odo.trajectory.poses[k].copy(), pts.astype(np.float32),
+                           np.full(len(pts), float(t))))
+    odom_poses = None if priors is None else np.asarray(priors, dtype=np.float64)[nodes]
+    res = build_map(subs, None, opts, progress=progress, odometry_poses=odom_poses)
+    poses = odo.trajectory.poses.copy()
+    poses[nodes] = res.poses
+    # frames left out: moved with the correction of the node before them
+    for k in np.flatnonzero(~good):
+        prev = nodes[nodes < k]
+        if len(prev):
+            j = int(np.flatnonzero(nodes == prev[-1])[0])
+            poses[k] = res.poses[j] @ np.linalg.inv(res.initial_poses[j]) @ poses[k]
+    log.info("scan mapping: %d scans, %d nodes, %s", n, len(nodes), odo.summary())
+    return ScanMappingResult(odo, nodes, res, Trajectory(odo.trajectory.t, poses), subs)
+
+
+def pairwise_corrections(clouds: Sequence, poses: np.ndarray, pairs: Sequence[tuple[int, int]],
+                         max_distance_m: tuple[float, ...] = (1.0, 0.5, 0.2, 0.1)) -> np.ndarray:
+    """Self-consistency of a map (issue 16): for each overlapping pair (i, j), the correction
+    (metres, degrees) a fine coarse-to-fine point-to-plane ICP (Open3D) still applies to the
+    relative pose i←j of `poses`. `clouds` are Open3D clouds with normals, in their scan frames."""
+    import open3d as o3d
+    from scipy.spatial.transform import Rotation
+
+    reg = o3d.pipelines.registration
+    out = []
+    for i, j in pairs:
+        init = np.linalg.inv(poses[i]) @ poses[j]
+        T = init
+        for d in max_distance_m:
+            T = np.asarray(reg.registration_icp(clouds[j], clouds[i], float(d), T,
+                                                reg.TransformationEstimationPointToPlane(),
+                                                reg.ICPConvergenceCriteria(max_iteration=50)).transformation)
+        c = np.linalg.inv(init) @ T
+        out.append((np.linalg.norm(c[:3, 3]), np.degrees(Rotation.from_matrix(c[:3, :3]).magnitude())))
+    return np.asarray(out, dtype=np.float64).reshape(-1, 2)
+
+
+def overlapping_pairs(poses: np.ndarray, radius_m: float = 10.0, max_index_gap: int | None = None
+                      ) -> list[tuple[int, int]]:
+    """Pairs (i, j), i < j, of scans whose positions are within `radius_m`."""
+    from scipy.spatial import cKDTree
+
+    p = poses[:, :3, 3]
+    pairs = sorted(cKDTree(p).query_pairs(radius_m))
+    if max_index_gap is not None:
+        pairs = [(i, j) for i, j in pairs if j - i <= max_index_gap]
+    return pairs
