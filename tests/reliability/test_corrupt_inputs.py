@@ -340,7 +340,7 @@ def test_project_failure_keeps_earlier_output(tmp_path, calib_json):
     bad = tmp_path / "bad.csv"
     bad.write_text(log.read_text() + "1,2\n")
     assert_input_error(run("project", bad, "--calibration", calib_json, "-o", out), "bad.csv", "line 52")
-    assert out.read_bytes() == before and outputs(tmp_path) == ["out.ply"]
+    assert out.read_bytes() == before and outputs(tmp_path) == ["out.ply", "out.stage.json"]  # + its record
 
 
 # ----------------------------------------------------------------------------- calibration YAML
