@@ -321,6 +321,20 @@ def test_lvx_frame_chain_that_does_not_move_forward_is_an_error(lvx, tmp_path):
     assert not (tmp_path / "out.parquet").exists()
 
 
+def test_lvx_frame_index_that_jumps_is_an_error(lvx, tmp_path):
+    from toolkit.io.lvx import read_lvx_header
+
+    path, enc = lvx
+    data = bytearray(path.read_bytes())
+    pos = read_lvx_header(path).data_offset
+    second = struct.unpack_from("<Q", data, pos + 8)[0]
+    data[second + 16:second + 24] = struct.pack("<Q", 40)  # frame 1 says it is frame 40 (2 s later)
+    path.write_bytes(bytes(data))
+    r = run("sync", path, "--encoder", enc, "-o", tmp_path / "out.parquet")
+    assert_one_line_error(r, path.name, f"byte offset {second + 16}", "frame index 40")
+    assert not (tmp_path / "out.parquet").exists()
+
+
 # ----------------------------------------------------------------------------- options
 @pytest.mark.parametrize("args", [("--livox-port", "0"), ("--livox-port", "70000"), ("--encoder-port", "-1")])
 def test_port_out_of_range_is_an_error(base, tmp_path, args):

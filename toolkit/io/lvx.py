@@ -225,6 +225,8 @@ def iter_lvx(path: str | os.PathLike, chunk_frames: int = 200) -> Iterator[UdpBa
     fsize = path.stat().st_size
     hsize = 32 if hdr.v0 else 24
     n_imu = 0
+    expected_index: int | None = None
+    first_index: int | None = None  # frame times count from the first frame
     with open(path, "rb") as fh:
         pos = hdr.data_offset
         while pos < fsize:
@@ -242,6 +244,14 @@ def iter_lvx(path: str | os.PathLike, chunk_frames: int = 200) -> Iterator[UdpBa
                 fh.seek(pos)
                 fhdr = fh.read(hsize)
                 cur, nxt, index = struct.unpack_from("<QQQ", fhdr)
+                if expected_index is not None and index != expected_index and cur == pos:
+                    # the frame index is the packets' time base (index × frame duration): a jump
+                    # would move every later packet by whole seconds
+                    raise InputError(f"{path}: byte offset {pos + 16}: LVX frame index {index} where "
+                                     f"{expected_index} follows the previous frame")
+                expected_index = index + 1
+                if first_index is None:
+                    first_index = index
                 if cur != pos or nxt < pos + hsize or nxt > fsize:  # forward only: no loops
                     if nxt > fsize and cur == pos:
                         log.warning("%s: byte offset %d: last frame truncated, read up to the file end", path, pos)
@@ -263,7 +273,7 @@ def iter_lvx(path: str | os.PathLike, chunk_frames: int = 200) -> Iterator[UdpBa
                         n_imu += 1
                     else:
                         starts.append(base + k)
-                        frames.append(int(index))
+                        frames.append(int(index - first_index))
                         foffs.append(pos + hsize + k + 1)
                     k += 1 + length
                 blobs.append(body)
