@@ -430,11 +430,17 @@ def reproduce(out: str | os.PathLike, data: str | os.PathLike | None = None, sim
         p = Path(p).resolve()
         if p not in inputs:
             inputs.append(p)
+    from reports.provenance import dataset_provenance, merge
+
+    # the data's origin as their manifests state it (sample_data/ is simulated too)
+    prov = merge([dataset_provenance(d) for d in [run.data, *run.extra_data] if d is not None])
     run_log = {
         "command": " ".join(["mirrorlidar"] + [shlex.quote(a) for a in sys.argv[1:]]),
         "configuration": {"out": str(out), "data": str(run.data) if run.data else None, "seed": seed,
-                          "quick": quick, "simulated": data is None and (simulate or run.data == out / "data"),
+                          "quick": quick, "simulated": prov.simulated,
+                          "freshly_simulated": data is None and (simulate or run.data == out / "data"),
                           "simulated_supplements": [str(p) for p in run.extra_data]},
+        "provenance": prov.to_dict(),
         "inputs": [str(p) for p in inputs],
         "stages": entries,
         "stages_seconds": round(time.perf_counter() - t0, 3),

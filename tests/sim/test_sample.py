@@ -131,3 +131,24 @@ def test_committed_sample_has_a_closed_mapping_loop():
     assert np.ptp(xyz[:, 0]) > 5 and np.ptp(xyz[:, 1]) > 3  # a loop, not a line
     m = json.loads((root / "mapping" / "manifest.json").read_text())["parameters"]
     assert m["path_length_m"] > 20
+
+
+def test_capture_has_pps_edges_and_the_dem_cloud_classes(two_runs):
+    """Fig. 7 needs PPS edges (a capture of >= 2 s); DEM cross sections mark non-ground by class."""
+    from toolkit.io.clouds import read_cloud
+    from toolkit.io.tables import read_table
+
+    a, _ = two_runs
+    enc = read_table(a / "capture" / "encoder_truth.parquet")
+    pps = (np.asarray(enc["flags"]) & 4) > 0  # bit2: PPS line high (DESIGN.md §4)
+    assert np.ptp(enc["t"]) >= 2.0 and np.count_nonzero(pps[1:] & ~pps[:-1]) >= 2
+    truth = read_table(a / "capture" / "truth.parquet")
+    from toolkit.sim.sample import CAPTURE_TRUTH_EVERY
+
+    assert len(truth["t"]) > 10_000 and np.all(np.asarray(truth["packet"]) % CAPTURE_TRUTH_EVERY == 0)
+    m = json.loads((a / "capture" / "manifest.json").read_text())
+    assert m["parameters"]["sample_rewrites"]["truth.parquet"]["rows_kept"] == len(truth["t"])
+    cls = read_cloud(a / "dem" / "rig_cloud.laz").fields["classification"]
+    assert {1, 2} <= set(np.unique(cls).tolist()) and np.mean(cls == 2) > 0.5
+    gt = read_cloud(a / "calibration" / "gt.pcd")
+    assert b"DATA binary_compressed" in (a / "calibration" / "gt.pcd").read_bytes()[:400] and len(gt.xyz) > 100_000

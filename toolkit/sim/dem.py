@@ -77,6 +77,23 @@ def simulate_als(scene, cfg: DemDatasetConfig, rng: np.random.Generator) -> tupl
     return P, cls.astype(np.uint8)
 
 
+#: a point on a ground-labelled surface but farther than this from the bare earth is not ground
+#: (the foot of a wall, a point under an overhang)
+GROUND_TOLERANCE_M = 0.3
+
+
+def classify_from_mesh(scene, points: np.ndarray, seed: int = 0) -> np.ndarray:
+    """ASPRS classes of simulated points from the scene's labels (2 ground, 6 building, 5
+    vegetation, 1 unclassified): the surface under each point, found by a ray cast straight down
+    from 5 cm above it; ground only within :data:`GROUND_TOLERANCE_M` of the bare earth."""
+    origin = points + np.array([0.0, 0.0, 0.05])
+    down = np.tile([0.0, 0.0, -1.0], (len(points), 1))
+    _, _, _, label = scene.cast(origin, down)
+    near = np.abs(points[:, 2] - terrain_height(points[:, 0], points[:, 1], seed)) < GROUND_TOLERANCE_M
+    cls = np.select([(label == GROUND) & near, label == BUILDING, label == VEGETATION], [2, 6, 5], 1)
+    return cls.astype(np.uint8)
+
+
 #: LAS header creation date written into the simulated files, so the same seed gives the same bytes
 LAS_CREATION_DATE = (2023, 152)  # (year, day of year): 1 June 2023, the paper's year
 
@@ -133,7 +150,8 @@ def simulate_dem(out_dir: str | os.PathLike, seed: int = 0, cfg: DemDatasetConfi
     W = P @ T[:3, :3].T + T[:3, 3]
     rng_m = scan.range_true[h]
     write_cloud(out / "rig_cloud.laz", to_crs(W), {"intensity": scan.intensity[h].astype(np.uint16),
-                                                  "t": scan.t[h] + rig.clock.controller_start_s},
+                                                  "t": scan.t[h] + rig.clock.controller_start_s,
+                                                  "classification": classify_from_mesh(scene, W, seed)},
                 crs=CRS, las_scale=1e-3)
     fix_las_creation_date(out / "rig_cloud.laz")
     truth = {"crs": CRS, "origin_en": list(ORIGIN_EN), "cell_m": cfg.cell_m,

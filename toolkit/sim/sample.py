@@ -2,10 +2,11 @@
 
 Layout under the output folder:
 
-* ``capture/`` — a short raw capture in the parking garage (capture.pcap with a pre-lock
-  segment, drops, duplicates and overtaking; truth.parquet; encoder_truth.parquet).
+* ``capture/`` — a 2.2 s raw capture in the parking garage, long enough for two PPS edges
+  (capture.pcap with a pre-lock segment, drops, duplicates and overtaking; truth.parquet of
+  every 10th Livox packet; encoder_truth.parquet).
 * ``calibration/`` — the five-station experiment, decimated (station CSV logs, exact logs,
-  gt.pcd, calib.yaml, features.yaml, truth.json).
+  gt.pcd as binary_compressed PCD, calib.yaml, features.yaml, truth.json).
 * ``dem/`` — the terrain DEM (GeoTIFF), a thin ALS cloud and a rig cloud.
 * ``mapping/`` — a short closed loop of the NPP mapping run (rig + VLP-16), written by
   :func:`toolkit.sim.mapping_dataset.write_mapping_dataset` and thinned for size by
@@ -42,7 +43,11 @@ SAMPLE_CALIBRATION = CalibrationDatasetConfig(seconds_per_station=1.2, decimate=
                                               tls_step_deg=0.3, gt_voxel_m=0.12, write_e57=False,
                                               write_truth_tables=False, write_pcap=False, rpm=100.0)
 SAMPLE_DEM = DemDatasetConfig(als_density_per_m2=0.3, rig_seconds=1.2, rpm=60.0)
-SAMPLE_CAPTURE = {"scene_name": "parking", "seconds": 0.4, "rpm": 200.0}
+#: 2.2 s from the controller's clock at 17.25 s: two PPS rising edges (18 s, 19 s) for Fig. 7
+SAMPLE_CAPTURE = {"scene_name": "parking", "seconds": 2.2, "rpm": 200.0}
+#: the capture's truth table keeps the points of every k-th Livox packet (all of each such
+#: packet's points), so the 2.2 s capture's truth stays ~1 MB; the pcap is whole
+CAPTURE_TRUTH_EVERY = 10
 #: a closed 9 m x 4 m rectangle in the NPP hall (25.4 m, 54.5 s): the mapping benchmark's 28.4 m
 #: SHORT_LOOP made 1 m x 0.5 m smaller, the largest that keeps sample_data/ ≤ 30 MB; both the rig
 #: and the VLP-16 still close 3 loops on it with APE ~1 cm
@@ -81,9 +86,9 @@ Each folder has a `manifest.json` (parameters, seed, truth files, SHA-256 of eve
 
 | folder | what | truth |
 |---|---|---|
-| `capture/` | {cap_s} s raw capture in the parking garage at {cap_rpm:g} RPM: `capture.pcap` (Livox SDK v1 packets + encoder UDP, host arrival times, a pre-lock segment, drops, duplicates, jitter) | `truth.parquet` (per returned point: true time `t` from the capture start and `t_controller`, raw point, true angle, Livox-frame `lx ly lz`, world `wx wy wz`, `packet`/`slot`, `dropped`), `encoder_truth.parquet` |
-| `calibration/` | the paper's 5-station experiment (s2, s3 calibrate; s1, s4, s5 validate), {cal_s} s per station, every {dec}th returned point: `stationN.csv` (reference CSV log), `gt.pcd` (Z+F-like TLS, {vox} m thinning), `calib.yaml` (initial poses ~5 cm / 0.5° off, no initial mirror), `features.yaml` (planar features A–F) | `truth.json` (true calibration + station poses), `exact/stationN.csv` (noise-free raw points and true angles, every {xdec}th returned point) |
-| `dem/` | 1 m GeoTIFF DEM (EPSG:2180, gaps under roofs and trees), `als.laz` (classified ALS-like cloud), `rig_cloud.laz` (rig on a mast, truth calibration, > 150 m returns) | `truth.json` |
+| `capture/` | {cap_s} s raw capture in the parking garage at {cap_rpm:g} RPM, two PPS edges: `capture.pcap` (Livox SDK v1 packets + encoder UDP, host arrival times, a pre-lock segment, drops, duplicates, jitter) | `truth.parquet` (per returned point of every {truth_every}th Livox packet: true time `t` from the capture start and `t_controller`, raw point, true angle, Livox-frame `lx ly lz`, world `wx wy wz`, `packet`/`slot`, `dropped`), `encoder_truth.parquet` |
+| `calibration/` | the paper's 5-station experiment (s2, s3 calibrate; s1, s4, s5 validate), {cal_s} s per station, every {dec}th returned point: `stationN.csv` (reference CSV log), `gt.pcd` (Z+F-like TLS, {vox} m thinning, binary_compressed), `calib.yaml` (initial poses ~5 cm / 0.5° off, no initial mirror), `features.yaml` (planar features A–F) | `truth.json` (true calibration + station poses), `exact/stationN.csv` (noise-free raw points and true angles, every {xdec}th returned point) |
+| `dem/` | 1 m GeoTIFF DEM (EPSG:2180, gaps under roofs and trees), `als.laz` (classified ALS-like cloud), `rig_cloud.laz` (rig on a mast, truth calibration, > 150 m returns, classified from the scene: 2 ground, 5 vegetation, 6 building, 1 other) | `truth.json` |
 {mapping_row}"""
 
 MAPPING_ROW = ("| `mapping/` | {seconds:.1f} s, {length:.1f} m closed rectangular loop in the NPP hall (Husky, rig at "
@@ -108,9 +113,11 @@ def simulate_sample(out_dir: str | os.PathLike = "sample_data", seed: int = 0,
     rig = RigConfig()
     rig.clock.pps_lock_s = 0.1
     summary["capture"] = simulate_capture(out / "capture", seed=seed, rig=rig, **SAMPLE_CAPTURE)
+    _thin_capture_truth(out / "capture", CAPTURE_TRUTH_EVERY)
     if progress:
         progress("calibration")
     summary["calibration"] = simulate_calibration(out / "calibration", seed=seed, cfg=SAMPLE_CALIBRATION)
+    _compress_pcd(out / "calibration", "gt.pcd")
     if progress:
         progress("dem")
     summary["dem"] = simulate_dem(out / "dem", seed=seed, cfg=SAMPLE_DEM)
@@ -129,12 +136,52 @@ def simulate_sample(out_dir: str | os.PathLike = "sample_data", seed: int = 0,
 
     c = SAMPLE_CALIBRATION
     write_text_atomic(out / "README.md", README.format(
-        seed=seed, cap_s=SAMPLE_CAPTURE["seconds"], cap_rpm=SAMPLE_CAPTURE["rpm"], cal_s=c.seconds_per_station,
+        seed=seed, cap_s=SAMPLE_CAPTURE["seconds"], truth_every=CAPTURE_TRUTH_EVERY, cap_rpm=SAMPLE_CAPTURE["rpm"], cal_s=c.seconds_per_station,
         dec=c.decimate, vox=c.gt_voxel_m, xdec=c.decimate * c.exact_decimate, mapping_row=mapping_row))
     write_manifest(out, "sample", {"parts": parts, "capture": SAMPLE_CAPTURE,
                                    "regenerate": "mirrorlidar simulate sample --out <dir>"}, seed,
                    truth=[f"{p}/manifest.json" for p in parts], files=["README.md"])
     return summary
+
+
+def _update_manifest(folder: Path, name: str, note: dict) -> None:
+    """Re-hash `name` in `folder`/manifest.json after the sample rewrote it, and record how."""
+    from toolkit.io.atomic import write_json_atomic
+    from toolkit.sim.dataset import sha256
+
+    path = folder / "manifest.json"
+    m = json.loads(path.read_text(encoding="utf-8"))
+    m["files"][name] = {"bytes": (folder / name).stat().st_size, "sha256": sha256(folder / name)}
+    m["parameters"].setdefault("sample_rewrites", {})[name] = note
+    write_json_atomic(path, m)
+
+
+def _thin_capture_truth(folder: Path, every: int) -> None:
+    """Keep the truth rows of every `every`-th Livox packet (whole packets), compressed hard."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from toolkit.io.atomic import atomic_path
+
+    path = folder / "truth.parquet"
+    table = pq.read_table(path)
+    n = table.num_rows
+    keep = table.filter(pa.array(table.column("packet").to_numpy() % every == 0))
+    floats = [f.name for f in keep.schema if pa.types.is_floating(f.type)]
+    with atomic_path(path) as tmp:
+        pq.write_table(keep, tmp, compression="zstd", compression_level=19, use_byte_stream_split=floats,
+                       use_dictionary=False)
+    _update_manifest(folder, "truth.parquet", {"rule": f"rows of the Livox packets with packet % {every} == 0",
+                                               "rows_simulated": n, "rows_kept": keep.num_rows})
+
+
+def _compress_pcd(folder: Path, name: str) -> None:
+    """Rewrite a PCD as binary_compressed (LZF): the same float32 values, ~25 % fewer bytes."""
+    from toolkit.io.clouds import read_cloud, write_cloud
+
+    c = read_cloud(folder / name)
+    write_cloud(folder / name, c.xyz, c.fields, pcd_data="binary_compressed")
+    _update_manifest(folder, name, {"rule": "rewritten as PCD binary_compressed (same float32 values)"})
 
 
 # ------------------------------------------------------------------------------------------------
