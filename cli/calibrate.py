@@ -77,6 +77,18 @@ def command(calibration_config, model, compare_models, residual, iterations, res
         tb = s.pose_tait_bryan
         rows.append((f"{s.name} ({s.role})", f"rms {s.rms_m * 1000:.2f} mm, n {s.n_correspondences}, "
                      f"xyz {tb[0]:.3f} {tb[1]:.3f} {tb[2]:.3f}"))
+    if len(result.encoder_harmonics):  # issue 17: harmonics, pose search, observability
+        rows.append(("encoder harmonics a1 b1 .. (deg)", " ".join(f"{math.degrees(v):.4f}" for v in
+                                                                  result.encoder_harmonics)))
+    for name, srch in result.pose_searches.items():
+        rows.append((f"pose search {name}", f"{srch.hypotheses} hypotheses, score {srch.score:.3f}, "
+                     f"margin {srch.margin:.3f}"))
+    if result.observability is not None:
+        obs = result.observability
+        if obs.condition_number is not None:
+            rows.append(("condition number", f"{obs.condition_number:.3g}"))
+        for w in obs.warnings:
+            rows.append(("warning", w))
     if len(res.fits) > 1:
         for k, s in res.statistics["models"].items():
             rows.append((f"model {k}", f"rms {s['rms_m'] * 1000:.2f} mm, validation rms "
