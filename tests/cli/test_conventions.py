@@ -80,6 +80,7 @@ def test_numbers_are_checked_where_they_enter(tmp_path, args, shown):
     assert code == 2 and len(lines) == 1 and lines[0].startswith("Error:") and shown in lines[0], lines
 
 
+@pytest.mark.slow
 def test_deprecated_spellings_still_work_with_a_note(tmp_path):
     res = CliRunner().invoke(app, ["evaluate", "coverage", "--simulate", "0.05", "--resolution", "2",
                                    "--out", str(tmp_path / "cov")])
@@ -90,6 +91,7 @@ def test_deprecated_spellings_still_work_with_a_note(tmp_path):
     assert cfg["simulate_seconds"] == 0.05 and cfg["resolution_deg"] == 2.0
 
 
+@pytest.mark.slow
 def test_config_file_with_flags_on_top(tmp_path):
     (tmp_path / "cov.yaml").write_text("simulate_seconds: 0.05\nresolution_deg: 3\nrpm: 50\noutput: out\n")
     res = CliRunner().invoke(app, ["evaluate", "coverage", "--config", str(tmp_path / "cov.yaml"),
@@ -111,6 +113,7 @@ def test_config_file_errors_name_the_file_and_the_line_or_field(tmp_path, text, 
     assert code == 2 and len(lines) == 1 and str(tmp_path / "c.yaml") in lines[0] and shown in lines[0], lines
 
 
+@pytest.mark.slow
 def test_evo_trajectory_options(tmp_path):
     t = np.arange(0, 20.0, 0.1)
     ref = np.column_stack([t, np.cos(t / 3), np.sin(t / 3), 0 * t, 0 * t, 0 * t, 0 * t, 1 + 0 * t])

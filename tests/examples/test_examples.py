@@ -61,6 +61,7 @@ def test_every_example_is_tested():
     assert all(f'run_example("{n}")' in here for n in names), names
 
 
+@pytest.mark.slow
 def test_project_log(tmp_path):
     got = run_example("project_log")
     cli("project", CAL / "station1.csv", "--calibration", CAL / "truth.json", "--station", "s1", "--drop-no-return",
@@ -86,6 +87,7 @@ def test_calibrate_and_validate(tmp_path):
     assert got["mirror_normal_error_deg"] < 0.5 and abs(got["mirror_d_error_mm"]) < 5  # against the truth
 
 
+@pytest.mark.slow
 def test_planes_and_c2c(tmp_path):
     got = run_example("planes_and_c2c")
     clouds = []
@@ -118,6 +120,7 @@ def test_map_and_ape(tmp_path):
     assert got["ape_rmse_cm"] < 5.0  # the graph against the truth
 
 
+@pytest.mark.slow
 def test_dem_cross_section(tmp_path):
     got = run_example("dem_cross_section")
     cli("evaluate", "dem", SAMPLE / "dem" / "rig_cloud.laz", SAMPLE / "dem" / "dem.tif", "--auto-sections",
