@@ -13,7 +13,14 @@
   t = "search" means no initial mirror: nominal design + azimuth search). A run "converges"
   when the validation RMS ≤ 2 mm and both calibration stations are within 3 mm.
 
-Usage: python benchmarks/bench_calibration.py [--data DIR] [--basin-data DIR] [--quick]
+* Issue 17 (real rig): the speed with rough initial poses (1 m / 30° off) and with none; the
+  accuracy on data with encoder harmonics (0.05° first, 0.02° second) with and without the
+  harmonic model; and the basin of the initial pose search: success rate over 10 random initial
+  poses per cell at 0.5, 1, 2 m and 10°, 30°, 90°, 180° of heading (success: both calibration
+  stations within 0.1 m and 2° of the truth after the search, where the fine solver takes over),
+  with the time of the search.
+
+Usage: python benchmarks/bench_calibration.py [--data DIR] [--basin-data DIR] [--quick] [--skip-basin]
 """
 
 from __future__ import annotations
@@ -200,20 +207,149 @@ def basin_section(data: Path, quick: bool) -> str:
     return "\n\n".join(out)
 
 
+def rough_pose(T: np.ndarray, offset_m: float, heading_deg: float, rng: np.random.Generator) -> np.ndarray:
+    """T moved `offset_m` horizontally and turned `heading_deg` about the vertical (random signs)."""
+    u = rng.normal(size=2)
+    u /= np.linalg.norm(u)
+    a = np.radians(heading_deg) * rng.choice([-1.0, 1.0])
+    out = T.copy()
+    c, s_ = np.cos(a), np.sin(a)
+    out[:3, :3] = np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1]]) @ T[:3, :3]
+    out[:3, 3] += [offset_m * u[0], offset_m * u[1], 0.0]
+    return out
+
+
+def rough_speed_section(data: Path, runs: int) -> tuple[str, dict]:
+    """2 stations × ~300 k points with poses 1 m / 30° off, and with none."""
+    cfg = load_config(data / "calib.yaml")
+    base = problem_from_config(cfg)
+    truth = load_calibration(data / "truth.json")
+    out = {}
+    for label, offset in (("rough (1 m / 30°)", (1.0, 30.0)), ("none", None)):
+        times, ok, search_t = [], 0, []
+        n = runs if offset is not None else 1
+        for k in range(n):
+            rng = np.random.default_rng(500 + k)
+            stations = [type(st)(st.name, st.raw, st.theta, None if offset is None else
+                                 rough_pose(truth.station_pose(st.name), *offset, rng)) for st in base.stations]
+            prob = CalibrationProblem(base.ground_truth, stations, [])
+            t0 = time.perf_counter()
+            try:
+                res = calibrate_problem(prob, cfg.solver)
+                err = max(float(np.linalg.norm(s.pose[:3, 3] - truth.station_pose(s.name)[:3, 3]))
+                          for s in res.calibration_stations())
+                ok += int(err <= 3e-3)
+                search_t.append(res.timings.get("pose_search", np.nan))
+            except ConvergenceError as exc:
+                print(f"{label}: {exc}", file=sys.stderr)
+            times.append(time.perf_counter() - t0)
+        out[label] = {"median": float(np.median(times)), "min": float(min(times)), "max": float(max(times)),
+                      "ok": ok, "runs": n, "search": float(np.nanmedian(search_t)) if search_t else float("nan")}
+    lines = ["| initial poses | wall time, median (min–max) | of it the pose search (median) | stations within 3 mm |",
+             "|---|---|---|---|"]
+    for label, v in out.items():
+        lines.append(f"| {label} | {v['median']:.2f} s ({v['min']:.2f}–{v['max']:.2f}) over {v['runs']} | "
+                     f"{v['search']:.2f} s | {v['ok']}/{v['runs']} runs |")
+    return "\n".join(lines), out
+
+
+def harmonics_section(data: Path) -> tuple[str, dict]:
+    """Validation accuracy on data with encoder harmonics, with and without the harmonic model."""
+    from toolkit.io.calibration_file import MirrorCalibration
+
+    cfg = load_config(data / "calib.yaml")
+    truth = load_calibration(data / "truth.json")
+    prob = problem_from_config(cfg)
+    gt = GroundTruth.build(prob.ground_truth, cfg.solver.normal_knn)
+    exact = []
+    for name in truth.model_extra["validation_stations"]:
+        ex = read_log(data / "exact" / f"station{name[1:]}.csv")
+        raw = np.column_stack([ex["x"], ex["y"], ex["z"]])
+        exact.append((raw, ex["angle"], truth.project(raw, ex["angle"])))
+    rows = ["| harmonics K | voxel (m) | residual RMS (mm) | validation Livox RMS / p95 (mm) | worst calibration "
+            "station (mm) | estimated a1 b1 a2 b2 (°) |", "|---|---|---|---|---|---|"]
+    out = {}
+    for K, voxel in ((0, 0.05), (2, 0.05), (2, 0.1)):
+        prob.encoder_harmonics = K
+        solver = cfg.solver.model_copy(update={"voxel_m": voxel})
+        res = calibrate_problem(prob, solver, ground_truth=gt)
+        calib = MirrorCalibration.model_validate(res.to_calibration().model_dump())
+        e = np.concatenate([np.linalg.norm(calib.project(raw, th) - P, axis=1) for raw, th, P in exact])
+        rms, p95 = float(np.sqrt(np.mean(e**2))), float(np.percentile(e, 95))
+        worst = max(float(np.linalg.norm(s.pose[:3, 3] - truth.station_pose(s.name)[:3, 3]))
+                    for s in res.calibration_stations())
+        out[(K, voxel)] = {"rms": rms, "p95": p95, "stations": worst, "residual": res.rms_m}
+        h = " ".join(f"{v:.4f}" for v in np.degrees(res.encoder_harmonics)) or "-"
+        rows.append(f"| {K} | {voxel:g} | {res.rms_m * 1000:.2f} | {rms * 1000:.2f} / {p95 * 1000:.2f} | "
+                    f"{worst * 1000:.2f} | {h} |")
+    return "\n".join(rows), out
+
+
+def search_basin_section(data: Path, seeds: int) -> tuple[str, dict]:
+    """Success rate and time of the joint pose search from random rough poses."""
+    from toolkit.calibration.initial_poses import SearchContext, search_calibration_poses, station_sample
+    from toolkit.geometry.se3 import log_so3
+
+    cfg = load_config(data / "calib.yaml")
+    base = problem_from_config(cfg)
+    truth = load_calibration(data / "truth.json")
+    gt = GroundTruth.build(base.ground_truth, cfg.solver.normal_knn)
+    offsets, headings = (0.5, 1.0, 2.0), (10.0, 30.0, 90.0, 180.0)
+    rows = ["| offset | " + " | ".join(f"{h:g}°" for h in headings) + " |", "|---|" + "---|" * len(headings)]
+    times: list[float] = []
+    out = {}
+    for d in offsets:
+        cells = []
+        for h in headings:
+            solver = cfg.solver.model_copy(update={"heading_range_deg": 45.0 if h <= 30 else 180.0})
+            ctx = SearchContext.build(gt, solver)
+            ok, cell_t = 0, []
+            for k in range(seeds):
+                rng = np.random.default_rng(10_000 + 100 * k + int(h))
+                samples = [station_sample(st.name, st.raw, st.theta,
+                                          rough_pose(truth.station_pose(st.name), d, h, rng), solver, rng)
+                           for st in base.stations]
+                t0 = time.perf_counter()
+                srch = search_calibration_poses(ctx, samples, base.model, solver.nominal_tilt_deg,
+                                                solver.nominal_distance_m, np.zeros(4), None)
+                cell_t.append(time.perf_counter() - t0)
+                good = True
+                for st in base.stations:
+                    T, Tt = srch.poses[st.name], truth.station_pose(st.name)
+                    da = np.degrees(np.linalg.norm(log_so3(T[:3, :3] @ Tt[:3, :3].T)))
+                    good &= bool(np.linalg.norm(T[:3, 3] - Tt[:3, 3]) <= 0.1 and da <= 2.0)
+                ok += int(good)
+            times += cell_t
+            out[(d, h)] = ok / seeds
+            cells.append(f"{ok}/{seeds} ({np.median(cell_t):.1f} s)")
+        rows.append(f"| {d:g} m | " + " | ".join(cells) + " |")
+    return "\n".join(rows), {"cells": out, "median_s": float(np.median(times)), "max_s": float(max(times))}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, help="speed data set (else simulated: 3.4 s per station)")
     ap.add_argument("--basin-data", type=Path, help="accuracy/basin data set (else simulated: 1 s per station)")
     ap.add_argument("--quick", action="store_true", help="2 seeds per basin cell instead of 3")
+    ap.add_argument("--skip-basin", action="store_true", help="leave out the issue-5 basin tables (slow)")
+    ap.add_argument("--search-seeds", type=int, default=10, help="initial poses per cell of the search basin")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         t0 = time.perf_counter()
         big = dataset(args.data, 3.4, tmp, "speed", seed=1)
         small = dataset(args.basin_data, 1.0, tmp, "basin", seed=0)
+        harm_data = tmp / "harmonics"
+        simulate_calibration(harm_data, seed=0, cfg=CalibrationDatasetConfig(
+            seconds_per_station=1.0, write_e57=False, write_truth_tables=False, write_pcap=False,
+            encoder_harmonics_deg=(0.05, 0.03, 0.01, -0.02)))
         speed, sp = speed_section(big, RUNS)
+        rough_speed, rs = rough_speed_section(big, 3)
+        harmonics, hm = harmonics_section(harm_data)
+        search_basin, sb = search_basin_section(small, args.search_seeds)
         accuracy, acc = accuracy_section(small)
-        basin = basin_section(small, args.quick)
+        basin = ("(not run this time: `--skip-basin`; see the git history of this file for the last tables)"
+                 if args.skip_basin else basin_section(small, args.quick))
         body = f"""
 ### Speed: 2 calibration stations × ~300 000 raw points
 
@@ -226,7 +362,29 @@ noise-free logs are projected with the estimated and the true mirror and compare
 
 {accuracy}
 
-### Basin of convergence
+### Issue 17: rough or no initial poses (same 2 × ~300 k points, no initial mirror)
+
+{rough_speed}
+
+### Issue 17: encoder harmonics (0.05°/0.03° first, 0.01°/−0.02° second; 1 s per station, 2 cm noise)
+
+Same 5-station experiment simulated with the encoder's harmonic errors; calibrated on s2 and s3
+with the harmonic model off (K = 0) and on (K = 2); the validation logs are projected with each
+result (harmonics applied) and compared with the truth in the Livox frame.
+
+{harmonics}
+
+### Issue 17: basin of the initial pose search
+
+The 1 s data set; both calibration stations' poses moved horizontally by the offset and turned
+about the vertical by the heading (random signs), no initial mirror; the joint heading × azimuth
+search alone (headings searched ±45° for the 10° and 30° columns, the full circle for 90° and
+180°). Success: both stations within 0.1 m and 2° of the truth after the search. Cells: successes /
+seeds (median search time).
+
+{search_basin}
+
+### Basin of convergence (issue 5)
 
 Same data; stations' initial poses moved and turned in random directions; the initial mirror
 is the true one with its tilt changed, or ("search") none at all. Success: validation RMS ≤ 2 mm
@@ -247,6 +405,18 @@ Benchmark wall time {time.perf_counter() - t0:.0f} s.
             (5, "calibration station positions within 3 mm of the truth",
              f"worst {acc['stations'] * 1000:.2f} mm", acc["stations"] <= 3e-3),
             (5, "basin of convergence (0.5 m / 5°, tilt 3°) measured", "tables above", None),
+            (17, "2 × 300 k points, poses 1 m / 30° off, ≤ 10 s", f"{rs['rough (1 m / 30°)']['median']:.2f} s, "
+             f"{rs['rough (1 m / 30°)']['ok']}/{rs['rough (1 m / 30°)']['runs']} within 3 mm",
+             rs["rough (1 m / 30°)"]["median"] <= 10.0 and rs["rough (1 m / 30°)"]["ok"] == rs["rough (1 m / 30°)"]["runs"]),
+            (17, "2 × 300 k points, no initial poses, ≤ 60 s", f"{rs['none']['median']:.2f} s, "
+             f"{rs['none']['ok']}/{rs['none']['runs']} within 3 mm",
+             rs["none"]["median"] <= 60.0 and rs["none"]["ok"] == rs["none"]["runs"]),
+            (17, "harmonics data: validation RMS ≤ 2 mm / p95 ≤ 4 mm (K = 2)",
+             f"{hm[(2, 0.05)]['rms'] * 1000:.2f} / {hm[(2, 0.05)]['p95'] * 1000:.2f} mm (K = 0: "
+             f"{hm[(0, 0.05)]['rms'] * 1000:.2f} / {hm[(0, 0.05)]['p95'] * 1000:.2f} mm)",
+             hm[(2, 0.05)]["rms"] <= 2e-3 and hm[(2, 0.05)]["p95"] <= 4e-3),
+            (17, "basin of the initial search measured (0.5–2 m × 10–180°, 10 seeds)",
+             f"tables above; search {sb['median_s']:.1f} s median, {sb['max_s']:.1f} s max", None),
         ])
         behind = []
         if sp["median"] > 10.0:
