@@ -62,7 +62,9 @@ def _stats_rows(s: dict) -> list[tuple[str, object]]:
     if isinstance(cap, int | float):
         rows.append(("search cap (max distance)", H.cm(cap, 1)))
     if isinstance(beyond, int):
-        share = beyond / n if isinstance(n, int) and n else float("nan")
+        share = s.get("share_beyond_max")  # over the points with a distance (c2c.json's own)
+        if not isinstance(share, int | float):
+            share = beyond / n if isinstance(n, int) and n else float("nan")
         rows.append(("points beyond the cap (no reference point within it)", f"{beyond:,} ({H.pct(share, 2)})"))
     if s.get("n_undefined"):
         rows.append(("points without a distance (undefined)", s["n_undefined"]))
