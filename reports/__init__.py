@@ -7,8 +7,11 @@ HTML plus the figures it references; a section whose artefacts are missing is om
 listed as "not run" in the manifest.
 
 - :func:`reports.build.build_report` — RUN_DIR → ``report.html`` + ``report.pdf`` + ``report_manifest.json``
-- :mod:`reports.figures` — matplotlib (Agg) figures saved atomically as PNG, blank-figure check
+- :mod:`reports.provenance` — where the data came from (simulated with seed/config, or real), from
+  the datasets' manifests; every page, section header and caption of the report says it
+- :mod:`reports.figures` — matplotlib figures (own Agg canvas, no pyplot) saved atomically as PNG
 - :mod:`reports.render3d` — PyVista off-screen renders of clouds (coloured by height or distance)
+- :mod:`reports.view3d` — interactive, offline 3-D views in the HTML (plotly.js inline)
 - :mod:`reports.manifest` — versions, configuration, input hashes, timings
 - :mod:`reports.paper` — the paper's printed values, used only as labelled references
 """
