@@ -208,10 +208,15 @@ def test_a_second_livox_on_the_port_is_left_out_and_listed(base, tmp_path):
     assert any("other Livox devices" in w for w in h["warnings"])
     g = grade(tab, truth)
     assert g["n_found"] == g["n_out"] == g["n_expected"] and g["whole_second_errors"] == 0
-    # the other one, chosen by its address (reader option `lidar`, the CLI's --lidar)
-    res = sync_capture(tmp_path / "two.pcap", tmp_path / "b.parquet", lidar="192.168.1.101")
-    g2 = grade(read_table(res.points), truth2)
+    # the other one, chosen by its address (--lidar; the reader option `lidar`)
+    tab2, h2 = sync_ok(tmp_path / "two.pcap", tmp_path / "b.parquet", "--lidar", "192.168.1.101")
+    g2 = grade(tab2, truth2)
     assert g2["n_found"] == g2["n_out"] == g2["n_expected"] and g2["whole_second_errors"] == 0
+    assert h2["reader"]["livox_device"] == "192.168.1.101:65000"
+    stage = json.loads((tmp_path / "b.stage.json").read_text())
+    assert stage["command"][stage["command"].index("--lidar") + 1] == "192.168.1.101"
+    r = run("sync", tmp_path / "two.pcap", "-o", tmp_path / "c.parquet", "--lidar", "192.168.1.100:65001")
+    assert_one_line_error(r, "two.pcap", "no Livox device", "192.168.1.101:65000")
     from toolkit.errors import InputError
 
     with pytest.raises(InputError, match="no Livox device '10.0.0.9'.*192.168.1.100:65000"):

@@ -68,6 +68,9 @@ class SyncConfig(BaseModel):
     livox_drift_ppm: float = 0.0  # assumed Livox clock drift until one is measured at a PPS wrap
     series_packets: int = Field(3000, ge=0)  # arrival-order samples kept for the Fig. 7 diagram
     allow_empty: bool = False  # a run that writes no point is an error unless this is set
+    lidar: str = Field("", description="The Livox device to read when several send on the Livox port: its "
+                       "source IP or IP:PORT (pcap), serial number (LVX); empty = the busiest (others are listed "
+                       "in the health JSON).")
     max_rpm: float = Field(3000.0, gt=0, allow_inf_nan=False)  # faster is implausible (aliasing): warned
     host_step_threshold_s: float = Field(0.1, gt=0, allow_inf_nan=False)  # host-clock steps above it are undone
 

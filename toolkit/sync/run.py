@@ -205,6 +205,8 @@ def sync_capture(capture: str | os.PathLike, out: str | os.PathLike, config: Syn
     opts = dict(reader_options)
     if encoder_log is not None:
         opts["encoder_log"] = encoder_log
+    if config is not None and config.lidar and "lidar" not in opts:  # the device filter is the reader's
+        opts["lidar"] = config.lidar
     reader = open_capture(capture, **opts)
     sync = Synchronizer(config, deferred=True)
     chunks = _Prefetch(reader.iter_chunks())
