@@ -57,6 +57,10 @@ class StageConfig(BaseModel):
     allow_empty: bool = Field(False, description="Accept an empty or all-NaN result instead of failing.")
 
     # ------------------------------------------------------------------ inputs and the command line
+    def self_hashed(self) -> tuple[str, ...]:
+        """Input labels whose SHA-256 the stage computes itself (``SELF_HASHED`` unless it depends on the output)."""
+        return self.SELF_HASHED
+
     def output_kind(self) -> Literal["file", "folder"]:
         """Whether this config's output is a file or a folder (``OUTPUT_KIND`` unless the stage decides)."""
         return self.OUTPUT_KIND

@@ -176,7 +176,7 @@ def execute(config: StageConfig, compute: Callable[[Path | None], R]) -> R:
     tmpdir = Path(tempfile.mkdtemp(prefix=f".{final.name}{TMP_TAG}", dir=final.parent))
     os.chmod(tmpdir, 0o777 & ~_umask())  # mkdtemp's 0700 would stay on a renamed output folder
     try:
-        hasher = _Hasher(inputs, config.SELF_HASHED)
+        hasher = _Hasher(inputs, config.self_hashed())
         tmp_out = tmpdir / final.name if config.output_kind() == "file" else tmpdir
         result = compute(tmp_out)
         _check_empty(config, result)

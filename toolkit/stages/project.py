@@ -38,6 +38,11 @@ class ProjectConfig(StageConfig):
     min_range_m: NonNegativeFinite | None = Field(None, description="Drop rows whose raw Livox range is below this.")
     drop_no_return: bool = Field(False, description="Drop rows whose raw point is (0, 0, 0) (Livox: no return).")
 
+    def self_hashed(self) -> tuple[str, ...]:
+        # a Parquet output's writer hashes the inputs itself (into its footer): not twice
+        parquet = self.output is not None and Path(self.output).suffix.lower() == ".parquet"
+        return ("log", "calibration") if parquet else ()
+
     @model_validator(mode="after")
     def _check(self) -> ProjectConfig:
         if self.station is not None and self.pose is not None:
@@ -135,6 +140,14 @@ def checked_calibration(path: Path) -> MirrorCalibration:
     return calib
 
 
+def footer_digests(table: Path) -> dict[str, str]:
+    """{input role: SHA-256} that `PointTableWriter` stored in a table's footer (``input.<role>``)."""
+    from toolkit.io.tables import read_table_metadata
+
+    return {k.removeprefix("input."): v.split(" ", 1)[0]
+            for k, v in read_table_metadata(table).items() if k.startswith("input.")}
+
+
 def run_project(config: ProjectConfig, progress=None) -> ProjectResult:
     """Project a log: streamed into a Parquet output, else collected and written whole."""
     calib = checked_calibration(config.calibration)
@@ -160,6 +173,7 @@ def run_project(config: ProjectConfig, progress=None) -> ProjectResult:
                     writer.write(pc)
             res = ProjectResult(config, {"count_in": n_in, "count": n_out, "finite": n_fin, **stats})
             res.saved = [out]
+            res.input_sha256 = footer_digests(out)
             return res
         parts = []
         for chunk in chunks:

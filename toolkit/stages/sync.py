@@ -17,6 +17,7 @@ from pydantic import Field, field_validator
 
 from toolkit.stages._base import Finite, StageConfig, StageResult, arg_path, fmt_number
 from toolkit.stages._runner import execute
+from toolkit.stages.project import footer_digests
 from toolkit.sync import SyncConfig
 
 #: How a SyncConfig field is spelled on the command line when not `--field-name`, with the
@@ -147,18 +148,7 @@ def run_sync(config: SyncStageConfig, progress=None) -> SyncStageResult:
         write_json_atomic(health_path, health)
         result = SyncStageResult(config, _statistics(health), health, Path(config.output))
         result.saved = [Path(out), Path(health_path), res.timing_path]
-        result.input_sha256 = _footer_digests(Path(out))
+        result.input_sha256 = footer_digests(Path(out))
         return result
 
     return execute(config, compute)
-
-
-def _footer_digests(points: Path) -> dict[str, str]:
-    """{input role: SHA-256} that the sync writer stored in the table's footer."""
-    from toolkit.io.tables import read_table_metadata
-
-    out = {}
-    for k, v in read_table_metadata(points).items():
-        if k.startswith("input."):
-            out[k.removeprefix("input.")] = v.split(" ", 1)[0]
-    return out
