@@ -199,15 +199,17 @@ def _harmonics_allowed(K: int, auto: bool, observations: list[Observations], rep
 
 
 def _search_poses(problem: CalibrationProblem, ctx_gt: GroundTruth, solver: SolverConfig,
-                  rng: np.random.Generator, ctx: list) -> tuple[list[np.ndarray], InitialSearch | None]:
+                  rng: np.random.Generator, ctx: list
+                  ) -> tuple[list[np.ndarray], InitialSearch | None, tuple | None]:
     """Initial calibration-station poses: as given, or searched (heading × azimuth, FPFH + RANSAC)
     when a pose is missing, when `pose_search` asks for it, or (auto) when a given pose fails
-    the quick check against the ground truth with the nominal (or given) mirror."""
+    the quick check against the ground truth with the nominal (or given) mirror. The third
+    value is the initial mirror found for that check (reused), or None."""
     missing = [st.name for st in problem.stations if st.pose is None]
     if solver.pose_search == "off":
         if missing:
             raise InputError(f"station {missing[0]}: no pose_tait_bryan and solver.pose_search is off")
-        return [st.pose for st in problem.stations], None
+        return [st.pose for st in problem.stations], None, None
     given = problem.initial
     if given is None:
         az, tilt, dist, axis = None, solver.nominal_tilt_deg, solver.nominal_distance_m, problem.initial_axis
@@ -215,15 +217,15 @@ def _search_poses(problem: CalibrationProblem, ctx_gt: GroundTruth, solver: Solv
         (az, tilt, dist), axis = design_from_plane(given.plane), given.axis
     samples = [station_sample(st.name, st.raw, st.theta, st.pose, solver, rng) for st in problem.stations]
     if solver.pose_search == "auto" and not missing:
-        params, _ = _initial_params(problem, [st.pose for st in problem.stations], ctx_gt, solver, rng)
-        shares = [given_pose_share(ctx_gt, smp, params, problem.model) for smp in samples]
+        found = _initial_params(problem, [st.pose for st in problem.stations], ctx_gt, solver, rng)
+        shares = [given_pose_share(ctx_gt, smp, found[0], problem.model) for smp in samples]
         if min(shares) >= CHECK_SHARE:
-            return [st.pose for st in problem.stations], None
+            return [st.pose for st in problem.stations], None, found
         log.info("given poses fail the check (inlier shares %s): searching", ", ".join(f"{v:.2f}" for v in shares))
     if not ctx:
         ctx.append(SearchContext.build(ctx_gt, solver))
     search = search_calibration_poses(ctx[0], samples, problem.model, tilt, dist, axis, az)
-    return [search.poses[st.name] for st in problem.stations], search
+    return [search.poses[st.name] for st in problem.stations], search, None
 
 
 def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None = None,
@@ -248,10 +250,10 @@ def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None =
     t = lap("checks", t)
     # 0. initialise: station poses (searched when rough or absent), then the mirror
     ctx: list = []
-    poses, pose_search = _search_poses(problem, gt, solver, rng, ctx)
+    poses, pose_search, found = _search_poses(problem, gt, solver, rng, ctx)
     t = lap("pose_search", t)
-    params, search = _initial_params(problem, poses, gt, solver, rng,
-                                     None if pose_search is None else pose_search.azimuth_rad)
+    params, search = found or _initial_params(problem, poses, gt, solver, rng,
+                                              None if pose_search is None else pose_search.azimuth_rad)
     t = lap("initialise", t)
     # 1. decimate (raw rows kept)
     observations = [decimate_station(st, params, problem.model, solver, rng) for st in problem.stations]

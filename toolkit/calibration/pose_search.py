@@ -9,13 +9,13 @@ shrinking radius, and scored by its inlier share (points within the last radius)
 * no pose: Open3D FPFH features + RANSAC (`registration_ransac_based_on_feature_matching`)
   from several seeds, each result also turned by the heading grid's quarter turns.
 
-Station heading and mirror azimuth. Turning the mirror normal's azimuth by δ about the axis
-turns the swept cloud by δ about the Livox X axis (P(p, θ+δ) = Rx(δ)·P(Rx(−δ)p, θ), and the
-rosette fills its circle about X), i.e. it is the same as turning the station by δ about its
-own X axis. So a heading × azimuth grid collapses to one *effective* heading per station: the
-joint search keeps the azimuth fixed (given, or 0) as the gauge, finds each station's effective
-heading, and `search_mirror` plus the joint solve then separate the two. The hypotheses,
-their scores and the margin between the best distinct solution and the runner-up are returned.
+Station heading and mirror azimuth trade off about the vertical only for the central ray: the
+beam at encoder angle θ points where the normal's azimuth plus θ plus the station heading say,
+but the rest of the rosette is reflected by a mirror turned the wrong way, with its measured
+ranges, so a wrong azimuth misplaces points by decimetres at 20 m (measured: at the true pose,
+azimuth 15° off keeps ~75 % of the points within 0.3 m, 45° off ~40 %). Neither can be searched
+alone when the heading is rough, so the search is joint: every azimuth of a grid × every heading
+turn of every station, the azimuth scored by all stations together.
 
 The ICP of all hypotheses of a station runs as one batch (one KD-tree query of every
 hypothesis' points per iteration, batched 6×6 solves): no library registers many initial
@@ -322,14 +322,17 @@ def joint_search(gt: GroundTruth, samples: list[StationSample], cloud_at: Callab
                 c_sc, c_poses, c_shares = fine(cand, [T[None] for T in poses])
                 if c_sc > sc:
                     sc, az, poses, shares = c_sc, cand, c_poses, c_shares
-    far = np.abs(_wrap_deg(grid - grid[bi])) > 1.5 * (grid[1] - grid[0]) if len(grid) > 1 else np.zeros(1, bool)
-    margin = float(joint[bi] - joint[far].max()) if far.any() else float(joint[bi])
     stations = {}
     for s, st in enumerate(samples):
         H, T, sh = coarse[(bi, s)]
         stations[st.name] = choose(st.name, "heading", H, T, sh)
         stations[st.name].pose = poses[s]
         stations[st.name].refined_score = shares[s]
+    if fixed:  # no azimuth unknown: the margin is the stations' heading margin
+        margin = min(v.margin for v in stations.values())
+    else:
+        far = np.abs(_wrap_deg(grid - grid[bi])) > 1.5 * (grid[1] - grid[0]) if len(grid) > 1 else np.zeros(1, bool)
+        margin = float(joint[bi] - joint[far].max()) if far.any() else float(joint[bi])
     out = InitialSearch(None if fixed else float(np.mod(az, 2 * np.pi)), {st.name: P for st, P in zip(samples, poses, strict=True)},
                         stations, np.asarray(grid if not fixed else []), np.asarray(joint if not fixed else []),
                         float(sc), margin, n_hyp, time.perf_counter() - t0)
