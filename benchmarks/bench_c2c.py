@@ -4,7 +4,9 @@ Clouds: a 40 × 20 × 8 m room (six walls, 1 cm noise); reference 5 M points, co
 points (2 cm noise) of which 2 % are outliers far from any surface (inside the room, ≥ 1 m from
 every wall: 1–4 m from the nearest surface). Outliers tens of metres outside the room were tried
 first: one exact CloudCompare run had not finished after 18 min on this (shared, heavily loaded)
-machine, so they are left out. Peers, side by side in one run:
+machine, so they are left out. A second pair (issue 20): a 100 m × 100 m rolling surface of 5 M
+reference points, 1 M compared points with 2 cm noise and 2 % outliers 5–50 m off it. Peers,
+side by side in one run (per pair):
 - CloudCompare CLI ``-C2C_DIST`` (wall time of the headless command, loading the two PLY files
   and saving the compared cloud with its distances included, like our command writes its
   outputs; CloudCompare's own reported computation time is listed too), with and without
@@ -33,7 +35,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from benchmarks._common import behind_section, fmt_time, interleave, targets_table, write_results  # noqa: E402
-from toolkit.evaluation.c2c import c2c_distances  # noqa: E402
+from toolkit.evaluation.c2c import c2c_distances, spatial_order  # noqa: E402
 from toolkit.io.clouds import read_cloud, write_cloud  # noqa: E402
 
 N_REF = 5_000_000
@@ -41,6 +43,7 @@ N_CMP = 1_000_000
 OUTLIER_SHARE = 0.02
 MAX_DIST = 1.0
 ROOM = np.array([40.0, 20.0, 8.0])
+SURFACE_SIDE = 100.0
 RUNS = 5
 CC_TIMEOUT = 900.0
 
@@ -59,6 +62,7 @@ def room_points(rng: np.random.Generator, n: int, sigma: float) -> np.ndarray:
 
 
 def clouds(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The room pair (issue 7's benchmark)."""
     rng = np.random.default_rng(seed)
     ref = room_points(rng, N_REF, 0.01)
     cmp_ = room_points(rng, N_CMP, 0.02)
@@ -66,6 +70,28 @@ def clouds(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     idx = rng.choice(N_CMP, k, replace=False)
     cmp_[idx] = rng.uniform([1, 1, 1], ROOM - 1, (k, 3))  # inside the room, >= 1 m from every wall
     return ref, cmp_
+
+
+def surface_clouds(seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Issue 20's pair: 5 M reference points on a 100 m x 100 m rolling surface, 1 M compared
+    points with 2 cm noise, 2 % of them outliers 5-50 m off the surface (above or below)."""
+    rng = np.random.default_rng(seed)
+
+    def surf(n: int) -> np.ndarray:
+        xy = rng.uniform(0, SURFACE_SIDE, (n, 2))
+        return np.column_stack([xy, 0.5 * np.sin(xy[:, 0] / 7) + 0.3 * np.cos(xy[:, 1] / 5)])
+
+    ref = surf(N_REF)
+    cmp_ = surf(N_CMP)
+    cmp_[:, 2] += rng.normal(0, 0.02, N_CMP)
+    k = int(OUTLIER_SHARE * N_CMP)
+    idx = rng.choice(N_CMP, k, replace=False)
+    cmp_[idx, 2] += rng.uniform(5, 50, k) * rng.choice([-1, 1], k)
+    return ref, cmp_
+
+
+PAIRS = {"room": ("room 40 x 20 x 8 m, outliers 1-4 m inside the room", clouds),
+         "surface": ("surface 100 x 100 m, outliers 5-50 m off it (issue 20)", surface_clouds)}
 
 
 def cloudcompare(cmp_path: Path, ref_path: Path, cwd: Path, max_dist: float | None, tag: str = "cc"):
@@ -88,13 +114,16 @@ def cloudcompare(cmp_path: Path, ref_path: Path, cwd: Path, max_dist: float | No
     return wall, comp
 
 
-def main() -> None:
+def run_pair(key: str, tmp: Path, runs: int, cc_exact_runs: int) -> tuple[str, list, list[str]]:
+    """One pair: (results section, targets rows, behind items)."""
     import open3d as o3d
     from scipy.spatial import cKDTree
 
-    tmp = Path(tempfile.mkdtemp(prefix="bench_c2c_"))
-    try:
-        ref, cmp_ = clouds()
+    title, make = PAIRS[key]
+    tmp = tmp / key
+    tmp.mkdir()
+    if True:  # (one indentation level kept from the single-pair version)
+        ref, cmp_ = make()
         ref_path, cmp_path = tmp / "ref.ply", tmp / "cmp.ply"
         write_cloud(ref_path, ref)
         write_cloud(cmp_path, cmp_)
@@ -104,7 +133,7 @@ def main() -> None:
         N = {"ours": "ours: c2c_distances (exact)",
              "ours_max": f"ours: c2c_distances, max distance {md} m",
              "read": "ours: read the two PLY files (read_cloud), part of the command",
-             "tree": f"ours: KD-tree build over the {N_REF:,} reference points, part of c2c_distances",
+             "tree": f"ours: KD-tree build over the {N_REF:,} reference points (spatially sorted), part of c2c_distances",
              "cli": "ours: `mirrorlidar evaluate c2c` command (read PLY, write outputs)",
              "cli_max": f"ours: `mirrorlidar evaluate c2c --max-distance {md}` command",
              "o3d": "Open3D compute_point_cloud_distance (exact)",
@@ -125,7 +154,8 @@ def main() -> None:
                N["ours_max"]: lambda: out.__setitem__("ours_max", c2c_distances(
                    cmp_, ref, max_distance=MAX_DIST, keep_points=False).distances),
                N["read"]: lambda: (read_cloud(cmp_path), read_cloud(ref_path)),
-               N["tree"]: lambda: cKDTree(ref, balanced_tree=False, compact_nodes=False),  # as c2c_distances builds it
+               N["tree"]: lambda: cKDTree(ref[spatial_order(ref)], balanced_tree=False,
+                                          compact_nodes=False),  # as c2c_distances builds it
                N["cli"]: lambda: subprocess.run(cli, check=True, capture_output=True),
                N["cli_max"]: lambda: subprocess.run(cli + ["--max-distance", str(MAX_DIST)], check=True,
                                                    capture_output=True),
@@ -144,7 +174,12 @@ def main() -> None:
 
             fns[N["cc"]] = cc_fn("cc", None)
             fns[N["cc_max"]] = cc_fn("cc_max", MAX_DIST)
-        st = interleave(fns, runs=RUNS, warmup=0)
+        slow = {}
+        if have_cc and cc_exact_runs < runs:  # CloudCompare's exact run can take minutes: fewer of them
+            slow = {N["cc"]: fns.pop(N["cc"])}
+        st = interleave(fns, runs=runs, warmup=0)
+        if slow:
+            st.update(interleave(slow, runs=cc_exact_runs, warmup=0))
         S = {k: st[v] for k, v in N.items() if v in st}
 
         # ----- table: each row against ours of the same kind (in process / command, exact / max distance)
@@ -164,7 +199,7 @@ def main() -> None:
                 rel = f"{r['median'] / b['median']:.0%} of our {'command' if key == 'read' else 'exact call'}"
             lines.append(f"| {N[key]} | {fmt_time(r)}, {r['runs']} | {r['cpu']:.2f} | {rel} | {note} |")
         lines.append("")
-        lines.append("'time / ours' divides by ours of the same kind: in-process peers by our exact in-process "
+        lines.append(f"{title}. " + "'time / ours' divides by ours of the same kind: in-process peers by our exact in-process "
                      "call, CloudCompare by our command with the same max distance; > 1 means ours is faster. "
                      "CPU s include child processes (the commands, CloudCompare and its X server).")
         targets = []
@@ -224,17 +259,41 @@ def main() -> None:
                        f"KD-tree build ({tr:.2f} s) is paid in full either way."))
         if o3d_ratio < 1.0:
             behind.append(f"c2c exact, in process: Open3D is {1 / o3d_ratio:.2f}× faster than ours.")
-        body = (f"Reference {N_REF:,} points, compared {N_CMP:,} points with {OUTLIER_SHARE:.0%} outliers far from "
-                f"any surface (room {ROOM.tolist()} m). {RUNS} rounds, every method once per round.\n\n"
+        body = (f"### Pair: {title}\n\nReference {N_REF:,} points, compared {N_CMP:,} points with {OUTLIER_SHARE:.0%} "
+                f"outliers. {runs} rounds, every method once per round"
+                + (f" (CloudCompare exact: {cc_exact_runs} runs after them)" if slow else "") + ".\n\n"
                 + "\n".join(lines) + "\n\nAgreement of the exact in-process peers with ours: " + "; ".join(diffs)
                 + ".\n\n" + ("Agreement with CloudCompare (its distances are float32):\n\n" + "\n".join(agr) + "\n\n"
                              if agr else "CloudCompare is not installed here: its rows are not measured.\n\n")
-                + targets_table(targets) + "\n\n" + behind_section(behind) + "\n")
-        cc_version = "CloudCompare (Debian package) " + _cc_version() if have_cc else "CloudCompare absent"
-        path = write_results("c2c", "Cloud-to-cloud distances (C2C), 1 M vs 5 M points", body + f"\n{cc_version}.\n")
-        print(path.read_text())
+                )
+        targets = [(t[0], f"{key}: {t[1]}", t[2], t[3]) for t in targets]
+        behind = [f"{key}: {b}" for b in behind]
+        return body, targets, behind
+
+
+def main() -> None:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--pairs", default="room,surface", help="comma-separated: room, surface")
+    ap.add_argument("--runs", type=int, default=RUNS)
+    ap.add_argument("--cc-exact-runs", type=int, default=None, help="CloudCompare exact runs [default --runs]")
+    a = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_c2c_"))
+    bodies, targets, behind = [], [], []
+    try:
+        for key in a.pairs.split(","):
+            b, t, bh = run_pair(key.strip(), tmp, a.runs, a.cc_exact_runs or a.runs)
+            bodies.append(b)
+            targets += t
+            behind += bh
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    have_cc = bool(shutil.which("CloudCompare") and shutil.which("xvfb-run"))
+    cc_version = "CloudCompare (Debian package) " + _cc_version() if have_cc else "CloudCompare absent"
+    body = "\n".join(bodies) + "\n" + targets_table(targets) + "\n\n" + behind_section(behind) + f"\n\n{cc_version}.\n"
+    path = write_results("c2c", "Cloud-to-cloud distances (C2C), 1 M vs 5 M points", body)
+    print(path.read_text())
 
 
 def _cc_version() -> str:

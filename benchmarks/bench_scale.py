@@ -11,8 +11,9 @@ first, "cold", run and reused by the others), on the local scheduler and on a
 ``distributed.LocalCluster`` of 2 single-threaded workers. On the smallest case the tiled
 result is compared with the in-memory ``c2c_distances`` / ``dem_differences`` on the same files.
 
-Usage: ``python benchmarks/bench_scale.py [N_MILLIONS ...]`` (default 1 10; 50 is the issue's
-Done-when size and takes long on this shared 2-core machine).
+Usage: ``python benchmarks/bench_scale.py [N_MILLIONS ...] [--append]`` (default 1 10). 50 (the
+issue's Done-when size, 50 M vs 200 M) runs only the cold exact C2C on the local scheduler, it
+takes long on this shared 2-core machine; ``--append`` adds its table to the existing results.
 """
 
 from __future__ import annotations
@@ -31,13 +32,14 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from benchmarks._common import write_results  # noqa: E402
+from benchmarks._common import RESULTS_DIR, write_results  # noqa: E402
 
 CMP_DENSITY = 100.0  # compared points per m²
 REF_FACTOR = 4
 OUTLIER_SHARE = 0.02
 CHUNK = 2_000_000
 PY = str(ROOT / ".venv" / "bin" / "python")
+BIG_MILLIONS = 50.0
 
 
 def terrain(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -139,7 +141,8 @@ def child(code: str, args: dict) -> dict:
 
 
 def main() -> None:
-    sizes = [float(a) for a in sys.argv[1:]] or [1.0, 10.0]
+    append = "--append" in sys.argv[1:]
+    sizes = [float(a) for a in sys.argv[1:] if a != "--append"] or [1.0, 10.0]
     tmp = Path(tempfile.mkdtemp(prefix="bench_scale_"))
     rows, checks, growth = [], [], []
     load0 = os.getloadavg()
@@ -157,9 +160,10 @@ def main() -> None:
             sz = sum(p.stat().st_size for p in case.glob("*.laz")) / 2**30
             base = {"cmp": str(case / "cmp.laz"), "ref": str(case / "ref.laz"), "dem": str(case / "dem.tif"),
                     "idx": str(case / "tiles"), "tile_m": 50.0}
-            for kind, md in (("c2c", None), ("c2c", 1.0), ("dem", None)):
-                for cluster in (False, True):
-                    for run in (("cold", "warm") if not cluster else ("warm",)):
+            big = nm >= BIG_MILLIONS  # the Done-when size: one cold exact C2C run, local scheduler
+            for kind, md in ((("c2c", None),) if big else (("c2c", None), ("c2c", 1.0), ("dem", None))):
+                for cluster in ((False,) if big else (False, True)):
+                    for run in (("cold",) if big else ("cold", "warm") if not cluster else ("warm",)):
                         a = dict(base, kind=kind, max_distance=md, cluster=cluster)
                         small = nm == min(sizes) and not cluster and run == "warm"
                         if small:
@@ -210,8 +214,14 @@ def main() -> None:
             f"times are inflated and noisy; one run per row.\n\n" + "\n".join(lines)
             + "\n\n### Growth with N\n\n" + ("\n".join(gl) or "- one size only") + "\n\n### Equality with the in-memory path\n\n"
             + "\n".join(f"- {c}" for c in checks) + "\n")
-    path = write_results("scale", "Tiled out-of-core C2C and DEM differences", body, extra_versions=("dask", "distributed",
-                                                                                                     "laspy"))
+    if append:  # a further size measured in a separate run, added below the earlier ones
+        path = RESULTS_DIR / "scale.md"
+        stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+        with open(path, "a", encoding="utf-8") as f:
+            f.write(f"\n### Added run, {', '.join(f'{x:g} M' for x in sizes)} (measured {stamp})\n\n{body.strip()}\n")
+    else:
+        path = write_results("scale", "Tiled out-of-core C2C and DEM differences", body,
+                             extra_versions=("dask", "distributed", "laspy"))
     print(path.read_text())
 
 

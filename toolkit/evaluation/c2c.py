@@ -183,7 +183,7 @@ def c2c_distances(
         # Unbalanced, non-compact build: ~2x faster to build, same exact answers; over the
         # points in spatial order, and queried in spatial order: neighbouring queries then walk
         # the same nodes while they are in cache (3-4x fewer CPU seconds at 1 M x 5 M, same answers).
-        Q = Q[spatial_order(Q)]
+        Q = np.take(Q, spatial_order(Q), axis=0)
         tree = cKDTree(Q, balanced_tree=False, compact_nodes=False)
     bound = np.inf if max_distance is None else float(max_distance)
     n = P.shape[0]
@@ -250,15 +250,22 @@ def m3c2_distances(
                      level_of_detection=np.asarray(unc["lodetection"], dtype=np.float64))
 
 
-def spatial_order(P: np.ndarray, cells: int = 64) -> np.ndarray:
-    """A permutation putting points (N,3) in the row-major order of a `cells`³ grid over their
-    bounding box, so that points close in space are close in memory."""
+def spatial_order(P: np.ndarray) -> np.ndarray:
+    """A permutation putting points (N,3) in the row-major order of a 32³ grid over their
+    bounding box, so that points close in space are close in memory. The cell key fits 15 bits,
+    so NumPy's stable sort of uint16 is a radix sort (~4x faster than a quicksort of int64)."""
     if len(P) < 2:
         return np.arange(len(P))
-    lo = P.min(axis=0)
-    scale = cells / np.maximum(P.max(axis=0) - lo, 1e-300)
-    ijk = np.minimum(((P - lo) * scale).astype(np.int64), cells - 1)
-    return np.argsort((ijk[:, 0] * cells + ijk[:, 1]) * cells + ijk[:, 2])
+    cells = 32
+    key = np.zeros(len(P), dtype=np.uint16)
+    for a in range(3):
+        col = P[:, a]
+        lo, hi = float(col.min()), float(col.max())
+        c = ((col - lo) * (cells / max(hi - lo, 1e-300))).astype(np.uint16)
+        np.minimum(c, cells - 1, out=c)
+        key *= cells
+        key += c
+    return np.argsort(key, kind="stable")
 
 
 def check_max_distance(max_distance: float | None) -> None:
