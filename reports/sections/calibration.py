@@ -260,7 +260,7 @@ def station_layout(ctx: Context, sec: Section, cal_path: Path, d: dict, max_poin
     lo, hi = pos.min(axis=0) - 8.0, pos.max(axis=0) + 8.0  # the stations and their surroundings
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.legend(fontsize=7, loc="upper right")
