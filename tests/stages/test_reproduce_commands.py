@@ -69,6 +69,26 @@ def test_every_folder_records_its_command(run_dir):
         assert rec["outputs"], rel
 
 
+#: The result type of each stage (stage.json's ``stage``).
+RESULTS = {"sync": "SyncStageResult", "calibrate": "CalibrateResult", "project": "ProjectResult",
+           "evaluate planes": "PlanesStageResult", "map": "MapResult", "evaluate c2c": "C2CStageResult",
+           "evaluate dem": "DEMStageResult", "evaluate trajectory": "TrajectoryStageResult",
+           "evaluate coverage": "CoverageStageResult"}
+
+
+@pytest.mark.parametrize("rel", RECORDS)
+def test_results_load_back_with_their_config_and_statistics(run_dir, rel):
+    import toolkit
+
+    record = run_dir / rel
+    rec = json.loads(record.read_text())
+    cls = getattr(toolkit, RESULTS[rec["stage"]])
+    res = cls.load(rec["command"][rec["command"].index("-o") + 1])
+    assert res.config.model_dump(mode="json") == rec["config"]
+    _same_json(res.statistics, rec["statistics"], "statistics")
+    assert not res.is_empty()
+
+
 def _rerun(record: Path, new_out: Path) -> tuple[dict, Path, Path]:
     """Run the recorded command with its output (and anything inside it) moved to `new_out`."""
     rec = json.loads(record.read_text())

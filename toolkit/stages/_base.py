@@ -209,6 +209,8 @@ class StageResult:
         except (KeyError, ValidationError) as exc:
             raise InputError(f"{p}: stage.json holds no valid {cls.CONFIG.__name__} ({exc})") from None
         res = cls._load(p, config)
+        if not res.statistics:  # a result whose files hold no summary: the record's
+            res.statistics = dict(record.get("statistics", {}))
         res.record = record
         res.warnings = list(record.get("warnings", []))
         return res

@@ -229,8 +229,7 @@ class MapResult(StageResult):
 
         c = read_cloud(path / "map.ply")
         graph = json.loads((path / "graph.json").read_text(encoding="utf-8"))
-        stats = dict(graph.get("summary", {}))
-        return cls(config, stats, read_tum(path / "trajectory_tum.txt"), c.xyz,  # type: ignore[arg-type]
+        return cls(config, {}, read_tum(path / "trajectory_tum.txt"), c.xyz,  # type: ignore[arg-type]
                    {k: np.asarray(v) for k, v in c.fields.items()}, graph, (path / "map.las").is_file())
 
 

@@ -111,9 +111,7 @@ class ProjectResult(StageResult):
         c = read_cloud(path)
         cols = {k: np.asarray(v) for k, v in c.fields.items()}
         cols["x"], cols["y"], cols["z"] = c.xyz[:, 0], c.xyz[:, 1], c.xyz[:, 2]
-        n = len(c.xyz)
-        fin = int(np.count_nonzero(np.all(np.isfinite(c.xyz), axis=1)))
-        return cls(config, {"count_in": n, "count": n, "finite": fin}, cols)  # type: ignore[arg-type]
+        return cls(config, {}, cols)  # type: ignore[arg-type]
 
 
 def resolve_pose(calib: MirrorCalibration, station: str | None, pose: list[float] | None) -> np.ndarray | None:
