@@ -18,7 +18,7 @@ test: install lint
 	$(BIN)/python -m pytest -q
 
 test-fast: install
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -m "not slow" -n 2
 
 reproduce: install
 	$(BIN)/mirrorlidar reproduce -o $(OUT)
