@@ -54,3 +54,24 @@ def test_chunks_are_not_held_without_bound_when_the_encoder_stops(stepped):
         steps.feed(c)
         held.append(len(steps._pending))
     assert max(held) <= steps.max_held + 1
+
+
+def test_a_wild_encoder_time_is_no_step(tmp_path):
+    from tests.helpers.synth import rewrite_pcap, udp_port
+
+    truth = make_capture(tmp_path / "w.pcap", seconds=2.0, seed=72)
+
+    def edit(recs):
+        enc = [k for k, (_, _, f) in enumerate(recs) if udp_port(f) == 10001]
+        for j, val in ((300, 10**15), (900, 5), (1400, 17_000_000)):  # far future, boot, a second back
+            recs[enc[j]][2][42 + 8:42 + 16] = val.to_bytes(8, "little")
+        return recs
+
+    rewrite_pcap(tmp_path / "w.pcap", tmp_path / "wild.pcap", edit)
+    sync = Synchronizer(SyncConfig())
+    tabs = list(sync_chunks(open_capture(tmp_path / "wild.pcap").iter_chunks(), synchronizer=sync))
+    out = {k: np.concatenate([t[k] for t in tabs]) for k in tabs[0]}
+    h = sync.health()
+    assert h["host_clock"]["steps"] == 0 and h["encoder"]["wild_time"] == 3
+    g = grade(out, truth)
+    assert g["whole_second_errors"] == 0 and g["angle_p99_deg"] < 0.03 and g["n_found"] == g["n_out"]

@@ -33,6 +33,7 @@ class EncoderStats:
     received: int = 0
     malformed: int = 0
     out_of_range: int = 0  # count outside [0, counts_per_rev): rejected
+    wild_time: int = 0  # controller time that does not follow from the sequence number: rejected
     duplicates: int = 0
     reorders: int = 0
     drops: int = 0
@@ -146,6 +147,37 @@ class EncoderTrack:
         self._rpm_next = -np.inf
 
     # ----------------------------------------------------------------------------- ingest
+    def plausible_times(self, s: EncoderSamples) -> np.ndarray:
+        """Mask of the samples whose controller time agrees with their sequence number.
+
+        The controller sends one packet per period and counts them, so ``time_us / period − seq``
+        (mod 2³²) is one constant for the stream (a new one after a controller restart). A packet
+        whose time breaks it (a corrupted or garbage time_us) would put a wrong count at a wrong
+        time and shift the host-clock map; it is rejected and counted (``wild_time``). Judged only
+        when most samples of the batch agree on the constant (a wrong encoder rate in the config
+        leaves every sample alone).
+        """
+        n = len(s)
+        ok = np.ones(n, bool)
+        if n == 0:
+            return ok
+        k = (np.rint(s.time_us.astype(np.float64) / self.period_us).astype(np.int64) - s.seq.astype(np.int64)) \
+            % (1 << 32)
+        vals, cnt = np.unique(k, return_counts=True)
+        top, share = int(vals[np.argmax(cnt)]), cnt.max() / n
+        if n >= 5:
+            if share < 0.5:
+                return ok  # no common constant in this batch: nothing to judge against
+            self._seq_ref = top  # the first one, or a new one after a controller restart
+        ref = getattr(self, "_seq_ref", None)
+        if ref is None:
+            return ok
+        d = (k - ref + (1 << 31)) % (1 << 32) - (1 << 31)
+        ok = np.abs(d) <= 1
+        self.stats.wild_time += int(n - ok.sum())
+        self.stats.received += int(n - ok.sum())  # received, though not added
+        return ok
+
     def add(self, s: EncoderSamples) -> None:
         """Add samples in arrival order (duplicates and reordering are handled here)."""
         self.stats.received += len(s)

@@ -62,7 +62,8 @@ def build_health(sync) -> dict:
                                 "rejected": sync.rate.rejected if sync.rate is not None else 0},
         },
         "encoder": {
-            "packets": st.received, "malformed": st.malformed, "out_of_range": st.out_of_range, "duplicates": st.duplicates,
+            "packets": st.received, "malformed": st.malformed, "out_of_range": st.out_of_range,
+            "wild_time": st.wild_time, "duplicates": st.duplicates,
             "reorders": st.reorders, "drops": st.drops, "seq_anomalies": st.seq_anomalies, "gaps": st.gaps,
             "longest_gap_ms": st.longest_gap_s * 1e3, "unhomed_samples": st.unhomed,
         },

@@ -17,8 +17,9 @@ early), so:
   by more than ``threshold_s`` is a step forward (one late packet or a burst after a stall
   recovers within the window; a step does not).
 
-The step size is the difference of the two envelopes (exact to the jitter of the fastest
-packets). Every later arrival of both streams is re-anchored by it (``host += correction``);
+A candidate is confirmed, and the step measured, by the upper quartiles of the offsets of the
+`window` samples before and after it (exact to the jitter of the faster packets; a single packet
+with a wild controller time is no step). Every later arrival of both streams is re-anchored by it (``host += correction``);
 Livox packets that arrived between the last encoder packet before the step and the first after it
 go to the side whose host time they are closer to. Chunks are held until the following
 ``window`` encoder samples have arrived, so a step near a chunk boundary is seen like any other.
@@ -169,8 +170,11 @@ class HostClockSteps:
             if cand.size == 0:
                 break
             s = start + int(cand[0])
-            delta = float(ahead[s] - behind[s])
-            if abs(delta) <= thr:  # a single odd packet, not a level change
+            # the candidate is a step only if the level of the samples after it differs from the
+            # level before it: upper quartiles, which neither a late packet nor a wild one moves
+            # (a single packet with a garbage time would otherwise shift the rest of the capture)
+            delta = float(np.percentile(o[c + s:c + s + w], 75) - np.percentile(o[max(0, c + s - w):c + s], 75))
+            if abs(delta) <= thr:
                 start = s + 1
                 continue
             cum[s:] += delta

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Iterable, Iterator
+from dataclasses import replace
 from typing import Literal
 
 import numpy as np
@@ -248,6 +249,12 @@ class Synchronizer:
     def feed(self, chunk: CaptureChunk) -> list:
         """Process one chunk; returns the point tables (or `PointJob`s, when deferred) that became final."""
         out: list = []
+        enc = chunk.encoder
+        if enc is not None and len(enc):  # wild controller times out before anything uses them
+            ok = self.track.plausible_times(enc)
+            if not ok.all():
+                chunk = replace(chunk, encoder=enc.select(ok), encoder_offset=None if chunk.encoder_offset is None
+                                else chunk.encoder_offset[ok])
         for part in self.hostclock.feed(chunk):  # host-clock steps undone first (held for a look-ahead)
             self._feed_chunk(part)
             out.extend(self._emit_ready(final=False))
