@@ -114,7 +114,7 @@ def cloudcompare(cmp_path: Path, ref_path: Path, cwd: Path, max_dist: float | No
     return wall, comp
 
 
-def run_pair(key: str, tmp: Path, runs: int, cc_exact_runs: int) -> tuple[str, list, list[str]]:
+def run_pair(key: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str]) -> tuple[str, list, list[str]]:
     """One pair: (results section, targets rows, behind items)."""
     import open3d as o3d
     from scipy.spatial import cKDTree
@@ -174,6 +174,8 @@ def run_pair(key: str, tmp: Path, runs: int, cc_exact_runs: int) -> tuple[str, l
 
             fns[N["cc"]] = cc_fn("cc", None)
             fns[N["cc_max"]] = cc_fn("cc_max", MAX_DIST)
+        for k in skip:
+            fns.pop(N[k], None)
         slow = {}
         if have_cc and cc_exact_runs < runs:  # CloudCompare's exact run can take minutes: fewer of them
             slow = {N["cc"]: fns.pop(N["cc"])}
@@ -204,8 +206,8 @@ def run_pair(key: str, tmp: Path, runs: int, cc_exact_runs: int) -> tuple[str, l
                      "CPU s include child processes (the commands, CloudCompare and its X server).")
         targets = []
         o3d_ratio = S["o3d"]["median"] / S["ours"]["median"]
-        diffs = [f"max |ours − Open3D| = {np.abs(out['ours'] - out['o3d']).max():.1e} m",
-                 f"max |ours − SciPy| = {np.abs(out['ours'] - out['scipy']).max():.1e} m"]
+        diffs = [f"max |ours − {name}| = {np.abs(out['ours'] - out[k]).max():.1e} m"
+                 for k, name in (("o3d", "Open3D"), ("scipy", "SciPy")) if k in out]
         agr = []
         if have_cc:
             agr = ["| max distance | mean ours | mean CloudCompare | std ours | std CloudCompare | max abs diff |",
@@ -278,12 +280,13 @@ def main() -> None:
     ap.add_argument("--pairs", default="room,surface", help="comma-separated: room, surface")
     ap.add_argument("--runs", type=int, default=RUNS)
     ap.add_argument("--cc-exact-runs", type=int, default=None, help="CloudCompare exact runs [default --runs]")
+    ap.add_argument("--skip", default="", help="comma-separated rows to leave out (e.g. scipy, o3d) to save time")
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench_c2c_"))
     bodies, targets, behind = [], [], []
     try:
         for key in a.pairs.split(","):
-            b, t, bh = run_pair(key.strip(), tmp, a.runs, a.cc_exact_runs or a.runs)
+            b, t, bh = run_pair(key.strip(), tmp, a.runs, a.cc_exact_runs or a.runs, set(filter(None, a.skip.split(","))))
             bodies.append(b)
             targets += t
             behind += bh

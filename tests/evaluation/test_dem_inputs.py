@@ -8,7 +8,7 @@ from affine import Affine
 from pyproj import CRS
 
 from toolkit.errors import InputError
-from toolkit.evaluation.dem import cross_section, dem_differences, resolve_cloud_crs
+from toolkit.evaluation.dem import cross_section, dem_differences
 from toolkit.io.dem import DEM, read_dem, write_dem
 
 T = Affine(1.0, 0, 500000.0, 0, -1.0, 5600050.0)
@@ -41,12 +41,21 @@ def test_dem_in_another_crs_is_an_error_not_count_zero():
         dem_differences(pts, _dem(crs="EPSG:32634"), cloud_crs="EPSG:32633")
 
 
-def test_cloud_crs_option_contradicting_the_header_is_an_error():
-    assert resolve_cloud_crs("EPSG:32633", None) == "EPSG:32633"
-    assert resolve_cloud_crs(None, "EPSG:32633") == "EPSG:32633"
-    assert resolve_cloud_crs("EPSG:32633", "EPSG:32633") == "EPSG:32633"
-    with pytest.raises(InputError, match="contradicts the CRS in the header of c.laz"):
-        resolve_cloud_crs("EPSG:4326", "EPSG:32633", "c.laz")
+def test_cloud_crs_option_contradicting_the_header_is_an_error(tmp_path):
+    from click.testing import CliRunner
+
+    from cli.main import app
+    from toolkit.io.clouds import write_cloud
+
+    pts = np.array([[500010.0, 5600010.0, 100.0], [500020.0, 5600020.0, 100.5], [500030.0, 5600012.0, 99.0]])
+    write_cloud(tmp_path / "c.laz", pts, crs="EPSG:32633")
+    write_dem(tmp_path / "d.tif", _dem())
+    base = ["evaluate", "dem", str(tmp_path / "c.laz"), str(tmp_path / "d.tif")]
+    ok = CliRunner().invoke(app, base + ["--cloud-crs", "EPSG:32633", "-o", str(tmp_path / "ok")])
+    assert ok.exit_code == 0, ok.output
+    bad = CliRunner().invoke(app, base + ["--cloud-crs", "EPSG:4326", "-o", str(tmp_path / "bad")])
+    assert bad.exit_code == 2 and "contradicts" in bad.output
+    assert not (tmp_path / "bad" / "dem.json").exists()
 
 
 def test_nan_polyline_and_nan_width_are_input_errors():

@@ -66,24 +66,6 @@ def bilinear(dem: DEM, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.nda
     return np.where(valid, val, np.nan), valid
 
 
-def resolve_cloud_crs(option: str | None, header: str | None, path: str | os.PathLike | None = None):
-    """The cloud's CRS: the `option` (``--cloud-crs``) or the file `header`'s; both given and
-    different is an InputError (which one is right cannot be guessed)."""
-    from pyproj import CRS
-    from pyproj.exceptions import CRSError
-
-    if option is None or header is None:
-        return option if option is not None else header
-    try:
-        a, b = CRS.from_user_input(option), CRS.from_user_input(header)
-    except CRSError as exc:
-        raise InputError(f"cloud CRS {option!r} not understood: {exc}") from None
-    if a != b:
-        raise InputError(f"--cloud-crs {option} contradicts the CRS in the header of {path or 'the cloud'} "
-                         f"({b.to_string()}); drop the option or fix the file")
-    return option
-
-
 def to_dem_crs(xyz: np.ndarray, cloud_crs, dem_crs) -> np.ndarray:
     """Cloud coordinates in the DEM's CRS (pyproj, x = easting/longitude). When either CRS is
     unknown the cloud is taken to be in the DEM's CRS already (same grid)."""
