@@ -56,6 +56,17 @@ def auto_tile_m(bounds: Sequence[float], count: int, tile_points: int = TILE_POI
     return float(max(side, 1e-3))
 
 
+def wants_tiles(tile_m: float | None, scheduler: str | None, *sources) -> bool:
+    """Whether an evaluation should go tile by tile: asked for (a tile size, or a Dask scheduler
+    given or in ``$DASK_SCHEDULER_ADDRESS``), or needed (a source file with more than
+    ``IN_MEMORY_POINTS`` points in its header)."""
+    from toolkit.parallel import scheduler_address
+
+    if tile_m is not None or scheduler_address(scheduler) is not None:
+        return True
+    return any((point_count(p) or 0) > IN_MEMORY_POINTS for p in sources)
+
+
 def _source_bounds(source) -> tuple[tuple[float, float, float, float], int] | None:
     if isinstance(source, np.ndarray):
         P = np.asarray(source, dtype=float)
