@@ -159,7 +159,8 @@ def test_pcapng_block_with_a_lying_length_is_a_clear_error(base, tmp_path, lengt
 
 
 # ----------------------------------------------------------------------------- Livox validation, devices
-def test_garbage_livox_packets_are_rejected_and_do_not_disturb_pps(base, tmp_path):
+@pytest.mark.parametrize("stamp", ["random", "plausible"])
+def test_garbage_livox_packets_are_rejected_and_do_not_disturb_pps(base, tmp_path, stamp):
     cap, truth = base
     rng = np.random.default_rng(5)
     n_garbage = []
@@ -172,6 +173,8 @@ def test_garbage_livox_packets_are_rejected_and_do_not_disturb_pps(base, tmp_pat
                 f = bytearray(rec[2])
                 f[42:] = rng.integers(0, 256, len(f) - 42, dtype=np.uint8).tobytes()
                 f[42], f[42 + 8], f[42 + 9] = 5, 4, 0  # version 5, PPS stamp, data type 0: only noise
+                if stamp == "plausible":  # a fraction of a second, as a real stamp
+                    f[52:60] = int(rng.integers(0, 10**9)).to_bytes(8, "little")
                 out.append((rec[0], rec[1], f))
                 n_garbage.append(k)
         return out

@@ -273,6 +273,36 @@ def lidar_packets_from_rows(rows: np.ndarray, host_time: np.ndarray, file_offset
 MAX_PPS_FRACTION_NS = 3600 * 1_000_000_000
 
 
+#: Livox point fields that no real return exceeds, per data type: (offset in the record, dtype,
+#: limit). Coordinates and depths stay within 1 km (the longest-range Livox reaches 500 m), zenith
+#: within 180°, azimuth below 360° (both ×0.01°).
+_POINT_LIMITS = {
+    0: [(0, "<i4", 1_000_000), (4, "<i4", 1_000_000), (8, "<i4", 1_000_000)],
+    1: [(0, "<u4", 1_000_000), (4, "<u2", 18_000), (6, "<u2", 35_999)],
+    3: [(0, "<u4", 1_000_000), (4, "<u2", 18_000), (6, "<u2", 35_999)],
+    4: [(o, "<i4", 1_000_000) for o in (0, 4, 8, 14, 18, 22)],
+    5: [(0, "<u2", 18_000), (2, "<u2", 35_999), (4, "<u4", 1_000_000), (10, "<u4", 1_000_000)],
+}
+_POINT_LIMITS[2] = _POINT_LIMITS[0]
+
+
+def _points_plausible(rows: np.ndarray, data_type: int) -> np.ndarray:
+    """Per packet: four of its points (first, quarter, half, three quarters) have fields no real
+    return exceeds. Garbage passes with a chance of about 1e-13 (random int32 within ±1 km: 5e-4
+    per field); a real packet always does. Four points, not all: a check over every point would
+    be a pass over all the data that the compiled decode avoids."""
+    size = livox_io.point_dtype(data_type).itemsize
+    n = livox_io.POINTS_PER_PACKET[data_type]
+    ok = np.ones(rows.shape[0], bool)
+    for k in (0, n // 4, n // 2, 3 * n // 4):
+        for off, typ, limit in _POINT_LIMITS[data_type]:
+            o = livox_io.HEADER_SIZE + k * size + off
+            w = np.dtype(typ).itemsize
+            v = np.ascontiguousarray(rows[:, o:o + w]).view(typ).reshape(-1).astype(np.int64)
+            ok &= np.abs(v) <= limit
+    return ok
+
+
 def _gps_stamp_ok(raw: np.ndarray) -> np.ndarray:
     """Plausible GPS stamps (timestamp_type 3: month 1-12, day 1-31, hour 0-23, µs within the hour)."""
     us = raw[:, 4].astype(np.int64) | raw[:, 5].astype(np.int64) << 8 | raw[:, 6].astype(np.int64) << 16 | \
@@ -285,8 +315,8 @@ class _LivoxDecoder:
     """Validates and decodes the Livox stream of one device; keeps the data type of its first packets.
 
     A datagram is a packet of the capture's Livox stream when it has the stream's length, protocol
-    version 5, a data type of that length and a plausible stamp (PPS fraction below an hour, GPS
-    date fields in range); other datagrams on the port are counted (``foreign``), not decoded.
+    version 5, a data type of that length, a plausible stamp (PPS fraction below an hour, GPS
+    date fields in range) and plausible points (`_points_plausible`); other datagrams on the port are counted (``foreign``), not decoded.
     Packets of a timestamp type the toolkit does not support are dropped and counted (an error only
     when the whole capture is of that type). Several devices on one port are told apart by their
     source (IPv4 address and UDP port; the device index in LVX): the one chosen by `lidar` (its
@@ -363,16 +393,22 @@ class _LivoxDecoder:
             good &= ~bad_ts
         # implausible stamps: malformed packets, rejected (never merged into the stream)
         stamp = rows[:, 10:18]
+        bad = np.zeros(good.shape, bool)
         pps = good & (ts == livox_io.TS_PPS)
         if np.any(pps):
             frac = np.ascontiguousarray(stamp[pps]).view("<u8").reshape(-1)
-            bad = np.zeros(good.shape, bool)
             bad[np.flatnonzero(pps)[frac >= MAX_PPS_FRACTION_NS]] = True
-            gps = good & (ts == livox_io.TS_GPS)
-            if np.any(gps):
-                bad[np.flatnonzero(gps)[~_gps_stamp_ok(stamp[gps])]] = True
+        gps = good & (ts == livox_io.TS_GPS)
+        if np.any(gps):
+            bad[np.flatnonzero(gps)[~_gps_stamp_ok(stamp[gps])]] = True
+        if np.any(bad):
             self._count("livox_invalid_packets", int(bad.sum()))
             good &= ~bad
+        if np.any(good):  # implausible points: garbage that happens to look like a header
+            bad = good & ~_points_plausible(rows, self.data_type)
+            if np.any(bad):
+                self._count("livox_invalid_packets", int(bad.sum()))
+                good &= ~bad
         # one device: by source address (or LVX device index)
         src_ip = batch.src_ip[idx].astype(np.int64) if batch.src_ip is not None else np.zeros(idx.size, np.int64)
         key = (src_ip << 16) | batch.src_port[idx].astype(np.int64)
