@@ -30,11 +30,12 @@ from toolkit.io.atomic import atomic_path, write_json_atomic
 
 log = logging.getLogger(__name__)
 
-#: the largest cell grid built (cells of the square/band grid, inside the field of view or not):
-#: a grid costs ~40 bytes a cell while it is built and evaluated (centres, masks, first-hit
-#: times, the map image), so this bounds it near 1 GiB; 0.5° cells of the rig's band are ~60 k
-MAX_GRID_CELLS = 25_000_000
-_BYTES_PER_CELL = 40
+#: the largest cell grid built (cells of the square/band grid, inside the field of view or not),
+#: checked before anything is allocated: 0.5° cells of the rig's band are ~60 k, the 0.2° default
+#: ~0.4 M; at the limit `evaluate coverage` with the three simulated sensors and their maps
+#: peaked at 0.71 GB RSS (issue 18 asked for < 1 GiB; 0.005° had asked for 6.7 GB)
+MAX_GRID_CELLS = 4_000_000
+_BYTES_PER_CELL = 180  # that run's peak RSS per cell of the largest grid, for the error message
 
 
 @dataclass(frozen=True)
