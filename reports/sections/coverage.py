@@ -38,9 +38,10 @@ def band_note() -> str:
         f"The rig's elevation band: the Livox's {math.degrees(2 * LIVOX_MID40.half_angle):.1f}° cone leaves the "
         f"mirror (tilted 52.5°) about 105° from the optical axis, so as the mirror spins the rays sweep a "
         f"{hi - lo:.1f}° band from {lo:+.1f}° to {hi:+.1f}° about the plane perpendicular to the spin axis, all "
-        "around it (DESIGN.md §3) — not a band centred on that plane. The paper's \"38.4° × 360°\" is this band. "
-        f"The VLP-16's band is {math.degrees(VLP16.el_min):+.0f}°…{math.degrees(VLP16.el_max):+.0f}°, "
-        "centred, which is why on a horizontal axis the rig sees more of the ground and less high up.")
+        "around it (DESIGN.md §3) — not centred on that plane: 34.5° on one side, 3.9° on the other, so where "
+        "the band looks in the world depends on how the rig is mounted. The paper's \"38.4° × 360°\" is this "
+        f"band. The VLP-16's band is {math.degrees(VLP16.el_min):+.0f}°…{math.degrees(VLP16.el_max):+.0f}° "
+        "about its vertical axis, centred.")
 
 
 def build(ctx: Context) -> Section | None:

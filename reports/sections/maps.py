@@ -304,10 +304,10 @@ def _band_note(livox: np.ndarray | None, vlp: np.ndarray | None) -> str:
     from toolkit.evaluation.coverage import MIRROR_RIG, VLP16
 
     lo, hi = np.degrees(MIRROR_RIG.el_min), np.degrees(MIRROR_RIG.el_max)
-    text = (f"Why the maps reach different heights: the rig sees a {hi - lo:.1f}° band from {lo:+.1f}° to {hi:+.1f}° "
-            "about the plane perpendicular to the mirror's axis, all around it (DESIGN.md §3), so most of its "
-            "rays go below that plane, while the VLP-16 sees "
-            f"{np.degrees(VLP16.el_min):+.0f}°…{np.degrees(VLP16.el_max):+.0f}° about its vertical axis. ")
+    text = (f"The two maps reach different heights because the sensors see different bands: the rig a "
+            f"{hi - lo:.1f}° band from {lo:+.1f}° to {hi:+.1f}° about the plane perpendicular to the mirror's axis, "
+            "all around it (DESIGN.md §3; not centred on that plane, so its mounting decides where it looks), the "
+            f"VLP-16 {np.degrees(VLP16.el_min):+.0f}°…{np.degrees(VLP16.el_max):+.0f}° about its vertical axis. ")
     ext = []
     for name, xyz in (("Livox + mirror", livox), ("VLP-16", vlp)):
         if xyz is not None and len(xyz):
