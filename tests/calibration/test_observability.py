@@ -17,6 +17,8 @@ from toolkit.calibration.optimise import ConvergenceError
 from toolkit.errors import InputError
 from toolkit.geometry.tait_bryan import pose_from_tait_bryan
 
+pytestmark = pytest.mark.slow  # simulates calibration stations and solves (~35 s)
+
 FAST = dict(max_points_per_station=4000, coarse_points_per_station=2000, radius_m=[0.5, 0.2, 0.1])
 
 

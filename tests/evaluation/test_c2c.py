@@ -74,6 +74,7 @@ def test_statistics_share_and_percentiles():
     assert distance_statistics(np.array([np.nan, 1.0, 3.0]))["mean"] == 2.0
 
 
+@pytest.mark.slow
 def test_save_writes_contract_files(tmp_path):
     ref, cmp_ = _clouds(n_ref=2000, n_cmp=300, n_out=5)
     res = c2c_distances(cmp_, ref, max_distance=1.0)

@@ -60,6 +60,7 @@ def test_recovery_tracks_fast_turns_where_kiss_icp_is_lost(fast_turns):
     assert "0 failed" in res.summary()
 
 
+@pytest.mark.slow
 def test_a_failed_frame_is_reported_not_carried_silently(fast_turns):
     seq = fast_turns
     rng = np.random.default_rng(0)

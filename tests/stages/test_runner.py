@@ -138,6 +138,7 @@ def test_c2c_export_refuses_the_compared_cloud(tmp_path, how):
     _no_leftovers(tmp_path)
 
 
+@pytest.mark.slow
 def test_c2c_export_outside_the_folder_and_rerun_replaces_the_output(tmp_path):
     from toolkit.io.clouds import read_cloud, write_cloud
 

@@ -28,6 +28,7 @@ def stepped(tmp_path_factory):
     return path, truth
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("chunk_bytes", [20_000, 300_000, 8 << 20])
 def test_two_steps_found_at_any_chunking(stepped, chunk_bytes):
     path, truth = stepped
