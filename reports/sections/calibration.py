@@ -80,6 +80,8 @@ def _one(ctx: Context, path: Path, d: dict, sec: Section, truth) -> str:
     if truth is not None and np.dot(p[:3], truth[1][:3]) < 0:  # [n d] and [-n -d] are the same plane
         truth = (truth[0], np.r_[-truth[1][:4], truth[1][4:]])
     cov = np.asarray(d.get("covariance") or [], dtype=float)
+    if cov.ndim == 2 and cov.shape[0] == cov.shape[1] > 8:  # with encoder harmonics (issue 17): 8 + 2K
+        cov = cov[:8, :8]
     sig = np.sqrt(np.clip(np.diag(cov), 0, None)) if cov.shape == (8, 8) else np.full(8, np.nan)
     header = ["parameter", "estimate", "σ (covariance)"]
     if truth is not None:
@@ -97,7 +99,9 @@ def _one(ctx: Context, path: Path, d: dict, sec: Section, truth) -> str:
                ("residual / robust kernel", f"{d.get('residual', '–')} / {d.get('robust', '–')}"),
                ("initial normal azimuth", "–" if d.get("initial_azimuth_deg") is None
                 else f"{d['initial_azimuth_deg']:.2f}°"),
-               ("solve time", "–" if d.get("seconds") is None else f"{d['seconds']:.2f} s")]
+               ("solve time", "–" if d.get("seconds") is None else f"{d['seconds']:.2f} s"),
+               ("encoder harmonics a1 b1 a2 b2 …", " ".join(f"{v:.4f}°" for v in d.get("encoder_harmonics_deg") or [])
+                or "none")]
     parts.append(H.kv_table(summary))
     st = d.get("stations") or {}
     tst = _truth_stations(truth[0]) if truth is not None else {}
