@@ -182,21 +182,15 @@ def test_recorded_command_remakes_the_same_numbers(run_dir, rel, tmp_path):
 def test_evaluate_planes_gives_reproduces_table(run_dir, tmp_path):
     """`mirrorlidar evaluate planes` with reproduce's inputs, written by hand: the same Table 1."""
     cal = run_dir / "calibration" / "calib_physical.json"
-    args = ["evaluate", "planes", "--reference", str(SAMPLE / "calibration" / "gt.pcd"),
+    clouds = [a for s in ("s1", "s4", "s5") for a in ("--cloud", str(run_dir / "projected" / f"{s}.parquet"))]
+    args = ["evaluate", "planes", "--reference", str(SAMPLE / "calibration" / "gt.pcd"), *clouds,
             "--features", str(SAMPLE / "calibration" / "features.yaml"), "--stations-from", str(cal),
             "--stations", "s1,s4,s5", "-o", str(tmp_path / "planes")]
-    for s in ("s1", "s4", "s5"):
-        args[3:3] = ["--cloud", str(run_dir / "projected" / f"{s}.parquet")]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
-    ours = list(csv.DictReader((tmp_path / "planes" / "table.csv").open()))
-    theirs = list(csv.DictReader((run_dir / "evaluation" / "planes" / "table.csv").open()))
-    key = lambda rows: sorted(rows, key=lambda r: r["feature"])  # noqa: E731 - the order of --cloud differs
-    assert [r["feature"] for r in key(ours)] == [r["feature"] for r in key(theirs)]
-    for a, b in zip(key(ours), key(theirs), strict=True):
-        for col in ("mu_ref_m", "sigma_ref_m", "n_ref", "n_sys", "distance_m"):
-            assert a[col] == b[col], (a["feature"], col)
-        for col in ("mu_sys_m", "sigma_sys_m"):  # pooled in another order: equal to rounding
-            assert float(a[col]) == pytest.approx(float(b[col]), rel=1e-9, abs=1e-12)
-    distances = [float(r["distance_m"]) for r in ours if r["feature"] != "cumulative"]
+    ours = (tmp_path / "planes" / "table.csv").read_text()
+    assert ours == (run_dir / "evaluation" / "planes" / "table.csv").read_text()
+    rows = list(csv.DictReader((tmp_path / "planes" / "table.csv").open()))
+    assert [r["feature"] for r in rows] == ["A", "B", "C", "D", "E", "F", "cumulative"]
+    distances = [float(r["distance_m"]) for r in rows if r["feature"] != "cumulative"]
     assert all(np.isfinite(distances)), "every feature is seen from its nearest station"
