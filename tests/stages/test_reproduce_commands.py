@@ -19,6 +19,8 @@ from reports.reproduce import REPO_ROOT, reproduce
 pytestmark = pytest.mark.slow  # runs reproduce on the bundled data, then every recorded command (~2 min)
 
 SAMPLE = REPO_ROOT / "sample_data"
+#: The module runs reproduce once (~2.5 min on 2 busy cores) and every recorded command again.
+pytestmark = pytest.mark.slow
 
 #: Every stage record a reproduce run on sample_data/ writes (relative to its output folder).
 RECORDS = (
@@ -161,7 +163,6 @@ def _compare(old: Path, new: Path, rtol: float = 0.0) -> None:
         assert old.read_text() == new.read_text(), old.name
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("rel", RECORDS)
 def test_recorded_command_remakes_the_same_numbers(run_dir, rel, tmp_path):
     record = run_dir / rel
