@@ -40,11 +40,12 @@ def read_kitti_bin(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     return a[:, :3].astype(np.float64), a[:, 3].astype(np.float64)
 
 
-def read_scan(path: str | os.PathLike) -> np.ndarray:
-    """Points (N,3) float64 of one scan file (any of `SCAN_EXTENSIONS`), non-finite ones dropped."""
+def read_scan_with_intensity(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray | None]:
+    """Points (N,3) float64 of one scan file (any of `SCAN_EXTENSIONS`) and its intensity
+    (reflectance) when the file has one; non-finite points dropped."""
     p = Path(path)
     if p.suffix.lower() == ".bin":
-        xyz, _ = read_kitti_bin(p)
+        xyz, inten = read_kitti_bin(p)
     else:
         import warnings
 
@@ -52,9 +53,18 @@ def read_scan(path: str | os.PathLike) -> np.ndarray:
 
         with warnings.catch_warnings():  # dropped NaN points (PCL's invalid points) are expected in scans
             warnings.simplefilter("ignore")
-            xyz = read_cloud(p).xyz
+            c = read_cloud(p)
+        xyz = c.xyz
+        inten = next((np.asarray(c.fields[k], dtype=np.float64) for k in ("intensity", "reflectance", "scalar_intensity")
+                      if k in c.fields), None)
     xyz = np.asarray(xyz, dtype=np.float64)
-    return xyz[np.isfinite(xyz).all(axis=1)]
+    ok = np.isfinite(xyz).all(axis=1)
+    return xyz[ok], None if inten is None else inten[ok]
+
+
+def read_scan(path: str | os.PathLike) -> np.ndarray:
+    """Points (N,3) float64 of one scan file (any of `SCAN_EXTENSIONS`), non-finite ones dropped."""
+    return read_scan_with_intensity(path)[0]
 
 
 class ScanFolder:
@@ -100,6 +110,11 @@ class ScanFolder:
 
     def __getitem__(self, k: int) -> tuple[np.ndarray, float]:
         return read_scan(self.files[k]), float(self.times[k])
+
+    def read(self, k: int) -> tuple[np.ndarray, float, np.ndarray | None]:
+        """Scan `k` with its intensity: (points, t, intensity or None)."""
+        xyz, inten = read_scan_with_intensity(self.files[k])
+        return xyz, float(self.times[k]), inten
 
     def __iter__(self) -> Iterator[tuple[np.ndarray, float]]:
         for k in range(len(self)):

@@ -319,3 +319,16 @@ def map_points(submaps: list[Submap], result: MappingResult, voxel_m: float = 0.
         ids.append(np.full(len(pts), s.id, dtype=np.int32))
         ts.append(tt)
     return np.concatenate(xyz), np.concatenate(ids), np.concatenate(ts)
+
+
+def map_intensity(submaps: list[Submap], voxel_m: float = 0.0) -> np.ndarray | None:
+    """The intensity of every point `map_points` keeps (same order), or None when a submap has none."""
+    from toolkit.mapping.submaps import _first_per_voxel
+
+    if any(s.intensity is None for s in submaps):
+        return None
+    out = []
+    for s in submaps:
+        keep = _first_per_voxel(s.points, voxel_m) if voxel_m > 0 else slice(None)
+        out.append(np.asarray(s.intensity)[keep])
+    return np.concatenate(out)

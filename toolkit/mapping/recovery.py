@@ -59,6 +59,7 @@ class RecoveryOptions:
     max_correction_m: float = 1.0
     max_correction_deg: float = 10.0
     heading_hypotheses_deg: tuple[float, ...] = (0, 15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 135, -135, 180)
+    position_hypotheses_m: tuple[float, ...] = (2.0,)  # rings of 8 offsets around the predicted position
     coarse_m: float = 2.0
     coarse_points: int = 800
     coarse_iterations: int = 30
@@ -182,6 +183,7 @@ class CheckedOdometry:
         self.last_delta = np.eye(4)
         self._tree = None
         self._index = 0
+        self._pending = np.eye(4)  # motion of failed frames since the last good pose
 
     # ---------------------------------------------------------------- steps
     def preprocess(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -227,10 +229,13 @@ class CheckedOdometry:
         o = self.options
         fine = 3.0 * max(self.threshold._compute_threshold(), o.inlier_m)
         starts = [self.last_pose]
-        moved = self.last_pose.copy()
-        moved[:3, 3] = prediction[:3, 3]
-        if np.linalg.norm(moved[:3, 3] - self.last_pose[:3, 3]) > 0.5 * o.inlier_m:
-            starts.append(moved)
+        ring = [np.zeros(3)] + [r * np.array([np.cos(a), np.sin(a), 0.0]) for r in o.position_hypotheses_m
+                                for a in np.arange(8) * np.pi / 4]
+        for off in ring:  # offsets in the last good pose's horizontal plane, around the predicted position
+            moved = self.last_pose.copy()
+            moved[:3, 3] = prediction[:3, 3] + self.last_pose[:3, :3] @ off
+            if np.linalg.norm(moved[:3, 3] - self.last_pose[:3, 3]) > 0.5 * o.inlier_m:
+                starts.append(moved)
         # coarse: every hypothesis on a subsample with a few iterations; fine: the best few only
         sub = source[:: max(1, len(source) // o.coarse_points)]
         coarse = []
@@ -312,7 +317,7 @@ class CheckedOdometry:
         if self.local_map.empty():
             self._update(frame, self.last_pose, None)
             return self.last_pose.copy(), FrameHealth(k, t, "first", 1.0, 0.0, 0.0, 1.0, False, True)
-        prediction = self.last_pose @ (self.last_delta if motion is None else motion)
+        prediction = self.last_pose @ self._pending @ (self.last_delta if motion is None else motion)
         sigma = self.threshold._compute_threshold()
         pose = self.align(source, prediction, 3.0 * sigma, sigma)
         fit = self.fitness(source, pose)
@@ -325,8 +330,8 @@ class CheckedOdometry:
             log.warning("odometry: frame %d (t=%.3f s) failed: tracking fitness %.3f, correction %.2f m / %.1f°, "
                         "no consistent recovery; pose carried from the prediction, frame left out of the map",
                         k, t, fit, cm, cd)
-            self.last_pose = prediction
-            self.last_delta = np.eye(4)
+            # the map and the last good pose stay; the next prediction carries this frame's motion too
+            self._pending = np.linalg.inv(self.last_pose) @ prediction
             return prediction.copy(), FrameHealth(k, t, "failed", fit, cm, cd, fit, True, False)
         method, pose, f = found
         corr = np.linalg.inv(prediction) @ pose
@@ -339,11 +344,12 @@ class CheckedOdometry:
             self.threshold._update_model_deviation(model_deviation=deviation)
         self.local_map.update(frame, pose)
         self._tree = None
-        self.last_delta = np.linalg.inv(self.last_pose) @ pose
+        self.last_delta = np.linalg.inv(self.last_pose @ self._pending) @ pose
+        self._pending = np.eye(4)
         self.last_pose = pose
 
 
-def checked_odometry(frames: Iterable[tuple[np.ndarray, float]], options: RecoveryOptions = RecoveryOptions(),
+def checked_odometry(frames: Iterable[tuple], options: RecoveryOptions = RecoveryOptions(),
                      initial_pose: np.ndarray | None = None, priors: np.ndarray | None = None,
                      progress: Callable | None = None, total: int | None = None) -> OdometryResult:
     """Register (points, t) frames in order; one pose (world←sensor) and one health record each.
@@ -357,7 +363,8 @@ def checked_odometry(frames: Iterable[tuple[np.ndarray, float]], options: Recove
     odo = CheckedOdometry(options, initial_pose)
     times, poses, health = [], [], []
     it = progress(frames, total=total, desc="odometry", unit="frame") if progress else frames
-    for k, (pts, t) in enumerate(it):
+    for k, item in enumerate(it):  # (points, t) or (points, t, intensity)
+        pts, t = item[0], item[1]
         motion = None
         if priors is not None and k > 0:
             motion = np.linalg.inv(priors[k - 1]) @ priors[k]

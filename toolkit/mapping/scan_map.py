@@ -50,10 +50,10 @@ class ScanMappingResult:
     submaps: list[Submap]
 
 
-def map_scans(frames: Sequence[tuple[np.ndarray, float]], priors: np.ndarray | None = None,
+def map_scans(frames: Sequence[tuple], priors: np.ndarray | None = None,
               options: MappingOptions | None = None, odometry: RecoveryOptions = RecoveryOptions(),
               progress: Callable | None = None) -> ScanMappingResult:
-    """Map whole scans `frames[k] -> (points (N,3) sensor frame, t)` (see the module docstring).
+    """Map whole scans `frames[k] -> (points (N,3) sensor frame, t[, intensity])` (see the module docstring).
 
     Each scan is read twice (odometry, then nodes), so a long folder is never held whole beyond
     the nodes' voxelised points (`options.submap_voxel_m`).
@@ -68,13 +68,15 @@ def map_scans(frames: Sequence[tuple[np.ndarray, float]], priors: np.ndarray | N
     subs = []
     it = progress(nodes, total=len(nodes), desc="nodes", unit="scan") if progress else nodes
     for node_id, k in enumerate(it):
-        pts, t = frames[int(k)]
+        item = frames[int(k)]  # (points, t) or (points, t, intensity)
+        pts, t = item[0], item[1]
+        inten = item[2] if len(item) > 2 else None
         r = np.linalg.norm(pts, axis=1)
-        pts = pts[(r >= odometry.min_range_m) & (r <= odometry.max_range_m)]
-        if opts.submap_voxel_m > 0 and len(pts):
-            pts = pts[_first_per_voxel(pts, opts.submap_voxel_m)]
-        subs.append(Submap(node_id, float(t), odo.trajectory.poses[k].copy(), pts.astype(np.float32),
-                           np.full(len(pts), float(t))))
+        sel = np.flatnonzero((r >= odometry.min_range_m) & (r <= odometry.max_range_m))
+        if opts.submap_voxel_m > 0 and len(sel):
+            sel = sel[_first_per_voxel(pts[sel], opts.submap_voxel_m)]
+        subs.append(Submap(node_id, float(t), odo.trajectory.poses[k].copy(), pts[sel].astype(np.float32),
+                           np.full(len(sel), float(t)), None if inten is None else np.asarray(inten)[sel]))
     odom_poses = None if priors is None else np.asarray(priors, dtype=np.float64)[nodes]
     res = build_map(subs, None, opts, progress=progress, odometry_poses=odom_poses)
     poses = odo.trajectory.poses.copy()

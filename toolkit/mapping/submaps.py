@@ -31,6 +31,7 @@ class Submap:
     pose: np.ndarray
     points: np.ndarray
     times: np.ndarray
+    intensity: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.points)
