@@ -38,6 +38,9 @@ VLP16_MOUNT_TB = (0.25, 0.0, 1.2, 0.0, 0.0, 0.0)
 #: points as decoded by velodyne-decoder (toolkit.io.velodyne): a quarter turn about z, measured
 #: on the simulated data (median map-to-truth distance 4 mm with it, 0.27 m without)
 VLP16_SIM_FROM_DECODED_KA = np.pi / 2
+#: the short closed loop `simulate mapping` drives by default (28.4 m, about 64 s: the whole
+#: tour step finishes in under a minute; `--full` drives the scene's >= 200 m loop, issue 19)
+SHORT_LOOP = ((10.0, 10.0), (20.0, 10.0), (20.0, 14.5), (10.0, 14.5), (10.0, 10.0))
 
 
 @dataclasses.dataclass(frozen=True)
