@@ -11,7 +11,13 @@ import click
 
 from cli._stage import build_config, stage_options
 from toolkit.stages import map as map_stage
-from toolkit.stages.map import MapStageConfig, _ekf_from_bag, _trajectory_from_bag, load_config  # noqa: F401 - kept importable for older callers
+from toolkit.stages.map import (  # noqa: F401 - kept importable for older callers
+    MapStageConfig,
+    ScanMapStageConfig,
+    _ekf_from_bag,
+    _trajectory_from_bag,
+    load_config,
+)
 
 #: The former driver `run_map(cfg, out_dir)` (a validated MapConfig and a folder), kept for
 #: benchmarks/bench_mapping.py and older scripts; the stage function is `toolkit.stages.map.run_map`.
@@ -20,19 +26,62 @@ run_map = map_stage.map_from_config
 
 @click.command(name="map")
 @click.argument("map_config", metavar="CONFIG.yaml", required=False, type=click.Path(dir_okay=False))
-@stage_options("Output folder: trajectory_tum.txt, map.ply, graph.json, stage.json.")
-def command(map_config, output, config_file, allow_empty) -> None:
+@click.option("--scans", type=click.Path(file_okay=False), default=None,
+              help="Map a folder of scans (PCD, PLY, LAS/LAZ, E57, KITTI .bin; natural name order) instead of CONFIG.yaml.")
+@click.option("--bag", type=click.Path(), default=None,
+              help="Map the scans of a ROS1/ROS2 bag (PointCloud2, or Livox CustomMsg joined per --scan-period).")
+@click.option("--topic", default=None, help="With --bag: the point topic (default: the only one).")
+@click.option("--initial-poses", type=click.Path(dir_okay=False), default=None,
+              help="With --scans: a rough pose per scan (TUM by time, KITTI, or the IMM 4x4 XML), used as the "
+                   "odometry prediction and as odometry factors.")
+@click.option("--scan-period", "scan_period_s", type=float, default=None,
+              help="With --scans: seconds between scans when the folder has no times.txt (default 0.1).")
+@click.option("--odometry-voxel", "odometry_voxel_m", type=float, default=None,
+              help="With --scans: voxel size of the checked odometry, m (default 0.5).")
+@click.option("--min-range", "min_range_m", type=float, default=None, help="With --scans: m (default 1).")
+@click.option("--max-range", "max_range_m", type=float, default=None, help="With --scans: m (default 80).")
+@click.option("--map-voxel", "map_voxel_m", type=float, default=None,
+              help="With --scans: one map point per voxel per scan, m (default 0.05).")
+@stage_options("Output folder: trajectory_tum.txt, map.ply, graph.json, stage.json (with --scans also map.laz, "
+               "health.json).")
+def command(map_config, scans, bag, topic, initial_poses, scan_period_s, odometry_voxel_m, min_range_m, max_range_m,
+            map_voxel_m, output, config_file, allow_empty) -> None:
     """Unwarp, aggregate submaps, match them with NDT and optimise the factor graph (paper §5).
 
     \b
     The config (YAML, paths relative to it) names the lidar stream (mirror point table +
     calibration, or a VLP-16 pcap), the trajectory source (csv / bag / ekf / kiss_icp), the AHRS
     attitude priors and the mapping options; `mirrorlidar simulate mapping` writes a ready one.
+    \b
+    Or `--scans DIR [--initial-poses FILE]`: a folder of scans, times from DIR/times.txt (one per
+    scan) else index x --scan-period; checked odometry (recovers lost registrations, per-frame
+    health in health.json), GICP between scans, loop closures, factor graph; one pose per scan.
     """
     from cli.common import echo_table, progress
 
+    scan_flags = {"initial_poses": initial_poses, "scan_period_s": scan_period_s, "odometry_voxel_m": odometry_voxel_m,
+                  "min_range_m": min_range_m, "max_range_m": max_range_m, "map_voxel_m": map_voxel_m}
+    if scans is not None or bag is not None:
+        if map_config is not None:
+            raise click.UsageError("Give either CONFIG.yaml or --scans DIR / --bag FILE, not both.")
+        names = {"scans": "--scans", "bag": "--bag", "topic": "--topic", "initial_poses": "--initial-poses", "scan_period_s": "--scan-period",
+                 "odometry_voxel_m": "--odometry-voxel", "min_range_m": "--min-range", "max_range_m": "--max-range",
+                 "map_voxel_m": "--map-voxel"}
+        cfg = build_config(ScanMapStageConfig, config_file, {"scans": scans, "bag": bag, "topic": topic, "output": output,
+                                                            "allow_empty": allow_empty, **scan_flags}, names)
+        res = map_stage.run_scan_map(cfg, progress=progress)
+        stats = dict(res.statistics)
+        summary = stats.pop("odometry", "")
+        echo_table([(k, v) for k, v in stats.items()], title=f"map -> {cfg.output}")
+        click.echo(summary, err=bool(res.statistics.get("failed")))
+        return
+    flag = {"initial_poses": "--initial-poses", "scan_period_s": "--scan-period", "odometry_voxel_m": "--odometry-voxel",
+            "min_range_m": "--min-range", "max_range_m": "--max-range", "map_voxel_m": "--map-voxel"}
+    given = [flag[k] for k, v in scan_flags.items() if v is not None] + (["--topic"] if topic is not None else [])
+    if given:
+        raise click.UsageError(f"{given[0]} needs --scans DIR or --bag FILE.")
     if map_config is None and config_file is None:
-        raise click.UsageError("Missing argument 'CONFIG.yaml'.")
+        raise click.UsageError("Missing argument 'CONFIG.yaml' (or --scans DIR).")
     cfg = build_config(MapStageConfig, config_file, {"map_config": map_config, "output": output,
                                                     "allow_empty": allow_empty}, {"map_config": "CONFIG.yaml"})
     res = map_stage.run_map(cfg, progress=progress)

@@ -16,10 +16,10 @@ from pathlib import Path
 from typing import ClassVar, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from toolkit.errors import InputError
-from toolkit.stages._base import StageConfig, StageResult, arg_path
+from toolkit.stages._base import StageConfig, StageResult, arg_path, fmt_number
 from toolkit.stages._runner import execute
 
 log = logging.getLogger(__name__)
@@ -326,3 +326,150 @@ def map_from_config(cfg, out_dir: str | Path, progress=None, map_config: str | P
         return MapResult(config, summary, traj, xyz, fields, graph, las=cfg.output.las)
 
     return execute(config, compute).statistics
+
+
+# ------------------------------------------------------------------------- scan-folder input
+class ScanMapStageConfig(StageConfig):
+    """``mirrorlidar map --scans DIR [--initial-poses FILE] [--scan-period S] -o OUTDIR``: a folder
+    of scans (``toolkit.io.scans``) mapped by checked odometry + GICP + the factor graph
+    (``toolkit.mapping.scan_map``); rough poses per scan (TUM, KITTI, IMM XML) as priors."""
+
+    COMMAND: ClassVar[tuple[str, ...]] = ("map",)
+    INPUTS: ClassVar[tuple[str, ...]] = ("scans", "bag", "initial_poses")
+    OUTPUT_KIND: ClassVar[Literal["file", "folder"]] = "folder"
+
+    scans: Path | None = Field(None, description="Folder of scans (PCD, PLY, LAS/LAZ, E57 or KITTI .bin), natural name order.")
+    bag: Path | None = Field(None, description="ROS1/ROS2 bag with PointCloud2 or Livox CustomMsg scans (instead of scans).")
+    topic: str | None = Field(None, description="The bag's point topic (default: the only one).")
+    initial_poses: Path | None = Field(None, description="Rough pose per scan: TUM, KITTI or IMM 4x4 XML.")
+    scan_period_s: float = Field(0.1, gt=0, le=3600, allow_inf_nan=False,
+                                 description="Time between scans when the folder has no times.txt.")
+    odometry_voxel_m: float = Field(0.5, gt=0, le=10, allow_inf_nan=False, description="Odometry voxel size.")
+    min_range_m: float = Field(1.0, ge=0, allow_inf_nan=False)
+    max_range_m: float = Field(80.0, gt=0, allow_inf_nan=False)
+    map_voxel_m: float = Field(0.05, ge=0, allow_inf_nan=False, description="One map point per voxel per scan.")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> ScanMapStageConfig:
+        if (self.scans is None) == (self.bag is None):
+            raise ValueError("give exactly one of --scans DIR or --bag FILE")
+        return self
+
+    def cli_args(self) -> list[str]:
+        args = ["--scans", arg_path(self.scans)] if self.scans is not None else ["--bag", arg_path(self.bag)]
+        if self.topic is not None:
+            args += ["--topic", self.topic]
+        if self.initial_poses is not None:
+            args += ["--initial-poses", arg_path(self.initial_poses)]
+        return args + ["--scan-period", fmt_number(self.scan_period_s), "--odometry-voxel", fmt_number(self.odometry_voxel_m),
+                       "--min-range", fmt_number(self.min_range_m), "--max-range", fmt_number(self.max_range_m),
+                       "--map-voxel", fmt_number(self.map_voxel_m)]
+
+
+class ScanMapResult(MapResult):
+    """`MapResult` of a scan folder, plus map.laz and the odometry's per-frame health.json."""
+
+    CONFIG = ScanMapStageConfig
+
+    def __init__(self, config, statistics, trajectory, xyz, fields, graph, health: dict) -> None:
+        super().__init__(config, statistics, trajectory, xyz, fields, graph, las=False)
+        self.health = health
+
+    def empty_reason(self) -> str:
+        return f"{self.config.scans or self.config.bag}: the map holds no point"
+
+    def save(self, path) -> list[Path]:
+        from toolkit.io.atomic import write_json_atomic
+        from toolkit.io.clouds import write_cloud
+
+        out = Path(path)
+        files = super().save(out)
+        write_cloud(out / "map.laz", self.xyz, self.fields)
+        write_json_atomic(out / "health.json", self.health)
+        return files + [out / "map.laz", out / "health.json"]
+
+    @classmethod
+    def _load(cls, path: Path, config: StageConfig) -> ScanMapResult:
+        base = MapResult._load(path, config)
+        health = json.loads((path / "health.json").read_text(encoding="utf-8"))
+        return cls(config, base.statistics, base.trajectory, base.xyz, base.fields, base.graph, health)
+
+
+def build_scans(config: ScanMapStageConfig, progress=None) -> ScanMapResult:
+    """Map a scan folder (nothing written): checked odometry, GICP + loop closures, factor graph."""
+    from toolkit.io.poses import read_initial_poses
+    from toolkit.io.scans import ScanFolder
+    from toolkit.io.trajectory import Trajectory as TumTrajectory
+    from toolkit.mapping.pipeline import map_intensity, map_points
+    from toolkit.mapping.recovery import RecoveryOptions
+    from toolkit.mapping.scan_map import map_scans, scan_mapping_options
+
+    t0 = time.perf_counter()
+    if config.max_range_m <= config.min_range_m:
+        raise InputError(f"--max-range {config.max_range_m} must be larger than --min-range {config.min_range_m}")
+    if config.scans is not None:
+        folder = ScanFolder(config.scans, config.scan_period_s)
+        names = [f.name for f in folder.files]
+    else:
+        from toolkit.io.bag_clouds import BagScans
+
+        folder = BagScans(config.bag, config.topic, config.scan_period_s)
+        names = None
+    source = config.scans or config.bag
+    priors = None
+    if config.initial_poses is not None:
+        priors = read_initial_poses(config.initial_poses, len(folder), times=folder.times,
+                                    names=names)
+    if len(folder) < 2:
+        raise InputError(f"{source}: {len(folder)} scan; mapping needs at least 2")
+    odo_opts = RecoveryOptions(voxel_m=config.odometry_voxel_m, min_range_m=config.min_range_m,
+                               max_range_m=config.max_range_m)
+    try:
+        res = map_scans(_CachedFrames(folder), priors, scan_mapping_options(map_voxel_m=config.map_voxel_m),
+                        odo_opts, progress=progress)
+    except ValueError as exc:
+        raise InputError(f"{source}: {exc}") from None
+    xyz, ids, tt = map_points(res.submaps, res.graph, config.map_voxel_m)
+    node_scan = res.nodes[ids]
+    fields = {"node_id": ids.astype(np.int32), "scan": node_scan.astype(np.int32), "t": tt}
+    inten = map_intensity(res.submaps, config.map_voxel_m)
+    if inten is not None:
+        fields["intensity"] = inten
+    graph = res.graph.graph_json()
+    graph["input"] = {"scans": str(source), "n_scans": len(folder), "times": folder.times_source,
+                      "initial_poses": None if config.initial_poses is None else str(config.initial_poses),
+                      "node_scan": res.nodes.tolist()}
+    health = res.odometry.health_json()
+    acc = sum(1 for m in res.graph.matches if m.accepted)
+    stats = {"scans": len(folder), "nodes": len(res.nodes), "recovered": len(res.odometry.recovered),
+             "failed": len(res.odometry.failed), "gicp_candidates": len(res.graph.matches), "gicp_accepted": acc,
+             "loop_closures": graph["factors"]["ndt_loop"], "map_points": int(len(xyz)),
+             "seconds": round(time.perf_counter() - t0, 3), "odometry": res.odometry.summary()}
+    graph["summary"] = stats
+    traj = TumTrajectory(res.trajectory.t, res.trajectory.poses)
+    out = ScanMapResult(config, stats, traj, xyz, fields, graph, health)
+    if res.odometry.failed:
+        out.warnings.append(res.odometry.summary())
+    return out
+
+
+class _CachedFrames:
+    """Scans of a folder as (points, t, intensity), the last one kept (odometry and node
+    building each read every scan once, in order, so at most one scan is held here)."""
+
+    def __init__(self, folder) -> None:
+        self.folder = folder
+        self._last: tuple[int, tuple] | None = None
+
+    def __len__(self) -> int:
+        return len(self.folder)
+
+    def __getitem__(self, k: int):
+        if self._last is None or self._last[0] != k:
+            self._last = (k, self.folder.read(k))
+        return self._last[1]
+
+
+def run_scan_map(config: ScanMapStageConfig, progress=None) -> ScanMapResult:
+    """Map a scan folder; written into ``config.output`` when given."""
+    return execute(config, lambda out: build_scans(config, progress=progress))
