@@ -14,20 +14,24 @@ from toolkit.errors import InputError
 
 
 @click.command(name="mapping")
-@click.option("--seconds", type=float, default=None, help="Stop after this many seconds (default: the whole loop).")
+@click.option("--seconds", type=float, default=None,
+              help="Drive the scene's whole >= 200 m loop, stopping after this many seconds.")
+@click.option("--full", is_flag=True,
+              help="Drive the scene's whole >= 200 m loop (about 600 s of data, 2 GB, a few minutes). "
+                   "Default: a 28 m closed loop (about 64 s of data) that is written in under a minute.")
 @click.option("--waypoints", default=None,
-              help="Path as 'x1,y1;x2,y2;...' in the hall (default: the scene's >= 200 m loop); "
-                   "repeat the first point last to close a loop.")
+              help="Path as 'x1,y1;x2,y2;...' in the hall (default: the short closed loop; with --full or "
+                   "--seconds the scene's loop); repeat the first point last to close a loop.")
 @click.option("--rpm", type=float, default=100.0, show_default=True, help="Mirror speed, 1-200 RPM.")
 @click.option("--vlp16", is_flag=True, help="Also simulate the VLP-16 on the robot (vlp16.pcap, map_vlp16.yaml).")
 @click.option("--pcap", is_flag=True, help="Also write the raw Livox + encoder capture (capture_NNN.pcap).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed (the same seed gives the same bytes).")
 @output_option("Output folder.")
-def command(seconds: float | None, waypoints: str | None, rpm: float, vlp16: bool, pcap: bool, seed: int,
-            out: str) -> None:
+def command(seconds: float | None, full: bool, waypoints: str | None, rpm: float, vlp16: bool, pcap: bool,
+            seed: int, out: str) -> None:
     """Husky + mirror rig (+ VLP-16) through the NPP hall: points, odometry bag/CSV, truth, map.yaml."""
     from cli.common import echo_table, progress
-    from toolkit.sim.mapping_dataset import MappingDatasetConfig, write_mapping_dataset
+    from toolkit.sim.mapping_dataset import SHORT_LOOP, MappingDatasetConfig, write_mapping_dataset
 
     if seconds is not None and not 0 < seconds <= 3600:
         raise InputError(f"--seconds: must be in (0, 3600], got {seconds}")
@@ -45,6 +49,8 @@ def command(seconds: float | None, waypoints: str | None, rpm: float, vlp16: boo
             raise InputError("--waypoints: coordinates must be finite numbers")
         if any(a == b for a, b in zip(wp[:-1], wp[1:], strict=True)):
             raise InputError("--waypoints: two consecutive points are the same (a segment of zero length)")
+    if wp is None and seconds is None and not full:
+        wp = SHORT_LOOP  # issue 19: the default run finishes in under a minute
     bar = progress(iter(range(10**9)), desc="mapping dataset", unit="segment")
     ds = write_mapping_dataset(out, seed=seed, cfg=MappingDatasetConfig(waypoints=wp, seconds=seconds, rpm=rpm,
                                                                         vlp16=vlp16, pcap=pcap),
