@@ -247,3 +247,19 @@ def test_a_binary_file_as_calibration_is_one_line(tmp_path, log):
     pcd = tmp_path / "gt.pcd"
     pcd.write_bytes(b"# .PCD v0.7\nVERSION 0.7\nDATA binary\n" + bytes(range(128, 256)))
     _one_line_error(_cli("project", log, "--calibration", pcd, "-o", tmp_path / "p.ply"), "not a calibration JSON")
+
+
+def test_dem_crs_conflict_and_no_overlap_are_errors(tmp_path):
+    src = SAMPLE / "dem"
+    if not (src / "dem.tif").is_file():
+        pytest.skip("sample_data/ has not been generated")
+    _one_line_error(_cli("evaluate", "dem", src / "rig_cloud.laz", src / "dem.tif", "--cloud-crs", "EPSG:4326",
+                         "-o", tmp_path / "a"), "contradicts")
+    from toolkit.io.clouds import read_cloud, write_cloud
+
+    far = read_cloud(src / "rig_cloud.laz").xyz[:1000] + [1e5, 0, 0]  # beside the DEM, not on it
+    write_cloud(tmp_path / "far.ply", far)
+    _one_line_error(_cli("evaluate", "dem", tmp_path / "far.ply", src / "dem.tif", "--cloud-crs", "EPSG:2180",
+                         "-o", tmp_path / "b"), "no point of the cloud")
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    _no_leftovers(tmp_path)
