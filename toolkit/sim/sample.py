@@ -66,7 +66,7 @@ class SampleMappingConfig:
     blocks; the bag's odometry topics are thinned to `odometry_hz`, its IMU to `imu_hz`.
     """
 
-    dataset: MappingDatasetConfig = MappingDatasetConfig(vlp16=True, waypoints=SAMPLE_LOOP)
+    dataset: MappingDatasetConfig = MappingDatasetConfig(vlp16=True, waypoints=SAMPLE_LOOP, seconds=None)
     near_range_m: float = 25.0
     min_keep: float = 1.0 / 32.0
     vlp16_keep_every: int = 10
