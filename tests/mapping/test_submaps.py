@@ -72,3 +72,22 @@ def test_voxel_thinning_keeps_measured_times(synthetic_run):
     assert np.isin(subs[0].times, run.t).all()
     with pytest.raises(ValueError):
         node_times(run.truth, 0.0)
+
+
+def test_submap_distance_is_range_checked():
+    """Issue 18: `submap_distance_m: 1e-6` asked for 3.65 GB before a misleading error."""
+    import pytest
+    from pydantic import ValidationError
+
+    from toolkit.geometry.trajectory import Trajectory
+    from toolkit.mapping.config import MappingSection
+    from toolkit.mapping.submaps import MAX_NODES, node_times
+
+    with pytest.raises(ValidationError, match="greater than or equal to 0.05"):
+        MappingSection(submap_distance_m=1e-6)
+    poses = np.tile(np.eye(4), (2, 1, 1))
+    poses[1, 0, 3] = 300.0
+    traj = Trajectory(np.array([0.0, 600.0]), poses)
+    with pytest.raises(ValueError, match=f"limit {MAX_NODES}"):
+        node_times(traj, 1e-6)
+    assert len(node_times(traj, 1.5)) == 200
