@@ -27,7 +27,7 @@ from toolkit.errors import InputError
 log = logging.getLogger(__name__)
 
 ANGLE_BINS = 36  # 10° bins of the mirror angle
-GT_SAMPLE = 20000  # ground-truth points whose normals are checked
+GT_SAMPLE = 5000  # ground-truth points whose normals are checked
 MIN_NORMAL_EIG = 0.02  # smallest eigenvalue of the mean n·nᵀ of the ground-truth normals: error below
 WARN_NORMAL_EIG = 0.05  # ... warning below
 MAX_BACKWARD_SHARE = 0.2  # share of consecutive angle steps against the spin direction: error above

@@ -59,6 +59,7 @@ DEFAULT_HARMONICS = 2  # encoder harmonics estimated by default (first: off-cent
 HARMONICS_MIN_COVERAGE = 0.9  # ... when every calibration station fills this share of the angle circle
 HARMONICS_MIN_POINTS = 25000  # ... and keeps this many decimated points (see `_harmonics_allowed`)
 POSE_NAMES = ("vx", "vy", "vz", "wx", "wy", "wz")
+SEARCH_SEED_OFFSET = 17  # the pose searches' random stream is solver.seed + this
 
 
 @dataclass
@@ -173,7 +174,7 @@ def _pre_checks(problem: CalibrationProblem, gt: GroundTruth, solver: SolverConf
         usable = range_mask(st.raw, solver.min_range_m, solver.max_range_m)
         check_station(st.name, st.raw, st.theta, usable, st.t, solver.min_points, solver.min_angle_coverage,
                       report, K or 0)
-    check_ground_truth(gt, report, rng)
+    check_ground_truth(gt, report, np.random.default_rng(solver.seed + SEARCH_SEED_OFFSET))
     covers = [report.stations[st.name]["angle_coverage"] for st in problem.stations]
     if K is None:  # default: two harmonics when every calibration station fills the circle
         K = DEFAULT_HARMONICS if min(covers) >= HARMONICS_MIN_COVERAGE else 0
@@ -215,7 +216,9 @@ def _search_poses(problem: CalibrationProblem, ctx_gt: GroundTruth, solver: Solv
         az, tilt, dist, axis = None, solver.nominal_tilt_deg, solver.nominal_distance_m, problem.initial_axis
     else:
         (az, tilt, dist), axis = design_from_plane(given.plane), given.axis
-    samples = [station_sample(st.name, st.raw, st.theta, st.pose, solver, rng) for st in problem.stations]
+    # the searches draw from their own stream, so a run with good poses decimates exactly as before
+    search_rng = np.random.default_rng(solver.seed + SEARCH_SEED_OFFSET)
+    samples = [station_sample(st.name, st.raw, st.theta, st.pose, solver, search_rng) for st in problem.stations]
     if solver.pose_search == "auto" and not missing:
         found = _initial_params(problem, [st.pose for st in problem.stations], ctx_gt, solver, rng)
         shares = [given_pose_share(ctx_gt, smp, found[0], problem.model) for smp in samples]
@@ -289,7 +292,8 @@ def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None =
     for st in problem.validation:
         start = st.pose
         if solver.pose_search != "off":
-            smp = station_sample(st.name, st.raw, st.theta, st.pose, solver, rng)
+            smp = station_sample(st.name, st.raw, st.theta, st.pose, solver,
+                                 np.random.default_rng(solver.seed + SEARCH_SEED_OFFSET))
             if st.pose is None or solver.pose_search in ("heading", "global") or \
                     given_pose_share(gt, smp, params, problem.model) < CHECK_SHARE:
                 if not ctx:
