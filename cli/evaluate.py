@@ -86,16 +86,22 @@ def planes_cmd(reference, clouds, features, auto, sensor, stations_from, station
               help="local_plane: x,y,z the normals face [default 0,0,0]; m3c2: orientation vector [0,0,1].")
 @click.option("--export", type=click.Path(dir_okay=False), default=None,
               help="Also write the compared cloud with a distance field (.ply .las .laz .pcd).")
+@click.option("--tile-m", "tile_m", type=float, default=None,
+              help="Evaluate tile by tile, tiles of this side (m): the same numbers at bounded memory "
+                   "[default: only for clouds over 30 M points].")
+@click.option("--scheduler", default=None,
+              help="Dask scheduler address (tcp://host:8786) to run the tiles on a cluster "
+                   "[default: $DASK_SCHEDULER_ADDRESS, else this machine's cores].")
 @stage_options("Output folder: c2c.json, distances.parquet, c2c_histogram.png/.svg, stage.json.")
 def c2c_cmd(compared, reference, max_distance_m, method, normal_radius_m, cylinder_radius_m, neighbours,
-            viewpoint, export, output, config_file, allow_empty) -> None:
+            viewpoint, export, tile_m, scheduler, output, config_file, allow_empty) -> None:
     """Cloud-to-cloud distances of COMPARED to REFERENCE, CloudCompare style (Fig 12, 18)."""
     from toolkit.stages.c2c import C2CConfig, run_c2c
 
     values = {"compared": compared, "reference": reference, "max_distance_m": max_distance_m, "method": method,
               "normal_radius_m": normal_radius_m, "cylinder_radius_m": cylinder_radius_m, "neighbours": neighbours,
-              "viewpoint": _floats(viewpoint, 3, "--viewpoint"), "export": export, "output": output,
-              "allow_empty": allow_empty}
+              "viewpoint": _floats(viewpoint, 3, "--viewpoint"), "export": export, "tile_m": tile_m,
+              "scheduler": scheduler, "output": output, "allow_empty": allow_empty}
     cfg = build_config(C2CConfig, config_file, values, {"compared": "COMPARED", "reference": "REFERENCE"})
     res = run_c2c(cfg)
     s = res.statistics
@@ -120,15 +126,21 @@ def c2c_cmd(compared, reference, max_distance_m, method, normal_radius_m, cylind
 @deprecated_alias("--corridor", "--corridor-m", "corridor_m", type=float)
 @click.option("--fill-gaps", type=click.Path(dir_okay=False), default=None,
               help="Write the DEM with nodata cells filled from the cloud to this GeoTIFF/ASC.")
+@click.option("--tile-m", "tile_m", type=float, default=None,
+              help="Evaluate tile by tile, tiles of this side (m): the same numbers at bounded memory "
+                   "[default: only for clouds over 30 M points].")
+@click.option("--scheduler", default=None,
+              help="Dask scheduler address (tcp://host:8786) to run the tiles on a cluster "
+                   "[default: $DASK_SCHEDULER_ADDRESS, else this machine's cores].")
 @stage_options("Output folder: dem.json, differences.parquet, dem_difference.png/.svg, cross sections, stage.json.")
-def dem_cmd(cloud, dem, cloud_crs, polylines, auto_sections, corridor_m, fill_gaps, output, config_file,
-            allow_empty) -> None:
+def dem_cmd(cloud, dem, cloud_crs, polylines, auto_sections, corridor_m, fill_gaps, tile_m, scheduler, output,
+            config_file, allow_empty) -> None:
     """Vertical differences CLOUD - DEM, cross sections, gap filling (Fig 19-22)."""
     from toolkit.stages.dem import DEMConfig, run_dem
 
     values = {"cloud": cloud, "dem": dem, "cloud_crs": cloud_crs, "polylines": list(polylines) or None,
-              "auto_sections": auto_sections, "corridor_m": corridor_m, "fill_gaps": fill_gaps, "output": output,
-              "allow_empty": allow_empty}
+              "auto_sections": auto_sections, "corridor_m": corridor_m, "fill_gaps": fill_gaps, "tile_m": tile_m,
+              "scheduler": scheduler, "output": output, "allow_empty": allow_empty}
     cfg = build_config(DEMConfig, config_file, values, {"cloud": "CLOUD", "dem": "DEM", "polylines": "--polyline"})
     res = run_dem(cfg)
     s = res.statistics

@@ -39,6 +39,11 @@ class C2CConfig(StageConfig):
     viewpoint: list[Finite] | None = Field(None, min_length=3, max_length=3,
                                            description="local_plane: x,y,z the normals face; m3c2: orientation.")
     export: Path | None = Field(None, description="Also write the compared cloud with a distance field.")
+    tile_m: PositiveFinite | None = Field(
+        None, description="Evaluate tile by tile with tiles of this side (m): same numbers, bounded memory "
+                          "(default: tiles only for clouds over 30 M points, or with a scheduler).")
+    scheduler: str | None = Field(None, description="Dask scheduler address for the tiles (tcp://host:8786; default "
+                                                    "$DASK_SCHEDULER_ADDRESS, else this machine's cores).")
 
     @model_validator(mode="after")
     def _check(self) -> C2CConfig:
@@ -62,7 +67,17 @@ class C2CConfig(StageConfig):
             args += ["--viewpoint", ",".join(fmt_number(float(v)) for v in self.viewpoint)]
         if self.export is not None:
             args += ["--export", arg_path(self.export)]
+        if self.tile_m is not None:
+            args += ["--tile-m", fmt_number(self.tile_m)]
+        if self.scheduler is not None:
+            args += ["--scheduler", self.scheduler]
         return args
+
+    def tiled(self) -> bool:
+        """Tile by tile (toolkit.evaluation.tiles): asked for, or a cloud too big for memory."""
+        from toolkit.evaluation.tiles import wants_tiles
+
+        return wants_tiles(self.tile_m, self.scheduler, self.compared, self.reference)
 
 
 class C2CStageResult(StageResult):
@@ -110,6 +125,8 @@ def run_c2c(config: C2CConfig) -> C2CStageResult:
     from toolkit.evaluation.c2c import c2c_distances
 
     def compute(out: Path | None) -> C2CStageResult:
+        if config.tiled():
+            return tiled(out)
         c = read_points(config.compared, "compared").xyz
         r = read_points(config.reference, "reference").xyz
         vp = None if config.viewpoint is None else np.asarray(config.viewpoint, dtype=np.float64)
@@ -130,6 +147,21 @@ def run_c2c(config: C2CConfig) -> C2CStageResult:
         if out is not None and not result.is_empty():
             export = extra_tmp(out, config, "export") if config.export is not None else None
             result.saved = result.save(out, export=export)
+        return result
+
+    def tiled(out: Path | None) -> C2CStageResult:
+        from toolkit.evaluation.tiles import c2c_distances_tiled
+
+        if config.method != "nearest":
+            raise InputError(f"tiled evaluation (--tile-m, --scheduler, clouds over 30 M points) supports "
+                             f"--method nearest only, not {config.method}")
+        if config.export is not None:
+            raise InputError("--export needs the compared cloud in memory; it is not available with tiled evaluation")
+        res = c2c_distances_tiled(config.compared, config.reference, max_distance=config.max_distance_m,
+                                  tile_m=config.tile_m, scheduler=config.scheduler)
+        result = C2CStageResult(config, res.summary(), res.distances, res)
+        if out is not None and not result.is_empty():
+            result.saved = result.save(out)
         return result
 
     return execute(config, compute)

@@ -39,6 +39,11 @@ class DEMConfig(StageConfig):
                                                    "and north-south, spanning 99 % of its extent.")
     corridor_m: PositiveFinite = Field(2.0, description="Full corridor width of the cross sections.")
     fill_gaps: Path | None = Field(None, description="Write the DEM with nodata cells filled from the cloud here.")
+    tile_m: PositiveFinite | None = Field(
+        None, description="Evaluate tile by tile with tiles of this side (m): same numbers, bounded memory "
+                          "(default: tiles only for clouds over 30 M points, or with a scheduler).")
+    scheduler: str | None = Field(None, description="Dask scheduler address for the tiles (tcp://host:8786; default "
+                                                    "$DASK_SCHEDULER_ADDRESS, else this machine's cores).")
 
     @field_validator("polylines")
     @classmethod
@@ -68,7 +73,17 @@ class DEMConfig(StageConfig):
         args += ["--corridor-m", fmt_number(self.corridor_m)]
         if self.fill_gaps is not None:
             args += ["--fill-gaps", arg_path(self.fill_gaps)]
+        if self.tile_m is not None:
+            args += ["--tile-m", fmt_number(self.tile_m)]
+        if self.scheduler is not None:
+            args += ["--scheduler", self.scheduler]
         return args
+
+    def tiled(self) -> bool:
+        """Tile by tile (toolkit.evaluation.tiles): asked for, or a cloud too big for memory."""
+        from toolkit.evaluation.tiles import wants_tiles
+
+        return wants_tiles(self.tile_m, self.scheduler, self.cloud)
 
 
 def parse_polyline(text: str) -> np.ndarray:
@@ -168,6 +183,8 @@ def run_dem(config: DEMConfig) -> DEMStageResult:
     from toolkit.stages.c2c import read_points
 
     def compute(out: Path | None) -> DEMStageResult:
+        if config.tiled():
+            return tiled(out)
         c = read_points(config.cloud, "cloud")
         grid = read_dem(config.dem)
         crs = _check_crs(config, c.crs)
@@ -177,7 +194,7 @@ def run_dem(config: DEMConfig) -> DEMStageResult:
             lines += auto_sections(c.xyz)
             names += list(AUTO_SECTION_NAMES)
         res = dem_differences(c.xyz, grid, cloud_crs=crs, polylines=lines, corridor_width=config.corridor_m,
-                              names=names)
+                              names=names, allow_empty=config.allow_empty)
         gap = do_fill(grid, c.xyz, cloud_crs=crs) if config.fill_gaps is not None else None
         result = DEMStageResult(config, res.summary(), res.dz, res, gap)
         if out is not None and not result.is_empty():
@@ -187,6 +204,26 @@ def run_dem(config: DEMConfig) -> DEMStageResult:
                 produced = out / Path(config.fill_gaps).name
                 if produced != staged:
                     shutil.move(produced, staged)
+        return result
+
+    def tiled(out: Path | None) -> DEMStageResult:
+        from toolkit.evaluation.tiles import dem_differences_tiled
+        from toolkit.io.clouds import iter_cloud_chunks
+
+        if config.auto_sections or config.fill_gaps is not None:
+            raise InputError("--auto-sections and --fill-gaps need the whole cloud in memory; they are not "
+                             "available with tiled evaluation (--tile-m, --scheduler, clouds over 30 M points)")
+        header = next(iter(iter_cloud_chunks(config.cloud, 1)), None)
+        if header is None:
+            raise InputError(f"{config.cloud}: cloud has no points")
+        crs = _check_crs(config, header.crs)
+        lines = [parse_polyline(p) for p in config.polylines]
+        res = dem_differences_tiled(config.cloud, config.dem, cloud_crs=crs, tile_m=config.tile_m,
+                                    scheduler=config.scheduler, polylines=lines, corridor_width=config.corridor_m,
+                                    names=[f"S{i + 1}" for i in range(len(lines))], allow_empty=config.allow_empty)
+        result = DEMStageResult(config, res.summary(), res.dz, res, None)
+        if out is not None and not result.is_empty():
+            result.saved = result.save(out)
         return result
 
     return execute(config, compute)
