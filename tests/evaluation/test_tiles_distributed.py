@@ -62,3 +62,25 @@ def test_unreachable_scheduler_is_an_input_error():
 
     with pytest.raises(InputError, match="cannot reach the Dask scheduler"):
         map_tasks(abs, [1, 2], scheduler="tcp://127.0.0.1:9")
+
+
+def test_c2c_command_with_scheduler_equals_local(cluster, tmp_path):
+    import json
+
+    import pyarrow.parquet as pq
+    from click.testing import CliRunner
+
+    from cli.main import app
+
+    ref, cmp_ = _pair(seed=2)
+    write_cloud(tmp_path / "ref.laz", ref)
+    write_cloud(tmp_path / "cmp.laz", cmp_)
+    outs = {}
+    for name, extra in (("local", []), ("cluster", ["--scheduler", cluster.scheduler_address, "--tile-m", "8"])):
+        r = CliRunner().invoke(app, ["evaluate", "c2c", str(tmp_path / "cmp.laz"), str(tmp_path / "ref.laz"),
+                                     "--max-distance-m", "1", *extra, "-o", str(tmp_path / name)])
+        assert r.exit_code == 0, r.output
+        outs[name] = (json.loads((tmp_path / name / "c2c.json").read_text()),
+                      pq.read_table(tmp_path / name / "distances.parquet").column("distance").to_numpy())
+    np.testing.assert_array_equal(outs["cluster"][1], outs["local"][1])
+    assert outs["cluster"][0] == outs["local"][0]
