@@ -119,7 +119,8 @@ def run_pair(key: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str])
     import open3d as o3d
     from scipy.spatial import cKDTree
 
-    title, make = PAIRS[key]
+    pair = key  # (`key` is reused by the loops below)
+    title, make = PAIRS[pair]
     tmp = tmp / key
     tmp.mkdir()
     if True:  # (one indentation level kept from the single-pair version)
@@ -177,7 +178,7 @@ def run_pair(key: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str])
         for k in skip:
             fns.pop(N[k], None)
         slow = {}
-        if have_cc and cc_exact_runs < runs:  # CloudCompare's exact run can take minutes: fewer of them
+        if have_cc and cc_exact_runs < runs and N["cc"] in fns:  # CC's exact run can take minutes: fewer of them
             slow = {N["cc"]: fns.pop(N["cc"])}
         st = interleave(fns, runs=runs, warmup=0)
         if slow:
@@ -214,6 +215,8 @@ def run_pair(key: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str])
                    "|---|---|---|---|---|---|"]
             worst = 0.0
             for key, mdist in (("cc", None), ("cc_max", MAX_DIST)):
+                if key not in S:
+                    continue
                 cc = read_cloud(tmp / f"{key}_cmp.ply")
                 fkey = next(k for k in cc.fields if "C2C" in k or "dist" in k.lower())
                 ccd = np.asarray(cc.fields[fkey], dtype=float)
@@ -225,6 +228,10 @@ def run_pair(key: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str])
             targets.append((7, "C2C mean and std equal CloudCompare's to 1e-5 m",
                             f"largest difference {worst:.1e} m", worst <= 1e-5))
             for key, label in (("cc", "exact"), ("cc_max", f"with max distance {md} m")):
+                if key not in S:
+                    targets.append((20, f"≥ 3× faster than the CloudCompare CLI, {label}", "not run this time "
+                                    "(--skip)", None))
+                    continue
                 ratio = S[key]["median"] / S[base_of[key]]["median"]
                 targets.append((7, f"≥ 3× faster than the CloudCompare CLI, {label} (our command vs its command)",
                                 f"{ratio:.2f}× (ours {S[base_of[key]]['median']:.2f} s, CloudCompare "
@@ -238,6 +245,8 @@ def run_pair(key: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str])
         if have_cc:
             for key, cli_key, ip_key, label in (("cc", "cli", "ours", "exact"),
                                                 ("cc_max", "cli_max", "ours_max", f"with --max-distance {md}")):
+                if key not in S:
+                    continue
                 ratio = S[key]["median"] / S[cli_key]["median"]
                 if ratio >= 3.0:
                     continue
@@ -255,7 +264,7 @@ def run_pair(key: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str])
                     + ", ".join(f"{name} {t:.2f} s" for t, name in parts)
                     + f"; CloudCompare computes for {np.median(cc_comp[key]):.2f} s of its {S[key]['median']:.2f} s. "
                     f"The largest share of ours is {parts[0][1].split(' (')[0]}, so that is what bounds the ratio."
-                    + ("" if key == "cc" else
+                    + ("" if key == "cc" or "cc" not in S else
                        f" The max-distance option speeds our distances up {S['ours']['median'] / dist:.2f}× over "
                        f"the exact ones, CloudCompare's {S['cc']['median'] / S['cc_max']['median']:.2f}×; the "
                        f"KD-tree build ({tr:.2f} s) is paid in full either way."))
@@ -268,8 +277,8 @@ def run_pair(key: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str])
                 + ".\n\n" + ("Agreement with CloudCompare (its distances are float32):\n\n" + "\n".join(agr) + "\n\n"
                              if agr else "CloudCompare is not installed here: its rows are not measured.\n\n")
                 )
-        targets = [(t[0], f"{key}: {t[1]}", t[2], t[3]) for t in targets]
-        behind = [f"{key}: {b}" for b in behind]
+        targets = [(t[0], f"{pair}: {t[1]}", t[2], t[3]) for t in targets]
+        behind = [f"{pair}: {b}" for b in behind]
         return body, targets, behind
 
 
@@ -280,13 +289,16 @@ def main() -> None:
     ap.add_argument("--pairs", default="room,surface", help="comma-separated: room, surface")
     ap.add_argument("--runs", type=int, default=RUNS)
     ap.add_argument("--cc-exact-runs", type=int, default=None, help="CloudCompare exact runs [default --runs]")
-    ap.add_argument("--skip", default="", help="comma-separated rows to leave out (e.g. scipy, o3d) to save time")
+    ap.add_argument("--skip", default="", help="comma-separated rows to leave out to save time: KEY (every pair) "
+                                               "or PAIR:KEY, e.g. scipy,surface:cc")
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench_c2c_"))
     bodies, targets, behind = [], [], []
     try:
         for key in a.pairs.split(","):
-            b, t, bh = run_pair(key.strip(), tmp, a.runs, a.cc_exact_runs or a.runs, set(filter(None, a.skip.split(","))))
+            items = [x.strip() for x in a.skip.split(",") if x.strip()]
+            skip = {x.split(":", 1)[-1] for x in items if ":" not in x or x.split(":", 1)[0] == key.strip()}
+            b, t, bh = run_pair(key.strip(), tmp, a.runs, a.cc_exact_runs or a.runs, skip)
             bodies.append(b)
             targets += t
             behind += bh
