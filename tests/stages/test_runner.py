@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 from typing import ClassVar
 
@@ -210,13 +212,22 @@ class _Res(StageResult):
         return out
 
 
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
 def test_a_failing_stage_leaves_nothing_and_stale_temporaries_are_removed(tmp_path):
     out = tmp_path / "out"
-    stale = tmp_path / ".out.stage-killed"
+    dead = _dead_pid()
+    stale = tmp_path / f".out.stage-{dead}-killed"
     stale.mkdir()
     (stale / "a.json").write_text("{}")
-    part = tmp_path / ".out.x1y2.part.parquet"
+    part = tmp_path / f".out.{dead}-x1y2.part.parquet"
     part.write_text("half")
+    live = tmp_path / ".out.stage-1-running"  # pid 1 is alive: a concurrent writer keeps its folder
+    live.mkdir()
 
     def boom(tmp: Path):
         (tmp / "a.json").write_text("{}")
@@ -225,6 +236,8 @@ def test_a_failing_stage_leaves_nothing_and_stale_temporaries_are_removed(tmp_pa
     with pytest.raises(RuntimeError):
         execute(_Cfg(output=out), boom)
     assert not out.exists() and not stale.exists() and not part.exists()
+    assert live.is_dir()
+    live.rmdir()
     res = execute(_Cfg(output=out), lambda tmp: _Res(_Cfg(output=out), {"count": 3}))
     assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == \
         ["a.json", "b.json", "stage.json", "sub/c.json"]

@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import TypeVar
 
 from toolkit.errors import InputError
-from toolkit.io.atomic import _umask, write_json_atomic
+from toolkit.io.atomic import _alive, _umask, interrupts_deferred, remove_stale_parts, write_json_atomic
 from toolkit.stages._base import STAGE_JSON, StageConfig, StageResult, read_stage_json, stage_json_path
 
 log = logging.getLogger(__name__)
@@ -76,19 +76,30 @@ def refuse_inputs(outputs: list[Path], inputs: dict[str, Path], what: str = "out
                 raise InputError(f"{out}: the {what} is the input {label} ({inp}); refusing to write over an input")
 
 
+def _tmp_prefix(final: Path) -> str:
+    """Prefix of this process's temporary folder for `final`; the pid tells a live run from a dead one."""
+    return f".{final.name}{TMP_TAG}{os.getpid()}-"
+
+
 def remove_stale(final: Path) -> None:
-    """Remove temporary folders and ``.part`` files that a killed run on `final` left beside it."""
+    """Remove temporary folders and ``.part`` files that a killed run on `final` left beside it.
+
+    Only those of processes that no longer exist: a run writing the same output at this moment
+    keeps its temporaries (their names carry the writer's pid).
+    """
     parent = final.parent
     if not parent.is_dir():
         return
-    prefixes = (f".{final.name}{TMP_TAG}", f".{final.stem}.")
+    head = f".{final.name}{TMP_TAG}"
     for p in parent.iterdir():
         name = p.name
-        if name.startswith(prefixes[0]) and p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p, ignore_errors=True)
-        elif name.startswith(prefixes[1]) and ".part" in name and p.is_file():
-            with contextlib.suppress(OSError):
-                p.unlink()
+        if not (name.startswith(head) and p.is_dir() and not p.is_symlink()):
+            continue
+        pid = name[len(head):].split("-", 1)[0]
+        if pid.isdigit() and _alive(int(pid)):
+            continue
+        shutil.rmtree(p, ignore_errors=True)
+    remove_stale_parts(final)
 
 
 def _sha256(path: Path) -> str | None:
@@ -173,7 +184,7 @@ def execute(config: StageConfig, compute: Callable[[Path | None], R]) -> R:
     inputs = config.input_files()
     remove_stale(final)
     final.parent.mkdir(parents=True, exist_ok=True)
-    tmpdir = Path(tempfile.mkdtemp(prefix=f".{final.name}{TMP_TAG}", dir=final.parent))
+    tmpdir = Path(tempfile.mkdtemp(prefix=_tmp_prefix(final), dir=final.parent))
     os.chmod(tmpdir, 0o777 & ~_umask())  # mkdtemp's 0700 would stay on a renamed output folder
     try:
         hasher = _Hasher(inputs, config.self_hashed())
@@ -199,7 +210,8 @@ def execute(config: StageConfig, compute: Callable[[Path | None], R]) -> R:
         }
         record_path = stage_json_path(tmp_out, config.output_kind())
         write_json_atomic(record_path, record)
-        _commit(tmpdir, final, config.output_kind(), inputs, record_path.name)
+        with interrupts_deferred():  # the files of one output move in together, or Ctrl-C waits
+            _commit(tmpdir, final, config.output_kind(), inputs, record_path.name)
         result.record = record
         log.info("%s -> %s in %.1f s", record["stage"], final, record["wall_time_s"])
         return result
