@@ -29,6 +29,7 @@ from toolkit.calibration.pose_search import (
     InitialSearch,
     PoseSearch,
     StationSample,
+    batch_icp,
     distinct_best,
     joint_search,
     merge_searches,
@@ -45,6 +46,8 @@ SAMPLE_ROWS = 20000  # raw rows per station kept for the searches (a random subs
 CHECK_RADIUS_M = 0.3  # a given pose is trusted when this share of points is within this radius ...
 CHECK_SHARE = 0.8  # ... of the ground truth with the initial mirror
 GLOBAL_CANDIDATES = 4  # distinct global-registration results carried into the joint search
+POLISH_POINTS = 5000  # points and radii of the last refinement of a searched pose
+POLISH_RADII_M = [0.3, 0.15, 0.1]
 
 
 @dataclass
@@ -134,9 +137,20 @@ def search_calibration_poses(ctx: SearchContext, samples: list[StationSample], m
     heading_range = solver.heading_range_deg if not globals_ else min(solver.heading_range_deg, 45.0)
     out = joint_search(ctx.gt, samples, cloud_at, grid, solver.heading_step_deg, heading_range,
                        search_radii(solver))
+    polish(ctx, out, samples, cloud_at)
     for name, g in globals_.items():
         out.stations[name].global_search = g.as_dict()
     return out
+
+
+def polish(ctx: SearchContext, out: InitialSearch, samples: list[StationSample], cloud_at) -> None:
+    """Each chosen pose refined once more on more points and tighter radii (the joint search
+    stops at 0.3 m with a few hundred points, ~4 cm / 1° off; the solver's basin is tighter)."""
+    for st in samples:
+        Q = cloud_at(out.azimuth_rad, st.raw[:POLISH_POINTS], st.theta[:POLISH_POINTS])
+        T, _ = batch_icp(ctx.gt, Q, out.poses[st.name][None], POLISH_RADII_M, iterations=8)
+        out.poses[st.name] = T[0]
+        out.stations[st.name].pose = T[0]
 
 
 def search_validation_pose(ctx: SearchContext, sample: StationSample, params: MirrorParams,
@@ -156,6 +170,7 @@ def search_validation_pose(ctx: SearchContext, sample: StationSample, params: Mi
         sample.alternatives = [T_final[i] for i in distinct_best(T_final, g.scores, GLOBAL_CANDIDATES)[1:]]
     out = joint_search(ctx.gt, [sample], cloud_at, None, solver.heading_step_deg,
                        solver.heading_range_deg if g is None else 45.0, search_radii(solver))
+    polish(ctx, out, [sample], cloud_at)
     if g is not None:
         out.stations[sample.name].global_search = g.as_dict()
     return out

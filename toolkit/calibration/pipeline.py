@@ -44,7 +44,7 @@ from toolkit.calibration.observability import (
     check_normal_equations,
     check_station,
 )
-from toolkit.calibration.optimise import Observations, OptimiseOutcome, optimise
+from toolkit.calibration.optimise import ConvergenceError, Observations, OptimiseOutcome, optimise
 from toolkit.calibration.parameters import N_POSE, MirrorParams
 from toolkit.calibration.pose_search import InitialSearch
 from toolkit.calibration.result import CalibrationResult, IterationRecord, StationResult
@@ -200,11 +200,12 @@ def _harmonics_allowed(K: int, auto: bool, observations: list[Observations], rep
 
 
 def _search_poses(problem: CalibrationProblem, ctx_gt: GroundTruth, solver: SolverConfig,
-                  rng: np.random.Generator, ctx: list
+                  rng: np.random.Generator, ctx: list, force: bool = False
                   ) -> tuple[list[np.ndarray], InitialSearch | None, tuple | None]:
     """Initial calibration-station poses: as given, or searched (heading × azimuth, FPFH + RANSAC)
     when a pose is missing, when `pose_search` asks for it, or (auto) when a given pose fails
-    the quick check against the ground truth with the nominal (or given) mirror. The third
+    the quick check against the ground truth with the nominal (or given) mirror, or (`force`)
+    when solving from the given poses ended in a wrong basin. The third
     value is the initial mirror found for that check (reused), or None."""
     missing = [st.name for st in problem.stations if st.pose is None]
     if solver.pose_search == "off":
@@ -219,7 +220,7 @@ def _search_poses(problem: CalibrationProblem, ctx_gt: GroundTruth, solver: Solv
     # the searches draw from their own stream, so a run with good poses decimates exactly as before
     search_rng = np.random.default_rng(solver.seed + SEARCH_SEED_OFFSET)
     samples = [station_sample(st.name, st.raw, st.theta, st.pose, solver, search_rng) for st in problem.stations]
-    if solver.pose_search == "auto" and not missing:
+    if solver.pose_search == "auto" and not missing and not force:
         found = _initial_params(problem, [st.pose for st in problem.stations], ctx_gt, solver, rng)
         shares = [given_pose_share(ctx_gt, smp, found[0], problem.model) for smp in samples]
         if min(shares) >= CHECK_SHARE:
@@ -253,39 +254,50 @@ def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None =
     t = lap("checks", t)
     # 0. initialise: station poses (searched when rough or absent), then the mirror
     ctx: list = []
-    poses, pose_search, found = _search_poses(problem, gt, solver, rng, ctx)
-    t = lap("pose_search", t)
-    params, search = found or _initial_params(problem, poses, gt, solver, rng,
-                                              None if pose_search is None else pose_search.azimuth_rad)
-    t = lap("initialise", t)
-    # 1. decimate (raw rows kept)
-    observations = [decimate_station(st, params, problem.model, solver, rng) for st in problem.stations]
-    K = _harmonics_allowed(K, problem.encoder_harmonics is None, observations, report)
-    params = MirrorParams(params.plane, params.axis, np.zeros(2 * K))
-    t = lap("decimate", t)
-    # 2–5. match, linearise, solve, update until converged
-    out = optimise(gt, observations, params, poses, problem.model, solver, calib_free=True, callback=callback)
-    t = lap("optimise", t)
-    params = out.params
-    ne = out.normal_equations
-    nc = params.n_reduced
-    # checks after solving: conditioning, then the wrong-basin test per station
-    check_normal_equations(ne.H.toarray(), nc, list(params.reduced_names())
-                           + [f"{st.name}.{c}" for st in problem.stations for c in POSE_NAMES],
-                           report, solver.max_condition, solver.warn_condition)
-    cov_red = ne.covariance()
-    G = params.full_from_reduced()
-    cov_full = G @ cov_red[:nc, :nc] @ G.T
-    stations: dict[str, StationResult] = {}
-    for i, st in enumerate(problem.stations):
-        rms, n = _station_stats(out, i)
-        sl = slice(nc + N_POSE * i, nc + N_POSE * (i + 1))
-        res = StationResult(st.name, "calibration", out.poses[i], rms, n, cov_red[sl, sl], out.converged,
-                            out.iterations)
-        res.inlier_share = inlier_share(gt, observations[i], params, out.poses[i], problem.model, solver.radius_m[-1])
-        check_inliers(st.name, res.inlier_share, solver.radius_m[-1], report, solver.min_inlier_share,
-                      solver.warn_inlier_share)
-        stations[st.name] = res
+    K0 = K
+    for attempt in range(2):  # auto: given poses first; a wrong basin from them triggers the search
+        poses, pose_search, found = _search_poses(problem, gt, solver, rng, ctx, force=attempt == 1)
+        t = lap("pose_search", t)
+        params, search = found or _initial_params(problem, poses, gt, solver, rng,
+                                                  None if pose_search is None else pose_search.azimuth_rad)
+        t = lap("initialise", t)
+        # 1. decimate (raw rows kept)
+        observations = [decimate_station(st, params, problem.model, solver, rng) for st in problem.stations]
+        K = _harmonics_allowed(K0, problem.encoder_harmonics is None, observations, report)
+        params = MirrorParams(params.plane, params.axis, np.zeros(2 * K))
+        t = lap("decimate", t)
+        try:
+            # 2–5. match, linearise, solve, update until converged
+            out = optimise(gt, observations, params, poses, problem.model, solver, calib_free=True,
+                           callback=callback)
+            t = lap("optimise", t)
+            params = out.params
+            ne = out.normal_equations
+            nc = params.n_reduced
+            # checks after solving: conditioning, then the wrong-basin test per station
+            check_normal_equations(ne.H.toarray(), nc, list(params.reduced_names())
+                                   + [f"{st.name}.{c}" for st in problem.stations for c in POSE_NAMES],
+                                   report, solver.max_condition, solver.warn_condition)
+            cov_red = ne.covariance()
+            G = params.full_from_reduced()
+            cov_full = G @ cov_red[:nc, :nc] @ G.T
+            stations: dict[str, StationResult] = {}
+            for i, st in enumerate(problem.stations):
+                rms, n = _station_stats(out, i)
+                sl = slice(nc + N_POSE * i, nc + N_POSE * (i + 1))
+                res = StationResult(st.name, "calibration", out.poses[i], rms, n, cov_red[sl, sl], out.converged,
+                                    out.iterations)
+                res.inlier_share = inlier_share(gt, observations[i], params, out.poses[i], problem.model,
+                                                solver.radius_m[-1])
+                check_inliers(st.name, res.inlier_share, solver.radius_m[-1], report, solver.min_inlier_share,
+                              solver.warn_inlier_share)
+                stations[st.name] = res
+            break
+        except ConvergenceError as exc:
+            if attempt or pose_search is not None or solver.pose_search != "auto":
+                raise
+            log.info("the given poses led nowhere (%s): searching them", exc)
+            report.warnings = [w for w in report.warnings if "within" not in w]
     history = list(out.history)
     # Validation stations: eq. 3, calibration fixed; rough or missing poses searched first.
     searches = {} if pose_search is None else {"calibration": pose_search}
