@@ -233,3 +233,15 @@ def test_real_lidr_dem_and_airborne_ground_points(realdata, tmp_path):
     assert res2.cross_sections[0].z.size > 10
     res2.save(tmp_path)
     assert (tmp_path / "cross_section_S1.png").exists() and (tmp_path / "cross_section_S1.csv").exists()
+
+
+def test_difference_map_axes_name_the_crs_and_its_unit():
+    from pyproj import CRS
+
+    from toolkit.evaluation.dem import _metres, axis_labels
+
+    x, y = axis_labels(CRS.from_epsg(2180))
+    assert x.startswith("easting [m]") and "2000" in x and y == "northing [m]"
+    assert axis_labels(CRS.from_epsg(4326))[0].startswith("longitude [°]")
+    assert "no CRS" in axis_labels(None)[0]
+    assert _metres(-2.3e-5) == "0.000 m" and _metres(-0.0123) == "-0.012 m"

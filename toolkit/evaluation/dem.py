@@ -189,11 +189,36 @@ class DEMResult:
         for cs in self.cross_sections:
             ax.plot(cs.polyline[:, 0], cs.polyline[:, 1], "m-", lw=1)
             ax.annotate(cs.name, cs.polyline[0], color="m")
-        ax.set_xlabel("x [CRS units]")
-        ax.set_ylabel("y [CRS units]")
+        xlabel, ylabel = axis_labels(self.dem.crs)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.ticklabel_format(useOffset=False, style="plain")
+        ax.tick_params(axis="x", labelrotation=30)
         s = self.statistics
-        ax.set_title(f"cloud − DEM: n={s['count']}, median {s['median']:.3f} m, rms {s['rms']:.3f} m")
+        ax.set_title(f"cloud − DEM: n={s['count']}, median {_metres(s['median'])}, rms {_metres(s['rms'])}")
         return fig
+
+
+def _metres(v: float) -> str:
+    """v in m with 3 decimals, without a negative zero ("-0.000 m" reads as a bias)."""
+    text = f"{v:.3f}"
+    return f"{text.lstrip('-') if float(text) == 0 else text} m"
+
+
+def axis_labels(crs) -> tuple[str, str]:
+    """Map-axis labels that name the DEM's CRS and its unit (a DEM without a CRS says so)."""
+    if crs is None:
+        return "x [DEM grid units; no CRS in the file]", "y [DEM grid units; no CRS in the file]"
+    try:
+        axes = crs.axis_info
+        name = crs.name
+    except AttributeError:
+        return "x", "y"
+    if crs.is_geographic:
+        return f"longitude [°] ({name})", f"latitude [°] ({name})"
+    unit = axes[0].unit_name if axes else "unit"
+    unit = {"metre": "m", "meter": "m", "US survey foot": "US ft", "foot": "ft"}.get(unit, unit)
+    return f"easting [{unit}] ({name})", f"northing [{unit}]"
 
 
 def dem_differences(
