@@ -20,6 +20,16 @@ def command() -> None:
     """Evaluate clouds and trajectories: planar features, C2C, DEM, trajectory errors, coverage."""
 
 
+def tiling_options(f):
+    """--tile-m and --scheduler (TilingOptions) of the tiled evaluations."""
+    f = click.option("--scheduler", default=None,
+                     help="Dask scheduler address (tcp://host:8786) to run the tiles on a cluster "
+                          "[default: $DASK_SCHEDULER_ADDRESS, else this machine's cores].")(f)
+    return click.option("--tile-m", "tile_m", type=float, default=None,
+                        help="Evaluate tile by tile, tiles of this side (m): the same numbers at bounded memory "
+                             "[default: only for clouds over 30 M points].")(f)
+
+
 def _floats(text: str | None, n: int, what: str) -> list[float] | None:
     return None if text is None else parse_floats(text, n, what)
 
@@ -86,12 +96,7 @@ def planes_cmd(reference, clouds, features, auto, sensor, stations_from, station
               help="local_plane: x,y,z the normals face [default 0,0,0]; m3c2: orientation vector [0,0,1].")
 @click.option("--export", type=click.Path(dir_okay=False), default=None,
               help="Also write the compared cloud with a distance field (.ply .las .laz .pcd).")
-@click.option("--tile-m", "tile_m", type=float, default=None,
-              help="Evaluate tile by tile, tiles of this side (m): the same numbers at bounded memory "
-                   "[default: only for clouds over 30 M points].")
-@click.option("--scheduler", default=None,
-              help="Dask scheduler address (tcp://host:8786) to run the tiles on a cluster "
-                   "[default: $DASK_SCHEDULER_ADDRESS, else this machine's cores].")
+@tiling_options
 @stage_options("Output folder: c2c.json, distances.parquet, c2c_histogram.png/.svg, stage.json.")
 def c2c_cmd(compared, reference, max_distance_m, method, normal_radius_m, cylinder_radius_m, neighbours,
             viewpoint, export, tile_m, scheduler, output, config_file, allow_empty) -> None:
@@ -126,12 +131,7 @@ def c2c_cmd(compared, reference, max_distance_m, method, normal_radius_m, cylind
 @deprecated_alias("--corridor", "--corridor-m", "corridor_m", type=float)
 @click.option("--fill-gaps", type=click.Path(dir_okay=False), default=None,
               help="Write the DEM with nodata cells filled from the cloud to this GeoTIFF/ASC.")
-@click.option("--tile-m", "tile_m", type=float, default=None,
-              help="Evaluate tile by tile, tiles of this side (m): the same numbers at bounded memory "
-                   "[default: only for clouds over 30 M points].")
-@click.option("--scheduler", default=None,
-              help="Dask scheduler address (tcp://host:8786) to run the tiles on a cluster "
-                   "[default: $DASK_SCHEDULER_ADDRESS, else this machine's cores].")
+@tiling_options
 @stage_options("Output folder: dem.json, differences.parquet, dem_difference.png/.svg, cross sections, stage.json.")
 def dem_cmd(cloud, dem, cloud_crs, polylines, auto_sections, corridor_m, fill_gaps, tile_m, scheduler, output,
             config_file, allow_empty) -> None:

@@ -17,11 +17,12 @@ from pydantic import Field, model_validator
 from toolkit.errors import InputError
 from toolkit.stages._base import Finite, PositiveFinite, StageConfig, StageResult, arg_path, fmt_number
 from toolkit.stages._runner import execute, extra_tmp
+from toolkit.stages._tiling import TilingOptions
 
 EXPORT_EXTENSIONS = (".ply", ".las", ".laz", ".pcd")
 
 
-class C2CConfig(StageConfig):
+class C2CConfig(TilingOptions, StageConfig):
     """Inputs and options of ``mirrorlidar evaluate c2c``."""
 
     COMMAND: ClassVar[tuple[str, ...]] = ("evaluate", "c2c")
@@ -39,11 +40,6 @@ class C2CConfig(StageConfig):
     viewpoint: list[Finite] | None = Field(None, min_length=3, max_length=3,
                                            description="local_plane: x,y,z the normals face; m3c2: orientation.")
     export: Path | None = Field(None, description="Also write the compared cloud with a distance field.")
-    tile_m: PositiveFinite | None = Field(
-        None, description="Evaluate tile by tile with tiles of this side (m): same numbers, bounded memory "
-                          "(default: tiles only for clouds over 30 M points, or with a scheduler).")
-    scheduler: str | None = Field(None, description="Dask scheduler address for the tiles (tcp://host:8786; default "
-                                                    "$DASK_SCHEDULER_ADDRESS, else this machine's cores).")
 
     @model_validator(mode="after")
     def _check(self) -> C2CConfig:
@@ -67,17 +63,11 @@ class C2CConfig(StageConfig):
             args += ["--viewpoint", ",".join(fmt_number(float(v)) for v in self.viewpoint)]
         if self.export is not None:
             args += ["--export", arg_path(self.export)]
-        if self.tile_m is not None:
-            args += ["--tile-m", fmt_number(self.tile_m)]
-        if self.scheduler is not None:
-            args += ["--scheduler", self.scheduler]
-        return args
+        return args + self.tiling_args()
 
     def tiled(self) -> bool:
         """Tile by tile (toolkit.evaluation.tiles): asked for, or a cloud too big for memory."""
-        from toolkit.evaluation.tiles import wants_tiles
-
-        return wants_tiles(self.tile_m, self.scheduler, self.compared, self.reference)
+        return self.tiles_for(self.compared, self.reference)
 
 
 class C2CStageResult(StageResult):

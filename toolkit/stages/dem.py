@@ -19,12 +19,13 @@ from pydantic import Field, field_validator
 from toolkit.errors import InputError
 from toolkit.stages._base import PositiveFinite, StageConfig, StageResult, arg_path, fmt_number
 from toolkit.stages._runner import execute, extra_tmp
+from toolkit.stages._tiling import TilingOptions
 
 #: Names of the two automatic cross sections (`DEMConfig.auto_sections`).
 AUTO_SECTION_NAMES = ("east-west", "north-south")
 
 
-class DEMConfig(StageConfig):
+class DEMConfig(TilingOptions, StageConfig):
     """Inputs and options of ``mirrorlidar evaluate dem``."""
 
     COMMAND: ClassVar[tuple[str, ...]] = ("evaluate", "dem")
@@ -39,11 +40,6 @@ class DEMConfig(StageConfig):
                                                    "and north-south, spanning 99 % of its extent.")
     corridor_m: PositiveFinite = Field(2.0, description="Full corridor width of the cross sections.")
     fill_gaps: Path | None = Field(None, description="Write the DEM with nodata cells filled from the cloud here.")
-    tile_m: PositiveFinite | None = Field(
-        None, description="Evaluate tile by tile with tiles of this side (m): same numbers, bounded memory "
-                          "(default: tiles only for clouds over 30 M points, or with a scheduler).")
-    scheduler: str | None = Field(None, description="Dask scheduler address for the tiles (tcp://host:8786; default "
-                                                    "$DASK_SCHEDULER_ADDRESS, else this machine's cores).")
 
     @field_validator("polylines")
     @classmethod
@@ -73,17 +69,11 @@ class DEMConfig(StageConfig):
         args += ["--corridor-m", fmt_number(self.corridor_m)]
         if self.fill_gaps is not None:
             args += ["--fill-gaps", arg_path(self.fill_gaps)]
-        if self.tile_m is not None:
-            args += ["--tile-m", fmt_number(self.tile_m)]
-        if self.scheduler is not None:
-            args += ["--scheduler", self.scheduler]
-        return args
+        return args + self.tiling_args()
 
     def tiled(self) -> bool:
         """Tile by tile (toolkit.evaluation.tiles): asked for, or a cloud too big for memory."""
-        from toolkit.evaluation.tiles import wants_tiles
-
-        return wants_tiles(self.tile_m, self.scheduler, self.cloud)
+        return self.tiles_for(self.cloud)
 
 
 def parse_polyline(text: str) -> np.ndarray:
