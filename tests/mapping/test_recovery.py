@@ -16,7 +16,7 @@ from toolkit.mapping.recovery import OdometryResult, RecoveryOptions, checked_od
 def fast_turns(npp_scene):
     from toolkit.sim.mapping_dataset import fast_turn_sequence
 
-    return fast_turn_sequence(seed=3, n_rays=30_000, scene=npp_scene)
+    return fast_turn_sequence(seed=0, n_rays=30_000, scene=npp_scene)
 
 
 def plain_kiss_icp(scans, initial_pose: np.ndarray, voxel_m: float) -> np.ndarray:

@@ -9,12 +9,11 @@ point-to-point ICP) or Open3D:
 1. predict: the last good pose moved by the motion model (constant velocity, or the relative
    motion of the given prior poses);
 2. register: KISS-ICP's ICP from the prediction with its adaptive threshold;
-3. judge (`judge`): fitness = share of the frame's points within `inlier_m` of the local map
-   among those within `overlap_m` of it (points of newly seen places do not count against a
-   scan taken 20 m further on; a misaligned scan has its overlap 0.5–2 m off), overlap = share
-   within `overlap_m`, and the size of the correction against the motion model; a frame passes
-   when fitness ≥ `min_fitness`, overlap ≥ `min_overlap` and the correction is within
-   `max_correction_m` / `max_correction_deg`;
+3. judge (`judge`): fitness = share of the frame's points within `inlier_m` of the local map,
+   and the size of the correction against the motion model; a frame passes when fitness ≥
+   `min_fitness` and the correction is within `max_correction_m` / `max_correction_deg`
+   (counting only the points that overlap the map was tried for scans 20 m apart, and let
+   misaligned frames of the fast-turn loop pass: 4.6 m APE instead of 1 cm);
 4. recover (on failure): re-register from the last good pose without the prediction, over
    heading hypotheses (`heading_hypotheses_deg` about the sensor's z axis, each from the last
    position and from the predicted one) with a coarse-to-fine ICP; if none passes, Open3D's
@@ -58,9 +57,7 @@ class RecoveryOptions:
     initial_threshold_m: float = 2.0
     min_motion_m: float = 0.1
     inlier_m: float = 0.5
-    overlap_m: float = 2.0
     min_fitness: float = 0.6
-    min_overlap: float = 0.2
     max_correction_m: float = 1.0
     max_correction_deg: float = 10.0
     heading_hypotheses_deg: tuple[float, ...] = (0, 15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 135, -135, 180)
@@ -209,8 +206,7 @@ class CheckedOdometry:
                                                      max_correspondance_distance=max_distance, kernel=kernel)
 
     def fitness(self, source: np.ndarray, pose: np.ndarray) -> float:
-        """Share of `source` points (moved by `pose`) within `inlier_m` of the local map among
-        those within `overlap_m`; 0 when fewer than `min_overlap` of them overlap the map."""
+        """Share of `source` points (moved by `pose`) within `inlier_m` of the local map."""
         from scipy.spatial import cKDTree
 
         if self._tree is None:
@@ -218,11 +214,8 @@ class CheckedOdometry:
         if len(source) == 0:
             return 0.0
         world = source @ pose[:3, :3].T + pose[:3, 3]
-        d, _ = self._tree.query(world, distance_upper_bound=self.options.overlap_m, workers=-1)
-        near = np.isfinite(d)
-        if near.mean() < self.options.min_overlap:
-            return 0.0
-        return float(np.mean(d[near] <= self.options.inlier_m))
+        d, _ = self._tree.query(world, distance_upper_bound=self.options.inlier_m, workers=-1)
+        return float(np.mean(np.isfinite(d)))
 
     def judge(self, fitness: float, prediction: np.ndarray, pose: np.ndarray) -> tuple[bool, float, float]:
         """(passes, correction m, correction deg) of a registration against its prediction."""
