@@ -33,6 +33,8 @@ def test_round_trip_and_normalisation(tmp_path):
     ({"mirror_plane": [1, 0, 0]}, "mirror_plane"),
     ({"model": "magic"}, "model"),
     ({"axis": {"py": "x"}}, "axis.py"),
+    ({"mirror_plane": [1e200, 0, 0, 0.1]}, "m from the rotation axis"),  # normalises to d = 1e-201 m
+    ({"mirror_plane": [0, 0, 1, 250.0]}, "is d in metres"),  # d in mm
 ])
 def test_bad_fields_name_the_field(tmp_path, patch, needle):
     p = tmp_path / "bad.json"
@@ -58,3 +60,15 @@ def test_unknown_station_lists_known_ones():
     c = MirrorCalibration.model_validate(_calib())
     with pytest.raises(InputError, match="s1"):
         c.station_pose("s9")
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
+    ('{"model": "physical", "mirror_plane": [' + "9" * 5000 + ', 0, 0, 0.1], "axis": {}}', "digits"),
+])
+def test_hostile_json_is_a_one_line_error(tmp_path, text, needle):
+    p = tmp_path / "hostile.json"
+    p.write_text(text)
+    with pytest.raises(InputError, match=needle) as e:
+        load_calibration(p)
+    assert "\n" not in str(e.value) and str(p) in str(e.value)

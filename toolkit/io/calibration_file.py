@@ -24,6 +24,10 @@ from toolkit.geometry.mirror import axis_pose, encoder_angle, project
 from toolkit.geometry.tait_bryan import pose_from_tait_bryan
 from toolkit.io.atomic import write_json_atomic
 
+#: Distance of the mirror plane from the rotation axis origin that a real rig can have (m).
+MIRROR_DISTANCE_RANGE_M = (1e-3, 10.0)
+#: A calibration JSON is a few kB (with covariance); anything far larger is not one.
+MAX_CALIBRATION_BYTES = 16 << 20
 
 class Axis(BaseModel):
     """Rotation-axis pose M_cal = TB(0, py, pz, 0, fi, ka) (px and om fixed by gauge)."""
@@ -81,12 +85,15 @@ class MirrorCalibration(BaseModel):
     def _unit_normal(cls, v: list[float]) -> list[float]:
         if not all(math.isfinite(x) for x in v):
             raise ValueError("mirror_plane values must be finite")
-        norm = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+        norm = math.hypot(v[0], v[1], v[2])  # no overflow for huge entries (1e200 squared is inf)
         if norm < 1e-9:
             raise ValueError("mirror_plane normal (a, b, c) is zero")
-        if abs(norm - 1.0) < 1e-12:
-            return list(v)
-        return [x / norm for x in v]
+        unit = list(v) if abs(norm - 1.0) < 1e-12 else [x / norm for x in v]
+        if not MIRROR_DISTANCE_RANGE_M[0] <= abs(unit[3]) <= MIRROR_DISTANCE_RANGE_M[1]:
+            lo, hi = MIRROR_DISTANCE_RANGE_M
+            raise ValueError(f"mirror_plane passes {abs(unit[3]):.3g} m from the rotation axis origin; a mirror "
+                             f"{lo * 1000:g} mm to {hi:g} m from it is expected (is d in metres?)")
+        return unit
 
     def axis_pose(self) -> np.ndarray:
         """M_cal as a 4×4 matrix."""
@@ -122,12 +129,20 @@ def _first_error(path: os.PathLike | str, exc: ValidationError) -> InputError:
 def load_calibration(path: os.PathLike | str) -> MirrorCalibration:
     """Read and validate a calibration JSON; one-line InputError on any problem."""
     try:
+        size = os.stat(path).st_size
+        if size > MAX_CALIBRATION_BYTES:
+            raise InputError(f"{path}: {size:,} bytes is not a calibration JSON (at most "
+                             f"{MAX_CALIBRATION_BYTES:,} bytes expected)")
         with open(path, encoding="utf-8") as fh:
             data = json.load(fh)
     except FileNotFoundError:
         raise InputError(f"{path}: calibration file not found") from None
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    except RecursionError:
+        raise InputError(f"{path}: not a calibration JSON (nested too deeply)") from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise InputError(f"{path}: not a calibration JSON ({str(exc).split(';')[0]})") from None
     if not isinstance(data, dict):
         raise InputError(f"{path}: expected a JSON object at the top level")
     try:
