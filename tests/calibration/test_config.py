@@ -47,6 +47,7 @@ def test_initial_plane_is_normalised(tmp_path):
     (lambda d: d["solver"].update(robust="tukey"), "solver.robust"),
     (lambda d: d["solver"].update(radius_m=[]), "solver.radius_m"),
     (lambda d: d["solver"].update(voxel_m=-1), "solver.voxel_m"),
+    (lambda d: d["solver"].update(seed=-1), "solver.seed"),
     (lambda d: d.update(model="pinhole"), "model"),
     (lambda d: d.pop("ground_truth"), "ground_truth"),
     (lambda d: d.update(stations=[]), "stations"),

@@ -100,7 +100,7 @@ class SolverConfig(_Strict):
     step_tolerance: float = Field(1e-5, gt=0.0, description="stage converged when max |step| (m, rad) is below this")
     cost_tolerance: float = Field(1e-5, gt=0.0, description="... or when the relative change of the RMS is below this")
     max_variation: float = Field(0.05, gt=0.0, le=1.0 / 3.0, description="point-to-plane: drop non-planar partners")
-    seed: int = 0
+    seed: int = Field(0, ge=0, lt=2**63, description="random stream of the decimation and the searches (reproducible runs)")
     # issue 17: initial station poses (rough or none), observability and wrong-basin checks
     pose_search: Literal["auto", "heading", "global", "off"] = Field(
         "auto", description="auto: heading search about a given pose, global registration without one")
