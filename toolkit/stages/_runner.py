@@ -99,7 +99,7 @@ def remove_stale(final: Path) -> None:
         if pid.isdigit() and _alive(int(pid)):
             continue
         shutil.rmtree(p, ignore_errors=True)
-    remove_stale_parts(final)
+    remove_stale_parts(final, legacy_age_s=0.0)  # names without a pid predate them: no live writer
 
 
 def _sha256(path: Path) -> str | None:
