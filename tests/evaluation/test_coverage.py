@@ -136,12 +136,13 @@ def test_comparison_saves(tmp_path):
 
 
 def test_resolution_checked_against_memory_before_allocation():
-    import resource
+    import tracemalloc
 
     from toolkit.errors import InputError
     from toolkit.evaluation.coverage import MAX_GRID_CELLS, MIRROR_RIG
 
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    # traced peak, not ru_maxrss: the process's earlier peak (other tests) would hide an allocation
+    tracemalloc.start()
     for fov, res_deg in ((MIRROR_RIG, 0.005), (LIVOX_MID40, 0.001), (VLP16, 0.001)):
         need = CellGrid.cells_needed(fov, math.radians(res_deg))
         assert need > MAX_GRID_CELLS
@@ -151,7 +152,9 @@ def test_resolution_checked_against_memory_before_allocation():
         # the resolution it proposes does fit
         suggested = float(str(info.value).rsplit("at least ", 1)[1].rstrip("°"))
         assert CellGrid.cells_needed(fov, math.radians(suggested * 1.001)) <= MAX_GRID_CELLS
-    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0 < 200_000  # kB: nothing was allocated
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 200e6  # bytes (NumPy reports its buffers to tracemalloc): nothing grid-sized was allocated
     # the number of cells predicted is the number built
     for fov in (LIVOX_MID40, MIRROR_RIG):
         g = CellGrid(fov, math.radians(0.5))

@@ -36,7 +36,10 @@ def _read_in_subprocess(path: Path) -> tuple[str, int]:
         f"    read_cloud({str(path)!r}); err = 'no error'\n"
         "except Exception as exc:\n"
         "    err = type(exc).__name__ + ': ' + str(exc)\n"
-        "print(json.dumps([err, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024]))\n"
+        # VmHWM is this process's own peak; ru_maxrss would carry the forking parent's across exec
+        "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM:')]\n"
+        "peak = int(hwm[0].split()[1]) if hwm else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        "print(json.dumps([err, peak * 1024]))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     err, rss = json.loads(out.stdout.strip().splitlines()[-1])
