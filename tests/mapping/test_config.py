@@ -26,6 +26,10 @@ def test_minimal_config_and_options():
     ({"lidar": {"kind": "vlp16", "pcap": "v.pcap", "min_range_m": 5, "max_range_m": 2}}, "max_range_m"),
     ({"lidar": {"kind": "vlp16", "pcap": "v.pcap"}, "mapping": {"submap_distance_m": 0}}, "submap_distance_m"),
     ({"lidar": {"kind": "vlp16", "pcap": "v.pcap"}, "mapping": {"unknown": 1}}, "unknown"),
+    ({"lidar": {"kind": "vlp16", "pcap": "v.pcap"}, "mapping": {"ndt_voxel_m": [0]}}, "ndt_voxel_m"),
+    ({"lidar": {"kind": "vlp16", "pcap": "v.pcap", "time_offset_s": float("nan")}}, "time_offset_s"),
+    ({"lidar": {"kind": "vlp16", "pcap": "v.pcap"}, "trajectory": {"source": "csv", "csv": "a",
+                                                                   "time_offset_s": float("inf")}}, "time_offset_s"),
 ])
 def test_bad_configs_are_rejected(data, field):
     with pytest.raises(ValidationError, match=field.split(".")[-1]):

@@ -55,6 +55,10 @@ def test_builder_points_in_reference_frame(synthetic_run):
     subs2 = b2.finish()
     assert [len(s) for s in subs2] == [len(s) for s in subs]
     np.testing.assert_allclose(subs2[1].points, subs[1].points, atol=1e-5)
+    # a chunk wholly outside the trajectory's time span adds nothing (a wrong time offset)
+    b3 = SubmapBuilder(run.truth, 1.5, run.extrinsic)
+    b3.add(run.points[:1000], run.t[:1000] + 1e9)
+    assert b3.finish() == []
 
 
 @pytest.mark.slow

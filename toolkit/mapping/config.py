@@ -18,7 +18,7 @@ Paths are relative to the YAML file.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -38,7 +38,7 @@ class LidarSection(_Strict):
     points: str | None = None
     calibration: str | None = None
     pcap: str | None = None
-    time_offset_s: float = 0.0
+    time_offset_s: float = Field(0.0, allow_inf_nan=False)
     time_offset_file: str | None = None
     extrinsic_tait_bryan: list[float] = Field(default_factory=lambda: [0.0] * 6, min_length=6, max_length=6)
     min_range_m: float = Field(1.0, ge=0.0)
@@ -66,7 +66,7 @@ class TrajectorySection(_Strict):
     odometry_topic: str = "/odometry/filtered"
     wheel_topic: str = "/husky_velocity_controller/odom"
     imu_topic: str = "/imu/data"
-    time_offset_s: float = 0.0
+    time_offset_s: float = Field(0.0, allow_inf_nan=False)
     kiss_voxel_m: float = Field(0.5, gt=0.0)
     kiss_max_range_m: float = Field(60.0, gt=0.0)
     kiss_sweeps_per_frame: int = Field(2, ge=1)
@@ -86,7 +86,8 @@ class MappingSection(_Strict):
 
     submap_distance_m: float = Field(1.5, ge=0.05, le=1000.0)  # below 5 cm a submap holds a few points only
     submap_voxel_m: float = Field(0.05, ge=0.0)
-    ndt_voxel_m: list[float] = Field(default_factory=lambda: [2.0, 1.0], min_length=1)
+    ndt_voxel_m: list[Annotated[float, Field(gt=0.0, allow_inf_nan=False)]] = Field(
+        default_factory=lambda: [2.0, 1.0], min_length=1)
     ndt_source_downsample_m: float = Field(0.5, gt=0.0)
     ndt_target_downsample_m: float = Field(0.2, gt=0.0)
     ndt_min_fitness: float = Field(0.5, ge=0.0, le=1.0)

@@ -90,6 +90,8 @@ class SubmapBuilder:
             return
         ok = np.isfinite(points).all(axis=1) & (t >= self.trajectory.t[0]) & (t <= self.trajectory.t[-1])
         points, t = points[ok], t[ok]
+        if len(t) == 0:  # the chunk lies outside the trajectory's time span
+            return
         ext = self.extrinsic
         body = points @ ext[:3, :3].T + ext[:3, 3]
         rot, trans = self.trajectory.rotation_translation_at(t)
