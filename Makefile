@@ -15,7 +15,7 @@ lint: install
 	$(BIN)/ruff check toolkit cli reports tests benchmarks
 
 test: install lint
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2
 
 test-fast: install
 	$(BIN)/python -m pytest -q -m "not slow" -n 2
