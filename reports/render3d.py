@@ -129,13 +129,7 @@ def _render_pyvista(layers, path: Path, view, title, scalar_label, cmap, clim, w
             plotter.add_legend(bcolor="white", face="rectangle", size=(0.26, 0.12), loc="upper left")
         if title:
             plotter.add_text(title, font_size=10, color="black")
-        if view == "top":
-            plotter.view_xy()
-        elif view == "side":
-            plotter.view_xz()
-        else:
-            plotter.view_isometric()
-        plotter.reset_camera()
+        _set_view(plotter, view)
         img = plotter.screenshot(return_img=True)
     finally:
         plotter.close()

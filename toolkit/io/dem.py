@@ -74,16 +74,22 @@ class DEM:
         return float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max())
 
 
-def read_dem(path: str | os.PathLike, band: int = 1) -> DEM:
-    """Read one band of a GeoTIFF or ASC grid; nodata (and non-finite) cells become NaN."""
-    import rasterio
-    from pyproj import CRS
-
+def _dem_path(path: str | os.PathLike) -> Path:
+    """`path` as a Path, or InputError when it is not an existing file of a DEM extension."""
     p = Path(path)
     if p.suffix.lower() not in DEM_EXTENSIONS:
         raise InputError(f"{p}: unknown DEM extension {p.suffix!r} (known: {' '.join(DEM_EXTENSIONS)})")
     if not p.is_file():
         raise InputError(f"{p}: file not found")
+    return p
+
+
+def read_dem(path: str | os.PathLike, band: int = 1) -> DEM:
+    """Read one band of a GeoTIFF or ASC grid; nodata (and non-finite) cells become NaN."""
+    import rasterio
+    from pyproj import CRS
+
+    p = _dem_path(path)
     try:
         # AAIGRID_DATATYPE: read text grids as float64, not GDAL's default float32.
         with rasterio.Env(AAIGRID_DATATYPE="Float64"), rasterio.open(p) as ds:
@@ -120,11 +126,7 @@ def read_dem_header(path: str | os.PathLike) -> DEM:
     import rasterio
     from pyproj import CRS
 
-    p = Path(path)
-    if p.suffix.lower() not in DEM_EXTENSIONS:
-        raise InputError(f"{p}: unknown DEM extension {p.suffix!r} (known: {' '.join(DEM_EXTENSIONS)})")
-    if not p.is_file():
-        raise InputError(f"{p}: file not found")
+    p = _dem_path(path)
     try:
         with rasterio.open(p) as ds:
             t, shape = ds.transform, (ds.height, ds.width)
