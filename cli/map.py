@@ -24,6 +24,12 @@ from toolkit.stages.map import (  # noqa: F401 - kept importable for older calle
 run_map = map_stage.map_from_config
 
 
+#: The options of a scan-sequence run, by config field.
+SCAN_FLAGS = {"initial_poses": "--initial-poses", "scan_period_s": "--scan-period-s",
+              "odometry_voxel_m": "--odometry-voxel-m", "min_range_m": "--min-range-m", "max_range_m": "--max-range-m",
+              "map_voxel_m": "--map-voxel-m"}
+
+
 @click.command(name="map")
 @click.argument("map_config", metavar="CONFIG.yaml", required=False, type=click.Path(dir_okay=False))
 @click.option("--scans", type=click.Path(file_okay=False), default=None,
@@ -34,13 +40,15 @@ run_map = map_stage.map_from_config
 @click.option("--initial-poses", type=click.Path(dir_okay=False), default=None,
               help="With --scans: a rough pose per scan (TUM by time, KITTI, or the IMM 4x4 XML), used as the "
                    "odometry prediction and as odometry factors.")
-@click.option("--scan-period", "scan_period_s", type=float, default=None,
+@click.option("--scan-period-s", "--scan-period", "scan_period_s", type=float, default=None,
               help="With --scans: seconds between scans when the folder has no times.txt (default 0.1).")
-@click.option("--odometry-voxel", "odometry_voxel_m", type=float, default=None,
+@click.option("--odometry-voxel-m", "odometry_voxel_m", type=float, default=None,
               help="With --scans: voxel size of the checked odometry, m (default 0.5).")
-@click.option("--min-range", "min_range_m", type=float, default=None, help="With --scans: m (default 1).")
-@click.option("--max-range", "max_range_m", type=float, default=None, help="With --scans: m (default 80).")
-@click.option("--map-voxel", "map_voxel_m", type=float, default=None,
+@click.option("--min-range-m", "min_range_m", type=float, default=None,
+              help="With --scans: drop points closer than this to the scanner, m (default 1).")
+@click.option("--max-range-m", "max_range_m", type=float, default=None,
+              help="With --scans: drop points farther than this from the scanner, m (default 80).")
+@click.option("--map-voxel-m", "map_voxel_m", type=float, default=None,
               help="With --scans: one map point per voxel per scan, m (default 0.05).")
 @stage_options("Output folder: trajectory_tum.txt, map.ply, graph.json, stage.json (with --scans also map.laz, "
                "health.json).")
@@ -64,9 +72,7 @@ def command(map_config, scans, bag, topic, initial_poses, scan_period_s, odometr
     if scans is not None or bag is not None:
         if map_config is not None:
             raise click.UsageError("Give either CONFIG.yaml or --scans DIR / --bag FILE, not both.")
-        names = {"scans": "--scans", "bag": "--bag", "topic": "--topic", "initial_poses": "--initial-poses", "scan_period_s": "--scan-period",
-                 "odometry_voxel_m": "--odometry-voxel", "min_range_m": "--min-range", "max_range_m": "--max-range",
-                 "map_voxel_m": "--map-voxel"}
+        names = {"scans": "--scans", "bag": "--bag", "topic": "--topic", **SCAN_FLAGS}
         cfg = build_config(ScanMapStageConfig, config_file, {"scans": scans, "bag": bag, "topic": topic, "output": output,
                                                             "allow_empty": allow_empty, **scan_flags}, names)
         res = map_stage.run_scan_map(cfg, progress=progress)
@@ -75,9 +81,7 @@ def command(map_config, scans, bag, topic, initial_poses, scan_period_s, odometr
         echo_table([(k, v) for k, v in stats.items()], title=f"map -> {cfg.output}")
         click.echo(summary, err=bool(res.statistics.get("failed")))
         return
-    flag = {"initial_poses": "--initial-poses", "scan_period_s": "--scan-period", "odometry_voxel_m": "--odometry-voxel",
-            "min_range_m": "--min-range", "max_range_m": "--max-range", "map_voxel_m": "--map-voxel"}
-    given = [flag[k] for k, v in scan_flags.items() if v is not None] + (["--topic"] if topic is not None else [])
+    given = [SCAN_FLAGS[k] for k, v in scan_flags.items() if v is not None] + (["--topic"] if topic is not None else [])
     if given:
         raise click.UsageError(f"{given[0]} needs --scans DIR or --bag FILE.")
     if map_config is None and config_file is None:

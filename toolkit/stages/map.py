@@ -361,9 +361,10 @@ class ScanMapStageConfig(StageConfig):
             args += ["--topic", self.topic]
         if self.initial_poses is not None:
             args += ["--initial-poses", arg_path(self.initial_poses)]
-        return args + ["--scan-period", fmt_number(self.scan_period_s), "--odometry-voxel", fmt_number(self.odometry_voxel_m),
-                       "--min-range", fmt_number(self.min_range_m), "--max-range", fmt_number(self.max_range_m),
-                       "--map-voxel", fmt_number(self.map_voxel_m)]
+        return args + ["--scan-period-s", fmt_number(self.scan_period_s),
+                       "--odometry-voxel-m", fmt_number(self.odometry_voxel_m),
+                       "--min-range-m", fmt_number(self.min_range_m), "--max-range-m", fmt_number(self.max_range_m),
+                       "--map-voxel-m", fmt_number(self.map_voxel_m)]
 
 
 class ScanMapResult(MapResult):
