@@ -218,10 +218,10 @@ def write_table(
         w.write(columns)
 
 
-def _open(path: str | os.PathLike) -> pq.ParquetFile:
+def _open(path: str | os.PathLike, pre_buffer: bool = True) -> pq.ParquetFile:
     p = Path(path)
     try:
-        return pq.ParquetFile(p)
+        return pq.ParquetFile(p, pre_buffer=pre_buffer)
     except FileNotFoundError as exc:
         raise InputError(f"{p}: file not found") from exc
     except (pa.ArrowInvalid, pa.ArrowIOError, OSError) as exc:
@@ -246,7 +246,9 @@ def iter_table_chunks(
     path: str | os.PathLike, *, columns: Sequence[str] | None = None, chunk_rows: int | None = None
 ) -> Iterator[dict[str, np.ndarray]]:
     """Stream a point table as dicts of numpy columns: one per row group, or `chunk_rows` rows."""
-    pf = _open(path)
+    # pre_buffer off: with it, iter_batches keeps every row group it has read buffered (issue 16:
+    # 0.75 GB of Arrow memory after streaming a 150 s rig table in 1e6-row batches, 0.3 GB without)
+    pf = _open(path, pre_buffer=False)
     _check_columns(pf, path, columns)
     try:
         if chunk_rows is None:

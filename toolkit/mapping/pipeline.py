@@ -25,7 +25,7 @@ from toolkit.geometry.trajectory import Trajectory
 from toolkit.mapping.gicp import GicpOptions, match_gicp
 from toolkit.mapping.graph import GraphOptions, GraphResult, optimize_graph
 from toolkit.mapping.ndt import NdtMatch, NdtOptions, match_ndt
-from toolkit.mapping.submaps import Submap
+from toolkit.mapping.submaps import StoredSubmap, Submap
 
 log = logging.getLogger(__name__)
 
@@ -147,6 +147,11 @@ def redeskew(submaps: list[Submap], initial_poses: np.ndarray, poses: np.ndarray
         rot, trans = corr.rotation_translation_at(s.times)
         world = rot.apply(world0) + trans
         local = (world - X[:3, 3]) @ X[:3, :3]
+        if isinstance(s, StoredSubmap):  # stays on disk, beside the submaps it came from
+            folder = s.folder / "redeskew"
+            folder.mkdir(exist_ok=True)
+            out.append(StoredSubmap.save(folder, s.id, s.t0, X.copy(), local, s.times))
+            continue
         out.append(Submap(s.id, s.t0, X.copy(), local.astype(np.float32), s.times))
     return out
 
@@ -306,19 +311,30 @@ def map_points(submaps: list[Submap], result: MappingResult, voxel_m: float = 0.
     from toolkit.mapping.submaps import _first_per_voxel
 
     corr = node_corrections(result)
-    xyz, ids, ts = [], [], []
-    for s in submaps:
+
+    def kept(s: Submap) -> tuple[np.ndarray, np.ndarray]:
         pts, tt = s.points, s.times
         if voxel_m > 0:
             keep = _first_per_voxel(pts, voxel_m)
             pts, tt = pts[keep], tt[keep]
+        return pts, tt
+
+    # the outputs are allocated once and filled submap by submap (a list of parts and their
+    # concatenation held the map twice); on-disk submaps are read twice instead
+    sizes = [len(s) for s in submaps] if voxel_m <= 0 else [len(kept(s)[0]) for s in submaps]
+    n = int(sum(sizes))
+    xyz, ids, ts = np.empty((n, 3)), np.empty(n, dtype=np.int32), np.empty(n)
+    at = 0
+    for s, m in zip(submaps, sizes, strict=True):
+        pts, tt = kept(s)
         T = result.initial_poses[s.id]
         world0 = pts.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
         rot, trans = corr.rotation_translation_at(tt)
-        xyz.append(rot.apply(world0) + trans)
-        ids.append(np.full(len(pts), s.id, dtype=np.int32))
-        ts.append(tt)
-    return np.concatenate(xyz), np.concatenate(ids), np.concatenate(ts)
+        xyz[at:at + m] = rot.apply(world0) + trans
+        ids[at:at + m] = s.id
+        ts[at:at + m] = tt
+        at += m
+    return xyz, ids, ts
 
 
 def map_intensity(submaps: list[Submap], voxel_m: float = 0.0) -> np.ndarray | None:

@@ -4,12 +4,17 @@ Each submap k starts when the platform has travelled k·D metres (D an option, e
 reference pose is the trajectory pose at that moment ("the filtered odometry at the moment of
 the beginning of the aggregation is the initial guess for this node pose"), and its points are
 unwarped (toolkit.unwarp) into that reference frame.
+
+With a `store` folder the builder keeps a run's memory flat in its length (issue 16): the
+points of a submap the stream has moved past go to disk, and the finished submaps are
+`StoredSubmap`s that read their points from disk on each access (one NDT pair in memory).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -47,6 +52,53 @@ class Submap:
         return cache[voxel_m]
 
 
+class StoredSubmap(Submap):
+    """A `Submap` whose points and times live in ``<folder>/<id>_points.npy`` / ``_times.npy``.
+
+    `points` and `times` are read from disk on every access and not kept, and `cloud` keeps its
+    downsampled points in ``<id>_cloud_<voxel>.npy`` (the same float64 points Open3D gave), so
+    the memory of a run's submaps does not grow with their number.
+    """
+
+    def __init__(self, id: int, t0: float, pose: np.ndarray, folder: Path, n: int) -> None:  # noqa: A002
+        self.id, self.t0, self.pose, self.intensity = id, t0, pose, None
+        self.folder, self._n = Path(folder), n
+
+    @classmethod
+    def save(cls, folder: Path, id: int, t0: float, pose: np.ndarray, points: np.ndarray,  # noqa: A002
+             times: np.ndarray) -> StoredSubmap:
+        """Write the points (float32) and times of submap `id` into `folder`; its stored view."""
+        for stale in Path(folder).glob(f"{id}_cloud_*.npy"):  # clouds of an earlier submap `id` there
+            stale.unlink()
+        np.save(Path(folder) / f"{id}_points.npy", np.asarray(points, dtype=np.float32))
+        np.save(Path(folder) / f"{id}_times.npy", np.asarray(times, dtype=np.float64))
+        return cls(id, t0, pose, folder, len(points))
+
+    @property
+    def points(self) -> np.ndarray:  # type: ignore[override]
+        return np.load(self.folder / f"{self.id}_points.npy")
+
+    @property
+    def times(self) -> np.ndarray:  # type: ignore[override]
+        return np.load(self.folder / f"{self.id}_times.npy")
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __repr__(self) -> str:
+        return f"StoredSubmap(id={self.id}, t0={self.t0}, n={self._n}, folder={str(self.folder)!r})"
+
+    def cloud(self, voxel_m: float):
+        """Open3D point cloud of the points, voxel-downsampled (cached on disk per voxel size)."""
+        import open3d as o3d
+
+        path = self.folder / f"{self.id}_cloud_{voxel_m!r}.npy"
+        if not path.is_file():
+            np.save(path, np.asarray(Submap.cloud(self, voxel_m).points))
+            self.__dict__.pop("_clouds", None)
+        return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.load(path)))
+
+
 def node_times(trajectory: Trajectory, distance_m: float) -> np.ndarray:
     """Times at which the travelled distance crosses 0, D, 2D, … (the submap starts)."""
     if not (np.isfinite(distance_m) and distance_m > 0):
@@ -71,10 +123,15 @@ class SubmapBuilder:
     `extrinsic` is body←sensor. Points are unwarped with `trajectory` and stored (float32) in
     their submap's reference frame; `voxel_m` > 0 keeps one point per voxel per chunk and
     submap (the first one, so its time is a real measurement time).
+
+    `store`: a folder (e.g. a temporary one inside the run's output) for the points. The parts of
+    every submap older than the oldest one a chunk touches are written there, and `finish`
+    returns `StoredSubmap`s: the same submaps as without a store, in memory bounded by the
+    submaps a chunk spans instead of the run's length.
     """
 
     def __init__(self, trajectory: Trajectory, distance_m: float, extrinsic: np.ndarray | None = None,
-                 voxel_m: float = 0.0):
+                 voxel_m: float = 0.0, store: str | Path | None = None):
         self.trajectory = trajectory
         self.distance_m = distance_m
         self.extrinsic = np.eye(4) if extrinsic is None else np.asarray(extrinsic, dtype=np.float64)
@@ -83,6 +140,11 @@ class SubmapBuilder:
         self.node_poses = trajectory.interpolate(self.t_nodes)
         self._inv_rot = Rotation.from_matrix(self.node_poses[:, :3, :3]).inv()
         self._parts: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+        self.store = None if store is None else Path(store)
+        self._spilled: dict[int, list[Path]] = {}  # submap id -> part files, in order of arrival
+        self._n_parts: dict[int, int] = {}  # submap id -> chunks added (a spilled file holds several)
+        if self.store is not None:
+            self.store.mkdir(parents=True, exist_ok=True)
 
     def add(self, points: np.ndarray, t: np.ndarray) -> None:
         """Add sensor-frame points (N,3) with times (N,)."""
@@ -108,21 +170,47 @@ class SubmapBuilder:
                 keep = _first_per_voxel(local, self.voxel_m)
                 local, tt = local[keep], tt[keep]
             self._parts.setdefault(k, []).append((local.astype(np.float32), tt))
+            self._n_parts[k] = self._n_parts.get(k, 0) + 1
+        if self.store is not None:
+            self._spill(int(ids[0]))
+
+    def _spill(self, before: int) -> None:
+        """Write the in-memory parts of submaps < `before` to the store, one file per submap."""
+        for k in [k for k in self._parts if k < before]:
+            parts = self._parts.pop(k)
+            path = self.store / f"part_{k}_{len(self._spilled.get(k, []))}.npz"
+            np.savez(path, points=np.concatenate([p for p, _ in parts]), times=np.concatenate([t for _, t in parts]))
+            self._spilled.setdefault(k, []).append(path)
+
+    def _take(self, k: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """All parts of submap k in order of arrival (spilled files first), removed from the builder."""
+        parts = []
+        for path in self._spilled.pop(k, []):
+            with np.load(path) as f:
+                parts.append((f["points"], f["times"]))
+            path.unlink()
+        return parts + self._parts.pop(k, [])
 
     def finish(self, min_points: int = 100) -> list[Submap]:
         """The submaps with at least `min_points` points, in order of id (re-numbered 0…)."""
-        out = []
-        for k in sorted(self._parts):
-            pts = np.concatenate([p for p, _ in self._parts[k]])
-            tt = np.concatenate([t for _, t in self._parts[k]])
-            if self.voxel_m > 0 and len(self._parts[k]) > 1:
+        out: list[Submap] = []
+        for k in sorted(set(self._parts) | set(self._spilled)):
+            parts = self._take(k)
+            pts = np.concatenate([p for p, _ in parts])
+            tt = np.concatenate([t for _, t in parts])
+            chunks = self._n_parts.pop(k, 0)
+            if self.voxel_m > 0 and chunks > 1:
                 keep = _first_per_voxel(pts, self.voxel_m)
                 pts, tt = pts[keep], tt[keep]
+            del parts
             if len(pts) < min_points:
                 log.info("submap at t=%.2f s has %d points (< %d): skipped", self.t_nodes[k], len(pts), min_points)
                 continue
-            out.append(Submap(len(out), float(self.t_nodes[k]), self.node_poses[k].copy(), pts, tt))
-        self._parts.clear()
+            if self.store is not None:
+                out.append(StoredSubmap.save(self.store, len(out), float(self.t_nodes[k]), self.node_poses[k].copy(),
+                                             pts, tt))
+            else:
+                out.append(Submap(len(out), float(self.t_nodes[k]), self.node_poses[k].copy(), pts, tt))
         return out
 
 

@@ -233,9 +233,20 @@ class MapResult(StageResult):
                    {k: np.asarray(v) for k, v in c.fields.items()}, graph, (path / "map.las").is_file())
 
 
-def build(cfg, progress=None) -> tuple[dict, object, np.ndarray, dict, dict]:
+def build(cfg, progress=None, work_dir: Path | None = None) -> tuple[dict, object, np.ndarray, dict, dict]:
     """The whole mapping computation from a validated MapConfig (nothing written):
-    (summary, trajectory (TUM type), map xyz, map fields, graph.json dict)."""
+    (summary, trajectory (TUM type), map xyz, map fields, graph.json dict).
+
+    The submaps' points live in a temporary folder inside `work_dir` (the run's temporary
+    output folder; the system's temporary folder when None), removed on return, so the memory
+    of unwarping and matching does not grow with the run's length (issue 16)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix=".submaps-", dir=work_dir) as store:
+        return _build(cfg, progress, Path(store))
+
+
+def _build(cfg, progress, store: Path) -> tuple[dict, object, np.ndarray, dict, dict]:
     from toolkit.geometry.tait_bryan import pose_from_tait_bryan
     from toolkit.io.trajectory import Trajectory as TumTrajectory
     from toolkit.mapping.kiss import iter_sweeps, kiss_icp_odometry
@@ -272,7 +283,7 @@ def build(cfg, progress=None) -> tuple[dict, object, np.ndarray, dict, dict]:
         accel = (t_imu, f_imu)
     opts = cfg.mapping.options(ahrs=attitude is not None or accel is not None, map_voxel_m=cfg.output.map_voxel_m)
     t0 = time.perf_counter()
-    builder = SubmapBuilder(traj, opts.submap_distance_m, ext, voxel_m=opts.submap_voxel_m)
+    builder = SubmapBuilder(traj, opts.submap_distance_m, ext, voxel_m=opts.submap_voxel_m, store=store)
     n_in = 0
     chunks = iter_sensor_chunks(cfg)
     for P, t, _ in (progress(chunks, desc="unwarp", unit="chunk") if progress else chunks):
@@ -308,7 +319,7 @@ def run_map(config: MapStageConfig, progress=None) -> MapResult:
     cfg = load_config(config.map_config)
 
     def compute(out: Path | None) -> MapResult:
-        summary, traj, xyz, fields, graph = build(cfg, progress=progress)
+        summary, traj, xyz, fields, graph = build(cfg, progress=progress, work_dir=out)
         return MapResult(config, summary, traj, xyz, fields, graph, las=cfg.output.las)
 
     return execute(config, compute)
@@ -322,7 +333,7 @@ def map_from_config(cfg, out_dir: str | Path, progress=None, map_config: str | P
     config = MapStageConfig(map_config=Path(map_config) if map_config else Path("map.yaml"), output=Path(out_dir))
 
     def compute(out: Path | None) -> MapResult:
-        summary, traj, xyz, fields, graph = build(cfg, progress=progress)
+        summary, traj, xyz, fields, graph = build(cfg, progress=progress, work_dir=out)
         return MapResult(config, summary, traj, xyz, fields, graph, las=cfg.output.las)
 
     return execute(config, compute).statistics
