@@ -8,6 +8,8 @@ import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+from toolkit.evaluation.stats import fixed
+
 
 def esc(text: object) -> str:
     return html.escape(str(text), quote=True)
@@ -29,12 +31,6 @@ def fmt(value: object, digits: int = 4) -> str:
         text = f"{value:.{digits}g}"
         return text[1:] if text.startswith("-") and float(text) == 0 else text
     return str(value)
-
-
-def fixed(value: float, digits: int) -> str:
-    """`value` with `digits` decimals, never a negative zero ("-0.0" for -0.00004 reads as a sign)."""
-    text = f"{value:.{digits}f}"
-    return text[1:] if text.startswith("-") and float(text) == 0 else text
 
 
 def mm(value: float | None, digits: int = 1) -> str:

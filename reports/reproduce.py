@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from toolkit.evaluation.stats import fixed
 from toolkit.io.atomic import write_json_atomic
 from toolkit.stages.c2c import C2CConfig, run_c2c
 from toolkit.stages.calibrate import CalibrateConfig, run_calibrate
@@ -273,7 +274,7 @@ def stage_dem(run: Run) -> str:
         _copy_truth(truth, out / "dem_truth.json")
         run.products["dem_truth"] = truth
     run.products["dem_cloud"] = clouds[0]
-    return f"{st['count']:,} points, median dz {st['median'] * 100:.1f} cm, rms {st['rms'] * 100:.1f} cm"
+    return f"{st['count']:,} points, median dz {fixed(st['median'] * 100, 1)} cm, rms {fixed(st['rms'] * 100, 1)} cm"
 
 
 def stage_trajectory(run: Run) -> str:

@@ -23,7 +23,7 @@ import numpy as np
 
 from toolkit.errors import InputError
 from toolkit.evaluation.figures import close, new_figure, save_figure
-from toolkit.evaluation.stats import distance_statistics
+from toolkit.evaluation.stats import distance_statistics, fixed
 from toolkit.io.atomic import atomic_path, write_json_atomic
 from toolkit.io.dem import DEM, write_dem
 
@@ -201,8 +201,7 @@ class DEMResult:
 
 def _metres(v: float) -> str:
     """v in m with 3 decimals, without a negative zero ("-0.000 m" reads as a bias)."""
-    text = f"{v:.3f}"
-    return f"{text.lstrip('-') if float(text) == 0 else text} m"
+    return f"{fixed(v, 3)} m"
 
 
 def axis_labels(crs) -> tuple[str, str]:

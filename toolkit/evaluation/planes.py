@@ -31,6 +31,7 @@ from scipy.spatial import cKDTree
 
 from toolkit.errors import InputError
 from toolkit.evaluation.figures import close, new_figure, save_figure
+from toolkit.evaluation.stats import fixed
 from toolkit.geometry.plane import fit_plane_pca
 from toolkit.io.atomic import write_json_atomic, write_text_atomic
 
@@ -444,8 +445,7 @@ def _len(v: float, unit: str) -> str:
     if not np.isfinite(v):
         return "—"
     scale = {"mm": 1e3, "cm": 1e2, "m": 1.0}[unit]
-    text = f"{v * scale:.1f}"
-    return f"{'0.0' if text == '-0.0' else text} {unit}"
+    return f"{fixed(v * scale, 1)} {unit}"
 
 
 _MD_SPECIAL = str.maketrans({c: "\\" + c for c in "\\`*_[]<>#|&"})

@@ -10,6 +10,12 @@ DEFAULT_PERCENTILES: tuple[float, ...] = (5.0, 25.0, 50.0, 75.0, 90.0, 95.0, 99.
 DEFAULT_THRESHOLDS_M: tuple[float, ...] = (0.01, 0.05, 0.10, 0.30)
 
 
+def fixed(value: float, digits: int) -> str:
+    """`value` with `digits` decimals, never a negative zero ("-0.0" for -0.00004 reads as a sign)."""
+    text = f"{value:.{digits}f}"
+    return text[1:] if text.startswith("-") and float(text) == 0 else text
+
+
 def distance_statistics(
     values: np.ndarray,
     percentiles: Sequence[float] = DEFAULT_PERCENTILES,
