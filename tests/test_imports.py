@@ -186,6 +186,8 @@ def test_the_simulator_imports_odometry_not_the_reverse():
         reach = {m for m in _reachable(graph, mod) if m.startswith("toolkit.sim")}
         assert not reach, f"{mod} reaches the simulator: {sorted(reach)}"
     assert "toolkit.odometry.ekf" in _reachable(graph, "toolkit.sim.robot")
+    # the mapping stage takes its EKF from toolkit.odometry, not from the simulator
+    assert not {m for m in _reachable(graph, "toolkit.stages.map") if m.startswith("toolkit.sim")}
 
 
 @pytest.mark.slow

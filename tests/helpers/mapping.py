@@ -24,7 +24,7 @@ class SyntheticRun:
     extrinsic: np.ndarray
     t: np.ndarray
     points: np.ndarray
-    imu: object = None  # toolkit.sim.robot.AhrsReadings (attitude, gyro, accelerometer)
+    imu: object = None  # toolkit.odometry.AhrsReadings (attitude, gyro, accelerometer)
 
 
 def band_scan(scene, truth: Trajectory, extrinsic: np.ndarray, t: np.ndarray, seed: int,

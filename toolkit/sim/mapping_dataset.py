@@ -26,7 +26,8 @@ import numpy as np
 
 from toolkit.geometry.tait_bryan import pose_from_tait_bryan
 from toolkit.geometry.trajectory import Trajectory
-from toolkit.sim.robot import RobotConfig, RobotNoise, ahrs, drive_path, ekf_localization, wheel_odometry
+from toolkit.odometry import ekf_localization
+from toolkit.sim.robot import RobotConfig, RobotNoise, ahrs, drive_path, wheel_odometry
 
 log = logging.getLogger(__name__)
 

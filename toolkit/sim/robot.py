@@ -8,8 +8,8 @@
   with a scale error, a yaw-rate bias (skid-steer slip) and noise, integrated in the plane.
 - `ahrs`: an AHRS/IMU: roll and pitch with correlated noise of 0.2° (standing) / 0.5° (moving)
   1σ, yaw with a slow drift, gyro and accelerometer readings.
-- `ekf_localization` (from `toolkit.odometry`, re-exported here): the filter that fuses these
-  into the "filtered odometry" the paper uses (§5).
+- the filter that fuses these into the "filtered odometry" the paper uses (§5) is
+  `toolkit.odometry.ekf_localization`; the simulator calls it, it never depends on the simulator.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
 from toolkit.geometry.trajectory import Trajectory
-from toolkit.odometry import AhrsReadings, EkfConfig, WheelOdometry, ekf_localization
+from toolkit.odometry import AhrsReadings, WheelOdometry
 from toolkit.odometry.messages import wrap_angle, yaw_angles
 
 GRAVITY = 9.80665
@@ -228,7 +228,4 @@ def ahrs(truth: DriveTruth, noise: RobotNoise = RobotNoise(), seed: int = 0) -> 
     return AhrsReadings(t, orient, gyro, acc, moving)
 
 
-__all__ = [
-    "AhrsReadings", "DriveTruth", "EkfConfig", "RobotConfig", "RobotNoise", "WheelOdometry", "ahrs", "drive_path",
-    "ekf_localization", "wheel_odometry",
-]  # fmt: skip
+__all__ = ["DriveTruth", "RobotConfig", "RobotNoise", "ahrs", "drive_path", "wheel_odometry"]

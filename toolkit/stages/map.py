@@ -95,7 +95,7 @@ def _imu(cfg):
 
 def _ekf_from_bag(cfg):
     from toolkit.io.rosbag import read_odometry
-    from toolkit.sim.robot import AhrsReadings, WheelOdometry, ekf_localization
+    from toolkit.odometry import AhrsReadings, WheelOdometry, ekf_localization
     from toolkit.unwarp import Trajectory
 
     t, poses, twist = read_odometry(cfg.bag, cfg.wheel_topic)
