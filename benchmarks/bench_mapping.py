@@ -77,11 +77,11 @@ def _load() -> str:
 
 
 def _run(cfg_path: Path, out: Path) -> float:
-    from cli.map import load_config, run_map
+    from toolkit.stages.map import load_config, map_from_config
 
     cfg = load_config(cfg_path)
     t0 = time.perf_counter()
-    run_map(cfg, out)
+    map_from_config(cfg, out)
     return time.perf_counter() - t0
 
 

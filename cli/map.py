@@ -11,18 +11,7 @@ import click
 
 from cli._stage import build_config, stage_options
 from toolkit.stages import map as map_stage
-from toolkit.stages.map import (  # noqa: F401 - kept importable for older callers
-    MapStageConfig,
-    ScanMapStageConfig,
-    _ekf_from_bag,
-    _trajectory_from_bag,
-    load_config,
-)
-
-#: The former driver `run_map(cfg, out_dir)` (a validated MapConfig and a folder), kept for
-#: benchmarks/bench_mapping.py and older scripts; the stage function is `toolkit.stages.map.run_map`.
-run_map = map_stage.map_from_config
-
+from toolkit.stages.map import MapStageConfig, ScanMapStageConfig
 
 #: The options of a scan-sequence run, by config field.
 SCAN_FLAGS = {"initial_poses": "--initial-poses", "scan_period_s": "--scan-period-s",

@@ -134,7 +134,7 @@ def test_vlp16_stream_maps_with_the_same_pipeline(tmp_path):
 
 def test_trajectory_sources_from_the_bag(mapped, tmp_path):
     """`bag` reads the filtered odometry; `ekf` re-runs the built-in EKF on wheel odometry + IMU."""
-    from cli.map import _ekf_from_bag, _trajectory_from_bag, load_config
+    from toolkit.stages.map import ekf_from_bag, load_config, trajectory_from_bag
 
     data, _ = mapped
     for source in ("bag", "ekf"):
@@ -146,7 +146,7 @@ def test_trajectory_sources_from_the_bag(mapped, tmp_path):
                             .replace("odometry_filtered.csv", str(data / "odometry_filtered.csv"))
                             .replace("odometry.bag", str(data / "odometry.bag")))
         cfg = load_config(cfg_path)
-        traj = _trajectory_from_bag(cfg.trajectory) if source == "bag" else _ekf_from_bag(cfg.trajectory)
+        traj = trajectory_from_bag(cfg.trajectory) if source == "bag" else ekf_from_bag(cfg.trajectory)
         csv = Trajectory.from_tum(np.loadtxt(data / "odometry_filtered.csv", delimiter=",", skiprows=1))
         err = np.linalg.norm(traj.positions - csv.interpolate(traj.t)[:, :3, 3], axis=1)
         assert np.max(err) < 1e-3, source

@@ -90,9 +90,9 @@ def test_committed_sample_matches_its_manifests():
 
 def test_mapping_part_is_thinned_and_consistent(two_runs):
     """The thinned mapping part keeps its files, decimate 1 in the configs, and the bag's topics."""
-    from cli.map import load_config
     from toolkit.io.rosbag import list_topics, read_imu, read_odometry
     from toolkit.io.tables import read_table
+    from toolkit.stages.map import load_config
 
     a, _ = two_runs
     m = json.loads((a / "mapping" / "manifest.json").read_text())["parameters"]
@@ -114,8 +114,8 @@ def test_mapping_part_is_thinned_and_consistent(two_runs):
 
 def test_committed_sample_has_a_closed_mapping_loop():
     """The bundled mapping part: ready configs, and a truth loop that ends where it started."""
-    from cli.map import load_config
     from toolkit.io.trajectory import read_tum
+    from toolkit.stages.map import load_config
 
     root = REPO / "sample_data"
     if not (root / "mapping" / "manifest.json").exists():

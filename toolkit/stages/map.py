@@ -70,7 +70,8 @@ def _read_csv_trajectory(path: str, offset: float):
     return Trajectory.from_tum(a[keep])
 
 
-def _trajectory_from_bag(cfg):
+def trajectory_from_bag(cfg):
+    """The bag's filtered odometry (`trajectory.odometry_topic`) as a Trajectory, shifted by the config's offset."""
     from toolkit.io.rosbag import read_odometry
     from toolkit.unwarp import Trajectory
 
@@ -93,7 +94,8 @@ def _imu(cfg):
     return t + cfg.time_offset_s, Rotation.from_quat(q), w, a
 
 
-def _ekf_from_bag(cfg):
+def ekf_from_bag(cfg):
+    """The toolkit's EKF (toolkit.odometry) re-run on the bag's wheel odometry and IMU."""
     from toolkit.io.rosbag import read_odometry
     from toolkit.odometry import AhrsReadings, WheelOdometry, ekf_localization
     from toolkit.unwarp import Trajectory
@@ -260,9 +262,9 @@ def _build(cfg, progress, store: Path) -> tuple[dict, object, np.ndarray, dict, 
     if tr.source == "csv":
         traj = _read_csv_trajectory(tr.csv, tr.time_offset_s)
     elif tr.source == "bag":
-        traj = _trajectory_from_bag(tr)
+        traj = trajectory_from_bag(tr)
     elif tr.source == "ekf":
-        traj = _ekf_from_bag(tr)
+        traj = ekf_from_bag(tr)
     else:
         t0 = time.perf_counter()
         sweeps = iter_sweeps(iter_sensor_chunks(cfg))
@@ -274,7 +276,7 @@ def _build(cfg, progress, store: Path) -> tuple[dict, object, np.ndarray, dict, 
                                  min_range=cfg.lidar.min_range_m, progress=progress,
                                  sweeps_per_frame=tr.kiss_sweeps_per_frame, gyro=gyro)
         if tr.bag is not None:  # the map frame: the platform odometry's frame at the first frame
-            traj = traj.transformed(left=_trajectory_from_bag(tr).interpolate(traj.t[:1])[0])
+            traj = traj.transformed(left=trajectory_from_bag(tr).interpolate(traj.t[:1])[0])
         secs["kiss_icp"] = time.perf_counter() - t0
     attitude = _attitude(cfg, traj)
     accel = None
