@@ -447,3 +447,25 @@ def test_written_pcds_read_by_open3d_and_pypcd4(tmp_path, kind):
     np.testing.assert_allclose(o_int, inten, rtol=1e-6)
     pc = PointCloud.from_path(p)
     np.testing.assert_allclose(pc.numpy(("x", "y", "z")), xyz, rtol=0, atol=1e-5 if kind == "ascii" else 0)
+
+
+@pytest.mark.slow
+def test_binary_pcd_and_ply_need_neither_pandas_nor_pyarrow(tmp_path):
+    # only ASCII data goes through pandas / pyarrow; the formats' modules import them on first use
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import numpy as np\n"
+        "from toolkit.io.clouds import read_cloud, write_cloud\n"
+        "xyz = np.arange(30.0).reshape(10, 3)\n"
+        f"for name, kw in (('b.pcd', {{'pcd_data': 'binary'}}), ('c.pcd', {{'pcd_data': 'binary_compressed'}}),"
+        " ('b.ply', {})):\n"
+        f"    p = {str(tmp_path)!r} + '/' + name\n"
+        "    write_cloud(p, xyz, {'intensity': xyz[:, 0]}, **kw)\n"
+        "    assert np.array_equal(read_cloud(p).xyz, xyz)\n"
+        "print(sorted(m for m in ('pandas', 'pyarrow') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout

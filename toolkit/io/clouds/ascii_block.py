@@ -1,4 +1,8 @@
-"""Whitespace-separated numeric rows after a header (ASCII PCD and PLY data), through pandas."""
+"""Whitespace-separated numeric rows after a header (ASCII PCD and PLY data), through pandas.
+
+pandas is imported on the first ASCII block only: binary PCD and PLY files, the common case,
+are read without it (~0.5 s of imports).
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,6 @@ import io
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from toolkit.errors import InputError
 from toolkit.io.clouds.base import MIN_ASCII_BYTES_PER_VALUE, check_claim, is_float
@@ -27,6 +30,8 @@ def parse_numeric_block(
         text = f.read()
     if n == 0:
         return np.empty((0, ncols))
+    import pandas as pd
+
     try:
         df = pd.read_csv(io.BytesIO(text), sep=r"\s+", header=None, nrows=n, dtype=np.float64, engine="c")
         ok = df.shape == (n, ncols)

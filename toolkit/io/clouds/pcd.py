@@ -19,8 +19,6 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.csv as pacsv
 
 from toolkit.errors import InputError
 from toolkit.io.clouds.ascii_block import parse_numeric_block
@@ -275,6 +273,9 @@ def write(
             f.write(struct.pack("<II", len(comp), len(raw)))
             f.write(comp)
         elif n:
+            import pyarrow as pa  # only for ASCII data: binary PCD I/O needs neither pyarrow nor pandas
+            import pyarrow.csv as pacsv
+
             flat: dict[str, np.ndarray] = {}
             for k, _, v in cols:
                 v2 = v.reshape(n, -1)
