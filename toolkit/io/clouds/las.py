@@ -106,9 +106,7 @@ def read(path: Path) -> Cloud:
 
 
 def iter_chunks(path: Path, chunk: int) -> Iterator[Cloud]:
-    """Stream a LAS/LAZ file with laspy's chunk iterator."""
-    if not path.is_file():
-        raise InputError(f"{path}: file not found")
+    """Stream a LAS/LAZ file with laspy's chunk iterator (its callers have checked it exists)."""
     _check_las_header(path)
     try:
         reader = laspy.open(path)
