@@ -121,7 +121,8 @@ def test_ply_vertex_count_beyond_the_file_and_ascii_skip(tmp_path):
     p = tmp_path / "v.ply"
     p.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 4000000000\nproperty float x\n"
                   b"property float y\nproperty float z\nend_header\n" + b"\0" * 12)  # fmt: skip
-    with pytest.raises(InputError, match="v.ply: PLY element 'vertex' count = 4000000000 exceeds|v.ply: truncated PLY"):
+    # 4e9 is below the 32-bit count limit: it is the file size that refuses it
+    with pytest.raises(InputError, match="v.ply: truncated PLY: 4000000000 vertices need 48000000000 bytes"):
         read_cloud(p)
     q = tmp_path / "a.ply"
     q.write_bytes(b"ply\nformat ascii 1.0\nelement face 3000000000\nproperty int a\nelement vertex 1\n"
