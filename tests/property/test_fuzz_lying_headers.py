@@ -93,11 +93,10 @@ def test_ply_any_element_counts(fmt, n_before, n_vertex, body):
           suppress_health_check=[HealthCheck.too_slow])  # fmt: skip
 @given(st.sampled_from([".las", ".laz"]), st.integers(0, 2**32 - 1), big)
 def test_las_any_point_counts(ext, legacy, count64):
-    p = WORK / f"h{ext}"
-    if not p.exists():
-        xyz = np.random.default_rng(0).uniform(0, 5, (300, 3))
-        write_cloud(WORK / f"good{ext}", xyz)
-    b = bytearray((WORK / f"good{ext}").read_bytes())
+    p, good = WORK / f"h{ext}", WORK / f"good{ext}"
+    if not good.exists():
+        write_cloud(good, np.random.default_rng(0).uniform(0, 5, (300, 3)))
+    b = bytearray(good.read_bytes())
     struct.pack_into("<I", b, 107, legacy)
     struct.pack_into("<Q", b, 247, count64 % 2**64)
     p.write_bytes(bytes(b))
