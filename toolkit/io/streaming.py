@@ -210,7 +210,6 @@ class DiskGridIndex(GridIndex):
         self.cell_m = float(meta["cell_m"])
         self.count = int(meta["count"])
         self.bounds = tuple(meta["bounds"])
-        self.crs = meta.get("crs")
         self._parts = [_Part(p["file"], np.asarray(p["keys"], dtype=np.int64)) for p in meta["parts"]]
         self._keys = np.asarray(meta["keys"], dtype=np.int64)
         self._sizes = np.asarray(meta["sizes"], dtype=np.int64)
@@ -255,20 +254,16 @@ class DiskGridIndex(GridIndex):
 
     def cell_points(self, key: int) -> tuple[np.ndarray, np.ndarray]:
         c = self._read(np.array([key], dtype=np.int64), ["x", "y", "z", "row"])
-        return np.column_stack([c["x"], c["y"], c["z"]]).astype(np.float64), c["row"].astype(np.int64)
+        return np.column_stack([c["x"], c["y"], c["z"]]), c["row"].astype(np.int64, copy=False)
 
     def _cells(self, keys: np.ndarray) -> np.ndarray:
         c = self._read(keys, ["x", "y", "z"])
-        return np.column_stack([c["x"], c["y"], c["z"]]).astype(np.float64)
+        return np.column_stack([c["x"], c["y"], c["z"]])
 
 
 def iter_xyz(source, chunk_points: int = CHUNK_POINTS) -> Iterator[np.ndarray]:
-    """(n,3) float64 chunks of a cloud file (streamed where the format allows) or an array;
-    points with a non-finite coordinate are dropped (as `read_cloud` does)."""
-    if isinstance(source, np.ndarray):
-        for s in range(0, len(source), chunk_points):
-            yield np.asarray(source[s:s + chunk_points], dtype=np.float64)
-        return
+    """(n,3) float64 chunks of a cloud file (streamed where the format allows); points with a
+    non-finite coordinate are dropped (as `read_cloud` does)."""
     from toolkit.io.clouds import iter_cloud_chunks
 
     dropped = 0
