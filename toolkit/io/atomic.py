@@ -44,17 +44,10 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     200 MB, measured), which a newly created file does not.
     """
     final = Path(path)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    ext = suffix if suffix is not None else "".join(final.suffixes[-1:])
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.stem}.{os.getpid()}-", suffix=f".part{ext}", dir=final.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    tmp.unlink()
+    tmp = _reserve(final, suffix)
     try:
         yield tmp
-        if not tmp.exists():  # the writer wrote nothing: the result is an empty file
-            tmp.touch()
-        os.chmod(tmp, 0o666 & ~_umask())  # the usual permissions, whoever created the file
+        _complete(tmp)
         os.replace(tmp, final)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -62,13 +55,24 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
         raise
 
 
-def _reserve(final: Path, ext: str) -> Path:
-    """A free temporary name beside `final` (created by the writer itself, see atomic_path)."""
+def _reserve(final: Path, suffix: str | None) -> Path:
+    """A free temporary name beside `final` (its folder created), ending in `suffix` (default: the
+    final extension); the writer creates the file itself (see atomic_path)."""
+    final.parent.mkdir(parents=True, exist_ok=True)
+    ext = suffix if suffix is not None else "".join(final.suffixes[-1:])
     fd, tmp_name = tempfile.mkstemp(prefix=f".{final.stem}.{os.getpid()}-", suffix=f".part{ext}", dir=final.parent)
     os.close(fd)
     tmp = Path(tmp_name)
     tmp.unlink()
     return tmp
+
+
+def _complete(tmp: Path) -> None:
+    """A written temporary file made ready for its rename: an empty file when the writer wrote
+    nothing, the usual permissions (0o666 less the umask) whoever created it."""
+    if not tmp.exists():
+        tmp.touch()
+    os.chmod(tmp, 0o666 & ~_umask())
 
 
 @contextlib.contextmanager
@@ -96,8 +100,7 @@ def interrupts_deferred() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def atomic_paths(paths: Sequence[str | os.PathLike], suffixes: Sequence[str | None] | None = None
-                 ) -> Iterator[list[Path]]:
+def atomic_paths(paths: Sequence[str | os.PathLike]) -> Iterator[list[Path]]:
     """Yield temporary paths for several files; rename all of them onto `paths` on success.
 
     Nothing is renamed until the block has finished (so a full disk or an error while writing
@@ -106,18 +109,11 @@ def atomic_paths(paths: Sequence[str | os.PathLike], suffixes: Sequence[str | No
     removed.
     """
     finals = [Path(p) for p in paths]
-    sfx = list(suffixes) if suffixes is not None else [None] * len(finals)
-    tmps = []
-    for final, s in zip(finals, sfx, strict=True):
-        final.parent.mkdir(parents=True, exist_ok=True)
-        tmps.append(_reserve(final, s if s is not None else "".join(final.suffixes[-1:])))
+    tmps = [_reserve(final, None) for final in finals]
     try:
         yield tmps
-        mode = 0o666 & ~_umask()
         for tmp in tmps:
-            if not tmp.exists():
-                tmp.touch()
-            os.chmod(tmp, mode)
+            _complete(tmp)
         with interrupts_deferred():
             for tmp, final in zip(tmps, finals, strict=True):
                 os.replace(tmp, final)
