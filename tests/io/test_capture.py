@@ -40,3 +40,23 @@ def test_decoded_records_are_views_into_the_packet_rows():
     assert rec.base is not None and not rec.flags["C_CONTIGUOUS"]  # no copy of the point records
     picked = parts[0].select(np.array([3, 1]))
     assert np.array_equal(picked.points, rec[[3, 1]])
+
+
+def test_lvx_reader_keeps_no_earlier_chunk(tmp_path):
+    """Streaming: the LVX reader holds no reference to the packets of chunks already yielded."""
+    import gc
+    import weakref
+
+    from tests.helpers.rigdata import write_lvx_and_encoder
+    from toolkit.io.capture import open_capture
+
+    lvx, enc = write_lvx_and_encoder(tmp_path)
+    chunks = open_capture(lvx, encoder_log=enc, chunk_frames=5).iter_chunks()
+    first = next(chunks)
+    assert first.lidar is not None and len(first.lidar)
+    ref = weakref.ref(first.lidar.points)
+    del first
+    for _ in range(3):  # mid-stream (an exhausted generator frees everything anyway)
+        next(chunks)
+    gc.collect()
+    assert ref() is None

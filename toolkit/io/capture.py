@@ -540,11 +540,9 @@ class LvxCapture:
         if start is None:
             start = float(enc.host_time[0]) if len(enc) else 0.0
         dec = _LivoxDecoder(self.path, self.lidar, names, self.stats)
-        lids = [None]
         for batch in iter_lvx(self.path, self.chunk_frames):
             batch.host_time = batch.host_time + start
             lid, foreign = dec(batch)
-            lids.append(lid)
             t1 = batch.host_time.max()
             take = enc.host_time <= t1 + 1.0
             yield CaptureChunk(lid, enc.select(take), foreign)
