@@ -145,6 +145,7 @@ class EncoderTrack:
         self._seg: np.ndarray | None = None
         self._tab: AngleTable | None = None
         self._rpm_next = -np.inf
+        self._seq_ref: int | None = None  # time_us / period − seq (mod 2³²) of the stream, see plausible_times
 
     # ----------------------------------------------------------------------------- ingest
     def plausible_times(self, s: EncoderSamples) -> np.ndarray:
@@ -169,10 +170,9 @@ class EncoderTrack:
             if share < 0.5:
                 return ok  # no common constant in this batch: nothing to judge against
             self._seq_ref = top  # the first one, or a new one after a controller restart
-        ref = getattr(self, "_seq_ref", None)
-        if ref is None:
+        if self._seq_ref is None:
             return ok
-        d = (k - ref + (1 << 31)) % (1 << 32) - (1 << 31)
+        d = (k - self._seq_ref + (1 << 31)) % (1 << 32) - (1 << 31)
         ok = np.abs(d) <= 1
         self.stats.wild_time += int(n - ok.sum())
         self.stats.received += int(n - ok.sum())  # received, though not added
