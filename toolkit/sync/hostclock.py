@@ -157,16 +157,17 @@ class HostClockSteps:
         """Cumulative correction per encoder sample; steps searched among the first `m` samples."""
         c = self._tail.size
         w, thr = self.window, self.threshold_s
+        have = np.minimum(np.arange(c, c + cum.size), w) >= self.min_behind
         start = 0
+        stale = True  # the offsets (and their candidates) change only when a step is applied
         while start < m:  # one pass per step found (steps are rare)
-            o = np.r_[self._tail, ctrl - (host + cum)]
-            behind = _window_max(o, w, ahead=False)[c:]
-            ahead = _window_max(o, w, ahead=True)[c:]
-            have = np.minimum(np.arange(c, c + cum.size), w) >= self.min_behind
-            oi = o[c:]
-            back = have & (oi - behind > thr)
-            fwd = have & (ahead - behind < -thr)
-            cand = np.flatnonzero((back | fwd)[start:m])
+            if stale:
+                o = np.r_[self._tail, ctrl - (host + cum)]
+                behind = _window_max(o, w, ahead=False)[c:]
+                ahead = _window_max(o, w, ahead=True)[c:]
+                is_cand = have & ((o[c:] - behind > thr) | (ahead - behind < -thr))
+                stale = False
+            cand = np.flatnonzero(is_cand[start:m])
             if cand.size == 0:
                 break
             s = start + int(cand[0])
@@ -178,6 +179,7 @@ class HostClockSteps:
                 start = s + 1
                 continue
             cum[s:] += delta
+            stale = True
             self.n_steps += 1
             if len(self.steps) < 100:
                 self.steps.append({"arrival_file_offset": int(keys[s]), "host_time_s": float(host[s]),
@@ -196,10 +198,9 @@ class HostClockSteps:
             enc = replace(enc, host_time=enc.host_time + cum[a:b])
             self.reanchored["encoder"] += int(np.count_nonzero(cum[a:b]))
             changed = True
-        if lid is not None and len(lid) and cum.size == 0:
-            corr = np.full(len(lid), self.correction)
+        if lid is not None and len(lid) and cum.size == 0:  # no encoder sample held: the latest correction
             if self.correction != 0.0:
-                lid = replace(lid, host_time=lid.host_time + corr)
+                lid = replace(lid, host_time=lid.host_time + self.correction)
                 self.reanchored["livox"] += len(lid)
                 changed = True
         elif lid is not None and len(lid):
