@@ -183,6 +183,8 @@ def test_garbage_livox_packets_are_rejected_and_do_not_disturb_pps(base, tmp_pat
     for method in ("robust", "helper"):
         tab, h = sync_ok(tmp_path / "garbage.pcap", tmp_path / f"{method}.parquet", "--method", method)
         assert h["reader"]["livox_invalid_packets"] == len(n_garbage) > 100
+        assert any(f"{len(n_garbage)} malformed Livox packets (implausible stamps or points)" in w
+                   for w in h["warnings"]), h["warnings"]
         assert h["pps"]["missed_pps"] == 0 and h["methods"]["disagreeing_packets"] == 0
         g = grade(tab, truth)
         assert g["whole_second_errors"] == 0 and g["n_found"] == g["n_out"] == g["n_expected"]
@@ -364,6 +366,7 @@ def test_a_capture_with_no_synchronisable_point_is_an_error(base, tmp_path):
     cap, _ = base
     r = run("sync", cap, "-o", tmp_path / "out.parquet", "--livox-port", "56002")
     assert r.exit_code == 2 and "Traceback" not in r.output
+    assert_one_line_error(r, cap.name, "no points synchronised", "0 Livox packets")
     assert files(tmp_path) == []
 
 

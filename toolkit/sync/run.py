@@ -236,7 +236,7 @@ def _reader_warnings(stats: dict) -> list[str]:
         out.append(f"{stats['livox_unsupported_timestamp_type']} Livox packets of an unsupported timestamp type "
                    f"dropped")
     if stats.get("livox_invalid_packets"):
-        out.append(f"{stats['livox_invalid_packets']} malformed Livox packets (implausible stamps) rejected")
+        out.append(f"{stats['livox_invalid_packets']} malformed Livox packets (implausible stamps or points) rejected")
     if stats.get("livox_other_device_packets"):
         others = {k: v for k, v in stats.get("livox_devices", {}).items() if k != stats.get("livox_device")}
         out.append(f"{stats['livox_other_device_packets']} packets of other Livox devices left out "
