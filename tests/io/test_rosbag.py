@@ -99,3 +99,21 @@ def test_errors(tmp_path):
     bad.write_bytes(b"garbage" * 10)
     with pytest.raises(InputError, match="not a readable"):
         list_topics(bad)
+
+
+def test_livox_custom_reads_the_busiest_of_several_topics(bagpath):
+    """A relay republishing the lidar (or a second lidar): without a topic, one topic is read, not
+    both mixed; the choice and the others are reported."""
+    def write(w, topic, m, seed):
+        rng = np.random.default_rng(seed)
+        stamps = 1_700_000_000_000_000_000 + np.arange(m) * 100_000_000
+        w.write_livox_custom(topic, stamps, stamps, np.full(m, 4), np.arange(4 * m) * 1000,
+                             rng.uniform(1, 5, (4 * m, 3)), np.full(4 * m, 9))
+
+    with BagWriter(bagpath) as w:
+        write(w, "/livox/lidar", 3, 0)
+        write(w, "/relay/livox/lidar", 2, 1)
+    stats: dict = {}
+    assert len(list(iter_livox_custom(bagpath, stats=stats))) == 3
+    assert stats == {"livox_topic": "/livox/lidar", "livox_other_topics": {"/relay/livox/lidar": 2}}
+    assert len(list(iter_livox_custom(bagpath, "/relay/livox/lidar"))) == 2

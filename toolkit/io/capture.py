@@ -567,19 +567,11 @@ class BagCapture:
 
     def iter_chunks(self) -> Iterator[CaptureChunk]:
         """One chunk per CustomMsg, with the encoder samples up to its stamp + 1 s."""
-        from toolkit.io.rosbag import custom_topics, iter_livox_custom
+        from toolkit.io.rosbag import iter_livox_custom
 
-        topic = self.topic
-        if topic is None:  # several CustomMsg topics (a relay, a second lidar): the busiest, the others counted
-            topics = custom_topics(self.path)
-            if len(topics) > 1:
-                topic = max(sorted(topics), key=lambda t: topics[t])
-                self.stats["livox_topic"] = topic
-                self.stats["livox_other_topics"] = {t: n for t, n in topics.items() if t != topic}
-                log.warning("%s: %d Livox CustomMsg topics; reading %s (choose with topic): others %s", self.path,
-                            len(topics), topic, ", ".join(t for t in sorted(topics) if t != topic))
         enc = enc_io.EncoderSamples.concatenate(list(_encoder_chunks(self.encoder_log, self.encoder_port)))
-        for msg in iter_livox_custom(self.path, topic):
+        # several CustomMsg topics (a relay, a second lidar): the busiest is read, the others counted
+        for msg in iter_livox_custom(self.path, self.topic, self.stats):
             n = msg.xyz.shape[0]
             t_ns = msg.t_ns.copy()
             wrapped = (t_ns - msg.timebase_ns) >= (1 << 31)  # offset_time of points after a PPS reset

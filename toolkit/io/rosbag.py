@@ -23,9 +23,9 @@ Public API
   stamp_ns (M,), orientation_xyzw (M,4), angular_velocity (M,3), linear_acceleration (M,3),
   frame_id="imu")``.
 - ``list_topics(path) -> dict[topic, msgtype]``.
-- ``iter_livox_custom(path, topic=None) -> Iterator[LivoxCustomChunk]`` (one per message:
-  ``stamp_ns``, ``timebase_ns``, per-point ``t_ns`` (timebase + offset), ``xyz``, ``reflectivity``,
-  ``tag``, ``line``).
+- ``iter_livox_custom(path, topic=None, stats=None) -> Iterator[LivoxCustomChunk]`` (one per
+  message: ``stamp_ns``, ``timebase_ns``, per-point ``t_ns`` (timebase + offset), ``xyz``,
+  ``reflectivity``, ``tag``, ``line``; without a topic, the busiest of several CustomMsg topics).
 - ``iter_pointcloud2(path, topic=None) -> Iterator[CloudChunk]`` (``xyz``, ``intensity``, ``t``
   absolute seconds: the time field is found by name (t, time, timestamp, offset_time); integer
   fields are ns, float fields s; values below 1e6 s are relative to the header stamp).
@@ -338,14 +338,18 @@ def _parse_custom(raw: bytes, cdr: bool, where: str) -> tuple[int, int, np.ndarr
     return sec * 1_000_000_000 + nsec, int(timebase), pts
 
 
+def _custom_counts(reader) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for c in reader.connections:
+        if c.msgtype.endswith("/CustomMsg"):
+            out[c.topic] = out.get(c.topic, 0) + int(getattr(c, "msgcount", 0) or 0)
+    return out
+
+
 def custom_topics(path: str | os.PathLike) -> dict[str, int]:
     """Livox CustomMsg topics of a bag and their message counts."""
     with _reader(path) as r:
-        out: dict[str, int] = {}
-        for c in r.connections:
-            if c.msgtype.endswith("/CustomMsg"):
-                out[c.topic] = out.get(c.topic, 0) + int(getattr(c, "msgcount", 0) or 0)
-        return out
+        return _custom_counts(r)
 
 
 def _messages(reader, conns, path) -> Iterator:
@@ -361,9 +365,24 @@ def _messages(reader, conns, path) -> Iterator:
         raise InputError(f"{path}: unreadable bag data after message {k} ({type(exc).__name__}: {exc})") from None
 
 
-def iter_livox_custom(path: str | os.PathLike, topic: str | None = None) -> Iterator[LivoxCustomChunk]:
-    """Livox CustomMsg messages of a bag, one chunk per message."""
+def iter_livox_custom(path: str | os.PathLike, topic: str | None = None, stats: dict | None = None
+                      ) -> Iterator[LivoxCustomChunk]:
+    """Livox CustomMsg messages of a bag, one chunk per message.
+
+    Without a `topic`, of several CustomMsg topics (a relay, a second lidar) the busiest is read
+    and the others left out, with a warning; `stats` (a dict) then receives ``livox_topic`` and
+    ``livox_other_topics`` (their message counts).
+    """
     with _reader(path) as r:
+        if topic is None:
+            topics = _custom_counts(r)
+            if len(topics) > 1:
+                topic = max(sorted(topics), key=lambda t: topics[t])
+                if stats is not None:
+                    stats["livox_topic"] = topic
+                    stats["livox_other_topics"] = {t: n for t, n in topics.items() if t != topic}
+                log.warning("%s: %d Livox CustomMsg topics; reading %s (choose with topic): others %s", path,
+                            len(topics), topic, ", ".join(t for t in sorted(topics) if t != topic))
         conns = _connections(r, path, ("/CustomMsg",), topic, "livox CustomMsg")
         for k, (conn, _, raw) in enumerate(_messages(r, conns, path)):
             cdr = conn.msgtype.startswith("livox_ros_driver2") or not str(path).endswith(".bag")
