@@ -6,7 +6,12 @@ import numpy as np
 import pytest
 
 from toolkit.errors import InputError
-from toolkit.io.calibration_file import MirrorCalibration, load_calibration, save_calibration
+from toolkit.io.calibration_file import (
+    MAX_CALIBRATION_BYTES,
+    MirrorCalibration,
+    load_calibration,
+    save_calibration,
+)
 
 
 def _calib(**kw):
@@ -72,3 +77,13 @@ def test_hostile_json_is_a_one_line_error(tmp_path, text, needle):
     with pytest.raises(InputError, match=needle) as e:
         load_calibration(p)
     assert "\n" not in str(e.value) and str(p) in str(e.value)
+
+
+def test_an_oversized_file_is_refused_in_one_message(tmp_path):
+    p = tmp_path / "huge.json"
+    with open(p, "wb") as fh:
+        fh.truncate(MAX_CALIBRATION_BYTES + 1)  # sparse: the size is all that is checked
+    with pytest.raises(InputError) as e:
+        load_calibration(p)
+    assert str(e.value) == (f"{p}: {MAX_CALIBRATION_BYTES + 1:,} bytes is not a calibration JSON "
+                            f"(at most {MAX_CALIBRATION_BYTES:,} bytes expected)")

@@ -130,9 +130,12 @@ def load_calibration(path: os.PathLike | str) -> MirrorCalibration:
     """Read and validate a calibration JSON; one-line InputError on any problem."""
     try:
         size = os.stat(path).st_size
-        if size > MAX_CALIBRATION_BYTES:
-            raise InputError(f"{path}: {size:,} bytes is not a calibration JSON (at most "
-                             f"{MAX_CALIBRATION_BYTES:,} bytes expected)")
+    except FileNotFoundError:
+        raise InputError(f"{path}: calibration file not found") from None
+    if size > MAX_CALIBRATION_BYTES:  # outside the try below: InputError is a ValueError it would rewrap
+        raise InputError(f"{path}: {size:,} bytes is not a calibration JSON (at most "
+                         f"{MAX_CALIBRATION_BYTES:,} bytes expected)")
+    try:
         with open(path, encoding="utf-8") as fh:
             data = json.load(fh)
     except FileNotFoundError:
