@@ -76,7 +76,8 @@ def test_old_files_load_without_harmonics_and_new_ones_apply_them(tmp_path):
                                                   | {"encoder_harmonics": [0.1]}))
     result = CliRunner().invoke(app, ["project", str(tmp_path / "log.csv"), "--calibration",
                                       str(tmp_path / "odd.json"), "-o", str(tmp_path / "x.csv")])
-    assert result.exit_code == 2
+    # exit 2 alone would also be the missing log: the message must name the field
+    assert result.exit_code == 2 and "field encoder_harmonics" in result.output and "pairs" in result.output
 
 
 def test_project_command_applies_the_harmonics(tmp_path):
