@@ -84,10 +84,23 @@ def _dem_path(path: str | os.PathLike) -> Path:
     return p
 
 
+def _crs(ds):
+    """The raster's CRS as a :class:`pyproj.CRS`, None when the file has none."""
+    from pyproj import CRS
+
+    return CRS.from_wkt(ds.crs.to_wkt()) if ds.crs is not None else None
+
+
+def _heights(raw: np.ma.MaskedArray) -> np.ndarray:
+    """A band read with ``masked=True`` as float64 heights, NaN for nodata and non-finite cells."""
+    z = np.asarray(raw.filled(np.nan) if np.ma.is_masked(raw) else raw.data, dtype=np.float64)
+    z[~np.isfinite(z)] = np.nan
+    return z
+
+
 def read_dem(path: str | os.PathLike, band: int = 1) -> DEM:
     """Read one band of a GeoTIFF or ASC grid; nodata (and non-finite) cells become NaN."""
     import rasterio
-    from pyproj import CRS
 
     p = _dem_path(path)
     try:
@@ -97,11 +110,10 @@ def read_dem(path: str | os.PathLike, band: int = 1) -> DEM:
                 raise InputError(f"{p}: band {band} requested, file has {ds.count}")
             raw = ds.read(band, masked=True)
             transform = ds.transform
-            crs = CRS.from_wkt(ds.crs.to_wkt()) if ds.crs is not None else None
+            crs = _crs(ds)
     except rasterio.errors.RasterioIOError as exc:
         raise InputError(f"{p}: not a readable raster ({str(exc).splitlines()[0]})") from None
-    z = np.asarray(raw.filled(np.nan) if np.ma.is_masked(raw) else raw.data, dtype=np.float64)
-    z[~np.isfinite(z)] = np.nan
+    z = _heights(raw)
     check_grid(p, transform, z.shape)
     if not np.isfinite(z).any():
         raise InputError(f"{p}: every one of the {z.size} DEM cells is nodata")
@@ -124,13 +136,12 @@ def check_grid(path: Path, transform, shape: tuple[int, int]) -> None:
 def read_dem_header(path: str | os.PathLike) -> DEM:
     """A DEM's grid and CRS without its cells (``z`` empty, ``full_shape`` the raster's)."""
     import rasterio
-    from pyproj import CRS
 
     p = _dem_path(path)
     try:
         with rasterio.open(p) as ds:
             t, shape = ds.transform, (ds.height, ds.width)
-            crs = CRS.from_wkt(ds.crs.to_wkt()) if ds.crs is not None else None
+            crs = _crs(ds)
     except rasterio.errors.RasterioIOError as exc:
         raise InputError(f"{p}: not a readable raster ({str(exc).splitlines()[0]})") from None
     check_grid(p, t, shape)
@@ -143,7 +154,6 @@ def read_dem_window(path: str | os.PathLike, bounds: tuple[float, float, float, 
     loaded whole. The result keeps the *full* raster's transform and shape and records the
     window's offset, so bilinear interpolation on it is bit-identical to the whole DEM's."""
     import rasterio
-    from pyproj import CRS
     from rasterio.windows import Window
 
     p = Path(path)
@@ -159,10 +169,9 @@ def read_dem_window(path: str | os.PathLike, bounds: tuple[float, float, float, 
         c0 = int(np.clip(np.floor(cols.min()) - 1, 0, ds.width))
         c1 = int(np.clip(np.ceil(cols.max()) + 1, 0, ds.width))
         raw = ds.read(band, window=Window(c0, r0, max(c1 - c0, 0), max(r1 - r0, 0)), masked=True)
-        crs = CRS.from_wkt(ds.crs.to_wkt()) if ds.crs is not None else None
+        crs = _crs(ds)
         full = (ds.height, ds.width)
-    z = np.asarray(raw.filled(np.nan) if np.ma.is_masked(raw) else raw.data, dtype=np.float64)
-    z[~np.isfinite(z)] = np.nan
+    z = _heights(raw)
     return DEM(z=z, transform=t, crs=crs, offset=(r0, c0), full_shape=full)
 
 
