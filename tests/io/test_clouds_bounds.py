@@ -86,6 +86,13 @@ def test_pcd_compressed_size_word_beyond_the_file(tmp_path):
         read_cloud(p)
 
 
+def test_pcd_compressed_without_size_words(tmp_path):
+    p = _pcd(tmp_path / "w.pcd", ["FIELDS x y z", "SIZE 4 4 4", "TYPE F F F", "COUNT 1 1 1", "POINTS 1",
+                                   "DATA binary_compressed"], b"\0" * 7)  # fmt: skip
+    with pytest.raises(InputError, match=r"w.pcd: truncated binary_compressed PCD: no size words at offset \d+"):
+        read_cloud(p)
+
+
 @pytest.mark.parametrize(
     ("kind", "points"), [("binary", 10**9), ("ascii", 10**9), ("binary", 2**40), ("binary_compressed", 2**33)]
 )

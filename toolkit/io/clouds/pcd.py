@@ -184,10 +184,7 @@ def _read_pcd_compressed(path: Path, dtype: np.dtype, offset: int, n: int) -> np
         raise InputError(f"{path}: truncated binary_compressed PCD: no size words at offset {offset}")
     with open(path, "rb") as f:
         f.seek(offset)
-        head = f.read(8)
-        if len(head) < 8:
-            raise InputError(f"{path}: truncated binary_compressed PCD: no size words at offset {offset}")
-        csize, usize = struct.unpack("<II", head)
+        csize, usize = struct.unpack("<II", f.read(8))  # avail >= 8: checked above
         # both size words are checked before anything is allocated for them: the compressed
         # bytes must be in the file, and LZF cannot expand them beyond LZF_MAX_RATIO
         check_claim(path, "binary_compressed PCD data", csize, avail - 8, offset + 8)
