@@ -58,13 +58,10 @@ def make_capture(path, seconds=3.0, rpm=200.0, drift_ppm=25.0, start_s=17.25, se
     t_pt = t_pk[:, None] + np.arange(100)[None, :] * 1e-5 / rate
     # PPS edges at whole controller seconds, some missed
     edge = np.floor(t_pk)
-    for m in missed_pps:  # timer not reset at this edge: keeps counting from the previous one
-        edge = np.where(edge == m, m - 1, edge)
-    edge2 = edge.copy()
-    for m in sorted(missed_pps):
-        edge2 = np.where((edge2 == m) , m - 1, edge2)
+    for m in sorted(missed_pps, reverse=True):  # timer not reset at this edge: keeps counting from
+        edge = np.where(edge == m, m - 1, edge)  # the last edge not missed (latest first: runs chain)
     locked = t_pk >= t0 + prelock_s
-    frac_ns = np.rint((t_pk - edge2) * rate * 1e9).astype(np.int64)
+    frac_ns = np.rint((t_pk - edge) * rate * 1e9).astype(np.int64)
     stamp = np.where(locked, frac_ns, np.rint(tau_pk * 1e9).astype(np.int64)).astype(np.uint64)
     xyz = rng.uniform(1, 30, (npk, 100, 3)) * rng.choice([-1, 1], (npk, 100, 3))
     xyz = np.rint(xyz * 1000) / 1000
