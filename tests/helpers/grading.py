@@ -18,7 +18,6 @@ def grade(out: dict, truth, mask: np.ndarray | None = None) -> dict:
     order = np.argsort(tk)
     tk = tk[order]
     tt, ta = truth.t[m][order], truth.angle[m][order]
-    ok = np.zeros(0, bool)
     xyz = np.stack([out["x"], out["y"], out["z"]], axis=1)
     k = _key(xyz)
     i = np.clip(np.searchsorted(tk, k), 0, tk.size - 1)
