@@ -133,8 +133,33 @@ def main() -> None:
     signal.signal(signal.SIGINT, _interrupted_outside_a_command)
     try:
         app(prog_name="mirrorlidar")
+        code = 0
     except KeyboardInterrupt:  # raised before the handler above was in place
         _interrupted_outside_a_command(signal.SIGINT, None)
+    except SystemExit as exc:  # click ends every run this way (standalone mode)
+        code = exc.code
+    _exit_now(code)
+
+
+def _exit_now(code: int | str | None) -> None:
+    """Leave without the interpreter's teardown once the command is done.
+
+    Finalisation first puts SIGINT back to the system default and then spends up to a second
+    freeing native libraries (Open3D, pyarrow, numba): a Ctrl-C in that window killed the
+    process by the signal itself (returncode -2, nothing on stderr) although its outputs were
+    complete. The command has written and closed everything by now; only the streams and the
+    log handlers need flushing.
+    """
+    if isinstance(code, str):  # sys.exit("message"): Python prints it and exits 1
+        print(code, file=sys.stderr)
+        code = 1
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(0 if code is None else int(code))
 
 
 if __name__ == "__main__":

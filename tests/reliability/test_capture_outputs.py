@@ -141,7 +141,7 @@ def test_sigint_at_any_moment_exits_130_without_a_traceback(captures, tmp_path):
         pytest.skip("the console script is not installed (.venv/bin/mirrorlidar)")
     out = tmp_path / "out.parquet"
     assert run("sync", a, "-o", out).exit_code == 0
-    outcomes, complete, killed = [], 0, 0
+    outcomes, complete = [], 0
     # from the imports on (an interrupt while Python itself starts, before it has imported its
     # `site` module and so before any of the project's code runs, is the interpreter's own affair)
     for delay in (0.5, 1.2, 2.2, 3.5, 5.0):  # imports, reading, writing, renaming, exit
@@ -151,17 +151,35 @@ def test_sigint_at_any_moment_exits_130_without_a_traceback(captures, tmp_path):
         p.send_signal(signal.SIGINT)
         _, err = p.communicate(timeout=120)
         outcomes.append(p.returncode)
-        assert p.returncode in (0, 130, -signal.SIGINT), (delay, p.returncode, err)
+        assert p.returncode in (0, 130), (delay, p.returncode, err)
         assert "Traceback" not in err, (delay, err)
-        if p.returncode == -signal.SIGINT:
-            # Died by the signal itself (a shell reports it as 130, too): seen about once in a dozen
-            # interrupts, with empty stderr, as if a native library's handler took the signal. What it
-            # left must be removed by the next run on the same output, and it must stay rare.
-            killed += 1
-            assert run("sync", a, "-o", out).exit_code == 0
         assert temporaries(tmp_path) == [] and not [q for q in tmp_path.iterdir() if ".stage-" in q.name], delay
         if (tmp_path / "out.stage.json").exists():  # the record is written last: the set is complete
             st = trio_state(tmp_path)
             assert st["health"] == st["points"] and st["rows_match"], (delay, st)
             complete += 1
-    assert 130 in outcomes and complete >= 1 and killed <= 1
+    assert 130 in outcomes and complete >= 1
+
+
+@pytest.mark.slow
+def test_sigint_after_the_outputs_are_written_exits_0_or_130(captures, tmp_path):
+    """Ctrl-C once the command has printed its last line lands in what used to be the interpreter's
+    teardown, where SIGINT is back at the system default: 2 of 8 such runs died by the signal
+    itself (returncode -2, nothing on stderr) before main() left without that teardown."""
+    a, _ = captures
+    exe = REPO / ".venv" / "bin" / "mirrorlidar"
+    if not exe.exists():
+        pytest.skip("the console script is not installed (.venv/bin/mirrorlidar)")
+    codes = []
+    for i in range(8):
+        p = subprocess.Popen([str(exe), "sync", str(a), "-o", str(tmp_path / f"o{i}.parquet")],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for line in p.stdout:  # "wrote ..." is printed after every output file is in place
+            if line.startswith("wrote"):
+                break
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+        codes.append(p.returncode)
+        assert "Traceback" not in err, err
+        assert (tmp_path / f"o{i}.stage.json").is_file()
+    assert set(codes) <= {0, 130}, codes
