@@ -149,3 +149,21 @@ def test_cell_keys_round_trip_and_order():
     np.testing.assert_array_equal(iy, np.floor(y / 0.5))
     k = cell_keys(np.array([-2.0, -1.0, 1.0]), np.zeros(3), 1.0)
     assert np.all(np.diff(k) > 0)  # keys sort like (ix, iy)
+
+
+def test_tiled_dem_no_overlap_error_gives_the_whole_dem_extent(tmp_path):
+    # The tiled path reads only the DEM's header first: its extent is still the whole raster's.
+    from toolkit.errors import InputError
+    from toolkit.io.dem import read_dem_header
+
+    dem = _dem()
+    write_dem(tmp_path / "dem.tif", dem)
+    assert read_dem_header(tmp_path / "dem.tif").full_bounds() == dem.bounds() == (500000.0, 5600000.0,
+                                                                                   500090.0, 5600070.0)
+    far = np.column_stack([np.full(10, 100.0), np.full(10, 200.0), np.zeros(10)])
+    with pytest.raises(InputError) as mem:
+        dem_differences(far, dem)
+    with pytest.raises(InputError) as tiled:
+        dem_differences_tiled(far, tmp_path / "dem.tif", tile_m=5.0)
+    assert "DEM [500000, 5.6e+06] – [500090, 5.60007e+06]" in str(mem.value)
+    assert str(tiled.value) == str(mem.value)

@@ -255,7 +255,7 @@ def no_overlap_message(P: np.ndarray, dem: DEM, cloud_crs) -> str:
     fin = np.isfinite(P).all(axis=1)
     ext = (f"[{P[fin, 0].min():.6g}, {P[fin, 1].min():.6g}] – [{P[fin, 0].max():.6g}, {P[fin, 1].max():.6g}]"
            if fin.any() else "no finite point")
-    xmin, ymin, xmax, ymax = dem.bounds()
+    xmin, ymin, xmax, ymax = dem.full_bounds()
     crs = dem.crs.to_string() if dem.crs is not None else "none"
     return (f"no point of the cloud lies on a valid DEM cell: cloud {ext} (CRS {cloud_crs or 'unknown'}, "
             f"brought into the DEM's), DEM [{xmin:.6g}, {ymin:.6g}] – [{xmax:.6g}, {ymax:.6g}] (CRS {crs}); "

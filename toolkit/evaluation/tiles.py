@@ -263,9 +263,8 @@ def dem_differences_tiled(
 
     tid = f"{cloud_crs}->{hdr.crs.to_wkt() if hdr.crs is not None else None}"
     if tile_m is None:
-        n = point_count(cloud) if not isinstance(cloud, np.ndarray) else len(cloud)
-        bx = hdr.bounds() if dem_path is None else _header_bounds(hdr)
-        t = auto_tile_m(bx, n or TILE_POINTS) if n else 50.0 * max(hdr.cell_size)
+        n = point_count(cloud)
+        t = auto_tile_m(hdr.full_bounds(), n) if n else 50.0 * max(hdr.cell_size)
         t = max(t, 2.0 * max(hdr.cell_size))
     else:
         t = _plan(cloud, tile_m)
@@ -299,11 +298,3 @@ def dem_differences_tiled(
         res.cross_sections.append(cross_section(xyz, grid, pl, corridor_width,
                                                 names[i] if names is not None else f"S{i + 1}"))
     return res
-
-
-def _header_bounds(hdr) -> tuple[float, float, float, float]:
-    t = hdr.transform
-    h, w = hdr.full_shape
-    xs = np.array([0, w, 0, w]) * t.a + np.array([0, 0, h, h]) * t.b + t.c
-    ys = np.array([0, w, 0, w]) * t.d + np.array([0, 0, h, h]) * t.e + t.f
-    return float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max())

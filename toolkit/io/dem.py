@@ -64,9 +64,16 @@ class DEM:
 
     def bounds(self) -> tuple[float, float, float, float]:
         """(xmin, ymin, xmax, ymax) of the raster's (or window's) outer cell edges."""
+        return self._edge_bounds(self.offset, self.z.shape)
+
+    def full_bounds(self) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax) of the whole raster's outer cell edges, also for a window or
+        a header (`read_dem_header`, no cells read)."""
+        return self._edge_bounds((0, 0), self.full_shape or self.z.shape)
+
+    def _edge_bounds(self, first: tuple[int, int], shape: tuple[int, int]) -> tuple[float, float, float, float]:
         t = self.transform
-        h, w = self.z.shape
-        r0, c0 = self.offset
+        (r0, c0), (h, w) = first, shape
         cs = np.array([c0, c0 + w, c0, c0 + w])
         rs = np.array([r0, r0, r0 + h, r0 + h])
         xs = cs * t.a + rs * t.b + t.c
