@@ -199,19 +199,4 @@ class Trajectory:
         return Trajectory(self.t, poses)
 
 
-def slerp_quaternions(q0: np.ndarray, q1: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """Row-wise SLERP between unit quaternions q0, q1 (M,4) at fractions a (M,) in [0, 1]."""
-    dot = np.einsum("ij,ij->i", q0, q1)
-    q1 = np.where(dot[:, None] < 0, -q1, q1)
-    dot = np.clip(np.abs(dot), -1.0, 1.0)
-    omega = np.arccos(dot)
-    s = np.sin(omega)
-    small = s < 1e-9
-    safe = np.where(small, 1.0, s)
-    w0 = np.where(small, 1.0 - a, np.sin((1.0 - a) * omega) / safe)
-    w1 = np.where(small, a, np.sin(a * omega) / safe)
-    q = w0[:, None] * q0 + w1[:, None] * q1
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
-
-
-__all__ = ["Trajectory", "slerp_quaternions"]
+__all__ = ["Trajectory"]

@@ -4,6 +4,6 @@ Kept so ``from toolkit.unwarp.trajectory import Trajectory`` keeps working; new 
 ``toolkit.geometry.Trajectory`` (or ``toolkit.geometry.trajectory``).
 """
 
-from toolkit.geometry.trajectory import Trajectory, slerp_quaternions
+from toolkit.geometry.trajectory import Trajectory
 
-__all__ = ["Trajectory", "slerp_quaternions"]
+__all__ = ["Trajectory"]
