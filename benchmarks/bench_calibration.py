@@ -46,6 +46,7 @@ from toolkit.calibration import (  # noqa: E402
 )
 from toolkit.calibration.optimise import ConvergenceError  # noqa: E402
 from toolkit.geometry.mirror import nominal_mirror_plane, project  # noqa: E402
+from toolkit.geometry.tait_bryan import rot_z  # noqa: E402
 from toolkit.io.calibration_file import load_calibration  # noqa: E402
 from toolkit.io.csvlog import read_log  # noqa: E402
 from toolkit.sim.calibration_dataset import (  # noqa: E402
@@ -213,8 +214,7 @@ def rough_pose(T: np.ndarray, offset_m: float, heading_deg: float, rng: np.rando
     u /= np.linalg.norm(u)
     a = np.radians(heading_deg) * rng.choice([-1.0, 1.0])
     out = T.copy()
-    c, s_ = np.cos(a), np.sin(a)
-    out[:3, :3] = np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1]]) @ T[:3, :3]
+    out[:3, :3] = rot_z(a) @ T[:3, :3]
     out[:3, 3] += [offset_m * u[0], offset_m * u[1], 0.0]
     return out
 
@@ -302,7 +302,7 @@ def search_basin_section(data: Path, seeds: int) -> tuple[str, dict]:
         cells = []
         for h in headings:
             solver = cfg.solver.model_copy(update={"heading_range_deg": 45.0 if h <= 30 else 180.0})
-            ctx = SearchContext.build(gt, solver)
+            ctx = SearchContext(gt, solver)
             ok, cell_t = 0, []
             for k in range(seeds):
                 rng = np.random.default_rng(10_000 + 100 * k + int(h))

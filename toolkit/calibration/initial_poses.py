@@ -16,7 +16,7 @@ the points answers the wide-radius queries of the coarse ICP several times faste
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -50,25 +50,22 @@ POLISH_POINTS = 5000  # points and radii of the last refinement of a searched po
 POLISH_RADII_M = [0.3, 0.15, 0.1]
 
 
-@dataclass
 class SearchContext:
-    """Ground truth prepared for the searches (thinned tree; FPFH features on demand)."""
+    """Ground truth prepared for the searches, each part built on first use: the tree of the
+    thinned points (`gt`) and the FPFH features (`target`); `full` is the solver's ground truth."""
 
-    gt: GroundTruth
-    points: np.ndarray
-    solver: SolverConfig
-    _target: FeatureTarget | None = None
+    def __init__(self, full: GroundTruth, solver: SolverConfig) -> None:
+        self.full = full
+        self.solver = solver
 
-    @classmethod
-    def build(cls, gt: GroundTruth, solver: SolverConfig) -> SearchContext:
-        rows = voxel_rows(gt.points, SEARCH_VOXEL_M)
-        return cls(GroundTruth.build(gt.points[rows], 12), gt.points, solver)
+    @cached_property
+    def gt(self) -> GroundTruth:
+        rows = voxel_rows(self.full.points, SEARCH_VOXEL_M)
+        return GroundTruth.build(self.full.points[rows], 12)
 
-    @property
+    @cached_property
     def target(self) -> FeatureTarget:
-        if self._target is None:
-            self._target = FeatureTarget.build(self.points, self.solver.global_voxel_m)
-        return self._target
+        return FeatureTarget.build(self.full.points, self.solver.global_voxel_m)
 
 
 def station_sample(name: str, raw: np.ndarray, theta: np.ndarray, pose: np.ndarray | None,
@@ -84,10 +81,6 @@ def given_pose_share(gt: GroundTruth, sample: StationSample, params: MirrorParam
     W = transform_points(sample.pose, params.project(sample.raw[:2000], sample.theta[:2000], model))
     W = W[np.all(np.isfinite(W), axis=1)]
     return float(np.mean(nn_distance(gt, W, CHECK_RADIUS_M) < CHECK_RADIUS_M)) if len(W) else 0.0
-
-
-def search_radii(solver: SolverConfig) -> list[float]:
-    return list(solver.search_radius_m)
 
 
 def search_calibration_poses(ctx: SearchContext, samples: list[StationSample], model: str, tilt_deg: float,
@@ -114,7 +107,7 @@ def search_calibration_poses(ctx: SearchContext, samples: list[StationSample], m
             continue
         # the first station without a pose scans the azimuth grid (one RANSAC each); the others
         # register at the azimuth found, with `global_trials` RANSAC seeds
-        radii = search_radii(solver)[:-1]
+        radii = solver.search_radius_m[:-1]
         if known_az is None:  # one RANSAC per azimuth, then more seeds at the three best azimuths
             search, az = rough_pose_global(ctx.gt, ctx.target, st, cloud_at, list(np.radians(grid)), radii,
                                            seed=solver.seed)
@@ -126,21 +119,26 @@ def search_calibration_poses(ctx: SearchContext, samples: list[StationSample], m
         else:
             search, az = rough_pose_global(ctx.gt, ctx.target, st, cloud_at, [known_az], radii,
                                            seed=solver.seed, trials=solver.global_trials)
-        st.pose = search.pose
-        # a garage of pillars repeats itself: the runners-up that ended elsewhere stay candidates
-        T_final = np.array([pose_from_tait_bryan(v) for v in search.final])
-        st.alternatives = [T_final[i] for i in distinct_best(T_final, search.scores, GLOBAL_CANDIDATES)[1:]]
+        _adopt_global(st, search)
         known_az = az if known_az is None else known_az
         globals_[st.name] = search
         log.info("station %s: global registration, best inlier share %.3f (margin %.3f)", st.name,
                  search.scores[search.best], search.margin)
     heading_range = solver.heading_range_deg if not globals_ else min(solver.heading_range_deg, 45.0)
     out = joint_search(ctx.gt, samples, cloud_at, grid, solver.heading_step_deg, heading_range,
-                       search_radii(solver))
+                       solver.search_radius_m)
     polish(ctx, out, samples, cloud_at)
     for name, g in globals_.items():
         out.stations[name].global_search = g.as_dict()
     return out
+
+
+def _adopt_global(sample: StationSample, search: PoseSearch) -> None:
+    """A station registered globally starts from the best result; a garage of pillars repeats
+    itself, so the runners-up that ended elsewhere stay candidates of the joint search."""
+    sample.pose = search.pose
+    T_final = np.array([pose_from_tait_bryan(v) for v in search.final])
+    sample.alternatives = [T_final[i] for i in distinct_best(T_final, search.scores, GLOBAL_CANDIDATES)[1:]]
 
 
 def polish(ctx: SearchContext, out: InitialSearch, samples: list[StationSample], cloud_at) -> None:
@@ -163,13 +161,11 @@ def search_validation_pose(ctx: SearchContext, sample: StationSample, params: Mi
 
     g = None
     if sample.pose is None:
-        g, _ = rough_pose_global(ctx.gt, ctx.target, sample, cloud_at, [None], search_radii(solver)[:-1],
+        g, _ = rough_pose_global(ctx.gt, ctx.target, sample, cloud_at, [None], solver.search_radius_m[:-1],
                                  seed=solver.seed, trials=solver.global_trials)
-        sample.pose = g.pose
-        T_final = np.array([pose_from_tait_bryan(v) for v in g.final])
-        sample.alternatives = [T_final[i] for i in distinct_best(T_final, g.scores, GLOBAL_CANDIDATES)[1:]]
+        _adopt_global(sample, g)
     out = joint_search(ctx.gt, [sample], cloud_at, None, solver.heading_step_deg,
-                       solver.heading_range_deg if g is None else 45.0, search_radii(solver))
+                       solver.heading_range_deg if g is None else 45.0, solver.search_radius_m)
     polish(ctx, out, [sample], cloud_at)
     if g is not None:
         out.stations[sample.name].global_search = g.as_dict()

@@ -108,24 +108,29 @@ def decimate_station(st: StationData, params: MirrorParams, model: str, solver: 
     return Observations(st.raw[rows], st.theta[rows])
 
 
+def _design(problem: CalibrationProblem, solver: SolverConfig) -> tuple[float | None, float, float, np.ndarray]:
+    """(normal azimuth or None, tilt °, distance m, axis) of the given initial mirror, else of the
+    nominal design with the azimuth unknown."""
+    if problem.initial is None:
+        return None, solver.nominal_tilt_deg, solver.nominal_distance_m, problem.initial_axis
+    (az, tilt, dist), axis = design_from_plane(problem.initial.plane), problem.initial.axis
+    return az, tilt, dist, axis
+
+
 def _initial_params(problem: CalibrationProblem, poses: list[np.ndarray], gt: GroundTruth, solver: SolverConfig,
                     rng: np.random.Generator, azimuth_rad: float | None = None) -> tuple[MirrorParams, MirrorSearch | None]:
     """Step 0: the given initial mirror (tilt and azimuth refined by the NN score unless
     `solver.refine_initial` is off), or the nominal design with azimuth and tilt searched
     (only refined about `azimuth_rad` when the joint pose search found it)."""
-    given = problem.initial
-    if given is not None and not (solver.refine_initial and solver.tilt_search_deg > 0):
-        return given, None
+    if problem.initial is not None and not (solver.refine_initial and solver.tilt_search_deg > 0):
+        return problem.initial, None
     samples = []
     for st, pose in zip(problem.stations, poses, strict=True):
         rows = np.flatnonzero(range_mask(st.raw, solver.min_range_m, solver.max_range_m))
         rows = subsample(rows, solver.search_points, rng)
         samples.append((st.raw[rows], st.theta[rows], pose))
-    if given is None:
-        az, tilt, dist, axis = azimuth_rad, solver.nominal_tilt_deg, solver.nominal_distance_m, problem.initial_axis
-    else:
-        (az, tilt, dist), axis = design_from_plane(given.plane), given.axis
-        az = az if azimuth_rad is None else azimuth_rad
+    az, tilt, dist, axis = _design(problem, solver)
+    az = az if azimuth_rad is None else azimuth_rad
     params, search = search_mirror(gt, samples, axis, problem.model, solver.azimuth_step_deg, tilt, dist,
                                    solver.tilt_search_deg, cap_m=max(solver.radius_m), azimuth_rad=az)
     return params, search
@@ -166,8 +171,7 @@ def inlier_share(gt: GroundTruth, obs: Observations, params: MirrorParams, pose:
     return float(np.mean(nn_distance(gt, W[ok], radius_m) < radius_m) * ok.mean())
 
 
-def _pre_checks(problem: CalibrationProblem, gt: GroundTruth, solver: SolverConfig,
-                rng: np.random.Generator, report: Observability) -> int:
+def _pre_checks(problem: CalibrationProblem, gt: GroundTruth, solver: SolverConfig, report: Observability) -> int:
     """Observability before solving; returns the number of encoder harmonics to estimate."""
     K = problem.encoder_harmonics
     for st in problem.stations + problem.validation:
@@ -199,8 +203,8 @@ def _harmonics_allowed(K: int, auto: bool, observations: list[Observations], rep
     return K
 
 
-def _search_poses(problem: CalibrationProblem, ctx_gt: GroundTruth, solver: SolverConfig,
-                  rng: np.random.Generator, ctx: list, force: bool = False
+def _search_poses(problem: CalibrationProblem, ctx: SearchContext, solver: SolverConfig,
+                  rng: np.random.Generator, force: bool = False
                   ) -> tuple[list[np.ndarray], InitialSearch | None, tuple | None]:
     """Initial calibration-station poses: as given, or searched (heading × azimuth, FPFH + RANSAC)
     when a pose is missing, when `pose_search` asks for it, or (auto) when a given pose fails
@@ -212,23 +216,17 @@ def _search_poses(problem: CalibrationProblem, ctx_gt: GroundTruth, solver: Solv
         if missing:
             raise InputError(f"station {missing[0]}: no pose_tait_bryan and solver.pose_search is off")
         return [st.pose for st in problem.stations], None, None
-    given = problem.initial
-    if given is None:
-        az, tilt, dist, axis = None, solver.nominal_tilt_deg, solver.nominal_distance_m, problem.initial_axis
-    else:
-        (az, tilt, dist), axis = design_from_plane(given.plane), given.axis
+    az, tilt, dist, axis = _design(problem, solver)
     # the searches draw from their own stream, so a run with good poses decimates exactly as before
     search_rng = np.random.default_rng(solver.seed + SEARCH_SEED_OFFSET)
     samples = [station_sample(st.name, st.raw, st.theta, st.pose, solver, search_rng) for st in problem.stations]
     if solver.pose_search == "auto" and not missing and not force:
-        found = _initial_params(problem, [st.pose for st in problem.stations], ctx_gt, solver, rng)
-        shares = [given_pose_share(ctx_gt, smp, found[0], problem.model) for smp in samples]
+        found = _initial_params(problem, [st.pose for st in problem.stations], ctx.full, solver, rng)
+        shares = [given_pose_share(ctx.full, smp, found[0], problem.model) for smp in samples]
         if min(shares) >= CHECK_SHARE:
             return [st.pose for st in problem.stations], None, found
         log.info("given poses fail the check (inlier shares %s): searching", ", ".join(f"{v:.2f}" for v in shares))
-    if not ctx:
-        ctx.append(SearchContext.build(ctx_gt, solver))
-    search = search_calibration_poses(ctx[0], samples, problem.model, tilt, dist, axis, az)
+    search = search_calibration_poses(ctx, samples, problem.model, tilt, dist, axis, az)
     return [search.poses[st.name] for st in problem.stations], search, None
 
 
@@ -250,13 +248,13 @@ def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None =
     report = Observability()
     gt = ground_truth or GroundTruth.build(problem.ground_truth, solver.normal_knn)
     t = lap("ground_truth", t0)
-    K = _pre_checks(problem, gt, solver, rng, report)
+    K = _pre_checks(problem, gt, solver, report)
     t = lap("checks", t)
     # 0. initialise: station poses (searched when rough or absent), then the mirror
-    ctx: list = []
+    ctx = SearchContext(gt, solver)  # thinned tree and features built only if a search runs
     K0 = K
     for attempt in range(2):  # auto: given poses first; a wrong basin from them triggers the search
-        poses, pose_search, found = _search_poses(problem, gt, solver, rng, ctx, force=attempt == 1)
+        poses, pose_search, found = _search_poses(problem, ctx, solver, rng, force=attempt == 1)
         t = lap("pose_search", t)
         params, search = found or _initial_params(problem, poses, gt, solver, rng,
                                                   None if pose_search is None else pose_search.azimuth_rad)
@@ -308,9 +306,7 @@ def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None =
                                  np.random.default_rng(solver.seed + SEARCH_SEED_OFFSET))
             if st.pose is None or solver.pose_search in ("heading", "global") or \
                     given_pose_share(gt, smp, params, problem.model) < CHECK_SHARE:
-                if not ctx:
-                    ctx.append(SearchContext.build(gt, solver))
-                vs = search_validation_pose(ctx[0], smp, params, problem.model)
+                vs = search_validation_pose(ctx, smp, params, problem.model)
                 searches[st.name] = vs
                 start = vs.poses[st.name]
         elif start is None:

@@ -21,7 +21,7 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
-from toolkit.geometry.tait_bryan import pose_from_tait_bryan, tait_bryan_from_pose
+from toolkit.geometry.tait_bryan import pose_from_tait_bryan, rot_z, tait_bryan_from_pose
 from toolkit.io.atomic import write_json_atomic, write_text_atomic
 from toolkit.io.clouds import write_cloud
 from toolkit.io.csvlog import write_log
@@ -154,9 +154,7 @@ def simulate_calibration(out_dir: str | os.PathLike, seed: int = 0, cfg: Calibra
             files.append(f"station{name[1:]}.pcap")
         T0 = perturb_pose(T, cfg.initial_offset_m, cfg.initial_offset_deg, rng)
         if cfg.initial_heading_deg:
-            turn = np.radians(cfg.initial_heading_deg) * heading_rng.choice([-1.0, 1.0])
-            c, s_ = np.cos(turn), np.sin(turn)
-            T0[:3, :3] = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]) @ T0[:3, :3]
+            T0[:3, :3] = rot_z(np.radians(cfg.initial_heading_deg) * heading_rng.choice([-1.0, 1.0])) @ T0[:3, :3]
         initial[name] = tait_bryan_near(T0, scene.stations[name])
         summary[name] = {"points": int(len(sel)), "returns": int(scan.hit.sum()), "firings": len(scan)}
 
