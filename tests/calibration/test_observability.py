@@ -14,6 +14,7 @@ from toolkit.calibration.observability import (
     check_normal_equations,
 )
 from toolkit.calibration.optimise import ConvergenceError
+from toolkit.calibration.pose_search import InitialSearch
 from toolkit.errors import InputError
 from toolkit.geometry.tait_bryan import pose_from_tait_bryan
 
@@ -116,3 +117,30 @@ def test_a_wrong_basin_is_rejected_not_reported_as_a_small_rms(scene, gt, statio
     with pytest.raises(ConvergenceError) as exc:
         _solve(scene, gt, [bad, stations[1]], pose_search="off")
     assert isinstance(exc.value, WrongBasinError) or "correspondences" in str(exc.value)
+
+
+def test_a_retry_after_a_wrong_basin_keeps_only_its_own_warnings(scene, gt, stations, monkeypatch):
+    """auto: when solving from the given poses ends in a wrong basin, the poses are searched and
+    solved again; what the abandoned attempt warned about is not left in the record."""
+    from toolkit.calibration import pipeline
+
+    real, calls = pipeline.check_inliers, []
+
+    def first_fails(name, share, radius_m, report, min_share, warn_share):
+        calls.append(name)
+        if len(calls) == 1:
+            report.warn("abandoned attempt: weak")
+            raise WrongBasinError("forced for the test")
+        return real(name, share, radius_m, report, min_share, warn_share)
+
+    def given_back(ctx, samples, *args):  # the search itself is not under test: it returns the given poses
+        return InitialSearch(None, {st.name: st.pose for st in samples}, {}, np.zeros(0), np.zeros(0), 1.0, 1.0, 0)
+
+    monkeypatch.setattr(pipeline, "check_inliers", first_fails)
+    monkeypatch.setattr(pipeline, "search_calibration_poses", given_back)
+    # harmonics left to the default: too few points at FAST, so each attempt warns they are off
+    res = calibrate_problem(CalibrationProblem(scene.gt, stations, []), SolverConfig(**FAST), ground_truth=gt)
+    w = res.observability.warnings
+    assert "calibration" in res.pose_searches and len(calls) == 1 + len(stations)
+    assert not any(x.startswith("abandoned attempt") for x in w)
+    assert sum(x.startswith("encoder harmonics off") for x in w) == 1, w

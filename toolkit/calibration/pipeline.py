@@ -252,7 +252,7 @@ def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None =
     t = lap("checks", t)
     # 0. initialise: station poses (searched when rough or absent), then the mirror
     ctx = SearchContext(gt, solver)  # thinned tree and features built only if a search runs
-    K0 = K
+    K0, checked = K, list(report.warnings)  # the warnings of the checks before any attempt
     for attempt in range(2):  # auto: given poses first; a wrong basin from them triggers the search
         poses, pose_search, found = _search_poses(problem, ctx, solver, rng, force=attempt == 1)
         t = lap("pose_search", t)
@@ -295,7 +295,7 @@ def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None =
             if attempt or pose_search is not None or solver.pose_search != "auto":
                 raise
             log.info("the given poses led nowhere (%s): searching them", exc)
-            report.warnings = [w for w in report.warnings if "within" not in w]
+            report.warnings = list(checked)  # the abandoned attempt's warnings (inliers, conditioning, K) go
     history = list(out.history)
     # Validation stations: eq. 3, calibration fixed; rough or missing poses searched first.
     searches = {} if pose_search is None else {"calibration": pose_search}
