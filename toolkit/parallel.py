@@ -1,9 +1,9 @@
-"""Tasks on Dask: this machine's cores by default, a distributed cluster on request (issue 20).
+"""Tasks on this machine's cores by default, on a Dask distributed cluster on request (issue 20).
 
 :func:`map_tasks` runs ``fn(item, **shared)`` for every item and returns the results in item
-order. Without a scheduler address the tasks run on Dask's local threaded scheduler (the
-numerical kernels release the GIL), or on a standard-library thread pool when Dask is not
-installed (it is the optional ``distributed`` extra); the results are the same. With an
+order. Without a scheduler address the tasks run on a thread pool of this machine's cores
+(the numerical kernels release the GIL; Dask's local threaded scheduler would be the same
+pool behind a 0.4 s import, and Dask is the optional ``distributed`` extra). With an
 address (``--scheduler tcp://host:8786`` or ``DASK_SCHEDULER_ADDRESS``) they run on that
 ``distributed`` cluster: the `shared` objects are scattered to the workers once, the items
 are mapped, the results gathered.
@@ -54,15 +54,10 @@ def map_tasks(
     n = workers or local_workers()
     if len(items) <= 1 or n == 1:
         return [fn(it, **shared) for it in items]
-    try:
-        import dask
-    except ImportError:
-        from concurrent.futures import ThreadPoolExecutor
+    from concurrent.futures import ThreadPoolExecutor
 
-        with ThreadPoolExecutor(n) as ex:
-            return list(ex.map(lambda it: fn(it, **shared), items))
-    tasks = [dask.delayed(fn, pure=False, traverse=False)(it, **shared) for it in items]
-    return list(dask.compute(*tasks, scheduler="threads", num_workers=n))
+    with ThreadPoolExecutor(n) as ex:
+        return list(ex.map(lambda it: fn(it, **shared), items))
 
 
 def _distributed(fn, items, shared, address):

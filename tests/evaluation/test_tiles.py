@@ -167,3 +167,10 @@ def test_tiled_dem_no_overlap_error_gives_the_whole_dem_extent(tmp_path):
         dem_differences_tiled(far, tmp_path / "dem.tif", tile_m=5.0)
     assert "DEM [500000, 5.6e+06] – [500090, 5.60007e+06]" in str(mem.value)
     assert str(tiled.value) == str(mem.value)
+
+
+def test_local_tasks_come_back_in_item_order():
+    from toolkit.parallel import map_tasks
+
+    assert map_tasks(pow, range(40), shared={"exp": 2}, workers=3) == [i * i for i in range(40)]
+    assert map_tasks(pow, [7], shared={"exp": 3}, workers=3) == [343]
