@@ -35,7 +35,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from benchmarks._common import behind_section, fmt_time, interleave, targets_table, write_results  # noqa: E402
-from toolkit.evaluation.c2c import c2c_distances, spatial_order  # noqa: E402
+from toolkit.evaluation.c2c import c2c_distances, reference_tree  # noqa: E402
 from toolkit.io.clouds import read_cloud, write_cloud  # noqa: E402
 
 N_REF = 5_000_000
@@ -155,8 +155,7 @@ def run_pair(key: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str])
                N["ours_max"]: lambda: out.__setitem__("ours_max", c2c_distances(
                    cmp_, ref, max_distance=MAX_DIST, keep_points=False).distances),
                N["read"]: lambda: (read_cloud(cmp_path), read_cloud(ref_path)),
-               N["tree"]: lambda: cKDTree(ref[spatial_order(ref)], balanced_tree=False,
-                                          compact_nodes=False),  # as c2c_distances builds it
+               N["tree"]: lambda: reference_tree(ref),  # as c2c_distances builds it
                N["cli"]: lambda: subprocess.run(cli, check=True, capture_output=True),
                N["cli_max"]: lambda: subprocess.run(cli + ["--max-distance", str(MAX_DIST)], check=True,
                                                    capture_output=True),

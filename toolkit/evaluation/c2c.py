@@ -180,11 +180,7 @@ def c2c_distances(
         raise InputError(f"local_plane needs at least 3 reference points, the reference has {Q.shape[0]}")
     check_max_distance(max_distance)
     if tree is None:
-        # Unbalanced, non-compact build: ~2x faster to build, same exact answers; over the
-        # points in spatial order, and queried in spatial order: neighbouring queries then walk
-        # the same nodes while they are in cache (3-4x fewer CPU seconds at 1 M x 5 M, same answers).
-        Q = np.take(Q, spatial_order(Q), axis=0)
-        tree = cKDTree(Q, balanced_tree=False, compact_nodes=False)
+        Q, tree = reference_tree(Q)
     bound = np.inf if max_distance is None else float(max_distance)
     n = P.shape[0]
     dist = np.empty(n, dtype=np.float64)
@@ -248,6 +244,15 @@ def m3c2_distances(
     return C2CResult(distances=d, method="m3c2", max_distance=float(max_distance), beyond_max=np.zeros(len(d), bool),
                      statistics=stats, compared_xyz=P if keep_points else None,
                      level_of_detection=np.asarray(unc["lodetection"], dtype=np.float64))
+
+
+def reference_tree(Q: np.ndarray) -> tuple[np.ndarray, cKDTree]:
+    """(`Q` in spatial order, its KD-tree), the tree C2C queries. Unbalanced, non-compact build:
+    ~2x faster to build, same exact answers; over the points in spatial order, and queried in
+    spatial order (:func:`spatial_order`): neighbouring queries then walk the same nodes while
+    they are in cache (3-4x fewer CPU seconds at 1 M x 5 M, same answers)."""
+    Q = np.take(Q, spatial_order(Q), axis=0)
+    return Q, cKDTree(Q, balanced_tree=False, compact_nodes=False)
 
 
 def spatial_order(P: np.ndarray) -> np.ndarray:

@@ -34,10 +34,9 @@ import os
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from toolkit.errors import InputError
-from toolkit.evaluation.c2c import C2CResult, check_max_distance, spatial_order
+from toolkit.evaluation.c2c import C2CResult, check_max_distance, reference_tree, spatial_order
 from toolkit.evaluation.stats import DEFAULT_PERCENTILES, DEFAULT_THRESHOLDS_M, distance_statistics
 from toolkit.io.streaming import IN_MEMORY_POINTS, GridIndex, grid_index, point_count
 from toolkit.parallel import local_workers, map_tasks
@@ -89,9 +88,8 @@ def _source_bounds(source) -> tuple[tuple[float, float, float, float], int] | No
 def _nearest(P: np.ndarray, Q: np.ndarray, bound: float, workers: int) -> np.ndarray:
     if not len(Q):
         return np.full(len(P), np.inf)
-    # As c2c_distances: unbalanced, non-compact build over the points in spatial order, queries in
-    # spatial order (cache locality); the distances do not depend on either order.
-    tree = cKDTree(Q[spatial_order(Q)], balanced_tree=False, compact_nodes=False)
+    # The tree and the query order of c2c_distances (cache locality); the distances depend on neither.
+    _, tree = reference_tree(Q)
     o = spatial_order(P)
     d = np.empty(len(P))
     d[o], _ = tree.query(P[o], k=1, distance_upper_bound=bound, workers=workers)
