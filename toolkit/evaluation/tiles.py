@@ -39,7 +39,7 @@ from toolkit.errors import InputError
 from toolkit.evaluation.c2c import C2CResult, check_max_distance, reference_tree, spatial_order
 from toolkit.evaluation.stats import DEFAULT_PERCENTILES, DEFAULT_THRESHOLDS_M, distance_statistics
 from toolkit.io.streaming import IN_MEMORY_POINTS, GridIndex, grid_index, point_count
-from toolkit.parallel import local_workers, map_tasks
+from toolkit.parallel import local_workers, map_tasks, scheduler_address
 
 log = logging.getLogger(__name__)
 
@@ -59,8 +59,6 @@ def wants_tiles(tile_m: float | None, scheduler: str | None, *sources) -> bool:
     """Whether an evaluation should go tile by tile: asked for (a tile size, or a Dask scheduler
     given or in ``$DASK_SCHEDULER_ADDRESS``), or needed (a source file with more than
     ``IN_MEMORY_POINTS`` points in its header)."""
-    from toolkit.parallel import scheduler_address
-
     if tile_m is not None or scheduler_address(scheduler) is not None:
         return True
     return any((point_count(p) or 0) > IN_MEMORY_POINTS for p in sources)
