@@ -114,171 +114,169 @@ def cloudcompare(cmp_path: Path, ref_path: Path, cwd: Path, max_dist: float | No
     return wall, comp
 
 
-def run_pair(key: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str]) -> tuple[str, list, list[str]]:
+def run_pair(pair: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str]) -> tuple[str, list, list[str]]:
     """One pair: (results section, targets rows, behind items)."""
     import open3d as o3d
     from scipy.spatial import cKDTree
 
-    pair = key  # (`key` is reused by the loops below)
     title, make = PAIRS[pair]
-    tmp = tmp / key
+    tmp = tmp / pair
     tmp.mkdir()
-    if True:  # (one indentation level kept from the single-pair version)
-        ref, cmp_ = make()
-        ref_path, cmp_path = tmp / "ref.ply", tmp / "cmp.ply"
-        write_cloud(ref_path, ref)
-        write_cloud(cmp_path, cmp_)
-        cli = [str(ROOT / ".venv" / "bin" / "mirrorlidar"), "evaluate", "c2c", str(cmp_path), str(ref_path),
-               "-o", str(tmp / "ours_out")]
-        md = f"{MAX_DIST:g}"
-        N = {"ours": "ours: c2c_distances (exact)",
-             "ours_max": f"ours: c2c_distances, max distance {md} m",
-             "read": "ours: read the two PLY files (read_cloud), part of the command",
-             "tree": f"ours: KD-tree build over the {N_REF:,} reference points (spatially sorted), part of c2c_distances",
-             "cli": "ours: `mirrorlidar evaluate c2c` command (read PLY, write outputs)",
-             "cli_max": f"ours: `mirrorlidar evaluate c2c --max-distance {md}` command",
-             "o3d": "Open3D compute_point_cloud_distance (exact)",
-             "scipy": "SciPy cKDTree, defaults (balanced build, 1 worker; exact)",
-             "cc": "CloudCompare CLI -C2C_DIST, exact",
-             "cc_max": f"CloudCompare CLI -C2C_DIST -MAX_DIST {md}"}
-        out: dict[str, np.ndarray] = {}
+    ref, cmp_ = make()
+    ref_path, cmp_path = tmp / "ref.ply", tmp / "cmp.ply"
+    write_cloud(ref_path, ref)
+    write_cloud(cmp_path, cmp_)
+    cli = [str(ROOT / ".venv" / "bin" / "mirrorlidar"), "evaluate", "c2c", str(cmp_path), str(ref_path),
+           "-o", str(tmp / "ours_out")]
+    md = f"{MAX_DIST:g}"
+    N = {"ours": "ours: c2c_distances (exact)",
+         "ours_max": f"ours: c2c_distances, max distance {md} m",
+         "read": "ours: read the two PLY files (read_cloud), part of the command",
+         "tree": f"ours: KD-tree build over the {N_REF:,} reference points (spatially sorted), part of c2c_distances",
+         "cli": "ours: `mirrorlidar evaluate c2c` command (read PLY, write outputs)",
+         "cli_max": f"ours: `mirrorlidar evaluate c2c --max-distance-m {md}` command",
+         "o3d": "Open3D compute_point_cloud_distance (exact)",
+         "scipy": "SciPy cKDTree, defaults (balanced build, 1 worker; exact)",
+         "cc": "CloudCompare CLI -C2C_DIST, exact",
+         "cc_max": f"CloudCompare CLI -C2C_DIST -MAX_DIST {md}"}
+    out: dict[str, np.ndarray] = {}
 
-        def o3d_run():
-            a = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cmp_))
-            b = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(ref))
-            out["o3d"] = np.asarray(a.compute_point_cloud_distance(b))
+    def o3d_run():
+        a = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cmp_))
+        b = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(ref))
+        out["o3d"] = np.asarray(a.compute_point_cloud_distance(b))
 
-        def scipy_run():
-            out["scipy"] = cKDTree(ref).query(cmp_)[0]
+    def scipy_run():
+        out["scipy"] = cKDTree(ref).query(cmp_)[0]
 
-        fns = {N["ours"]: lambda: out.__setitem__("ours", c2c_distances(cmp_, ref, keep_points=False).distances),
-               N["ours_max"]: lambda: out.__setitem__("ours_max", c2c_distances(
-                   cmp_, ref, max_distance=MAX_DIST, keep_points=False).distances),
-               N["read"]: lambda: (read_cloud(cmp_path), read_cloud(ref_path)),
-               N["tree"]: lambda: reference_tree(ref),  # as c2c_distances builds it
-               N["cli"]: lambda: subprocess.run(cli, check=True, capture_output=True),
-               N["cli_max"]: lambda: subprocess.run(cli + ["--max-distance", str(MAX_DIST)], check=True,
-                                                   capture_output=True),
-               N["o3d"]: o3d_run,
-               N["scipy"]: scipy_run}
-        have_cc = bool(shutil.which("CloudCompare") and shutil.which("xvfb-run"))
-        cc_comp: dict[str, list[float]] = {"cc": [], "cc_max": []}
-        if have_cc:
-            def cc_fn(key, max_dist):
-                def run():
-                    w, c = cloudcompare(cmp_path, ref_path, tmp, max_dist, tag=key)
-                    if not np.isfinite(w):
-                        raise RuntimeError(f"CloudCompare gave no result within {CC_TIMEOUT:g} s")
-                    cc_comp[key].append(c)
-                return run
+    fns = {N["ours"]: lambda: out.__setitem__("ours", c2c_distances(cmp_, ref, keep_points=False).distances),
+           N["ours_max"]: lambda: out.__setitem__("ours_max", c2c_distances(
+               cmp_, ref, max_distance=MAX_DIST, keep_points=False).distances),
+           N["read"]: lambda: (read_cloud(cmp_path), read_cloud(ref_path)),
+           N["tree"]: lambda: reference_tree(ref),  # as c2c_distances builds it
+           N["cli"]: lambda: subprocess.run(cli, check=True, capture_output=True),
+           N["cli_max"]: lambda: subprocess.run(cli + ["--max-distance-m", str(MAX_DIST)], check=True,
+                                               capture_output=True),
+           N["o3d"]: o3d_run,
+           N["scipy"]: scipy_run}
+    have_cc = bool(shutil.which("CloudCompare") and shutil.which("xvfb-run"))
+    cc_comp: dict[str, list[float]] = {"cc": [], "cc_max": []}
+    if have_cc:
+        def cc_fn(key, max_dist):
+            def run():
+                w, c = cloudcompare(cmp_path, ref_path, tmp, max_dist, tag=key)
+                if not np.isfinite(w):
+                    raise RuntimeError(f"CloudCompare gave no result within {CC_TIMEOUT:g} s")
+                cc_comp[key].append(c)
+            return run
 
-            fns[N["cc"]] = cc_fn("cc", None)
-            fns[N["cc_max"]] = cc_fn("cc_max", MAX_DIST)
-        for k in skip:
-            fns.pop(N[k], None)
-        slow = {}
-        if have_cc and cc_exact_runs < runs and N["cc"] in fns:  # CC's exact run can take minutes: fewer of them
-            slow = {N["cc"]: fns.pop(N["cc"])}
-        st = interleave(fns, runs=runs, warmup=0)
-        if slow:
-            st.update(interleave(slow, runs=cc_exact_runs, warmup=0))
-        S = {k: st[v] for k, v in N.items() if v in st}
+        fns[N["cc"]] = cc_fn("cc", None)
+        fns[N["cc_max"]] = cc_fn("cc_max", MAX_DIST)
+    for k in skip:
+        fns.pop(N[k], None)
+    slow = {}
+    if have_cc and cc_exact_runs < runs and N["cc"] in fns:  # CC's exact run can take minutes: fewer of them
+        slow = {N["cc"]: fns.pop(N["cc"])}
+    st = interleave(fns, runs=runs, warmup=0)
+    if slow:
+        st.update(interleave(slow, runs=cc_exact_runs, warmup=0))
+    S = {k: st[v] for k, v in N.items() if v in st}
 
-        # ----- table: each row against ours of the same kind (in process / command, exact / max distance)
-        base_of = {"o3d": "ours", "scipy": "ours", "cc": "cli", "cc_max": "cli_max", "ours": "ours",
-                   "ours_max": "ours_max", "cli": "cli", "cli_max": "cli_max", "read": "cli", "tree": "ours"}
-        lines = ["| method | wall time median (min–max), runs | CPU s (median) | time / ours | note |",
-                 "|---|---|---|---|---|"]
-        for key, r in S.items():
-            note = ""
-            if key in cc_comp and cc_comp[key]:
-                note = f"its own compute time {np.median(cc_comp[key]):.2f} s (median)"
-            elif key in ("read", "tree"):
-                note = "in process"
-            b = S[base_of[key]]
-            rel = "1.00× (ours)" if key == base_of[key] else f"{r['median'] / b['median']:.2f}×"
-            if key in ("read", "tree"):
-                rel = f"{r['median'] / b['median']:.0%} of our {'command' if key == 'read' else 'exact call'}"
-            lines.append(f"| {N[key]} | {fmt_time(r)}, {r['runs']} | {r['cpu']:.2f} | {rel} | {note} |")
-        lines.append("")
-        lines.append(f"{title}. " + "'time / ours' divides by ours of the same kind: in-process peers by our exact in-process "
-                     "call, CloudCompare by our command with the same max distance; > 1 means ours is faster. "
-                     "CPU s include child processes (the commands, CloudCompare and its X server).")
-        targets = []
-        o3d_ratio = S["o3d"]["median"] / S["ours"]["median"]
-        diffs = [f"max |ours − {name}| = {np.abs(out['ours'] - out[k]).max():.1e} m"
-                 for k, name in (("o3d", "Open3D"), ("scipy", "SciPy")) if k in out]
-        agr = []
-        if have_cc:
-            agr = ["| max distance | mean ours | mean CloudCompare | std ours | std CloudCompare | max abs diff |",
-                   "|---|---|---|---|---|---|"]
-            worst = 0.0
-            for key, mdist in (("cc", None), ("cc_max", MAX_DIST)):
-                if key not in S:
-                    continue
-                cc = read_cloud(tmp / f"{key}_cmp.ply")
-                fkey = next(k for k in cc.fields if "C2C" in k or "dist" in k.lower())
-                ccd = np.asarray(cc.fields[fkey], dtype=float)
-                res = c2c_distances(cmp_, ref, max_distance=mdist, keep_points=False)
-                m1, s1 = res.statistics["mean"], res.statistics["std"]
-                worst = max(worst, abs(m1 - ccd.mean()), abs(s1 - ccd.std()))
-                agr.append(f"| {mdist if mdist else '—'} | {m1:.7f} | {ccd.mean():.7f} | {s1:.7f} | {ccd.std():.7f} | "
-                           f"{float(np.abs(res.distances - ccd).max()):.2e} |")
-            targets.append((7, "C2C mean and std equal CloudCompare's to 1e-5 m",
-                            f"largest difference {worst:.1e} m", worst <= 1e-5))
-            for key, label in (("cc", "exact"), ("cc_max", f"with max distance {md} m")):
-                if key not in S:
-                    targets.append((20, f"≥ 3× faster than the CloudCompare CLI, {label}", "not run this time "
-                                    "(--skip)", None))
-                    continue
-                ratio = S[key]["median"] / S[base_of[key]]["median"]
-                targets.append((7, f"≥ 3× faster than the CloudCompare CLI, {label} (our command vs its command)",
-                                f"{ratio:.2f}× (ours {S[base_of[key]]['median']:.2f} s, CloudCompare "
-                                f"{S[key]['median']:.2f} s)", ratio >= 3.0))
-        else:
-            targets.append((7, "≥ 3× faster than the CloudCompare CLI", "CloudCompare not installed here: "
-                            "not measured", False))
-        targets.append((7, "no slower than Open3D compute_point_cloud_distance (in process, exact)",
-                        f"Open3D takes {o3d_ratio:.2f}× our time", o3d_ratio >= 1.0))
-        behind = []
-        if have_cc:
-            for key, cli_key, ip_key, label in (("cc", "cli", "ours", "exact"),
-                                                ("cc_max", "cli_max", "ours_max", f"with --max-distance {md}")):
-                if key not in S:
-                    continue
-                ratio = S[key]["median"] / S[cli_key]["median"]
-                if ratio >= 3.0:
-                    continue
-                cmd, rd, dist = S[cli_key]["median"], S["read"]["median"], S[ip_key]["median"]
-                rest = max(cmd - rd - dist, 0.0)
-                tr = S["tree"]["median"]
-                parts = sorted([(rd, "reading the two PLY files"), (tr, "the KD-tree build over the reference"),
-                                (max(dist - tr, 0.0), "the nearest-neighbour queries"),
-                                (rest, "the rest (interpreter start-up, imports, writing json/parquet/figures)")],
-                               reverse=True)
-                speed = (f"our command is {ratio:.2f}× faster than CloudCompare's" if ratio >= 1 else
-                         f"CloudCompare's command is {1 / ratio:.2f}× faster than ours")
-                behind.append(
-                    f"c2c {label}: {speed} (target 3×). Of our command's {cmd:.2f} s, "
-                    + ", ".join(f"{name} {t:.2f} s" for t, name in parts)
-                    + f"; CloudCompare computes for {np.median(cc_comp[key]):.2f} s of its {S[key]['median']:.2f} s. "
-                    f"The largest share of ours is {parts[0][1].split(' (')[0]}, so that is what bounds the ratio."
-                    + ("" if key == "cc" or "cc" not in S else
-                       f" The max-distance option speeds our distances up {S['ours']['median'] / dist:.2f}× over "
-                       f"the exact ones, CloudCompare's {S['cc']['median'] / S['cc_max']['median']:.2f}×; the "
-                       f"KD-tree build ({tr:.2f} s) is paid in full either way."))
-        if o3d_ratio < 1.0:
-            behind.append(f"c2c exact, in process: Open3D is {1 / o3d_ratio:.2f}× faster than ours.")
-        body = (f"### Pair: {title}\n\nReference {N_REF:,} points, compared {N_CMP:,} points with {OUTLIER_SHARE:.0%} "
-                f"outliers. {runs} rounds, every method once per round"
-                + (f" (CloudCompare exact: {cc_exact_runs} runs after them)" if slow else "") + ".\n\n"
-                + "\n".join(lines) + "\n\nAgreement of the exact in-process peers with ours: " + "; ".join(diffs)
-                + ".\n\n" + ("Agreement with CloudCompare (its distances are float32):\n\n" + "\n".join(agr) + "\n\n"
-                             if agr else "CloudCompare is not installed here: its rows are not measured.\n\n")
-                )
-        targets = [(t[0], f"{pair}: {t[1]}", t[2], t[3]) for t in targets]
-        behind = [f"{pair}: {b}" for b in behind]
-        return body, targets, behind
+    # ----- table: each row against ours of the same kind (in process / command, exact / max distance)
+    base_of = {"o3d": "ours", "scipy": "ours", "cc": "cli", "cc_max": "cli_max", "ours": "ours",
+               "ours_max": "ours_max", "cli": "cli", "cli_max": "cli_max", "read": "cli", "tree": "ours"}
+    lines = ["| method | wall time median (min–max), runs | CPU s (median) | time / ours | note |",
+             "|---|---|---|---|---|"]
+    for key, r in S.items():
+        note = ""
+        if key in cc_comp and cc_comp[key]:
+            note = f"its own compute time {np.median(cc_comp[key]):.2f} s (median)"
+        elif key in ("read", "tree"):
+            note = "in process"
+        b = S[base_of[key]]
+        rel = "1.00× (ours)" if key == base_of[key] else f"{r['median'] / b['median']:.2f}×"
+        if key in ("read", "tree"):
+            rel = f"{r['median'] / b['median']:.0%} of our {'command' if key == 'read' else 'exact call'}"
+        lines.append(f"| {N[key]} | {fmt_time(r)}, {r['runs']} | {r['cpu']:.2f} | {rel} | {note} |")
+    lines.append("")
+    lines.append(f"{title}. " + "'time / ours' divides by ours of the same kind: in-process peers by our exact in-process "
+                 "call, CloudCompare by our command with the same max distance; > 1 means ours is faster. "
+                 "CPU s include child processes (the commands, CloudCompare and its X server).")
+    targets = []
+    o3d_ratio = S["o3d"]["median"] / S["ours"]["median"]
+    diffs = [f"max |ours − {name}| = {np.abs(out['ours'] - out[k]).max():.1e} m"
+             for k, name in (("o3d", "Open3D"), ("scipy", "SciPy")) if k in out]
+    agr = []
+    if have_cc:
+        agr = ["| max distance | mean ours | mean CloudCompare | std ours | std CloudCompare | max abs diff |",
+               "|---|---|---|---|---|---|"]
+        worst = 0.0
+        for key, mdist in (("cc", None), ("cc_max", MAX_DIST)):
+            if key not in S:
+                continue
+            cc = read_cloud(tmp / f"{key}_cmp.ply")
+            fkey = next(k for k in cc.fields if "C2C" in k or "dist" in k.lower())
+            ccd = np.asarray(cc.fields[fkey], dtype=float)
+            res = c2c_distances(cmp_, ref, max_distance=mdist, keep_points=False)
+            m1, s1 = res.statistics["mean"], res.statistics["std"]
+            worst = max(worst, abs(m1 - ccd.mean()), abs(s1 - ccd.std()))
+            agr.append(f"| {mdist if mdist else '—'} | {m1:.7f} | {ccd.mean():.7f} | {s1:.7f} | {ccd.std():.7f} | "
+                       f"{float(np.abs(res.distances - ccd).max()):.2e} |")
+        targets.append((7, "C2C mean and std equal CloudCompare's to 1e-5 m",
+                        f"largest difference {worst:.1e} m", worst <= 1e-5))
+        for key, label in (("cc", "exact"), ("cc_max", f"with max distance {md} m")):
+            if key not in S:
+                targets.append((20, f"≥ 3× faster than the CloudCompare CLI, {label}", "not run this time "
+                                "(--skip)", None))
+                continue
+            ratio = S[key]["median"] / S[base_of[key]]["median"]
+            targets.append((7, f"≥ 3× faster than the CloudCompare CLI, {label} (our command vs its command)",
+                            f"{ratio:.2f}× (ours {S[base_of[key]]['median']:.2f} s, CloudCompare "
+                            f"{S[key]['median']:.2f} s)", ratio >= 3.0))
+    else:
+        targets.append((7, "≥ 3× faster than the CloudCompare CLI", "CloudCompare not installed here: "
+                        "not measured", False))
+    targets.append((7, "no slower than Open3D compute_point_cloud_distance (in process, exact)",
+                    f"Open3D takes {o3d_ratio:.2f}× our time", o3d_ratio >= 1.0))
+    behind = []
+    if have_cc:
+        for key, cli_key, ip_key, label in (("cc", "cli", "ours", "exact"),
+                                            ("cc_max", "cli_max", "ours_max", f"with --max-distance-m {md}")):
+            if key not in S:
+                continue
+            ratio = S[key]["median"] / S[cli_key]["median"]
+            if ratio >= 3.0:
+                continue
+            cmd, rd, dist = S[cli_key]["median"], S["read"]["median"], S[ip_key]["median"]
+            rest = max(cmd - rd - dist, 0.0)
+            tr = S["tree"]["median"]
+            parts = sorted([(rd, "reading the two PLY files"), (tr, "the KD-tree build over the reference"),
+                            (max(dist - tr, 0.0), "the nearest-neighbour queries"),
+                            (rest, "the rest (interpreter start-up, imports, writing json/parquet/figures)")],
+                           reverse=True)
+            speed = (f"our command is {ratio:.2f}× faster than CloudCompare's" if ratio >= 1 else
+                     f"CloudCompare's command is {1 / ratio:.2f}× faster than ours")
+            behind.append(
+                f"c2c {label}: {speed} (target 3×). Of our command's {cmd:.2f} s, "
+                + ", ".join(f"{name} {t:.2f} s" for t, name in parts)
+                + f"; CloudCompare computes for {np.median(cc_comp[key]):.2f} s of its {S[key]['median']:.2f} s. "
+                f"The largest share of ours is {parts[0][1].split(' (')[0]}, so that is what bounds the ratio."
+                + ("" if key == "cc" or "cc" not in S else
+                   f" The max-distance option speeds our distances up {S['ours']['median'] / dist:.2f}× over "
+                   f"the exact ones, CloudCompare's {S['cc']['median'] / S['cc_max']['median']:.2f}×; the "
+                   f"KD-tree build ({tr:.2f} s) is paid in full either way."))
+    if o3d_ratio < 1.0:
+        behind.append(f"c2c exact, in process: Open3D is {1 / o3d_ratio:.2f}× faster than ours.")
+    body = (f"### Pair: {title}\n\nReference {N_REF:,} points, compared {N_CMP:,} points with {OUTLIER_SHARE:.0%} "
+            f"outliers. {runs} rounds, every method once per round"
+            + (f" (CloudCompare exact: {cc_exact_runs} runs after them)" if slow else "") + ".\n\n"
+            + "\n".join(lines) + "\n\nAgreement of the exact in-process peers with ours: " + "; ".join(diffs)
+            + ".\n\n" + ("Agreement with CloudCompare (its distances are float32):\n\n" + "\n".join(agr) + "\n\n"
+                         if agr else "CloudCompare is not installed here: its rows are not measured.\n\n")
+            )
+    targets = [(t[0], f"{pair}: {t[1]}", t[2], t[3]) for t in targets]
+    behind = [f"{pair}: {b}" for b in behind]
+    return body, targets, behind
 
 
 def main() -> None:
