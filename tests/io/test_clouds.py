@@ -469,3 +469,17 @@ def test_binary_pcd_and_ply_need_neither_pandas_nor_pyarrow(tmp_path):
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout
+
+
+def test_ascii_pcd_nan_rows_checked_by_line_after_blank_lines(tmp_path):
+    # only rows with a NaN are re-read to tell a literal "nan" from a short row; the row → line
+    # mapping must skip blank and whitespace-only lines as pandas does
+    head = "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 3\nHEIGHT 1\nPOINTS 3\nDATA ascii\n"
+    short = tmp_path / "short.pcd"
+    short.write_text(head + "1 2 3\n\n   \nnan nan nan\n4 5\n6 7 8\n")
+    with pytest.raises(InputError, match="short.pcd: line 14: expected 3 values, found 2"):
+        read_cloud(short, nonfinite="keep")
+    good = tmp_path / "good.pcd"
+    good.write_text(head + "1 2 3\n\n \t\r\nnan 5 nan\r\n4 5 6\n")
+    c = read_cloud(good, nonfinite="keep")
+    np.testing.assert_array_equal(c.xyz, [[1, 2, 3], [np.nan, 5, np.nan], [4, 5, 6]])

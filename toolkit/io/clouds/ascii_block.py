@@ -39,24 +39,44 @@ def parse_numeric_block(
         ok, df = False, None
     if ok:
         arr = df.to_numpy()
-        if not np.isnan(arr).any():
+        nan_rows = np.flatnonzero(np.isnan(arr).any(axis=1))
+        if not len(nan_rows):
             return arr
-        # pandas pads short rows with NaN: tell them from literal "nan" values below
+        # pandas pads short rows with NaN: only the rows with a NaN are told from literal "nan"
+        # values (PCL's invalid points), not every token of the file
+        line, start, end = _nonblank_lines(text)
+        for r in nan_rows:
+            _check_row(path, first_line + int(line[r]), text[start[r] : end[r]], ncols)
+        return arr
     count = 0
     for i, raw in enumerate(text.split(b"\n")):
-        toks = raw.split()
-        if not toks:
+        if not raw.split():
             continue
         if count == n:
             break
-        if len(toks) != ncols:
-            raise InputError(f"{path}: line {first_line + i}: expected {ncols} values, found {len(toks)}")
-        for t in toks:
-            if not is_float(t.decode("utf-8", "replace")):
-                raise InputError(
-                    f"{path}: line {first_line + i}: not a number ({t[:30].decode('utf-8', 'replace')!r})"
-                )
+        _check_row(path, first_line + i, raw, ncols)
         count += 1
-    if ok and count == n:
-        return arr
     raise InputError(f"{path}: truncated {what}: header says {n} rows, found {count}")
+
+
+def _check_row(path: Path, lineno: int, raw: bytes, ncols: int) -> None:
+    toks = raw.split()
+    if len(toks) != ncols:
+        raise InputError(f"{path}: line {lineno}: expected {ncols} values, found {len(toks)}")
+    for t in toks:
+        if not is_float(t.decode("utf-8", "replace")):
+            raise InputError(f"{path}: line {lineno}: not a number ({t[:30].decode('utf-8', 'replace')!r})")
+
+
+def _nonblank_lines(text: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(index, start, end) of the lines of `text` that hold a non-whitespace byte, in order."""
+    b = np.frombuffer(text, dtype=np.uint8)
+    newline = np.flatnonzero(b == 10)
+    start = np.r_[0, newline + 1]
+    end = np.r_[newline, len(b)]
+    solid = ~np.isin(b, np.frombuffer(b" \t\r\n\x0b\x0c", dtype=np.uint8))  # bytes.split()'s whitespace
+    keep = start < end  # empty lines: nothing to look at (and reduceat needs indices < len(b))
+    any_solid = np.zeros(len(start), dtype=bool)
+    any_solid[keep] = np.logical_or.reduceat(solid, start[keep])  # spans end in non-solid newlines
+    idx = np.flatnonzero(any_solid)
+    return idx, start[idx], end[idx]
