@@ -276,3 +276,19 @@ def test_dem_crs_conflict_and_no_overlap_are_errors(tmp_path):
                          "-o", tmp_path / "b"), "no point of the cloud")
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
     _no_leftovers(tmp_path)
+
+
+def test_the_runner_derives_the_inputs_once(tmp_path):
+    """input_files() reads the YAML of the map and calibrate stages: once per run, not per guard."""
+    calls = []
+
+    class _Counted(_Cfg):
+        def input_files(self) -> dict[str, Path]:
+            calls.append(1)
+            return {}
+
+    cfg = _Counted(output=tmp_path / "o")
+    execute(cfg, lambda tmp: _Res(cfg, {"count": 1}))
+    assert (tmp_path / "o" / "stage.json").is_file()
+    assert len(calls) == 1
+

@@ -148,11 +148,12 @@ class _Hasher(threading.Thread):
         return out
 
 
-def check_output_target(config: StageConfig) -> Path:
-    """The output as a path, checked against its kind and the inputs before anything runs."""
+def check_output_target(config: StageConfig, inputs: dict[str, Path] | None = None) -> Path:
+    """The output as a path, checked against its kind and the inputs (`config.input_files()`
+    unless given) before anything runs."""
     final = Path(config.output)  # type: ignore[arg-type]
     kind = config.output_kind()
-    inputs = config.input_files()
+    inputs = config.input_files() if inputs is None else inputs
     refuse_inputs([final], inputs)
     if kind == "file" and final.is_dir():
         raise InputError(f"{final}: is a folder; -o/--output must name a file here")
@@ -180,8 +181,8 @@ def execute(config: StageConfig, compute: Callable[[Path | None], R]) -> R:
         result = compute(None)
         _check_empty(config, result)
         return result
-    final = check_output_target(config)
-    inputs = config.input_files()
+    inputs = config.input_files()  # once: for the map and calibrate stages it reads their YAML
+    final = check_output_target(config, inputs)
     remove_stale(final)
     final.parent.mkdir(parents=True, exist_ok=True)
     tmpdir = Path(tempfile.mkdtemp(prefix=_tmp_prefix(final), dir=final.parent))
