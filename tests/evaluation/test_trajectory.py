@@ -168,3 +168,7 @@ def test_records_which_input_was_which(tmp_path):
     js = json.loads((tmp_path / "trajectory.json").read_text())
     assert (js["reference"], js["estimate"]) == ("/data/truth_tum.txt", "/run/traj.txt")
     assert js["alignment"] == js["alignment_requested"] == "se3" and js["warnings"] == []
+    # the top view's legend names both inputs (the estimate's entry was once added after the legend)
+    fig = res.plot_xy()
+    legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert legend == ["reference (truth_tum.txt)", "estimate (traj.txt)"]

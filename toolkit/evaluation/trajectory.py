@@ -111,10 +111,10 @@ class TrajectoryResult:
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
-        ax.legend(loc="best")
         est_name = self.settings.get("estimate")
         if est_name:
             ax.plot([], [], "o", color="#1f77b4", ms=3, label=f"estimate ({Path(est_name).name})")
+        ax.legend(loc="best")
         ax.set_title(f"aligned ({self.alignment}), APE rmse {self.ape.statistics['rmse']:.3f} {self.ape.unit}")
         return fig
 
