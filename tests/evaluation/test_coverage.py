@@ -156,9 +156,11 @@ def test_resolution_checked_against_memory_before_allocation():
     tracemalloc.stop()
     assert peak < 200e6  # bytes (NumPy reports its buffers to tracemalloc): nothing grid-sized was allocated
     # the number of cells predicted is the number built
-    for fov in (LIVOX_MID40, MIRROR_RIG):
+    for fov, shape in ((LIVOX_MID40, (78, 78)), (MIRROR_RIG, (720, 73))):
         g = CellGrid(fov, math.radians(0.5))
         assert g.inside.size == CellGrid.cells_needed(fov, math.radians(0.5))
+        # 2·ceil(2 sin(19.2°/2) / 0.5°) square; ceil(360° / 0.5°) × ceil((sin 3.9° + sin 34.5°) / 0.5°)
+        assert g.shape == shape
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(InputError, match="positive finite"):
             CellGrid(VLP16, math.radians(bad))

@@ -119,29 +119,35 @@ class CellGrid:
                 f"(~{cells * _BYTES_PER_CELL / 2**30:.1f} GiB) for the {fov.describe().split(' about')[0]} field of "
                 f"view; the limit is {MAX_GRID_CELLS:,} cells (~{MAX_GRID_CELLS * _BYTES_PER_CELL / 2**30:.1f} GiB): "
                 f"use a resolution of at least {math.degrees(resolution) * math.sqrt(cells / MAX_GRID_CELLS):.3g}°")
+        self.shape = self.grid_shape(fov, resolution)
         if fov.kind == "cone":
             r_max = 2 * math.sin(fov.half_angle / 2)  # Lambert azimuthal radius of the rim
-            self.n = int(math.ceil(r_max / resolution))
-            self.shape = (2 * self.n, 2 * self.n)
+            self.n = self.shape[0] // 2
             c = (np.arange(2 * self.n) - self.n + 0.5) * resolution
             X, Y = np.meshgrid(c, c, indexing="ij")
             self.inside = np.hypot(X, Y) <= r_max
         else:
-            self.n_az = int(math.ceil(2 * math.pi / resolution))
+            self.n_az, self.n_s = self.shape
             self.s_lo, self.s_hi = math.sin(fov.el_min), math.sin(fov.el_max)
-            self.n_s = int(math.ceil((self.s_hi - self.s_lo) / resolution))
-            self.shape = (self.n_az, self.n_s)
             s_c = self.s_lo + (np.arange(self.n_s) + 0.5) * (self.s_hi - self.s_lo) / self.n_s
             self.inside = np.broadcast_to((s_c >= self.s_lo) & (s_c <= self.s_hi), self.shape).copy()
         self.n_cells = int(self.inside.sum())
 
     @staticmethod
-    def cells_needed(fov: FieldOfView, resolution: float) -> float:
-        """Cells of the grid a `resolution` (radians) asks for, before any is allocated."""
+    def grid_shape(fov: FieldOfView, resolution: float) -> tuple[int, int]:
+        """Shape of the cell grid at `resolution` (radians): a square of Lambert azimuthal cells
+        around a cone's rim, or azimuth × sin(elevation) cells of a band."""
         if fov.kind == "cone":
-            return (2 * math.ceil(2 * math.sin(fov.half_angle / 2) / resolution)) ** 2
-        return math.ceil(2 * math.pi / resolution) * math.ceil((math.sin(fov.el_max) - math.sin(fov.el_min))
-                                                               / resolution)
+            n = int(math.ceil(2 * math.sin(fov.half_angle / 2) / resolution))  # rim radius / resolution
+            return (2 * n, 2 * n)
+        return (int(math.ceil(2 * math.pi / resolution)),
+                int(math.ceil((math.sin(fov.el_max) - math.sin(fov.el_min)) / resolution)))
+
+    @staticmethod
+    def cells_needed(fov: FieldOfView, resolution: float) -> int:
+        """Cells of the grid a `resolution` (radians) asks for, before any is allocated."""
+        rows, cols = CellGrid.grid_shape(fov, resolution)
+        return rows * cols
 
     @property
     def cell_solid_angle(self) -> float:
