@@ -184,7 +184,7 @@ class PlanesResult:
         head = ["Planar feature", "μ_ref", "σ_ref", "μ_sys", "σ_sys", "n_ref", "n_sys", "Distance to observation"]
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for r in self.rows():
-            lines.append("| " + " | ".join(_md_escape(c) for c in _pretty(r, self)) + " |")
+            lines.append("| " + " | ".join(_md_escape(c) for c in _pretty(r)) + " |")
         lines += ["", _md_escape(self.note())]
         return "\n".join(lines) + "\n"
 
@@ -194,7 +194,7 @@ class PlanesResult:
                 r"$n_{ref}$", r"$n_{sys}$", r"Distance"]
         lines = [r"\begin{tabular}{lrrrrrrr}", r"\hline", " & ".join(head) + r" \\", r"\hline"]
         for r in self.rows():
-            lines.append(" & ".join(_latex_escape(c) for c in _pretty(r, self)) + r" \\")
+            lines.append(" & ".join(_latex_escape(c) for c in _pretty(r)) + r" \\")
         lines += [r"\hline", r"\multicolumn{8}{p{0.9\linewidth}}{\footnotesize " + _latex_escape(self.note())
                   + r"} \\", r"\end{tabular}"]
         return "\n".join(lines) + "\n"
@@ -206,7 +206,7 @@ class PlanesResult:
         lines = ['<table class="planes">', "<thead><tr>" + "".join(f"<th>{h}</th>" for h in head) + "</tr></thead>",
                  "<tbody>"]
         for r in self.rows():
-            lines.append("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in _pretty(r, self)) + "</tr>")
+            lines.append("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in _pretty(r)) + "</tr>")
         lines += ["</tbody>", f"<caption>{html.escape(self.note())}</caption>", "</table>"]
         return "\n".join(lines) + "\n"
 
@@ -464,8 +464,8 @@ def _latex_escape(text: str) -> str:
     return "".join(_LATEX_SPECIAL.get(ch, ch) for ch in text.replace("\n", " "))
 
 
-def _pretty(r: dict, res: PlanesResult | None = None) -> list[str]:
-    flag = " *" if res is not None and r.get("few_points") else ""
+def _pretty(r: dict) -> list[str]:
+    flag = " *" if r.get("few_points") else ""
     return [str(r["feature"]) + flag, _len(r["mu_ref_m"], "mm"), _len(r["sigma_ref_m"], "mm"), _len(r["mu_sys_m"], "cm"),
             _len(r["sigma_sys_m"], "cm"), str(r["n_ref"]), str(r["n_sys"]),
             "—" if not np.isfinite(r["distance_m"]) else f"{r['distance_m']:.0f} m"]
