@@ -55,11 +55,5 @@ def histogram_figure(values: np.ndarray, xlabel: str, title: str, bins: int = 10
 
 
 def close(fig) -> None:
-    """Release a figure made by :func:`new_figure` (or by pyplot, if a caller made one there)."""
-    import sys
-
-    pyplot = sys.modules.get("matplotlib.pyplot")  # only if someone already imported it
-    if pyplot is not None and getattr(fig.canvas, "manager", None) is not None:  # a pyplot figure
-        pyplot.close(fig)
-    else:
-        fig.clear()
+    """Release a figure made by :func:`new_figure` (no pyplot state to clear: the tree makes none)."""
+    fig.clear()
