@@ -73,8 +73,13 @@ def simulate_als(scene, cfg: DemDatasetConfig, rng: np.random.Generator) -> tupl
     ok = np.isfinite(dist)
     P = origin[ok] + d[ok] * dist[ok, None]
     P += rng.normal(0.0, 1.0, P.shape) * np.array([0.1, 0.1, cfg.als_sigma_z_m])
-    cls = np.select([label[ok] == GROUND, label[ok] == BUILDING, label[ok] == VEGETATION], [2, 6, 5], 1)
-    return P, cls.astype(np.uint8)
+    return P, asprs_classes(label[ok], label[ok] == GROUND)
+
+
+def asprs_classes(label: np.ndarray, ground: np.ndarray) -> np.ndarray:
+    """ASPRS classes (uint8) of points from the scene labels of their surfaces: 2 ground where
+    `ground`, 6 building, 5 vegetation, 1 unclassified."""
+    return np.select([ground, label == BUILDING, label == VEGETATION], [2, 6, 5], 1).astype(np.uint8)
 
 
 #: a point on a ground-labelled surface but farther than this from the bare earth is not ground
@@ -90,8 +95,7 @@ def classify_from_mesh(scene, points: np.ndarray, seed: int = 0) -> np.ndarray:
     down = np.tile([0.0, 0.0, -1.0], (len(points), 1))
     _, _, _, label = scene.cast(origin, down)
     near = np.abs(points[:, 2] - terrain_height(points[:, 0], points[:, 1], seed)) < GROUND_TOLERANCE_M
-    cls = np.select([(label == GROUND) & near, label == BUILDING, label == VEGETATION], [2, 6, 5], 1)
-    return cls.astype(np.uint8)
+    return asprs_classes(label, (label == GROUND) & near)
 
 
 #: LAS header creation date written into the simulated files, so the same seed gives the same bytes
