@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from cli._stage import deprecated_alias
+from cli._stage import output_option
 from toolkit.errors import InputError
 
 
@@ -19,18 +19,15 @@ def stages():
 
 
 @click.command(name="reproduce")
-@click.option("-o", "--output", "output", type=click.Path(file_okay=False), default=None,
-              help="Folder for the stages' artefacts, report.html and report.pdf [default reports_out].")
-@deprecated_alias("--out", "-o/--output", "output", type=click.Path(file_okay=False))
+@output_option("Folder for the stages' artefacts, report.html and report.pdf", dest="output", required=False,
+               default="reports_out")
 @click.option("--data", "data", type=click.Path(file_okay=False), default=None,
               help="Dataset folder (default: sample_data/, or a freshly simulated set when it is empty).")
 @click.option("--simulate", is_flag=True, help="Simulate a fresh dataset into OUT/data instead of sample_data/.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of a freshly simulated dataset.")
 @click.option("--quick", is_flag=True, help="Shorter simulated runs (for smoke tests).")
 @click.option("--no-pdf", is_flag=True, help="Write the HTML only.")
-@click.pass_context
-def command(ctx: click.Context, output: str | None, data: str | None, simulate: bool, seed: int, quick: bool,
-            no_pdf: bool) -> None:
+def command(output: str, data: str | None, simulate: bool, seed: int, quick: bool, no_pdf: bool) -> None:
     """Reproduce the paper's tables and figures: run every stage, then build the report.
 
     Each output folder gets the stage.json whose command remakes it. Steps whose inputs are
@@ -40,7 +37,6 @@ def command(ctx: click.Context, output: str | None, data: str | None, simulate: 
     """
     from reports.reproduce import failures, reproduce
 
-    output = output or ctx.meta.get("deprecated_values", {}).get("output") or "reports_out"
     if data is not None and not Path(data).is_dir():
         raise InputError(f"--data {data}: no such folder")
     if data is not None and simulate:

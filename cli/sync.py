@@ -61,7 +61,7 @@ def command(capture, encoder, livox_port, encoder_port, by, compression, lvx_sta
     from toolkit.sync.health import health_rows
 
     sync = nested_values(sync_options, PREFIX, OPTION_NAMES)
-    if allow_empty and "allow_empty" in SyncConfig.model_fields:  # the synchroniser's own empty-result check
+    if allow_empty:  # the synchroniser's own empty-result check (SyncConfig.allow_empty) too
         sync["allow_empty"] = True
     values = {"capture": capture, "encoder": encoder, "sync": sync or None, "livox_port": livox_port,
               "encoder_port": encoder_port, "by": by, "compression": compression, "lvx_start_s": lvx_start_s,

@@ -131,3 +131,24 @@ def test_evo_trajectory_options(tmp_path):
 def test_zero_length_waypoint_segment_is_refused(tmp_path):
     code, lines = _err(["simulate", "mapping", "--waypoints", "1,1;1,1", "-o", tmp_path / "m"])
     assert code == 2 and len(lines) == 1 and "zero length" in lines[0], lines
+
+
+@pytest.mark.parametrize("args, expected, note", [([], "reports_out", False), (["-o", "e"], "e", False),
+                                                  (["--out", "d"], "d", True)])
+def test_reproduce_output_default_and_deprecated_out(monkeypatch, args, expected, note):
+    import types
+
+    import reports.reproduce
+
+    seen = {}
+
+    def fake(out, **kwargs):
+        seen["out"] = out
+        return {"total_seconds": 0.0, "stages": []}, types.SimpleNamespace(sections=[], not_run=[], html="r.html",
+                                                                           pdf=None)
+
+    monkeypatch.setattr(reports.reproduce, "reproduce", fake)
+    res = CliRunner().invoke(app, ["reproduce", *args])
+    assert res.exit_code == 0, res.output
+    assert seen["out"] == expected
+    assert ("deprecated" in res.output) == note

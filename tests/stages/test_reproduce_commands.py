@@ -16,8 +16,6 @@ from click.testing import CliRunner
 from cli.main import app
 from reports.reproduce import REPO_ROOT, reproduce
 
-pytestmark = pytest.mark.slow  # runs reproduce on the bundled data, then every recorded command (~2 min)
-
 SAMPLE = REPO_ROOT / "sample_data"
 #: The module runs reproduce once (~2.5 min on 2 busy cores) and every recorded command again.
 pytestmark = pytest.mark.slow

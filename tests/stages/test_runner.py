@@ -292,3 +292,19 @@ def test_the_runner_derives_the_inputs_once(tmp_path):
     assert (tmp_path / "o" / "stage.json").is_file()
     assert len(calls) == 1
 
+
+@pytest.mark.parametrize("name", ["calib.json", "calib_dir"])
+def test_calibrate_result_loads_back_with_its_statistics(tmp_path, calib, name):
+    from toolkit.io.calibration_file import load_calibration
+    from toolkit.stages.calibrate import CalibrateConfig, CalibrateResult
+
+    c = load_calibration(calib)
+    stats = {"model": "physical", "models": {"physical": {"rms_m": 0.004, "n_correspondences": 10, "iterations": 3,
+                                                          "converged": True, "validation_rms_m": 0.005}}}
+    out = tmp_path / "out" / name
+    cfg = CalibrateConfig(calibration_config=tmp_path / "calib.yaml", output=out)
+    execute(cfg, lambda tmp: CalibrateResult(cfg, stats, {"physical": c}))
+    back = CalibrateResult.load(out)
+    assert back.statistics == stats and back.model == "physical"
+    assert back.calibration.model_dump() == c.model_dump()
+    assert back.config.model_dump() == cfg.model_dump()

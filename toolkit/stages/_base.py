@@ -75,9 +75,6 @@ class StageConfig(BaseModel):
             if isinstance(v, (list, tuple)):
                 for i, p in enumerate(v):
                     out[f"{name}[{i}]"] = Path(p)
-            elif isinstance(v, Mapping):
-                for k, p in v.items():
-                    out[f"{name}[{k}]"] = Path(p)
             else:
                 out[name] = Path(v)
         return out
@@ -142,8 +139,6 @@ def _resolve(v: Any, base: Path) -> Any:
         return str(base / v) if not os.path.isabs(v) else v
     if isinstance(v, list):
         return [_resolve(x, base) for x in v]
-    if isinstance(v, dict):
-        return {k: _resolve(x, base) for k, x in v.items()}
     return v
 
 

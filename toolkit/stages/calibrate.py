@@ -12,7 +12,6 @@ every station's projected points against the TLS cloud (``residuals_<model>.parq
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -157,12 +156,9 @@ class CalibrateResult(StageResult):
     def _load(cls, path: Path, config: StageConfig) -> CalibrateResult:
         from toolkit.io.calibration_file import load_calibration
 
-        files = {json.loads(p.read_text(encoding="utf-8")).get("model"): p
-                 for p in ([path] if path.is_file() else sorted(path.glob("calib_*.json")))}
-        calibs = {m: load_calibration(p) for m, p in files.items()}
-        record = json.loads((path / "stage.json" if path.is_dir() else path.with_name(f"{path.stem}.stage.json"))
-                            .read_text(encoding="utf-8"))
-        return cls(config, record["statistics"], calibs)  # type: ignore[arg-type]
+        files = [path] if path.is_file() else sorted(path.glob("calib_*.json"))
+        calibs = {c.model: c for c in map(load_calibration, files)}
+        return cls(config, {}, calibs)  # type: ignore[arg-type]  # load() fills the statistics from stage.json
 
 
 def station_residuals(config, calib, gt=None):

@@ -94,15 +94,9 @@ class ProjectResult(StageResult):
     def save(self, path) -> list[Path]:
         from toolkit.io.clouds import write_cloud
 
-        cols = dict(self.xyz_fields())
-        xyz = cols.pop("_xyz")
-        write_cloud(path, xyz, cols)
+        fields = {k: v for k, v in (self.columns or {}).items() if k not in ("x", "y", "z")}
+        write_cloud(path, self.xyz, fields)
         return [Path(path)]
-
-    def xyz_fields(self) -> dict[str, np.ndarray]:
-        cols = {k: v for k, v in (self.columns or {}).items() if k not in ("x", "y", "z")}
-        cols["_xyz"] = self.xyz
-        return cols
 
     @classmethod
     def _load(cls, path: Path, config: StageConfig) -> ProjectResult:

@@ -90,7 +90,7 @@ def run_trajectory(config: TrajectoryConfig) -> TrajectoryStageResult:
                                   rpe_delta=config.delta, rpe_unit=config.delta_unit,
                                   rpe_all_pairs=config.all_pairs, reference_name=str(ref), estimate_name=str(est))
         result = TrajectoryStageResult(config, res.summary(), res)
-        result.warnings += list(res.summary().get("warnings", []) or [])
+        result.warnings += list(res.warnings)
         return result
 
     return execute(config, compute)
