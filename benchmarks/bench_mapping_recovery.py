@@ -22,18 +22,15 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "mapping"))
 
 from benchmarks._common import write_results  # noqa: E402
 from toolkit.evaluation.trajectory import ape_rmse_interpolated as ape  # noqa: E402
-from toolkit.geometry.trajectory import Trajectory  # noqa: E402
 
 IMM = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "imm"
 
 
 def fast_turns(rays: int) -> dict:
-    from test_recovery import plain_kiss_icp
-
+    from toolkit.mapping.kiss import kiss_icp_odometry
     from toolkit.mapping.recovery import RecoveryOptions, checked_odometry
     from toolkit.sim.mapping_dataset import fast_turn_sequence
 
@@ -42,11 +39,12 @@ def fast_turns(rays: int) -> dict:
     res = checked_odometry(zip(seq.scans, seq.times, strict=True), RecoveryOptions(), initial_pose=seq.truth.poses[0])
     t_checked = time.perf_counter() - t0
     t0 = time.perf_counter()
-    kiss = plain_kiss_icp(seq.scans, seq.truth.poses[0], RecoveryOptions().voxel_m)
+    kiss = kiss_icp_odometry(((s, np.full(len(s), t)) for s, t in zip(seq.scans, seq.times, strict=True)),
+                             voxel_size=RecoveryOptions().voxel_m, deskew=False, initial_pose=seq.truth.poses[0])
     t_kiss = time.perf_counter() - t0
     length = float(np.sum(np.linalg.norm(np.diff(seq.truth.poses[:, :3, 3], axis=0), axis=1)))
     return {"n": len(seq.scans), "length_m": length, "ape_checked": ape(res.trajectory, seq.truth),
-            "ape_kiss": ape(Trajectory(seq.times, kiss), seq.truth), "t_checked": t_checked, "t_kiss": t_kiss,
+            "ape_kiss": ape(kiss, seq.truth), "t_checked": t_checked, "t_kiss": t_kiss,
             "summary": res.summary(), "recovered": res.recovered}
 
 

@@ -44,5 +44,13 @@ def test_livox_custom_joined_per_period(tmp_path):
     sizes = [len(p) for p, _ in b]
     assert sum(sizes) <= m * per and all(s >= 3 * per for s in sizes)
     assert np.all(np.diff(b.times) > 0.25)
+    # a scan closes with the message that reaches 0.3 s after its first point (four 0.1 s
+    # messages here), timed at its last point; the last two messages do not fill a scan
+    assert sizes == [4 * per, 4 * per]
+    np.testing.assert_allclose(b.times, [5.399, 5.799], atol=1e-6)
+    got, t, inten = b.read(1)
+    np.testing.assert_allclose(got, xyz[4 * per:8 * per], atol=1e-5)
+    np.testing.assert_array_equal(inten, np.arange(4 * per, 8 * per) % 255)
+    assert t == b.times[1]
     with pytest.raises(InputError, match="scan-period"):
         BagScans(path, scan_period_s=-1)

@@ -9,6 +9,7 @@ import pytest
 
 from toolkit.evaluation.trajectory import ape_rmse_interpolated as ape
 from toolkit.geometry.trajectory import Trajectory
+from toolkit.mapping.kiss import kiss_icp_odometry
 from toolkit.mapping.recovery import OdometryResult, RecoveryOptions, checked_odometry
 
 
@@ -19,26 +20,11 @@ def fast_turns(npp_scene):
     return fast_turn_sequence(seed=0, n_rays=30_000, scene=npp_scene)
 
 
-def plain_kiss_icp(scans, initial_pose: np.ndarray, voxel_m: float) -> np.ndarray:
-    """KISS-ICP alone (constant-velocity prediction, no judgement), poses world←sensor."""
-    import os
-    import tempfile
-
-    from kiss_icp.config import load_config
-    from kiss_icp.kiss_icp import KissICP
-
-    fd, path = tempfile.mkstemp(suffix=".yaml")
-    with os.fdopen(fd, "w") as fh:
-        fh.write(f"data:\n  deskew: false\n  max_range: 60.0\n  min_range: 1.0\nmapping:\n  voxel_size: {voxel_m}\n")
-    try:
-        odo = KissICP(load_config(path))
-    finally:
-        os.unlink(path)
-    poses = []
-    for s in scans:
-        odo.register_frame(np.asarray(s, dtype=np.float64), np.zeros(len(s)))
-        poses.append(odo.last_pose.copy())
-    return np.einsum("ij,njk->nik", initial_pose, np.stack(poses))
+def plain_kiss_icp(seq) -> Trajectory:
+    """KISS-ICP alone (constant-velocity prediction, no judgement, no deskew: whole scans at one
+    instant) with the checked odometry's voxel size, poses world←sensor from the first truth pose."""
+    return kiss_icp_odometry(((s, np.full(len(s), t)) for s, t in zip(seq.scans, seq.times, strict=True)),
+                             voxel_size=RecoveryOptions().voxel_m, deskew=False, initial_pose=seq.truth.poses[0])
 
 
 @pytest.mark.slow
@@ -55,7 +41,8 @@ def test_recovery_tracks_fast_turns_where_kiss_icp_is_lost(fast_turns):
     # that the prediction happens to bridge registers without one, which is not a failure)
     turned = np.flatnonzero(steps >= 30.0) + 1
     assert len(set(turned) & set(res.recovered)) >= len(turned) / 2
-    kiss = Trajectory(seq.times, plain_kiss_icp(seq.scans, seq.truth.poses[0], RecoveryOptions().voxel_m))
+    kiss = plain_kiss_icp(seq)
+    np.testing.assert_array_equal(kiss.t, seq.times)  # one pose per scan
     ape_kiss = ape(kiss, seq.truth)
     assert ape_kiss > 10 * ape_checked and ape_kiss > 1.0  # KISS-ICP alone loses track
     assert "0 failed" in res.summary()

@@ -15,7 +15,7 @@ from toolkit.geometry.trajectory import Trajectory
 
 @pytest.fixture(scope="module")
 def scan_folder(tmp_path_factory, npp_scene):
-    """The first 24 scans of the fast-turn loop (a zig-zag of 45° turns) as a PCD folder."""
+    """The first 30 scans of the fast-turn loop (a zig-zag of 45° turns) as a PCD folder."""
     from toolkit.sim.mapping_dataset import ScanSequence, fast_turn_sequence, write_scan_folder
 
     seq = fast_turn_sequence(seed=5, n_rays=15_000, scene=npp_scene)
@@ -64,7 +64,7 @@ def test_map_scan_folder_errors(tmp_path):
     res = CliRunner().invoke(app, ["map", "--scans", str(tmp_path / "none"), "-o", str(tmp_path / "o")])
     assert res.exit_code == 2 and "scan folder not found" in res.output
     res = CliRunner().invoke(app, ["map", "--scans", str(tmp_path), "--scan-period", "0", "-o", str(tmp_path / "o")])
-    assert res.exit_code == 2 and "scan" in res.output.lower()
+    assert res.exit_code == 2 and "--scan-period-s" in res.output and "greater than 0" in res.output
 
 
 # --------------------------------------------------------------------------- the real IMM scans

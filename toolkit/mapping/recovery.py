@@ -39,6 +39,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from toolkit.geometry.trajectory import Trajectory
+from toolkit.mapping.ndt import _angle_deg
 
 log = logging.getLogger(__name__)
 
@@ -153,10 +154,6 @@ def _ranges(ix: list[int]) -> str:
     if start is not None:
         out.append(f"{start}" if start == prev else f"{start}-{prev}")
     return ", ".join(out)
-
-
-def _angle_deg(T: np.ndarray) -> float:
-    return float(np.degrees(np.linalg.norm(Rotation.from_matrix(T[:3, :3]).as_rotvec())))
 
 
 def _yaw(T: np.ndarray, deg: float) -> np.ndarray:

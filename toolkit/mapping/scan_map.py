@@ -111,15 +111,3 @@ def pairwise_corrections(clouds: Sequence, poses: np.ndarray, pairs: Sequence[tu
         c = np.linalg.inv(init) @ T
         out.append((np.linalg.norm(c[:3, 3]), np.degrees(Rotation.from_matrix(c[:3, :3]).magnitude())))
     return np.asarray(out, dtype=np.float64).reshape(-1, 2)
-
-
-def overlapping_pairs(poses: np.ndarray, radius_m: float = 10.0, max_index_gap: int | None = None
-                      ) -> list[tuple[int, int]]:
-    """Pairs (i, j), i < j, of scans whose positions are within `radius_m`."""
-    from scipy.spatial import cKDTree
-
-    p = poses[:, :3, 3]
-    pairs = sorted(cKDTree(p).query_pairs(radius_m))
-    if max_index_gap is not None:
-        pairs = [(i, j) for i, j in pairs if j - i <= max_index_gap]
-    return pairs

@@ -24,6 +24,9 @@ from toolkit.stages._runner import execute
 
 log = logging.getLogger(__name__)
 
+#: The file paths of the mapping YAML, by section: resolved against the YAML, the stage's inputs.
+PATH_FIELDS = (("lidar", ("points", "calibration", "pcap", "time_offset_file")), ("trajectory", ("csv", "bag")))
+
 
 def load_config(path: str | Path):
     """Read and validate the mapping YAML; paths are resolved relative to it and must exist."""
@@ -45,7 +48,7 @@ def load_config(path: str | Path):
     def resolve(v: str | None) -> str | None:
         return None if v is None else str((base / v).resolve())
 
-    for sec, names in (("lidar", ("points", "calibration", "pcap", "time_offset_file")), ("trajectory", ("csv", "bag"))):
+    for sec, names in PATH_FIELDS:
         obj = getattr(cfg, sec)
         for n in names:
             v = resolve(getattr(obj, n))
@@ -180,8 +183,7 @@ class MapStageConfig(StageConfig):
             cfg = load_config(self.map_config)
         except InputError:
             return out
-        for sec, names in (("lidar", ("points", "calibration", "pcap", "time_offset_file")),
-                           ("trajectory", ("csv", "bag"))):
+        for sec, names in PATH_FIELDS:
             for n in names:
                 v = getattr(getattr(cfg, sec), n)
                 if v is not None:
@@ -439,7 +441,7 @@ def build_scans(config: ScanMapStageConfig, progress=None) -> ScanMapResult:
     odo_opts = RecoveryOptions(voxel_m=config.odometry_voxel_m, min_range_m=config.min_range_m,
                                max_range_m=config.max_range_m)
     try:
-        res = map_scans(_CachedFrames(folder), priors, scan_mapping_options(map_voxel_m=config.map_voxel_m),
+        res = map_scans(_Frames(folder), priors, scan_mapping_options(map_voxel_m=config.map_voxel_m),
                         odo_opts, progress=progress)
     except ValueError as exc:
         raise InputError(f"{source}: {exc}") from None
@@ -467,21 +469,18 @@ def build_scans(config: ScanMapStageConfig, progress=None) -> ScanMapResult:
     return out
 
 
-class _CachedFrames:
-    """Scans of a folder as (points, t, intensity), the last one kept (odometry and node
-    building each read every scan once, in order, so at most one scan is held here)."""
+class _Frames:
+    """A scan folder or bag as `map_scans` frames: ``frames[k] -> (points, t, intensity)``, read
+    when asked (the odometry and the node building each read every scan once, in order)."""
 
-    def __init__(self, folder) -> None:
-        self.folder = folder
-        self._last: tuple[int, tuple] | None = None
+    def __init__(self, scans) -> None:
+        self.scans = scans
 
     def __len__(self) -> int:
-        return len(self.folder)
+        return len(self.scans)
 
     def __getitem__(self, k: int):
-        if self._last is None or self._last[0] != k:
-            self._last = (k, self.folder.read(k))
-        return self._last[1]
+        return self.scans.read(k)
 
 
 def run_scan_map(config: ScanMapStageConfig, progress=None) -> ScanMapResult:
