@@ -17,7 +17,15 @@ from pathlib import Path
 
 from reports import html as H
 from reports.manifest import build_manifest
-from reports.provenance import Provenance, dataset_provenance, from_manifest, merge, of_paths, read_manifest
+from reports.provenance import (
+    Provenance,
+    dataset_provenance,
+    from_manifest,
+    merge,
+    of_paths,
+    read_manifest,
+    recorded_inputs,
+)
 from reports.sections import FIGURE_DIR, STAGE_JSON, ArtefactError, Context, Section, read_json, registry
 from reports.view3d import plotly_script
 from toolkit.io.atomic import atomic_path, write_json_atomic, write_text_atomic
@@ -85,29 +93,24 @@ def run_provenance(run_dir: Path, run_log: dict, ctx: Context) -> Provenance:
     for d in [conf.get("data"), *(conf.get("simulated_supplements") or [])]:
         if isinstance(d, str) and here(d).is_dir():
             parts.append(dataset_provenance(here(d)))
-    inputs = [here(p) for p in run_log.get("inputs") or [] if isinstance(p, str)]
+    inputs = list(ctx.run_inputs)
     for rec in ctx.find(name=STAGE_JSON) + ctx.find(suffix="." + STAGE_JSON):
         try:
-            d = read_json(rec)
+            inputs += recorded_inputs(read_json(rec)).values()
         except (ArtefactError, ValueError, OSError):
             continue
-        for e in (d.get("inputs") or {}).values() if isinstance(d, dict) else []:
-            if isinstance(e, dict) and isinstance(e.get("path"), str):
-                inputs.append(Path(e["path"]))
     if inputs and not parts:
         parts.append(of_paths(inputs))
     for m in ctx.find(suffix="manifest.json"):
-        if m.name != MANIFEST and read_manifest(m) is not None:
-            parts.append(from_manifest(m))
+        d = read_manifest(m) if m.name != MANIFEST else None
+        if d is not None:
+            parts.append(from_manifest(m, d))
     return merge(parts)
 
 
 def _label_section(sec: Section) -> None:
     """Say on the section's figures what data they show (every caption, the alt text too)."""
-    if sec.provenance is None or sec.provenance.origin == "unknown":
-        tag = "data of unrecorded origin"
-    else:
-        tag = sec.provenance.short()
+    tag = sec.provenance.short()  # set by build_report before; "data of unrecorded origin" when unknown
     sec.html = sec.html.replace("<figcaption>", f'<figcaption><span class="prov">[{H.esc(tag)}]</span> ')
 
 

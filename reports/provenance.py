@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 MANIFEST = "manifest.json"
@@ -34,7 +34,6 @@ class Provenance:
     seeds: tuple[int, ...] = ()
     kinds: tuple[str, ...] = ()
     generator: str | None = None
-    parameters: dict = field(default_factory=dict, compare=False)
     unrecorded: int = 0  # inputs beside these whose origin no manifest records
 
     @property
@@ -104,8 +103,7 @@ def from_manifest(path: str | os.PathLike, d: dict | None = None) -> Provenance:
     kind = d.get("kind")
     if d.get("origin") == "simulated" or (isinstance(gen, str) and gen.startswith(SIMULATORS)):
         return Provenance("simulated", (str(path),), (seed,) if isinstance(seed, int) else (),
-                          (kind,) if isinstance(kind, str) else (), gen if isinstance(gen, str) else None,
-                          d.get("parameters") if isinstance(d.get("parameters"), dict) else {})
+                          (kind,) if isinstance(kind, str) else (), gen if isinstance(gen, str) else None)
     if d.get("origin") == "real":
         src = d.get("source")
         return Provenance("real", (str(src) if src else str(path),), kinds=(kind,) if isinstance(kind, str) else ())
@@ -150,6 +148,16 @@ def merge(items: Iterable[Provenance]) -> Provenance:
                       uniq(k for p in known for k in p.kinds), gens[0] if gens else None, unrecorded=unrecorded)
 
 
+def recorded_inputs(record: object) -> dict[str, Path]:
+    """{label: path} of the inputs a stage record names (``stage.json`` as toolkit.stages writes
+    it: ``"inputs": {label: {"path": ..., "sha256": ...}}``); {} for anything else."""
+    inputs = record.get("inputs") if isinstance(record, dict) else None
+    if not isinstance(inputs, dict):
+        return {}
+    return {str(label): Path(e["path"]) for label, e in inputs.items()
+            if isinstance(e, dict) and isinstance(e.get("path"), str)}
+
+
 def _stage_inputs(path: Path) -> list[Path] | None:
     """Inputs recorded by the stage that wrote `path` (``STEM.stage.json`` beside a file, or
     ``stage.json`` in its folder), None when no stage record is there."""
@@ -161,9 +169,8 @@ def _stage_inputs(path: Path) -> list[Path] | None:
                 d = json.load(fh)
         except (OSError, ValueError):
             continue
-        inputs = d.get("inputs") if isinstance(d, dict) else None
-        if isinstance(inputs, dict):
-            return [Path(e["path"]) for e in inputs.values() if isinstance(e, dict) and isinstance(e.get("path"), str)]
+        if isinstance(d, dict) and isinstance(d.get("inputs"), dict):
+            return list(recorded_inputs(d).values())
     return None
 
 
@@ -207,5 +214,5 @@ def dataset_provenance(folder: str | os.PathLike) -> Provenance:
         if prov.origin != "unknown":
             parts = [from_manifest(p) for p in sorted(folder.glob(f"*/{MANIFEST}"))]
             return merge([prov, *[q for q in parts if q.origin != "unknown"]])
-    parts = [from_manifest(p) for p in sorted(folder.glob(f"*/{MANIFEST}")) if read_manifest(p) is not None]
+    parts = [from_manifest(p, d) for p in sorted(folder.glob(f"*/{MANIFEST}")) if (d := read_manifest(p)) is not None]
     return merge(parts) if parts else UNKNOWN

@@ -92,8 +92,9 @@ class Run:
         p.parent.mkdir(parents=True, exist_ok=True)
         return p
 
-    def record_inputs(self, config) -> None:
-        self.inputs += list(config.input_files().values())
+    def record_inputs(self, result) -> None:
+        """The inputs a stage run recorded in its stage.json (its config's YAML is not read again)."""
+        self.inputs += [Path(e["path"]) for e in result.record["inputs"].values()]
 
 
 @dataclass
@@ -171,7 +172,7 @@ def stage_sync(run: Run) -> str:
     pcap = run.first("capture.pcap", "raw capture")
     cfg = SyncStageConfig(capture=pcap, output=run.path("sync", "points.parquet"))
     res = run_sync(cfg)
-    run.record_inputs(cfg)
+    run.record_inputs(res)
     run.products["points"] = cfg.output
     _copy_truth(pcap.parent / "manifest.json", run.out / "sync" / "capture_manifest.json")
     lv = res.health["livox"]
@@ -183,7 +184,7 @@ def stage_calibration(run: Run) -> str:
     cfg = CalibrateConfig(calibration_config=cfg_path, compare_models=True, residuals=True,
                           output=run.out / "calibration")
     res = run_calibrate(cfg)
-    run.record_inputs(cfg)
+    run.record_inputs(res)
     _copy_truth(cfg_path.parent / "truth.json", run.out / "calibration" / "truth.json")
     run.products["calibration"] = (cfg_path, cfg.output / f"calib_{res.model}.json")
     return "; ".join(f"{m}: RMS {s['rms_m'] * 1000:.2f} mm, {s['iterations']} it"
@@ -211,7 +212,7 @@ def stage_planes(run: Run) -> str:
     cfg = PlanesConfig(reference=config.ground_truth, clouds=clouds, features=feats, stations_from=calib,
                        stations=[s.name for s in stations], output=run.out / "evaluation" / "planes")
     res = run_planes(cfg)
-    run.record_inputs(cfg)
+    run.record_inputs(res)
     n_ref = sum(r["n_ref"] for r in res.rows if r["feature"] != "cumulative")
     return f"{len(stations)} stations, {len(res.rows) - 1} features, {n_ref:,} reference points in them"
 
@@ -229,8 +230,9 @@ def stage_mapping(run: Run) -> str:
             msgs.append(f"{name}: no {path.name}")
             continue
         cfg = MapStageConfig(map_config=path, output=run.out / "mapping" / name)
-        s = run_map(cfg).statistics
-        run.record_inputs(cfg)
+        res = run_map(cfg)
+        run.record_inputs(res)
+        s = res.statistics
         run.products[f"map_{name}"] = cfg.output / "map.ply"
         trajectories[f"mapping_{name}"] = cfg.output / "trajectory_tum.txt"
         msgs.append(f"{name}: {s['nodes']} nodes, {s['ndt_accepted']} NDT accepted, {s['loop_closures']} loop closures")
@@ -267,8 +269,9 @@ def stage_dem(run: Run) -> str:
     out = run.out / "evaluation" / "dem"
     cfg = DEMConfig(cloud=clouds[0], dem=dem_path, auto_sections=True, corridor_m=2.0,
                     fill_gaps=out / "dem_filled.tif", output=out)
-    st = run_dem(cfg).statistics
-    run.record_inputs(cfg)
+    res = run_dem(cfg)
+    run.record_inputs(res)
+    st = res.statistics
     truth = dem_path.parent / "truth.json"
     if truth.is_file():
         _copy_truth(truth, out / "dem_truth.json")

@@ -17,7 +17,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from reports import html as H
-from reports.provenance import UNKNOWN, Provenance, from_manifest, merge, of_paths, read_manifest
+from reports.provenance import (
+    UNKNOWN,
+    Provenance,
+    from_manifest,
+    merge,
+    of_paths,
+    read_manifest,
+    recorded_inputs,
+)
 
 log = logging.getLogger(__name__)
 
@@ -118,14 +126,7 @@ class Context:
 
     def stage_inputs(self, folder: Path) -> dict[str, Path]:
         """{label: path} of the inputs the stage in `folder` recorded (``stage.json``)."""
-        rec = self.stage_record(folder).get("inputs")
-        out = {}
-        if isinstance(rec, dict):
-            for label, e in rec.items():
-                path = e.get("path") if isinstance(e, dict) else e
-                if isinstance(path, str):
-                    out[str(label)] = Path(path)
-        return out
+        return recorded_inputs(self.stage_record(folder))
 
     def provenance_of(self, folders: list[Path], inputs: list[Path] | None = None) -> Provenance:
         """Origin of what a section shows: the manifests of its recorded inputs (stage.json, or
@@ -136,8 +137,9 @@ class Context:
         for folder in folders:
             paths += list(self.stage_inputs(folder).values())
             for m in sorted(Path(folder).glob("*manifest*.json")):
-                if m.name != "report_manifest.json" and read_manifest(m) is not None:
-                    copies.append(from_manifest(m))
+                d = read_manifest(m) if m.name != "report_manifest.json" else None
+                if d is not None:
+                    copies.append(from_manifest(m, d))
         if not paths and not copies:
             return self.provenance
         within = (self.run_dir, self.provenance)

@@ -28,20 +28,34 @@ def _extent(s: dict) -> str:
     return "–"
 
 
+def rig_band() -> str:
+    """The rig's nominal elevation band in words (the toolkit's one definition of it,
+    toolkit.evaluation.coverage.MIRROR_RIG; DESIGN.md §3)."""
+    from toolkit.evaluation.coverage import MIRROR_RIG
+
+    lo, hi = math.degrees(MIRROR_RIG.el_min), math.degrees(MIRROR_RIG.el_max)
+    return (f"{hi - lo:.1f}° band from {lo:+.1f}° to {hi:+.1f}° about the plane perpendicular to the mirror's "
+            "spin axis, all around it")
+
+
+def vlp16_band() -> str:
+    """The VLP-16's nominal band in words (toolkit.evaluation.coverage.VLP16)."""
+    from toolkit.evaluation.coverage import VLP16
+
+    return f"{math.degrees(VLP16.el_min):+.0f}°…{math.degrees(VLP16.el_max):+.0f}° about its vertical axis"
+
+
 def band_note() -> str:
-    """What the rig's field of view is, beside its coverage figures (numbers from the toolkit's
-    one definition of the nominal fields of view)."""
-    from toolkit.evaluation.coverage import LIVOX_MID40, MIRROR_RIG, VLP16
+    """What the rig's field of view is, beside its coverage figures."""
+    from toolkit.evaluation.coverage import LIVOX_MID40, MIRROR_RIG
 
     lo, hi = math.degrees(MIRROR_RIG.el_min), math.degrees(MIRROR_RIG.el_max)
     return H.note(
         f"The rig's elevation band: the Livox's {math.degrees(2 * LIVOX_MID40.half_angle):.1f}° cone leaves the "
         f"mirror (tilted 52.5°) about 105° from the optical axis, so as the mirror spins the rays sweep a "
-        f"{hi - lo:.1f}° band from {lo:+.1f}° to {hi:+.1f}° about the plane perpendicular to the spin axis, all "
-        "around it (DESIGN.md §3) — not centred on that plane: 34.5° on one side, 3.9° on the other, so where "
-        "the band looks in the world depends on how the rig is mounted. The paper's \"38.4° × 360°\" is this "
-        f"band. The VLP-16's band is {math.degrees(VLP16.el_min):+.0f}°…{math.degrees(VLP16.el_max):+.0f}° "
-        "about its vertical axis, centred.")
+        f"{rig_band()} (DESIGN.md §3) — not centred on that plane: {abs(lo):.1f}° on one side, {abs(hi):.1f}° on "
+        "the other, so where the band looks in the world depends on how the rig is mounted. The paper's "
+        f"\"38.4° × 360°\" is this band. The VLP-16's band is {vlp16_band()}, centred.")
 
 
 def build(ctx: Context) -> Section | None:

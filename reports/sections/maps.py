@@ -39,17 +39,14 @@ def _render(ctx: Context, sec: Section, layers, stem: str, view: str, caption: s
     return ctx.figure(r.path, f"{caption} [{r.n_points:,} points drawn]")
 
 
-#: keys under which c2c.json may carry the statistics of the points within the cap (the capped
-#: points excluded): toolkit.evaluation.c2c's summary; the report computes none itself
-WITHIN_KEYS = ("within_max", "statistics_within_max", "within_cap")
 STAT_KEYS = ("mean", "std", "median", "rms", "max")
 
 
 def _within(s: dict) -> dict | None:
-    for k in WITHIN_KEYS:
-        if isinstance(s.get(k), dict):
-            return s[k]
-    return None
+    """c2c.json's ``within_max``: the statistics of the points within the cap (the capped ones
+    excluded), as toolkit.evaluation.c2c's summary writes them; the report computes none itself."""
+    w = s.get("within_max")
+    return w if isinstance(w, dict) else None
 
 
 def _stats_rows(s: dict) -> list[tuple[str, object]]:
@@ -97,18 +94,16 @@ REFERENCE_KINDS = {
     "ALS": ("the ALS cloud", "dem"),
     "map": ("another map", None),
 }
+UNRECORDED_KIND = ("a reference of unrecorded kind", None)
 NO_PAPER_VALUE = {
     "TLS": "The paper compares the rig with the TLS through planar features (Table 1), not by cloud-to-cloud "
            "distances: no paper value to set beside these numbers.",
 }
 
 
-def reference_kind(path: Path | None, explicit: object = None) -> str:
-    """Kind of a reference cloud: the stage's own record (``reference_kind``) when it gives one,
-    else from the reference file and its dataset manifest (``calibration`` ground truth: TLS;
-    a VLP-16 map; ALS); ``unknown`` when nothing says."""
-    if isinstance(explicit, str) and explicit:
-        return explicit
+def reference_kind(path: Path | None) -> str:
+    """Kind of a reference cloud, from the reference file and its dataset manifest
+    (``calibration`` ground truth: TLS; a VLP-16 map; ALS); ``unknown`` when nothing says."""
     if path is None:
         return "unknown"
     from reports.provenance import manifest_above, read_manifest
@@ -213,8 +208,8 @@ def _c2c(ctx: Context, path: Path, sec: Section, idx: int) -> tuple[str, str]:
     sec.artefacts.append(path)
     inputs = c2c_inputs(ctx, path, s)
     sec.inputs += list(inputs.values())
-    kind = reference_kind(inputs.get("reference"), s.get("reference_kind"))
-    words, claim = REFERENCE_KINDS.get(kind, ("a reference of unrecorded kind", None))
+    kind = reference_kind(inputs.get("reference"))
+    words, claim = REFERENCE_KINDS.get(kind, UNRECORDED_KIND)
     parts = [f"<h3>Cloud-to-cloud distances to {H.esc(words)} — {H.esc(ctx.rel(path))}</h3>"]
     parts.append(H.note(f"compared: {inputs.get('compared', 'not recorded')}; reference ({kind}): "
                         f"{inputs.get('reference', 'not recorded')}"))
@@ -301,13 +296,11 @@ def _fig17(ctx: Context, sec: Section, livox: np.ndarray, vlp: np.ndarray, half_
 
 
 def _band_note(livox: np.ndarray | None, vlp: np.ndarray | None) -> str:
-    from toolkit.evaluation.coverage import MIRROR_RIG, VLP16
+    from reports.sections.coverage import rig_band, vlp16_band
 
-    lo, hi = np.degrees(MIRROR_RIG.el_min), np.degrees(MIRROR_RIG.el_max)
     text = (f"The two maps reach different heights because the sensors see different bands: the rig a "
-            f"{hi - lo:.1f}° band from {lo:+.1f}° to {hi:+.1f}° about the plane perpendicular to the mirror's axis, "
-            "all around it (DESIGN.md §3; not centred on that plane, so its mounting decides where it looks), the "
-            f"VLP-16 {np.degrees(VLP16.el_min):+.0f}°…{np.degrees(VLP16.el_max):+.0f}° about its vertical axis. ")
+            f"{rig_band()} (DESIGN.md §3; not centred on that plane, so its mounting decides where it looks), the "
+            f"VLP-16 {vlp16_band()}. ")
     ext = []
     for name, xyz in (("Livox + mirror", livox), ("VLP-16", vlp)):
         if xyz is not None and len(xyz):
@@ -377,11 +370,6 @@ def title_for(kinds: list[str], has_maps: bool) -> str:
     """The section title, from what was compared."""
     if not kinds:
         return "Maps (Figs. 9-17)"
-    words = []
-    for k in kinds:
-        w = {"VLP-16 map": "the VLP-16 map", "TLS": "the TLS reference", "ALS": "the ALS cloud"}.get(
-            k, "a reference of unrecorded kind")
-        if w not in words:
-            words.append(w)
+    words = list(dict.fromkeys(REFERENCE_KINDS.get(k, UNRECORDED_KIND)[0] for k in kinds))  # the headings' words
     figs = "Figs. 9-18" if "VLP-16 map" in kinds else "Figs. 11, 12, 16"
     return ("Maps and c" if has_maps else "C") + "loud-to-cloud distances to " + " and ".join(words) + f" ({figs})"

@@ -40,6 +40,12 @@ def _with_extras(run: Path) -> Path:
     s = json.loads((c2c / "c2c.json").read_text())
     s.update(distance_statistics(d), max_distance=CAP, n_beyond_max=int(beyond.sum()), n_undefined=0)
     (c2c / "c2c.json").write_text(json.dumps(s))
+    # the stages' own figures that the report redraws (and so must leave out)
+    from reports.figures import histogram
+
+    histogram(d, c2c / "c2c_histogram.png", "distance (m)", "the stage's histogram")
+    histogram(np.sin(np.arange(500)), run / "evaluation" / "dem" / "cross_section_east-west.png", "dz (m)",
+              "the stage's cross section")
     # DEM: 60 x 50 cells of 1 m with a 6 x 5 hole; the gap fill filled 12 of its cells
     z = np.fromfunction(lambda r, c: 100 + 0.05 * c + 0.02 * r, (60, 50))
     z[20:26, 30:35] = np.nan
@@ -167,6 +173,7 @@ def test_caption_counts_equal_the_artefacts(built, sim_run):
     # DEM cross section: non-ground = more than 0.5 m above the DEM (the cloud has no classes)
     cs = pd.read_csv(sim_run / "evaluation" / "dem" / "cross_section_east-west.csv")
     assert f"{len(cs):,} points of the corridor, {int((cs['dz'] > 0.5).sum()):,} of them non-ground" in html
+    assert "dem/cross_section_east-west.png" not in html  # the stage's own profile, redrawn above
     # gap fill: the cells nodata in the DEM and finite in the filled one
     assert "8 of the DEM's 30 nodata cells filled" in html
     # station layout: the calibration's stations
