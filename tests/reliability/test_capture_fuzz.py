@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import struct
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +25,14 @@ from toolkit.io.pcap import iter_udp_batches
 _DEEP = int(os.environ.get("MIRRORLIDAR_FUZZ_EXAMPLES", "0"))
 FUZZ = settings(max_examples=_DEEP or 80, deadline=None, derandomize=not _DEEP, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-WORK = Path(tempfile.mkdtemp(prefix="mirrorlidar-capfuzz-"))
+WORK = Path()  # the module's scratch folder, set by _scratch (pytest's tmp_path_factory cleans it up)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _scratch(tmp_path_factory) -> None:
+    """A scratch folder under pytest's temporary root (it was a mkdtemp at import that stayed in /tmp)."""
+    global WORK
+    WORK = tmp_path_factory.mktemp("capfuzz")
 
 
 def _write(name: str, data: bytes) -> Path:
