@@ -14,6 +14,14 @@ result is compared with the in-memory ``c2c_distances`` / ``dem_differences`` on
 Usage: ``python benchmarks/bench_scale.py [N_MILLIONS ...] [--append]`` (default 1 10). 50 (the
 issue's Done-when size, 50 M vs 200 M) runs only the cold exact C2C on the local scheduler, it
 takes long on this shared 2-core machine; ``--append`` adds its table to the existing results.
+
+``python benchmarks/bench_scale.py --cli [--max-distance M] [--tile-m T] N_MILLIONS ...`` times the whole
+``mirrorlidar evaluate c2c`` command instead (start-up, both tile indexes built cold, the tiled
+evaluation, writing distances.parquet) under ``/usr/bin/time -v`` for each size in turn: wall,
+peak RSS of the command, CPU seconds, the index build time of each file (from the toolkit's log),
+load before and after; each size's files are generated into a fresh temporary folder
+(``$BENCH_SCALE_TMP`` or the system's) and deleted after it, and a table is appended to
+results/scale.md.
 """
 
 from __future__ import annotations
@@ -47,14 +55,16 @@ def terrain(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def write_laz(path: Path, n: int, side: float, seed: int, noise: float, outliers: float) -> None:
-    """n points over [0, side]² in chunks through laspy's writer (bounded memory)."""
+    """n points over [0, side]² in chunks through laspy's writer (bounded memory): one pass,
+    each chunk drawn once and compressed by lazrs on all cores where available."""
     import laspy
 
     header = laspy.LasHeader(point_format=6, version="1.4")
     header.offsets = np.array([0.0, 0.0, -60.0])
     header.scales = np.array([1e-4, 1e-4, 1e-4])
     rng = np.random.default_rng(seed)
-    with laspy.open(path, mode="w", header=header) as w:
+    backend = laspy.LazBackend.LazrsParallel if laspy.LazBackend.LazrsParallel.is_available() else None
+    with laspy.open(path, mode="w", header=header, laz_backend=backend) as w:
         for s in range(0, n, CHUNK):
             m = min(CHUNK, n - s)
             xy = rng.uniform(0, side, (m, 2))
@@ -135,12 +145,135 @@ print(json.dumps({"wall": time.perf_counter() - t, "rss_gib": resource.getrusage
 """
 
 
+def generate(case: Path, n: int, dem: bool = True) -> tuple[float, float]:
+    """The benchmark's files for n compared points in `case`: ref.laz (REF_FACTOR x n), cmp.laz
+    and (if `dem`) dem.tif; returns (seconds, GiB of LAZ)."""
+    side = math.sqrt(n / CMP_DENSITY)
+    t = time.perf_counter()
+    write_laz(case / "ref.laz", REF_FACTOR * n, side, seed=1, noise=0.01, outliers=0.0)
+    write_laz(case / "cmp.laz", n, side, seed=2, noise=0.02, outliers=OUTLIER_SHARE)
+    if dem:
+        write_dem_tif(case / "dem.tif", side)
+    return time.perf_counter() - t, sum(p.stat().st_size for p in case.glob("*.laz")) / 2**30
+
+
+def _uptime() -> str:
+    return "{:.2f}/{:.2f}/{:.2f}".format(*os.getloadavg())
+
+
+def _time_v(text: str) -> dict[str, float]:
+    """Wall, user, system seconds and peak RSS (GiB) from ``/usr/bin/time -v``'s report."""
+    out: dict[str, float] = {}
+    for line in text.splitlines():
+        key, _, val = line.strip().rpartition(": ")
+        if key.startswith("Elapsed (wall clock)"):
+            parts = [float(x) for x in val.split(":")]
+            out["wall"] = sum(v * 60 ** i for i, v in enumerate(reversed(parts)))
+        elif key == "User time (seconds)":
+            out["user"] = float(val)
+        elif key == "System time (seconds)":
+            out["sys"] = float(val)
+        elif key == "Maximum resident set size (kbytes)":
+            out["rss_gib"] = float(val) / 2**20
+    return out
+
+
+def cli_case(nm: float, max_distance: float | None, tile_m: float | None) -> dict:
+    """Generate one size, run ``mirrorlidar evaluate c2c`` on it cold, measure, delete the files."""
+    import re
+
+    n = int(nm * 1e6)
+    tmp = Path(tempfile.mkdtemp(prefix=f"bench_scale_cli_{nm:g}M_", dir=os.environ.get("BENCH_SCALE_TMP")))
+    log_path = Path(tempfile.gettempdir()) / f"bench_scale_cli_{nm:g}M.log"
+    r: dict = {"nm": nm, "n": n, "load_gen": _uptime()}
+    try:
+        r["gen"], r["laz_gib"] = generate(tmp, n, dem=False)
+        cmd = ["/usr/bin/time", "-v", str(ROOT / ".venv" / "bin" / "mirrorlidar"), "-v", "evaluate", "c2c",
+               str(tmp / "cmp.laz"), str(tmp / "ref.laz"), "-o", str(tmp / "out")]
+        if max_distance is not None:
+            cmd += ["--max-distance-m", f"{max_distance:g}"]
+        if tile_m is not None:
+            cmd += ["--tile-m", f"{tile_m:g}"]
+        env = dict(os.environ, MIRRORLIDAR_TILE_CACHE=str(tmp / "tiles"))
+        r["load0"] = _uptime()
+        with open(log_path, "w", encoding="utf-8") as logf:
+            proc = subprocess.run(cmd, cwd=ROOT, env=env, stdout=logf, stderr=subprocess.STDOUT, text=True)
+        r["load1"] = _uptime()
+        text = log_path.read_text(encoding="utf-8")
+        if proc.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}); see {log_path}")
+        r.update(_time_v(text))
+        r["index"] = {Path(m.group(1)).name: (int(m.group(2)), float(m.group(3))) for m in
+                      re.finditer(r"INFO \S+: (\S+): indexed (\d+) points .* in (\S+) s$", text, re.M)}
+        r["index_gib"] = sum(f.stat().st_size for f in (tmp / "tiles").rglob("*") if f.is_file()) / 2**30
+        stats = json.loads((tmp / "out" / "c2c.json").read_text(encoding="utf-8"))
+        r["stats"] = stats.get("statistics", stats)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return r
+
+
+def main_cli(argv: list[str]) -> None:
+    opts: dict[str, float | None] = {"--max-distance": None, "--tile-m": None}
+    for o in opts:
+        if o in argv:
+            i = argv.index(o)
+            opts[o] = float(argv[i + 1])
+            argv = argv[:i] + argv[i + 2:]
+    md, tile_m = opts["--max-distance"], opts["--tile-m"]
+    sizes = [float(a) for a in argv if a != "--cli"]
+    mode = "exact" if md is None else f"max distance {md:g} m"
+    lines = ["| compared | reference | mode | generation s (LAZ GiB) | index build s (cmp / ref) | index GiB "
+             "| command wall s | user + sys s | peak RSS GiB | compared points/s | load before -> after |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    done = []
+    for nm in sizes:
+        r = cli_case(nm, md, tile_m)
+        done.append(r)
+        ic, ir = r["index"].get("cmp.laz", (0, float("nan")))[1], r["index"].get("ref.laz", (0, float("nan")))[1]
+        lines.append(f"| {nm:g} M | {REF_FACTOR * nm:g} M | {mode} | {r['gen']:.0f} ({r['laz_gib']:.2f}) | "
+                     f"{ic:.0f} / {ir:.0f} | {r['index_gib']:.2f} | {r['wall']:.0f} | "
+                     f"{r['user'] + r['sys']:.0f} | {r['rss_gib']:.2f} | {r['n'] / r['wall'] / 1e6:.3f} M | "
+                     f"{r['load0']} -> {r['load1']} |")
+        print(lines[-1], json.dumps({k: r[k] for k in ("stats",)}, default=str)[:400], flush=True)
+    growth = []
+    base = min(done, key=lambda x: x["nm"])
+    for r in sorted(done, key=lambda x: x["nm"]):
+        if r is base:
+            continue
+        f = r["nm"] / base["nm"]
+        nlogn = f * math.log(r["n"]) / math.log(base["n"])
+        growth.append(f"- {base['nm']:g} M -> {r['nm']:g} M ({f:g}x points): command wall {r['wall'] / base['wall']:.1f}x "
+                      f"(N^{math.log(r['wall'] / base['wall']) / math.log(f):.2f}), CPU "
+                      f"{(r['user'] + r['sys']) / (base['user'] + base['sys']):.1f}x "
+                      f"(N^{math.log((r['user'] + r['sys']) / (base['user'] + base['sys'])) / math.log(f):.2f}); "
+                      f"N log N would be {nlogn:.1f}x")
+    stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    body = (f"\n### Whole command, `mirrorlidar evaluate c2c` ({mode}), cold (measured {stamp})\n\n"
+            f"`python benchmarks/bench_scale.py --cli"
+            f"{'' if md is None else f' --max-distance {md:g}'}{'' if tile_m is None else f' --tile-m {tile_m:g}'} "
+            f"{' '.join(f'{x:g}' for x in sizes)}`: "
+            f"each size generated into a temporary folder, the command run once under `/usr/bin/time -v` "
+            f"(peak RSS = the command's maximum resident set), a file of over 30 M points "
+            f"indexed on disk in the run (`$MIRRORLIDAR_TILE_CACHE` in the folder; a smaller one is indexed in "
+            f"memory, so it has no build time here), files deleted after. Load is the "
+            f"1/5/15 min average on 2 cores shared with other engineers' jobs.\n\n" + "\n".join(lines)
+            + ("\n\nGrowth with N (whole command, index builds included):\n\n" + "\n".join(growth) if growth else "")
+            + "\n")
+    with open(RESULTS_DIR / "scale.md", "a", encoding="utf-8") as f:
+        f.write(body)
+    print(body)
+
+
 def child(code: str, args: dict) -> dict:
     out = subprocess.run([PY, "-c", code, json.dumps(args)], cwd=ROOT, check=True, capture_output=True, text=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
+    if "--cli" in sys.argv[1:]:
+        main_cli(sys.argv[1:])
+        return
     append = "--append" in sys.argv[1:]
     sizes = [float(a) for a in sys.argv[1:] if a != "--append"] or [1.0, 10.0]
     tmp = Path(tempfile.mkdtemp(prefix="bench_scale_"))
@@ -149,15 +282,9 @@ def main() -> None:
     try:
         for nm in sizes:
             n = int(nm * 1e6)
-            side = math.sqrt(n / CMP_DENSITY)
             case = tmp / f"n{nm:g}M"
             case.mkdir()
-            t = time.perf_counter()
-            write_laz(case / "ref.laz", REF_FACTOR * n, side, seed=1, noise=0.01, outliers=0.0)
-            write_laz(case / "cmp.laz", n, side, seed=2, noise=0.02, outliers=OUTLIER_SHARE)
-            write_dem_tif(case / "dem.tif", side)
-            gen = time.perf_counter() - t
-            sz = sum(p.stat().st_size for p in case.glob("*.laz")) / 2**30
+            gen, sz = generate(case, n)
             base = {"cmp": str(case / "cmp.laz"), "ref": str(case / "ref.laz"), "dem": str(case / "dem.tif"),
                     "idx": str(case / "tiles"), "tile_m": 50.0}
             big = nm >= BIG_MILLIONS  # the Done-when size: one cold exact C2C run, local scheduler

@@ -26,6 +26,7 @@ import os
 import shutil
 import tempfile
 import threading
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -347,6 +348,7 @@ def build_disk_index(
             pass
         log.info("%s: tile index in %s is stale, rebuilding", p, d)
     d.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
     tmp = Path(tempfile.mkdtemp(prefix=d.name + ".part-", dir=d.parent))
     try:
         parts, sizes, zmin, zmax, row0 = [], {}, {}, {}, 0
@@ -388,7 +390,8 @@ def build_disk_index(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    log.info("%s: indexed %d points into %d cells of %g m in %s", p, row0, len(keys), cell_m, d)
+    log.info("%s: indexed %d points into %d cells of %g m in %s in %.1f s", p, row0, len(keys), cell_m, d,
+             time.perf_counter() - t0)
     return DiskGridIndex(d)
 
 
