@@ -8,19 +8,22 @@ least-squares (PCA) plane through the ``k`` reference neighbours of each compare
 signed distance to it, the plane normal oriented towards ``viewpoint``. :func:`m3c2_distances`
 is M3C2 (Lague et al. 2013) through py4dgeo, an optional dependency (``pip install py4dgeo``).
 
-The search is SciPy's ``cKDTree`` over all cores; distances match CloudCompare's to float32
-precision (tests/evaluation/test_c2c.py runs the CloudCompare CLI when installed).
+The search is pykdtree's k-d tree (OpenMP queries over all cores): it builds ~2x faster than
+SciPy's ``cKDTree`` and answers the same queries in fewer CPU seconds, with the same exact
+distances (benchmarks/results/c2c.md); distances match CloudCompare's to float32 precision
+(tests/evaluation/test_c2c.py runs the CloudCompare CLI when installed).
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
+from pykdtree.kdtree import KDTree
 
 from toolkit.errors import InputError
 from toolkit.evaluation.figures import close, histogram_figure, save_figure
@@ -32,6 +35,9 @@ log = logging.getLogger(__name__)
 METHODS = ("nearest", "local_plane")
 ALL_METHODS = METHODS + ("m3c2",)
 _CHUNK = 250_000
+#: Points per k-d tree leaf: 32 builds ~20 % faster than pykdtree's 16 and queries no slower on
+#: the 1 M x 5 M benchmark pairs (bounded and exact; benchmarks/bench_c2c.py --leafsize).
+LEAFSIZE = 32
 
 
 @dataclass
@@ -99,7 +105,10 @@ class C2CResult:
             cols = {"distance": np.asarray(self.distances, dtype=np.float64)}
             if self.level_of_detection is not None:
                 cols["level_of_detection"] = np.asarray(self.level_of_detection, dtype=np.float64)
-            pq.write_table(pa.table(cols), tmp)
+            # Table.from_arrays, not pa.table(dict): pa.table asks whether its input is a pandas
+            # DataFrame, which imports pandas (~0.5 s of the command's start-up).
+            table = pa.Table.from_arrays([pa.array(v) for v in cols.values()], names=list(cols))
+            pq.write_table(table, tmp)
         fig = self.histogram()
         png, svg = save_figure(fig, out, "c2c_histogram")
         close(fig)
@@ -162,7 +171,7 @@ def c2c_distances(
     percentiles=DEFAULT_PERCENTILES,
     thresholds=DEFAULT_THRESHOLDS_M,
     keep_points: bool = True,
-    tree: cKDTree | None = None,
+    tree: KDTree | None = None,
 ) -> C2CResult:
     """Distances from each `compared` point (N,3) to the `reference` cloud (M,3).
 
@@ -170,7 +179,9 @@ def c2c_distances(
     method ``local_plane``: signed distance to the PCA plane of the `k` nearest reference
     points, normals oriented towards `viewpoint` (default the origin of the reference frame,
     i.e. the sensor of a single scan; Open3D's ``orient_normals_towards_camera_location``).
-    `max_distance` bounds the search; points beyond it get ``max_distance``.
+    `max_distance` bounds the search; points beyond it get ``max_distance``. `workers`: threads
+    of the k-d tree queries (-1: all cores). `tree`: the reference's :func:`reference_tree`
+    (then `reference` must be the spatially sorted points it returned).
     """
     P = _as_points(compared, "compared")
     Q = _as_points(reference, "reference")
@@ -188,16 +199,15 @@ def c2c_distances(
     vp = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=float).reshape(3)
     kk = max(3, min(int(k), Q.shape[0]))
     order = spatial_order(P)
-    for s in range(0, n, _CHUNK):
-        sl = order[s:s + _CHUNK]
-        if method == "nearest":
-            d, _ = tree.query(P[sl], k=1, distance_upper_bound=bound, workers=workers)
-            miss = ~np.isfinite(d)
-            d[miss] = bound
-        else:
-            d, miss = _local_plane_chunk(tree, Q, P[sl], kk, bound, vp, workers)
-        dist[sl] = d
-        beyond[sl] = miss
+    with query_threads(workers):
+        if method == "nearest":  # one call: its result is one float64 per point anyway
+            dist[order] = nearest_distances(tree, P[order], bound)
+            beyond = ~np.isfinite(dist)
+            dist[beyond] = bound
+        else:  # k neighbours per point: in chunks, to bound the memory
+            for s in range(0, n, _CHUNK):
+                sl = order[s:s + _CHUNK]
+                dist[sl], beyond[sl] = _local_plane_chunk(tree, Q, P[sl], kk, bound, vp)
     stats = distance_statistics(dist, percentiles, thresholds)
     log.info("c2c %s: %d points, mean %.4f m, %d beyond max", method, n, stats["mean"], beyond.sum())
     n_undef = n - stats["count"]
@@ -246,13 +256,30 @@ def m3c2_distances(
                      level_of_detection=np.asarray(unc["lodetection"], dtype=np.float64))
 
 
-def reference_tree(Q: np.ndarray) -> tuple[np.ndarray, cKDTree]:
-    """(`Q` in spatial order, its KD-tree), the tree C2C queries. Unbalanced, non-compact build:
-    ~2x faster to build, same exact answers; over the points in spatial order, and queried in
-    spatial order (:func:`spatial_order`): neighbouring queries then walk the same nodes while
-    they are in cache (3-4x fewer CPU seconds at 1 M x 5 M, same answers)."""
-    Q = np.take(Q, spatial_order(Q), axis=0)
-    return Q, cKDTree(Q, balanced_tree=False, compact_nodes=False)
+def reference_tree(Q: np.ndarray) -> tuple[np.ndarray, KDTree]:
+    """(`Q` in spatial order, its k-d tree), the tree C2C queries. pykdtree (leaves of
+    :data:`LEAFSIZE` points) over the points in spatial order, queried in spatial order
+    (:func:`spatial_order`): the build's partitioning and neighbouring queries then walk memory
+    that is in cache (~3x fewer CPU seconds at 1 M x 5 M than in input order, same answers)."""
+    Q = Q[spatial_order(Q)]
+    return Q, KDTree(Q, leafsize=LEAFSIZE)
+
+
+def nearest_distances(tree: KDTree, P: np.ndarray, bound: float = np.inf) -> np.ndarray:
+    """Exact distance from each point of `P` (N,3) to its nearest point in `tree`; ``inf`` where
+    none lies within `bound` (a point at exactly `bound` counts as beyond, as in SciPy)."""
+    d, _ = tree.query(np.ascontiguousarray(P, dtype=np.float64), k=1,
+                      distance_upper_bound=None if not np.isfinite(bound) else float(bound))
+    return d
+
+
+def query_threads(workers: int | None):
+    """Context limiting pykdtree's OpenMP query threads to `workers` (-1 or None: all cores)."""
+    if workers is None or workers < 0:
+        return contextlib.nullcontext()
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(int(workers), user_api="openmp")
 
 
 def spatial_order(P: np.ndarray) -> np.ndarray:
@@ -297,8 +324,8 @@ def local_plane_fit(neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
     return c, V[:, :, 0], defined
 
 
-def _local_plane_chunk(tree, Q, P, k, bound, vp, workers):
-    d, idx = tree.query(P, k=k, distance_upper_bound=bound, workers=workers)
+def _local_plane_chunk(tree, Q, P, k, bound, vp):
+    d, idx = tree.query(np.ascontiguousarray(P), k=k, distance_upper_bound=None if not np.isfinite(bound) else bound)
     # A neighbour beyond the bound comes back as index M; the local model uses the neighbours
     # within the bound, and needs at least 3 of them.
     valid = np.isfinite(d)

@@ -36,7 +36,14 @@ from collections.abc import Sequence
 import numpy as np
 
 from toolkit.errors import InputError
-from toolkit.evaluation.c2c import C2CResult, check_max_distance, reference_tree, spatial_order
+from toolkit.evaluation.c2c import (
+    C2CResult,
+    check_max_distance,
+    nearest_distances,
+    query_threads,
+    reference_tree,
+    spatial_order,
+)
 from toolkit.evaluation.stats import DEFAULT_PERCENTILES, DEFAULT_THRESHOLDS_M, distance_statistics
 from toolkit.io.streaming import IN_MEMORY_POINTS, GridIndex, grid_index, point_count
 from toolkit.parallel import local_workers, map_tasks, scheduler_address
@@ -90,7 +97,8 @@ def _nearest(P: np.ndarray, Q: np.ndarray, bound: float, workers: int) -> np.nda
     _, tree = reference_tree(Q)
     o = spatial_order(P)
     d = np.empty(len(P))
-    d[o], _ = tree.query(P[o], k=1, distance_upper_bound=bound, workers=workers)
+    with query_threads(workers):
+        d[o] = nearest_distances(tree, P[o], bound)
     return d
 
 
