@@ -3,10 +3,15 @@
 Ties `pose_search` to the problem: which stations need a search, what they are searched with,
 and the search of validation stations once the calibration is known.
 
-* calibration stations: a station without a pose gets one from FPFH + RANSAC (Open3D) over a
-  grid of mirror azimuths (the first such station) or at the azimuth found so far (the others);
-  then all stations go through the joint heading × azimuth search (`pose_search.joint_search`)
-  with the nominal mirror (or the given one);
+* the mirror azimuth, when no initial mirror gives it, from the stations' floors
+  (`upright_search.floor_azimuth`: the azimuth that makes them thinnest); the joint search then
+  only refines it (±1 grid step) instead of scanning the circle;
+* calibration stations: a station without a pose gets one from the upright search
+  (`upright_search.search_upright`: floor, then an FFT correlation over the footprint × headings,
+  the best distinct peaks refined by ICP, an ambiguity error when a runner-up is as good), or,
+  when no floor is found, from FPFH + RANSAC (Open3D) over a grid of mirror azimuths; then all
+  stations go through the joint heading × azimuth search (`pose_search.joint_search`) with the
+  nominal mirror (or the given one);
 * validation stations: the same with the calibrated mirror held fixed (no azimuth unknown).
 
 The searches run on the ground truth thinned to `SEARCH_VOXEL_M` (a KD-tree over a tenth of
@@ -35,6 +40,15 @@ from toolkit.calibration.pose_search import (
     merge_searches,
     rough_pose_global,
 )
+from toolkit.calibration.upright_search import (
+    FLOOR_POINTS,
+    MIN_FLOOR_SHARE,
+    OccupancyField,
+    UprightSearch,
+    fit_floor,
+    floor_azimuth,
+    search_upright,
+)
 from toolkit.geometry.mirror import nominal_mirror_plane
 from toolkit.geometry.se3 import transform_points
 from toolkit.geometry.tait_bryan import pose_from_tait_bryan
@@ -45,6 +59,9 @@ SEARCH_VOXEL_M = 0.15
 SAMPLE_ROWS = 20000  # raw rows per station kept for the searches (a random subset)
 CHECK_RADIUS_M = 0.3  # a given pose is trusted when this share of points is within this radius ...
 CHECK_SHARE = 0.8  # ... of the ground truth with the initial mirror
+FLOOR_DECISIVE_SHARE = 0.2  # the floor gives the azimuth when its best joint share reaches this ...
+FLOOR_DECISIVE_RATIO = 2.0  # ... and this many times the median share over the azimuth circle
+UPRIGHT_HEADING_RANGE_DEG = 15.0  # headings tried about an upright search's poses in the joint search
 GLOBAL_CANDIDATES = 4  # distinct global-registration results carried into the joint search
 POLISH_POINTS = 5000  # points and radii of the last refinement of a searched pose
 POLISH_RADII_M = [0.3, 0.15, 0.1]
@@ -62,6 +79,10 @@ class SearchContext:
     def gt(self) -> GroundTruth:
         rows = voxel_rows(self.full.points, SEARCH_VOXEL_M)
         return GroundTruth.build(self.full.points[rows], 12)
+
+    @cached_property
+    def field(self) -> OccupancyField:
+        return OccupancyField.build(self.full.points)
 
     @cached_property
     def target(self) -> FeatureTarget:
@@ -98,15 +119,40 @@ def search_calibration_poses(ctx: SearchContext, samples: list[StationSample], m
 
     step = solver.azimuth_step_deg * 2.0
     grid = np.arange(0.0, 360.0, step)
+    floor_info: dict | None = None
+    floors: dict[str, object] = {}
+    if azimuth_rad is None:  # the floor's thinness gives the azimuth without poses or ground truth
+        az_f, fl, f_grid, f_scores = floor_azimuth(
+            [lambda a, st=st: cloud_at(a, st.raw[:FLOOR_POINTS], st.theta[:FLOOR_POINTS]) for st in samples])
+        best_share = float(np.mean([f.share for f in fl]))
+        decisive = best_share >= FLOOR_DECISIVE_SHARE and best_share >= FLOOR_DECISIVE_RATIO * float(np.median(f_scores))
+        floor_info = {"azimuth_deg": float(np.degrees(az_f)), "share": best_share, "used": bool(decisive),
+                      "azimuths_deg": f_grid.tolist(), "shares": f_scores.tolist(),
+                      "stations": {st.name: {"share": f.share, "height_m": f.height_m} for st, f in zip(samples, fl, strict=True)}}
+        log.info("floor: azimuth %.1f°, mean floor share %.3f (median over the circle %.3f)%s", np.degrees(az_f),
+                 best_share, float(np.median(f_scores)), "" if decisive else ": not decisive, azimuth searched")
+        if decisive:
+            azimuth_rad = az_f
+            floors = {st.name: f for st, f in zip(samples, fl, strict=True)}
     if azimuth_rad is not None:
         grid = np.degrees(azimuth_rad) + np.arange(-2, 3) * step / 2.0
     globals_: dict[str, PoseSearch] = {}
+    uprights: dict[str, UprightSearch] = {}
     known_az: float | None = azimuth_rad
     for st in samples:
         if st.pose is not None:
             continue
-        # the first station without a pose scans the azimuth grid (one RANSAC each); the others
-        # register at the azimuth found, with `global_trials` RANSAC seeds
+        if known_az is not None:  # upright search: floor, FFT correlation, ICP of the best peaks
+            floor = floors.get(st.name) or fit_floor(cloud_at(known_az, st.raw[:FLOOR_POINTS], st.theta[:FLOOR_POINTS]))
+            if floor.share >= MIN_FLOOR_SHARE:
+                up = search_upright(ctx.gt, ctx.field, st.name,
+                                    lambda rows, st=st, az=known_az: cloud_at(az, st.raw[rows], st.theta[rows]),
+                                    st.raw, st.theta, floor, solver.search_radius_m[1:])
+                st.pose, st.alternatives = up.pose, up.alternatives
+                uprights[st.name] = up
+                continue
+        # no floor to go by: FPFH + RANSAC. The first station without a pose scans the azimuth
+        # grid (one RANSAC each); the others register at the azimuth found, with `global_trials` seeds
         radii = solver.search_radius_m[:-1]
         if known_az is None:  # one RANSAC per azimuth, then more seeds at the three best azimuths
             search, az = rough_pose_global(ctx.gt, ctx.target, st, cloud_at, list(np.radians(grid)), radii,
@@ -124,12 +170,17 @@ def search_calibration_poses(ctx: SearchContext, samples: list[StationSample], m
         globals_[st.name] = search
         log.info("station %s: global registration, best inlier share %.3f (margin %.3f)", st.name,
                  search.scores[search.best], search.margin)
-    heading_range = solver.heading_range_deg if not globals_ else min(solver.heading_range_deg, 45.0)
+    heading_range = solver.heading_range_deg if not (globals_ or uprights) else min(solver.heading_range_deg, 45.0)
+    if len(uprights) == len(samples):  # every heading from the upright search (3° grid, then ICP)
+        heading_range = min(heading_range, UPRIGHT_HEADING_RANGE_DEG)
     out = joint_search(ctx.gt, samples, cloud_at, grid, solver.heading_step_deg, heading_range,
                        solver.search_radius_m)
     polish(ctx, out, samples, cloud_at)
     for name, g in globals_.items():
         out.stations[name].global_search = g.as_dict()
+    for name, u in uprights.items():
+        out.stations[name].global_search = u.as_dict()
+    out.floor = floor_info
     return out
 
 
@@ -159,14 +210,23 @@ def search_validation_pose(ctx: SearchContext, sample: StationSample, params: Mi
     def cloud_at(_az: float | None, raw: np.ndarray, theta: np.ndarray) -> np.ndarray:
         return params.project(raw, theta, model)
 
-    g = None
+    g: dict | None = None
     if sample.pose is None:
-        g, _ = rough_pose_global(ctx.gt, ctx.target, sample, cloud_at, [None], solver.search_radius_m[:-1],
-                                 seed=solver.seed, trials=solver.global_trials)
-        _adopt_global(sample, g)
+        floor = fit_floor(params.project(sample.raw[:FLOOR_POINTS], sample.theta[:FLOOR_POINTS], model))
+        if floor.share >= MIN_FLOOR_SHARE:
+            up = search_upright(ctx.gt, ctx.field, sample.name,
+                                lambda rows: params.project(sample.raw[rows], sample.theta[rows], model),
+                                sample.raw, sample.theta, floor, solver.search_radius_m[1:])
+            sample.pose, sample.alternatives = up.pose, up.alternatives
+            g = up.as_dict()
+        else:
+            srch, _ = rough_pose_global(ctx.gt, ctx.target, sample, cloud_at, [None], solver.search_radius_m[:-1],
+                                        seed=solver.seed, trials=solver.global_trials)
+            _adopt_global(sample, srch)
+            g = srch.as_dict()
     out = joint_search(ctx.gt, [sample], cloud_at, None, solver.heading_step_deg,
                        solver.heading_range_deg if g is None else 45.0, solver.search_radius_m)
     polish(ctx, out, [sample], cloud_at)
     if g is not None:
-        out.stations[sample.name].global_search = g.as_dict()
+        out.stations[sample.name].global_search = g
     return out

@@ -232,9 +232,11 @@ class InitialSearch:
     margin: float  # best joint score − runner-up (an azimuth at least two grid steps away)
     hypotheses: int
     seconds: float = 0.0
+    floor: dict | None = None  # the floor-thinness azimuth search, when it ran (upright_search)
 
     def as_dict(self) -> dict:
         return {"azimuth_deg": None if self.azimuth_rad is None else float(np.degrees(self.azimuth_rad)),
+                "floor": self.floor,
                 "score": float(self.score), "margin": float(self.margin), "hypotheses": int(self.hypotheses),
                 "azimuths_deg": self.azimuths_deg.tolist(), "azimuth_scores": self.azimuth_scores.tolist(),
                 "seconds": float(self.seconds),
