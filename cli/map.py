@@ -1,11 +1,17 @@
 """`mirrorlidar map CONFIG.yaml -o OUTDIR`: motion unwarping, submaps, NDT and the factor graph (§5).
 
 Writes OUTDIR/trajectory_tum.txt (the optimised base_link trajectory), OUTDIR/map.ply (points
-with scalar fields submap_id and t; also map.las with `output.las`), OUTDIR/graph.json and
-OUTDIR/stage.json. The driver is the map stage, `toolkit.stages.map.run_map`.
+with scalar fields submap_id and t; also map.las with `output.las`; streamed submap by submap),
+OUTDIR/graph.json and OUTDIR/stage.json. The driver is the map stage, `toolkit.stages.map.run_map`.
+Progress: bars on a terminal, else one line per phase on stderr (``map: unwarp: 134 chunks in 9.8 s``).
 """
 
 from __future__ import annotations
+
+import contextlib
+import logging
+import sys
+from collections.abc import Callable, Iterator
 
 import click
 
@@ -17,6 +23,39 @@ from toolkit.stages.map import MapStageConfig, ScanMapStageConfig
 SCAN_FLAGS = {"initial_poses": "--initial-poses", "scan_period_s": "--scan-period-s",
               "odometry_voxel_m": "--odometry-voxel-m", "min_range_m": "--min-range-m", "max_range_m": "--max-range-m",
               "map_voxel_m": "--map-voxel-m"}
+
+
+class _EchoHandler(logging.Handler):
+    """Log records as plain lines on click's stderr (the one a CliRunner captures, too)."""
+
+    def __init__(self, prefix: str) -> None:
+        super().__init__(logging.INFO)
+        self.prefix = prefix
+
+    def emit(self, record: logging.LogRecord) -> None:
+        click.echo(f"{self.prefix}{record.getMessage()}", err=True)
+
+
+@contextlib.contextmanager
+def phase_reporting(prefix: str = "map: ") -> Iterator[Callable | None]:
+    """The progress callable for a mapping run: tqdm bars when stderr is a terminal; otherwise
+    None, and one line per finished phase (`toolkit.mapping.pipeline.PROGRESS_LOG`) on stderr."""
+    from cli.common import progress
+    from toolkit.mapping.pipeline import PROGRESS_LOG
+
+    if sys.stderr.isatty():
+        yield progress
+        return
+    handler, level, propagate = _EchoHandler(prefix), PROGRESS_LOG.level, PROGRESS_LOG.propagate
+    PROGRESS_LOG.addHandler(handler)
+    PROGRESS_LOG.setLevel(logging.INFO)
+    PROGRESS_LOG.propagate = False  # not twice with -v
+    try:
+        yield None
+    finally:
+        PROGRESS_LOG.removeHandler(handler)
+        PROGRESS_LOG.setLevel(level)
+        PROGRESS_LOG.propagate = propagate
 
 
 @click.command(name="map")
@@ -54,7 +93,7 @@ def command(map_config, scans, bag, topic, initial_poses, scan_period_s, odometr
     scan) else index x --scan-period; checked odometry (recovers lost registrations, per-frame
     health in health.json), GICP between scans, loop closures, factor graph; one pose per scan.
     """
-    from cli.common import echo_table, progress
+    from cli.common import echo_table
 
     scan_flags = {"initial_poses": initial_poses, "scan_period_s": scan_period_s, "odometry_voxel_m": odometry_voxel_m,
                   "min_range_m": min_range_m, "max_range_m": max_range_m, "map_voxel_m": map_voxel_m}
@@ -64,7 +103,8 @@ def command(map_config, scans, bag, topic, initial_poses, scan_period_s, odometr
         names = {"scans": "--scans", "bag": "--bag", "topic": "--topic", **SCAN_FLAGS}
         cfg = build_config(ScanMapStageConfig, config_file, {"scans": scans, "bag": bag, "topic": topic, "output": output,
                                                             "allow_empty": allow_empty, **scan_flags}, names)
-        res = map_stage.run_scan_map(cfg, progress=progress)
+        with phase_reporting() as progress:
+            res = map_stage.run_scan_map(cfg, progress=progress)
         stats = dict(res.statistics)
         summary = stats.pop("odometry", "")
         echo_table([(k, v) for k, v in stats.items()], title=f"map -> {cfg.output}")
@@ -77,5 +117,6 @@ def command(map_config, scans, bag, topic, initial_poses, scan_period_s, odometr
         raise click.UsageError("Missing argument 'CONFIG.yaml' (or --scans DIR).")
     cfg = build_config(MapStageConfig, config_file, {"map_config": map_config, "output": output,
                                                     "allow_empty": allow_empty}, {"map_config": "CONFIG.yaml"})
-    res = map_stage.run_map(cfg, progress=progress)
+    with phase_reporting() as progress:
+        res = map_stage.run_map(cfg, progress=progress)
     echo_table([(k, v) for k, v in res.statistics.items()], title=f"map -> {cfg.output}")

@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -28,6 +28,32 @@ from toolkit.mapping.ndt import NdtMatch, NdtOptions, match_ndt
 from toolkit.mapping.submaps import StoredSubmap, Submap
 
 log = logging.getLogger(__name__)
+#: One INFO line per finished phase of a mapping run (frames, submaps, NDT pairs, graph, map write)
+#: with its counts and seconds; the CLI shows them on stderr when that is not a terminal (there
+#: it shows progress bars instead).
+PROGRESS_LOG = logging.getLogger("mirrorlidar.progress")
+
+
+def phase_progress(progress: Callable | None = None) -> Callable:
+    """A progress callable (``progress(iterable, total=, desc=, unit=)``, e.g. tqdm bars, or None)
+    that also logs one `PROGRESS_LOG` line when a phase's loop ends: ``desc: N units in S s``.
+
+    The stages wrap the caller's progress once at their entry, so every loop of a run (KISS-ICP
+    or odometry frames, unwarp chunks, NDT/GICP pairs, map write) reports itself the same way."""
+
+    def wrapped(iterable, total: int | None = None, desc: str = "", unit: str = "it"):
+        inner = progress(iterable, total=total, desc=desc, unit=unit) if progress else iterable
+        return _logged(inner, desc, unit)
+
+    return wrapped
+
+
+def _logged(iterable, desc: str, unit: str) -> Iterator:
+    t0, n = time.perf_counter(), 0
+    for item in iterable:
+        n += 1
+        yield item
+    PROGRESS_LOG.info("%s: %d %s%s in %.1f s", desc, n, unit, "" if n == 1 else "s", time.perf_counter() - t0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,8 +140,8 @@ def loop_candidates(poses: np.ndarray, options: MappingOptions) -> list[tuple[in
 
 def _match_pairs(submaps: list[Submap], estimate: np.ndarray, pairs, kind: str,
                  options: MappingOptions, progress: Callable | None) -> list[NdtMatch]:
-    out = []
-    it = progress(pairs, total=len(pairs), desc=f"NDT {kind}", unit="pair") if progress else pairs
+    out: list[NdtMatch] = []
+    it = progress(pairs, total=len(pairs), desc=f"{options.matcher.upper()} {kind}", unit="pair") if progress else pairs
     for i, j in it:
         init = np.linalg.inv(estimate[i]) @ estimate[j]
         if options.matcher == "gicp":
@@ -125,6 +151,18 @@ def _match_pairs(submaps: list[Submap], estimate: np.ndarray, pairs, kind: str,
         out.append(match_ndt(submaps[i].cloud(options.ndt.target_downsample_m),
                              submaps[j].cloud(options.ndt.source_downsample_m), init, options.ndt, i=i, j=j, kind=kind))
     return out
+
+
+def _solve(what: str, initial: np.ndarray, odom: np.ndarray, matches: list[NdtMatch], gravity, options: MappingOptions,
+           g_sigma) -> GraphResult:
+    """One factor-graph solve, with its progress line."""
+    t0 = time.perf_counter()
+    res = optimize_graph(initial, odom, matches, gravity, options.graph, g_sigma)
+    PROGRESS_LOG.info("graph (%s): %d nodes, %d factors (%d NDT/GICP accepted of %d), %d iterations, "
+                      "error %.4g -> %.4g in %.1f s", what, len(initial), sum(res.factors.values()),
+                      sum(m.accepted for m in matches), len(matches), res.iterations, res.initial_error,
+                      res.final_error, time.perf_counter() - t0)
+    return res
 
 
 def redeskew(submaps: list[Submap], initial_poses: np.ndarray, poses: np.ndarray) -> list[Submap]:
@@ -269,17 +307,17 @@ def build_map(submaps: list[Submap], attitude: Trajectory | None = None,
     matches = _match_pairs(submaps, initial, pairs, "consecutive", options, progress)
     t1 = time.perf_counter()
     odom = initial if odometry_poses is None else np.asarray(odometry_poses, dtype=np.float64)
-    first = optimize_graph(initial, odom, matches, gravity, options.graph, g_sigma)
+    first = _solve("first", initial, odom, matches, gravity, options, g_sigma)
     matched = submaps
     for _ in range(options.refine_passes):
         matched = redeskew(submaps, initial, first.poses)
         matches = _match_pairs(matched, first.poses, pairs, "consecutive", options, progress)
-        first = optimize_graph(first.poses, odom, matches, gravity, options.graph, g_sigma)
+        first = _solve("refined", first.poses, odom, matches, gravity, options, g_sigma)
     t2 = time.perf_counter()
     loops = _match_pairs(matched, first.poses, loop_candidates(first.poses, options), "loop", options, progress)
     t3 = time.perf_counter()
     matches = matches + loops
-    final = optimize_graph(first.poses, odom, matches, gravity, options.graph, g_sigma)
+    final = _solve("final", first.poses, odom, matches, gravity, options, g_sigma)
     t4 = time.perf_counter()
     n_acc = sum(m.accepted for m in matches)
     log.info("mapping: %d nodes, %d NDT candidates (%d accepted, %d loop accepted)", len(submaps), len(matches),
@@ -300,51 +338,48 @@ def corrected_trajectory(trajectory: Trajectory, result: MappingResult) -> Traje
     return Trajectory(trajectory.t, np.einsum("nij,njk->nik", c, trajectory.poses))
 
 
-def map_points(submaps: list[Submap], result: MappingResult, voxel_m: float = 0.0
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """World points (float64), submap id (int32) and time of every kept point.
+@dataclasses.dataclass(frozen=True)
+class MapChunk:
+    """The kept points of one submap in the world frame: what a map writer appends."""
+
+    node: int
+    xyz: np.ndarray  # (N,3) float64
+    t: np.ndarray  # (N,) float64
+    intensity: np.ndarray | None  # (N,) or None when the submap has none
+
+
+def iter_map_chunks(submaps: list[Submap], result: MappingResult, voxel_m: float = 0.0) -> Iterator[MapChunk]:
+    """The map submap by submap (each read once from its store): world points, time, intensity.
 
     A point unwarped with the initial trajectory is moved by the node correction interpolated
     at its own time (the same correction as `corrected_trajectory`), which amounts to unwarping
     it again with the optimised trajectory. `voxel_m` > 0 keeps one point per voxel per submap.
+    Only one submap's points are in memory at a time, so a writer appending the chunks keeps the
+    map's memory flat in the run's length (issue 16).
     """
     from toolkit.mapping.submaps import _first_per_voxel
 
     corr = node_corrections(result)
-
-    def kept(s: Submap) -> tuple[np.ndarray, np.ndarray]:
+    for s in submaps:
         pts, tt = s.points, s.times
+        inten = None if s.intensity is None else np.asarray(s.intensity)
         if voxel_m > 0:
             keep = _first_per_voxel(pts, voxel_m)
             pts, tt = pts[keep], tt[keep]
-        return pts, tt
-
-    # the outputs are allocated once and filled submap by submap (a list of parts and their
-    # concatenation held the map twice); on-disk submaps are read twice instead
-    sizes = [len(s) for s in submaps] if voxel_m <= 0 else [len(kept(s)[0]) for s in submaps]
-    n = int(sum(sizes))
-    xyz, ids, ts = np.empty((n, 3)), np.empty(n, dtype=np.int32), np.empty(n)
-    at = 0
-    for s, m in zip(submaps, sizes, strict=True):
-        pts, tt = kept(s)
+            inten = None if inten is None else inten[keep]
         T = result.initial_poses[s.id]
         world0 = pts.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
         rot, trans = corr.rotation_translation_at(tt)
-        xyz[at:at + m] = rot.apply(world0) + trans
-        ids[at:at + m] = s.id
-        ts[at:at + m] = tt
-        at += m
-    return xyz, ids, ts
+        yield MapChunk(s.id, rot.apply(world0) + trans, np.asarray(tt, dtype=np.float64), inten)
 
 
-def map_intensity(submaps: list[Submap], voxel_m: float = 0.0) -> np.ndarray | None:
-    """The intensity of every point `map_points` keeps (same order), or None when a submap has none."""
-    from toolkit.mapping.submaps import _first_per_voxel
-
-    if any(s.intensity is None for s in submaps):
-        return None
-    out = []
-    for s in submaps:
-        keep = _first_per_voxel(s.points, voxel_m) if voxel_m > 0 else slice(None)
-        out.append(np.asarray(s.intensity)[keep])
-    return np.concatenate(out)
+def map_points(submaps: list[Submap], result: MappingResult, voxel_m: float = 0.0
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The whole map in memory: world points (float64), submap id (int32) and time of every kept
+    point, `iter_map_chunks` concatenated (for tests and small maps; the map stage streams)."""
+    parts = list(iter_map_chunks(submaps, result, voxel_m))
+    if not parts:
+        return np.empty((0, 3)), np.empty(0, dtype=np.int32), np.empty(0)
+    return (np.concatenate([c.xyz for c in parts]),
+            np.concatenate([np.full(len(c.t), c.node, dtype=np.int32) for c in parts]),
+            np.concatenate([c.t for c in parts]))

@@ -3,7 +3,8 @@
 The driver that used to live in ``cli/map.py``: the mapping YAML (``toolkit.mapping.config``),
 the trajectory sources (CSV, bag odometry, EKF over wheel odometry + IMU, KISS-ICP), the lidar
 stream (mirror point table through `toolkit.stages.projection`, or a VLP-16 pcap), and the
-outputs ``trajectory_tum.txt``, ``map.ply`` (+ ``map.las``) and ``graph.json``.
+outputs ``trajectory_tum.txt``, ``map.ply`` (+ ``map.las``) and ``graph.json``. The map is
+streamed submap by submap into its files (`write_map`), never held whole (issue 16).
 """
 
 from __future__ import annotations
@@ -194,69 +195,142 @@ class MapStageConfig(StageConfig):
         return [arg_path(self.map_config)]
 
 
+#: The map's files in a run folder: PLY always, LAS with the YAML's ``output.las``, LAZ for scan input.
+MAP_PLY, MAP_LAS, MAP_LAZ = "map.ply", "map.las", "map.laz"
+
+
 class MapResult(StageResult):
-    """The optimised trajectory, the map points and the factor graph summary (graph.json)."""
+    """The optimised trajectory, the factor graph summary (graph.json) and where the map is.
+
+    The map itself is not held: the stage streams it submap by submap into ``map.ply`` (and
+    ``map.las``/``map.laz``) in the output folder (issue 16: ~36 B per map point held whole
+    would be ~7 GiB for a 1 h run). `read_map` reads it back; a run without an output folder
+    counts the map's points (statistics) and writes it nowhere.
+    """
 
     CONFIG = MapStageConfig
 
-    def __init__(self, config: MapStageConfig, statistics: dict, trajectory, xyz: np.ndarray,
-                 fields: dict[str, np.ndarray], graph: dict, las: bool = False) -> None:
+    def __init__(self, config: StageConfig, statistics: dict, trajectory, graph: dict,
+                 map_names: tuple[str, ...] = (MAP_PLY,), folder: Path | None = None) -> None:
         super().__init__(config, statistics)
-        self.trajectory, self.xyz, self.fields, self.graph, self.las = trajectory, xyz, fields, graph, las
+        self.trajectory, self.graph, self.map_names, self.folder = trajectory, graph, tuple(map_names), folder
+
+    @property
+    def map_point_count(self) -> int:
+        """Points in the map (the statistics', else the PLY header's)."""
+        n = self.statistics.get("map_points")
+        if isinstance(n, int):
+            return n
+        from toolkit.io.clouds.append import ply_vertex_count
+
+        return ply_vertex_count(self.map_path(MAP_PLY))
 
     def is_empty(self) -> bool:
-        return len(self.xyz) == 0
+        return self.map_point_count == 0
 
     def empty_reason(self) -> str:
         return f"{self.config.map_config}: the map holds no point"
 
+    def map_path(self, name: str = MAP_PLY) -> Path:
+        """The path of one of the map's files (the loaded folder's, else the config's output)."""
+        folder = self.folder if self.folder is not None else self.config.output
+        if name not in self.map_names or folder is None:
+            raise InputError(f"{name}: not written by this map run (files: {', '.join(self.map_names)}; "
+                             f"output folder: {folder})")
+        return Path(folder) / name
+
+    def read_map(self):
+        """The map as a `toolkit.io.clouds.Cloud` read from its PLY (the whole map in memory)."""
+        from toolkit.io.clouds import read_cloud
+
+        return read_cloud(self.map_path(MAP_PLY))
+
+    def _files(self) -> list[str]:
+        return ["trajectory_tum.txt", *self.map_names, "graph.json"]
+
     def save(self, path) -> list[Path]:
-        from toolkit.io.atomic import write_json_atomic
-        from toolkit.io.clouds import write_cloud
+        """Write the trajectory and graph.json into `path`; the map files are already there when the
+        stage streamed them into it, else they are copied from where this result's map is."""
+        import shutil
+
+        from toolkit.io.atomic import atomic_path, write_json_atomic
         from toolkit.io.trajectory import write_tum
 
         out = Path(path)
         out.mkdir(parents=True, exist_ok=True)
         write_tum(out / "trajectory_tum.txt", self.trajectory)
-        write_cloud(out / "map.ply", self.xyz, self.fields)
-        files = [out / "trajectory_tum.txt", out / "map.ply"]
-        if self.las:
-            write_cloud(out / "map.las", self.xyz, self.fields)
-            files.append(out / "map.las")
+        for name in self.map_names:
+            if not (out / name).is_file():
+                with atomic_path(out / name) as tmp:
+                    shutil.copyfile(self.map_path(name), tmp)
         write_json_atomic(out / "graph.json", self.graph)
-        return files + [out / "graph.json"]
+        return [out / n for n in self._files()]
 
     @classmethod
     def _load(cls, path: Path, config: StageConfig) -> MapResult:
-        from toolkit.io.clouds import read_cloud
         from toolkit.io.trajectory import read_tum
 
-        c = read_cloud(path / "map.ply")
         graph = json.loads((path / "graph.json").read_text(encoding="utf-8"))
-        return cls(config, {}, read_tum(path / "trajectory_tum.txt"), c.xyz,  # type: ignore[arg-type]
-                   {k: np.asarray(v) for k, v in c.fields.items()}, graph, (path / "map.las").is_file())
+        names = tuple(n for n in (MAP_PLY, MAP_LAS, MAP_LAZ) if (path / n).is_file())
+        return cls(config, {}, read_tum(path / "trajectory_tum.txt"), graph, names, folder=path)
 
 
-def build(cfg, progress=None, work_dir: Path | None = None) -> tuple[dict, object, np.ndarray, dict, dict]:
-    """The whole mapping computation from a validated MapConfig (nothing written):
-    (summary, trajectory (TUM type), map xyz, map fields, graph.json dict).
+def write_map(out: Path | None, names: tuple[str, ...], submaps: list, result, voxel_m: float,
+              node_field: str = "submap_id", node_scan: np.ndarray | None = None, progress=None) -> int:
+    """Stream the map (`toolkit.mapping.pipeline.iter_map_chunks`) into `out`/`names` (nothing
+    written when `out` is None: the points are only counted); returns the number of points.
 
-    The submaps' points live in a temporary folder inside `work_dir` (the run's temporary
-    output folder; the system's temporary folder when None), removed on return, so the memory
-    of unwarping and matching does not grow with the run's length (issue 16)."""
+    Scalar fields: `node_field` (the submap/node id), ``scan`` (`node_scan`[node], when given),
+    ``t`` and ``intensity`` (when every submap has one)."""
+    from toolkit.io.clouds.append import appending_clouds
+    from toolkit.mapping.pipeline import PROGRESS_LOG, iter_map_chunks
+
+    t0 = time.perf_counter()
+    schema: dict[str, np.dtype] = {node_field: np.dtype(np.int32)}
+    if node_scan is not None:
+        schema["scan"] = np.dtype(np.int32)
+    schema["t"] = np.dtype(np.float64)
+    with_intensity = bool(submaps) and all(s.intensity is not None for s in submaps)
+    if with_intensity:
+        schema["intensity"] = np.result_type(*[np.asarray(s.intensity).dtype for s in submaps])
+    paths = [] if out is None else [Path(out) / n for n in names]
+    chunks = iter_map_chunks(submaps, result, voxel_m)
+    if progress:  # bars on a terminal (the line below reports the phase)
+        chunks = progress(chunks, total=len(submaps), desc="map write", unit="submap")
+    with appending_clouds(paths, schema) as sink:
+        for c in chunks:
+            fields = {node_field: np.full(len(c.t), c.node, dtype=np.int32), "t": c.t}
+            if node_scan is not None:
+                fields["scan"] = np.full(len(c.t), node_scan[c.node], dtype=np.int32)
+            if with_intensity:
+                fields["intensity"] = c.intensity
+            sink.append(c.xyz, fields)
+    PROGRESS_LOG.info("map write: %d points of %d submaps into %s in %.1f s", sink.count, sink.chunks,
+                      ", ".join(names) if paths else "nothing (no output folder)", time.perf_counter() - t0)
+    return sink.count
+
+
+def build(cfg, progress=None, out: Path | None = None) -> tuple[dict, object, dict, tuple[str, ...]]:
+    """The whole mapping computation from a validated MapConfig, the map streamed into `out`
+    (counted only when None): (summary, trajectory (TUM type), graph.json dict, map file names).
+
+    The submaps' points live in a temporary folder inside `out` (the system's temporary folder
+    when None), removed on return, so the memory of unwarping, matching and writing does not
+    grow with the run's length (issue 16)."""
     import tempfile
 
-    with tempfile.TemporaryDirectory(prefix=".submaps-", dir=work_dir) as store:
-        return _build(cfg, progress, Path(store))
+    with tempfile.TemporaryDirectory(prefix=".submaps-", dir=out) as store:
+        return _build(cfg, progress, Path(store), out)
 
 
-def _build(cfg, progress, store: Path) -> tuple[dict, object, np.ndarray, dict, dict]:
+def _build(cfg, progress, store: Path, out: Path | None) -> tuple[dict, object, dict, tuple[str, ...]]:
     from toolkit.geometry.tait_bryan import pose_from_tait_bryan
     from toolkit.io.trajectory import Trajectory as TumTrajectory
     from toolkit.mapping.kiss import iter_sweeps, kiss_icp_odometry
-    from toolkit.mapping.pipeline import build_map, corrected_trajectory, map_points
+    from toolkit.mapping.pipeline import PROGRESS_LOG, build_map, corrected_trajectory, phase_progress
     from toolkit.mapping.submaps import SubmapBuilder
 
+    bars, progress = progress, phase_progress(progress)  # write_map reports its own phase line
     t_start = time.perf_counter()
     ext = pose_from_tait_bryan(np.asarray(cfg.lidar.extrinsic_tait_bryan, dtype=np.float64))
     tr = cfg.trajectory
@@ -289,12 +363,14 @@ def _build(cfg, progress, store: Path) -> tuple[dict, object, np.ndarray, dict, 
     t0 = time.perf_counter()
     builder = SubmapBuilder(traj, opts.submap_distance_m, ext, voxel_m=opts.submap_voxel_m, store=store)
     n_in = 0
-    chunks = iter_sensor_chunks(cfg)
-    for P, t, _ in (progress(chunks, desc="unwarp", unit="chunk") if progress else chunks):
+    for P, t, _ in progress(iter_sensor_chunks(cfg), desc="unwarp", unit="chunk"):
         builder.add(P, t)
         n_in += len(t)
+    t1 = time.perf_counter()
     subs = builder.finish()
     secs["unwarp_submaps"] = time.perf_counter() - t0
+    PROGRESS_LOG.info("submaps: %d submaps of %d points (of %d read) in %.1f s", len(subs), sum(len(s) for s in subs),
+                      n_in, time.perf_counter() - t1)
     if len(subs) < 2:
         raise InputError(f"{cfg.lidar.points or cfg.lidar.pcap}: the lidar stream and the trajectory overlap in "
                          f"fewer than two submaps ({n_in} points)")
@@ -302,20 +378,27 @@ def _build(cfg, progress, store: Path) -> tuple[dict, object, np.ndarray, dict, 
     secs.update(result.seconds)
     t0 = time.perf_counter()
     final = corrected_trajectory(traj, result)
-    xyz, ids, tt = map_points(subs, result, cfg.output.map_voxel_m)
-    fields = {"submap_id": ids.astype(np.int32), "t": tt}
+    names = (MAP_PLY, MAP_LAS) if cfg.output.las else (MAP_PLY,)
+    n_map = write_map(out, names, subs, result, cfg.output.map_voxel_m, progress=bars)
     secs["map_points"] = time.perf_counter() - t0
     secs["total"] = time.perf_counter() - t_start
     graph = result.graph_json()
     graph["seconds"] = secs
     graph["input"] = {"lidar_kind": cfg.lidar.kind, "trajectory_source": tr.source, "attitude": cfg.attitude,
-                      "points_used": n_in, "map_points": int(len(xyz)),
+                      "points_used": n_in, "map_points": n_map,
                       "duration_s": float(traj.t[-1] - traj.t[0])}
     acc = sum(1 for m in result.matches if m.accepted)
     summary = {"nodes": len(subs), "ndt_candidates": len(result.matches), "ndt_accepted": acc,
-               "loop_closures": graph["factors"]["ndt_loop"], "map_points": int(len(xyz)), "points_used": n_in,
+               "loop_closures": graph["factors"]["ndt_loop"], "map_points": n_map, "points_used": n_in,
                "seconds": secs["total"], "duration_s": graph["input"]["duration_s"]}
-    return summary, TumTrajectory(final.t, final.poses), xyz, fields, graph
+    return summary, TumTrajectory(final.t, final.poses), graph, names
+
+
+def _saved(res: MapResult, out: Path | None) -> MapResult:
+    """`res` with its other files written beside the streamed map (nothing without an output)."""
+    if out is not None:
+        res.saved = res.save(out)
+    return res
 
 
 def run_map(config: MapStageConfig, progress=None) -> MapResult:
@@ -323,8 +406,8 @@ def run_map(config: MapStageConfig, progress=None) -> MapResult:
     cfg = load_config(config.map_config)
 
     def compute(out: Path | None) -> MapResult:
-        summary, traj, xyz, fields, graph = build(cfg, progress=progress, work_dir=out)
-        return MapResult(config, summary, traj, xyz, fields, graph, las=cfg.output.las)
+        summary, traj, graph, names = build(cfg, progress=progress, out=out)
+        return _saved(MapResult(config, summary, traj, graph, names), out)
 
     return execute(config, compute)
 
@@ -337,8 +420,8 @@ def map_from_config(cfg, out_dir: str | Path, progress=None, map_config: str | P
     config = MapStageConfig(map_config=Path(map_config) if map_config else Path("map.yaml"), output=Path(out_dir))
 
     def compute(out: Path | None) -> MapResult:
-        summary, traj, xyz, fields, graph = build(cfg, progress=progress, work_dir=out)
-        return MapResult(config, summary, traj, xyz, fields, graph, las=cfg.output.las)
+        summary, traj, graph, names = build(cfg, progress=progress, out=out)
+        return _saved(MapResult(config, summary, traj, graph, names), out)
 
     return execute(config, compute).statistics
 
@@ -383,44 +466,48 @@ class ScanMapStageConfig(StageConfig):
 
 
 class ScanMapResult(MapResult):
-    """`MapResult` of a scan folder, plus map.laz and the odometry's per-frame health.json."""
+    """`MapResult` of a scan folder: map.ply and map.laz, plus the odometry's per-frame health.json."""
 
     CONFIG = ScanMapStageConfig
 
-    def __init__(self, config, statistics, trajectory, xyz, fields, graph, health: dict) -> None:
-        super().__init__(config, statistics, trajectory, xyz, fields, graph, las=False)
+    def __init__(self, config, statistics, trajectory, graph, health: dict,
+                 map_names: tuple[str, ...] = (MAP_PLY, MAP_LAZ), folder: Path | None = None) -> None:
+        super().__init__(config, statistics, trajectory, graph, map_names, folder)
         self.health = health
 
     def empty_reason(self) -> str:
         return f"{self.config.scans or self.config.bag}: the map holds no point"
 
+    def _files(self) -> list[str]:
+        return [*super()._files(), "health.json"]
+
     def save(self, path) -> list[Path]:
         from toolkit.io.atomic import write_json_atomic
-        from toolkit.io.clouds import write_cloud
 
         out = Path(path)
         files = super().save(out)
-        write_cloud(out / "map.laz", self.xyz, self.fields)
         write_json_atomic(out / "health.json", self.health)
-        return files + [out / "map.laz", out / "health.json"]
+        return files + [out / "health.json"]
 
     @classmethod
     def _load(cls, path: Path, config: StageConfig) -> ScanMapResult:
         base = MapResult._load(path, config)
         health = json.loads((path / "health.json").read_text(encoding="utf-8"))
-        return cls(config, base.statistics, base.trajectory, base.xyz, base.fields, base.graph, health)
+        return cls(config, base.statistics, base.trajectory, base.graph, health, base.map_names, folder=path)
 
 
-def build_scans(config: ScanMapStageConfig, progress=None) -> ScanMapResult:
-    """Map a scan folder (nothing written): checked odometry, GICP + loop closures, factor graph."""
+def build_scans(config: ScanMapStageConfig, progress=None, out: Path | None = None) -> ScanMapResult:
+    """Map a scan folder: checked odometry, GICP + loop closures, factor graph; the map streamed
+    into `out` (map.ply, map.laz; counted only when None), the other files written by `save`."""
     from toolkit.io.poses import read_initial_poses
     from toolkit.io.scans import ScanFolder
     from toolkit.io.trajectory import Trajectory as TumTrajectory
-    from toolkit.mapping.pipeline import map_intensity, map_points
+    from toolkit.mapping.pipeline import phase_progress
     from toolkit.mapping.recovery import RecoveryOptions
     from toolkit.mapping.scan_map import map_scans, scan_mapping_options
 
     t0 = time.perf_counter()
+    bars, progress = progress, phase_progress(progress)  # write_map reports its own phase line
     if config.max_range_m <= config.min_range_m:
         raise InputError(f"--max-range {config.max_range_m} must be larger than --min-range {config.min_range_m}")
     if config.scans is not None:
@@ -445,12 +532,8 @@ def build_scans(config: ScanMapStageConfig, progress=None) -> ScanMapResult:
                         odo_opts, progress=progress)
     except ValueError as exc:
         raise InputError(f"{source}: {exc}") from None
-    xyz, ids, tt = map_points(res.submaps, res.graph, config.map_voxel_m)
-    node_scan = res.nodes[ids]
-    fields = {"node_id": ids.astype(np.int32), "scan": node_scan.astype(np.int32), "t": tt}
-    inten = map_intensity(res.submaps, config.map_voxel_m)
-    if inten is not None:
-        fields["intensity"] = inten
+    n_map = write_map(out, (MAP_PLY, MAP_LAZ), res.submaps, res.graph, config.map_voxel_m, node_field="node_id",
+                      node_scan=res.nodes, progress=bars)
     graph = res.graph.graph_json()
     graph["input"] = {"scans": str(source), "n_scans": len(folder), "times": folder.times_source,
                       "initial_poses": None if config.initial_poses is None else str(config.initial_poses),
@@ -459,14 +542,14 @@ def build_scans(config: ScanMapStageConfig, progress=None) -> ScanMapResult:
     acc = sum(1 for m in res.graph.matches if m.accepted)
     stats = {"scans": len(folder), "nodes": len(res.nodes), "recovered": len(res.odometry.recovered),
              "failed": len(res.odometry.failed), "gicp_candidates": len(res.graph.matches), "gicp_accepted": acc,
-             "loop_closures": graph["factors"]["ndt_loop"], "map_points": int(len(xyz)),
+             "loop_closures": graph["factors"]["ndt_loop"], "map_points": n_map,
              "seconds": round(time.perf_counter() - t0, 3), "odometry": res.odometry.summary()}
     graph["summary"] = stats
     traj = TumTrajectory(res.trajectory.t, res.trajectory.poses)
-    out = ScanMapResult(config, stats, traj, xyz, fields, graph, health)
+    result = ScanMapResult(config, stats, traj, graph, health)
     if res.odometry.failed:
-        out.warnings.append(res.odometry.summary())
-    return out
+        result.warnings.append(res.odometry.summary())
+    return _saved(result, out)
 
 
 class _Frames:
@@ -485,4 +568,4 @@ class _Frames:
 
 def run_scan_map(config: ScanMapStageConfig, progress=None) -> ScanMapResult:
     """Map a scan folder; written into ``config.output`` when given."""
-    return execute(config, lambda out: build_scans(config, progress=progress))
+    return execute(config, lambda out: build_scans(config, progress=progress, out=out))
