@@ -10,7 +10,14 @@ plus its halo). A :class:`GridIndex` answers both. It comes in two kinds with on
   chunk iterator, Parquet by row group: :func:`toolkit.io.clouds.iter_cloud_chunks`) into
   Parquet files in a folder, one file per streamed chunk with one row group per grid cell,
   described by ``index.json``. Building it is a single pass at bounded memory; a later run
-  on the same file (same size, modification time and cell size) reuses it.
+  on the same file (same size, modification time and cell size) reuses it;
+- :class:`CopcGridIndex`: a COPC file (``*.copc.laz``) answered by spatial queries (laspy's
+  ``CopcReader``: only the octree nodes that meet the box are read and decompressed), with no
+  copy on disk; the cells' point counts and z ranges come from one streamed pass, kept as
+  ``copc.json`` and reused like the disk index. COPC stores points by octree node, so a
+  query cannot say which row of the file a point is: :meth:`CopcGridIndex.cell_points` (the
+  compared cloud's tiles, which need rows) is served by a :class:`DiskGridIndex` of the file,
+  built on first use.
 
 Points with a non-finite coordinate are left out, as :func:`toolkit.io.clouds.read_cloud`
 drops them, and rows count the remaining points, so a streamed cloud and the same cloud read
@@ -262,6 +269,141 @@ class DiskGridIndex(GridIndex):
         return np.column_stack([c["x"], c["y"], c["z"]])
 
 
+COPC_SUFFIX = ".copc.laz"
+
+
+def is_copc(source) -> bool:
+    """Whether `source` names a COPC file (by the format's ``.copc.laz`` name)."""
+    return not isinstance(source, np.ndarray | GridIndex) and str(source).lower().endswith(COPC_SUFFIX)
+
+
+class CopcGridIndex(GridIndex):
+    """A :class:`GridIndex` over a COPC file: boxes by COPC spatial queries (see module doc).
+
+    `directory` keeps ``copc.json`` (cell sizes, z ranges, fingerprinted as the disk index is)
+    and, if the compared cloud's rows are asked for, that disk index."""
+
+    def __init__(self, path: str | os.PathLike, cell_m: float, directory: str | os.PathLike | None = None) -> None:
+        import laspy
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise InputError(f"{self.path}: file not found")
+        self.cell_m = float(cell_m)
+        self.directory = Path(directory) if directory is not None else default_index_dir(self.path, self.cell_m,
+                                                                                       "copc")
+        try:
+            with laspy.CopcReader.open(self.path) as r:
+                self._scales, self._offsets = np.asarray(r.header.scales), np.asarray(r.header.offsets)
+        except Exception as exc:  # laspy says what is wrong (no COPC info VLR, bad header...)
+            raise InputError(f"{self.path}: not a readable COPC file ({exc})") from None
+        self._lock = threading.Lock()
+        self._disk: DiskGridIndex | None = None
+        self._load_or_scan()
+
+    def __getstate__(self) -> dict:  # pickled to Dask workers: the file and folder (copc.json exists)
+        return {"path": str(self.path), "cell_m": self.cell_m, "directory": str(self.directory)}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["path"], state["cell_m"], state["directory"])
+
+    def _load_or_scan(self) -> None:
+        fp = _fingerprint(self.path, self.cell_m, "copc")
+        meta_path = self.directory / "copc.json"
+        meta = None
+        if meta_path.is_file():
+            try:
+                meta = json.loads(meta_path.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                meta = None
+            if meta is not None and meta.get("fingerprint") != fp:
+                meta = None
+        if meta is None:
+            t0 = time.perf_counter()
+            sizes: dict[int, int] = {}
+            zmin: dict[int, float] = {}
+            zmax: dict[int, float] = {}
+            count, lo, hi = 0, np.full(2, np.inf), np.full(2, -np.inf)
+            for P in iter_xyz(self.path):
+                if not len(P):
+                    continue
+                count += len(P)
+                lo, hi = np.minimum(lo, P[:, :2].min(axis=0)), np.maximum(hi, P[:, :2].max(axis=0))
+                k = cell_keys(P[:, 0], P[:, 1], self.cell_m)
+                order = np.argsort(k, kind="stable")
+                k, z = k[order], P[order, 2]
+                uk, starts, counts = np.unique(k, return_index=True, return_counts=True)
+                a, b = np.minimum.reduceat(z, starts), np.maximum.reduceat(z, starts)
+                for key, c, za, zb in zip(uk.tolist(), counts.tolist(), a.tolist(), b.tolist(), strict=True):
+                    sizes[key] = sizes.get(key, 0) + c
+                    zmin[key] = min(zmin.get(key, za), za)
+                    zmax[key] = max(zmax.get(key, zb), zb)
+            keys = sorted(sizes)
+            meta = {"fingerprint": fp, "cell_m": self.cell_m, "count": count,
+                    "bounds": [float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])] if count else [np.nan] * 4,
+                    "keys": keys, "sizes": [sizes[k] for k in keys], "zmin": [zmin[k] for k in keys],
+                    "zmax": [zmax[k] for k in keys]}
+            from toolkit.io.atomic import write_json_atomic
+
+            self.directory.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(meta_path, meta)
+            log.info("%s: scanned %d COPC points into %d cells of %g m in %.1f s", self.path, count, len(keys),
+                     self.cell_m, time.perf_counter() - t0)
+        self.count = int(meta["count"])
+        self.bounds = tuple(float(b) for b in meta["bounds"])
+        self._keys = np.asarray(meta["keys"], dtype=np.int64)
+        self._sizes = np.asarray(meta["sizes"], dtype=np.int64)
+        self._zr = (np.asarray(meta["zmin"], dtype=float), np.asarray(meta["zmax"], dtype=float))
+
+    def keys(self) -> np.ndarray:
+        return self._keys
+
+    def cell_sizes(self) -> np.ndarray:
+        return self._sizes
+
+    def cell_zrange(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._zr
+
+    def _query(self, lo, hi) -> np.ndarray:
+        """The file's points in the x, y box [lo, hi] grown by one cell and two scale steps (so a
+        query's own rounding cannot lose a point; callers filter exactly), (n,3) float64."""
+        import laspy
+
+        pad = self.cell_m + 2 * float(self._scales[:2].max())
+        mins, maxs = np.asarray(lo[:2], float) - pad, np.asarray(hi[:2], float) + pad
+        with laspy.CopcReader.open(self.path) as r:  # one reader per query: queries run in threads
+            rec = r.query(laspy.copc.Bounds(mins=mins, maxs=maxs))
+        P = np.column_stack([np.asarray(rec.x, np.float64), np.asarray(rec.y, np.float64),
+                             np.asarray(rec.z, np.float64)])
+        return P[np.isfinite(P).all(axis=1)]
+
+    def _cells(self, keys: np.ndarray) -> np.ndarray:
+        if not len(keys):
+            return np.empty((0, 3))
+        ix, iy = key_cells(keys)
+        c = self.cell_m
+        P = self._query((ix.min() * c, iy.min() * c), ((ix.max() + 1) * c, (iy.max() + 1) * c))
+        return P[np.isin(cell_keys(P[:, 0], P[:, 1], c), keys)]
+
+    def points_in_box(self, lo, hi) -> np.ndarray:
+        lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+        if not self.count:
+            return np.empty((0, 3))
+        blo, bhi = np.maximum(lo[:2], self.bounds[:2]), np.minimum(hi[:2], self.bounds[2:])
+        if np.any(blo > bhi):
+            return np.empty((0, 3))
+        P = self._query(blo, bhi)
+        return P[_in_box(P, lo, hi)]
+
+    def cell_points(self, key: int) -> tuple[np.ndarray, np.ndarray]:
+        with self._lock:  # rows are the file's order, which a COPC query does not give: index once
+            if self._disk is None:
+                log.info("%s: a COPC query gives no row numbers; indexing the file on disk for its tiles",
+                         self.path)
+                self._disk = build_disk_index(self.path, self.cell_m, self.directory / "rows")
+        return self._disk.cell_points(key)
+
+
 def iter_xyz(source, chunk_points: int = CHUNK_POINTS) -> Iterator[np.ndarray]:
     """(n,3) float64 chunks of a cloud file (streamed where the format allows); points with a
     non-finite coordinate are dropped (as `read_cloud` does)."""
@@ -405,7 +547,8 @@ def grid_index(
     transform_id: str = "",
 ) -> GridIndex:
     """A :class:`GridIndex` of `source` (an (N,3) array or a cloud file): in memory when it has
-    at most `in_memory_points` points (or its count is unknown), else on disk (reused)."""
+    at most `in_memory_points` points (or its count is unknown), else on disk (reused), or for
+    a COPC file (``*.copc.laz``, no `transform`) by its spatial queries."""
     if isinstance(source, GridIndex):
         return source
     if isinstance(source, np.ndarray):
@@ -413,6 +556,8 @@ def grid_index(
         return MemoryGridIndex(P if transform is None else transform(P), cell_m)
     n = point_count(source)
     if index_dir is not None or (n is not None and n > in_memory_points):
+        if is_copc(source) and transform is None:  # COPC queries are in the file's own coordinates
+            return CopcGridIndex(source, cell_m, index_dir)
         return build_disk_index(source, cell_m, index_dir, transform=transform, transform_id=transform_id)
     chunks = [c if transform is None else np.asarray(transform(c), dtype=np.float64) for c in iter_xyz(source)]
     return MemoryGridIndex(np.concatenate(chunks) if chunks else np.empty((0, 3)), cell_m)
