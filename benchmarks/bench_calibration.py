@@ -18,7 +18,8 @@
   harmonic model; and the basin of the initial pose search: success rate over 10 random initial
   poses per cell at 0.5, 1, 2 m and 10°, 30°, 90°, 180° of heading (success: both calibration
   stations within 0.1 m and 2° of the truth after the search, where the fine solver takes over),
-  with the time of the search.
+  with the time of the search; and the success rate without any initial pose over 10 seeds
+  (the world turned and shifted at random per seed), with wall and CPU time and the load.
 
 Usage: python benchmarks/bench_calibration.py [--data DIR] [--basin-data DIR] [--quick] [--skip-basin]
 """
@@ -26,6 +27,7 @@ Usage: python benchmarks/bench_calibration.py [--data DIR] [--basin-data DIR] [-
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -35,7 +37,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from benchmarks._common import behind_section, repeat, targets_table, write_results  # noqa: E402
+from benchmarks._common import behind_section, cpu_seconds, repeat, targets_table, write_results  # noqa: E402
 from toolkit.calibration import (  # noqa: E402
     CalibrationProblem,
     GroundTruth,
@@ -45,6 +47,7 @@ from toolkit.calibration import (  # noqa: E402
     problem_from_config,
 )
 from toolkit.calibration.optimise import ConvergenceError  # noqa: E402
+from toolkit.errors import InputError  # noqa: E402
 from toolkit.geometry.mirror import nominal_mirror_plane, project  # noqa: E402
 from toolkit.geometry.tait_bryan import rot_z  # noqa: E402
 from toolkit.io.calibration_file import load_calibration  # noqa: E402
@@ -226,31 +229,97 @@ def rough_speed_section(data: Path, runs: int) -> tuple[str, dict]:
     truth = load_calibration(data / "truth.json")
     out = {}
     for label, offset in (("rough (1 m / 30°)", (1.0, 30.0)), ("none", None)):
-        times, ok, search_t = [], 0, []
-        n = runs if offset is not None else 1
+        times, cpus, loads, ok, search_t = [], [], [], 0, []
+        n = runs if offset is not None else 2
         for k in range(n):
             rng = np.random.default_rng(500 + k)
             stations = [type(st)(st.name, st.raw, st.theta, None if offset is None else
                                  rough_pose(truth.station_pose(st.name), *offset, rng)) for st in base.stations]
             prob = CalibrationProblem(base.ground_truth, stations, [])
-            t0 = time.perf_counter()
+            loads.append(os.getloadavg()[0])
+            t0, c0 = time.perf_counter(), cpu_seconds()
             try:
-                res = calibrate_problem(prob, cfg.solver)
+                res = calibrate_problem(prob, cfg.solver.model_copy(update={"seed": k}))
                 err = max(float(np.linalg.norm(s.pose[:3, 3] - truth.station_pose(s.name)[:3, 3]))
                           for s in res.calibration_stations())
                 ok += int(err <= 3e-3)
                 search_t.append(res.timings.get("pose_search", np.nan))
-            except ConvergenceError as exc:
+            except (ConvergenceError, InputError) as exc:
                 print(f"{label}: {exc}", file=sys.stderr)
             times.append(time.perf_counter() - t0)
+            cpus.append(cpu_seconds() - c0)
         out[label] = {"median": float(np.median(times)), "min": float(min(times)), "max": float(max(times)),
+                      "cpu": float(np.median(cpus)), "load": float(np.median(loads)),
                       "ok": ok, "runs": n, "search": float(np.nanmedian(search_t)) if search_t else float("nan")}
-    lines = ["| initial poses | wall time, median (min–max) | of it the pose search (median) | stations within 3 mm |",
-             "|---|---|---|---|"]
+    lines = ["| initial poses | wall time, median (min–max) | CPU time (median) | load (1 min) at start | "
+             "of it the pose search (median wall) | stations within 3 mm |", "|---|---|---|---|---|---|"]
     for label, v in out.items():
         lines.append(f"| {label} | {v['median']:.2f} s ({v['min']:.2f}–{v['max']:.2f}) over {v['runs']} | "
-                     f"{v['search']:.2f} s | {v['ok']}/{v['runs']} runs |")
+                     f"{v['cpu']:.2f} s | {v['load']:.1f} | {v['search']:.2f} s | {v['ok']}/{v['runs']} runs |")
     return "\n".join(lines), out
+
+
+def turned(rng: np.random.Generator) -> np.ndarray:
+    """A random rigid motion G (4,4) of the world: any heading, a shift of up to 20 m."""
+    G = np.eye(4)
+    G[:3, :3] = rot_z(rng.uniform(0, 2 * np.pi))
+    G[:3, 3] = [*rng.uniform(-20, 20, 2), rng.uniform(-1, 1)]
+    return G
+
+
+def no_pose_section(data: Path, seeds: int) -> tuple[str, dict]:
+    """Success rate without any initial pose (issue 17 (b)): the harmonics data set, every station
+    (calibration and validation) without pose_tait_bryan, the world turned and shifted at random
+    per seed (ground truth and true poses; the logs stay), the solver's seed varied too."""
+    from toolkit.io.calibration_file import MirrorCalibration
+
+    cfg = load_config(data / "calib.yaml")
+    truth = load_calibration(data / "truth.json")
+    base = problem_from_config(cfg)
+    exact = []
+    for name in truth.model_extra["validation_stations"]:
+        ex = read_log(data / "exact" / f"station{name[1:]}.csv")
+        raw = np.column_stack([ex["x"], ex["y"], ex["z"]])
+        exact.append((raw, ex["angle"], truth.project(raw, ex["angle"])))
+    rows = ["| seed | world heading (°) | result | validation Livox RMS / p95 (mm) | worst calibration station (mm) | "
+            "worst validation station (mm) | upright margins s2, s3 | wall (s) | CPU (s) | load |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    ok, walls, cpus = 0, [], []
+    for k in range(seeds):
+        rng = np.random.default_rng(2000 + k)
+        G = turned(rng)
+        gt = base.ground_truth @ G[:3, :3].T + G[:3, 3]
+        strip = [type(st)(st.name, st.raw, st.theta, None, st.t) for st in base.stations]
+        vstrip = [type(st)(st.name, st.raw, st.theta, None, st.t) for st in base.validation]
+        prob = CalibrationProblem(gt, strip, vstrip, encoder_harmonics=base.encoder_harmonics)
+        solver = cfg.solver.model_copy(update={"voxel_m": 0.05, "seed": k})
+        load = os.getloadavg()[0]
+        t0, c0 = time.perf_counter(), cpu_seconds()
+        heading = float(np.degrees(np.arctan2(G[1, 0], G[0, 0])))
+        try:
+            res = calibrate_problem(prob, solver)
+        except (ConvergenceError, InputError) as exc:
+            walls.append(time.perf_counter() - t0)
+            cpus.append(cpu_seconds() - c0)
+            rows.append(f"| {k} | {heading:.0f} | failed: {str(exc)[:120]} | - | - | - | - | {walls[-1]:.1f} | "
+                        f"{cpus[-1]:.1f} | {load:.1f} |")
+            continue
+        walls.append(time.perf_counter() - t0)
+        cpus.append(cpu_seconds() - c0)
+        calib = MirrorCalibration.model_validate(res.to_calibration().model_dump())
+        e = np.concatenate([np.linalg.norm(calib.project(raw, th) - P, axis=1) for raw, th, P in exact])
+        rms, p95 = float(np.sqrt(np.mean(e**2))), float(np.percentile(e, 95))
+        err = {s.name: float(np.linalg.norm(s.pose[:3, 3] - (G @ truth.station_pose(s.name))[:3, 3]))
+               for s in res.stations.values()}
+        cal = max(err[s.name] for s in res.calibration_stations())
+        val = max(v for n, v in err.items() if res.stations[n].role == "validation")
+        good = rms <= 2e-3 and p95 <= 4e-3 and cal <= 3e-3
+        ok += int(good)
+        ups = res.pose_searches["calibration"].stations
+        margins = ", ".join(f"{(ups[n].global_search or {}).get('margin', float('nan')):.2f}" for n in ("s2", "s3"))
+        rows.append(f"| {k} | {heading:.0f} | {'ok' if good else '**missed**'} | {rms * 1000:.2f} / {p95 * 1000:.2f} | "
+                    f"{cal * 1000:.2f} | {val * 1000:.2f} | {margins} | {walls[-1]:.1f} | {cpus[-1]:.1f} | {load:.1f} |")
+    return "\n".join(rows), {"ok": ok, "runs": seeds, "wall": float(np.median(walls)), "cpu": float(np.median(cpus))}
 
 
 def harmonics_section(data: Path) -> tuple[str, dict]:
@@ -333,6 +402,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="2 seeds per basin cell instead of 3")
     ap.add_argument("--skip-basin", action="store_true", help="leave out the issue-5 basin tables (slow)")
     ap.add_argument("--search-seeds", type=int, default=10, help="initial poses per cell of the search basin")
+    ap.add_argument("--no-pose-seeds", type=int, default=10, help="seeds of the no-initial-pose success rate")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
@@ -343,6 +413,7 @@ def main() -> None:
         simulate_calibration(harm_data, seed=0, cfg=CalibrationDatasetConfig(
             seconds_per_station=1.0, write_e57=False, write_truth_tables=False, write_pcap=False,
             encoder_harmonics_deg=(0.05, 0.03, 0.01, -0.02)))
+        no_pose, npz = no_pose_section(harm_data, args.no_pose_seeds)
         speed, sp = speed_section(big, RUNS)
         rough_speed, rs = rough_speed_section(big, 3)
         harmonics, hm = harmonics_section(harm_data)
@@ -365,6 +436,18 @@ noise-free logs are projected with the estimated and the true mirror and compare
 ### Issue 17: rough or no initial poses (same 2 × ~300 k points, no initial mirror)
 
 {rough_speed}
+
+### Issue 17: no initial poses, success rate ({npz['ok']}/{npz['runs']} seeds)
+
+The harmonics data set below (1 s per station, 2 cm noise, encoder harmonics 0.05°/0.03° and
+0.01°/−0.02°, solver voxel 0.05 m); no station (calibration or validation) has a pose, no
+initial mirror; per seed the world (ground truth and true poses) is turned to a random heading
+and shifted up to 20 m, and the solver's seed changes. Success: validation RMS ≤ 2 mm and
+p95 ≤ 4 mm (Livox frame, harmonics applied), calibration stations within 3 mm. Times are
+the whole `calibrate_problem` (ground truth tree, checks, the searches of all 5 stations,
+both solves); margins: best minus runner-up share of the points off the floor.
+
+{no_pose}
 
 ### Issue 17: encoder harmonics (0.05°/0.03° first, 0.01°/−0.02° second; 1 s per station, 2 cm noise)
 
@@ -405,12 +488,16 @@ Benchmark wall time {time.perf_counter() - t0:.0f} s.
             (5, "calibration station positions within 3 mm of the truth",
              f"worst {acc['stations'] * 1000:.2f} mm", acc["stations"] <= 3e-3),
             (5, "basin of convergence (0.5 m / 5°, tilt 3°) measured", "tables above", None),
-            (17, "2 × 300 k points, poses 1 m / 30° off, ≤ 10 s", f"{rs['rough (1 m / 30°)']['median']:.2f} s, "
+            (17, "2 × 300 k points, poses 1 m / 30° off, ≤ 10 s", f"{rs['rough (1 m / 30°)']['median']:.2f} s (CPU "
+             f"{rs['rough (1 m / 30°)']['cpu']:.2f} s), "
              f"{rs['rough (1 m / 30°)']['ok']}/{rs['rough (1 m / 30°)']['runs']} within 3 mm",
              rs["rough (1 m / 30°)"]["median"] <= 10.0 and rs["rough (1 m / 30°)"]["ok"] == rs["rough (1 m / 30°)"]["runs"]),
-            (17, "2 × 300 k points, no initial poses, ≤ 60 s", f"{rs['none']['median']:.2f} s, "
-             f"{rs['none']['ok']}/{rs['none']['runs']} within 3 mm",
+            (17, "2 × 300 k points, no initial poses, ≤ 60 s", f"{rs['none']['median']:.2f} s (CPU "
+             f"{rs['none']['cpu']:.2f} s), {rs['none']['ok']}/{rs['none']['runs']} within 3 mm",
              rs["none"]["median"] <= 60.0 and rs["none"]["ok"] == rs["none"]["runs"]),
+            (17, "no initial poses: validation RMS ≤ 2 mm / p95 ≤ 4 mm, stations within 3 mm (≥ 10 seeds)",
+             f"{npz['ok']}/{npz['runs']} seeds (median {npz['wall']:.1f} s wall, {npz['cpu']:.1f} s CPU for 5 stations)",
+             npz["ok"] == npz["runs"]),
             (17, "harmonics data: validation RMS ≤ 2 mm / p95 ≤ 4 mm (K = 2)",
              f"{hm[(2, 0.05)]['rms'] * 1000:.2f} / {hm[(2, 0.05)]['p95'] * 1000:.2f} mm (K = 0: "
              f"{hm[(0, 0.05)]['rms'] * 1000:.2f} / {hm[(0, 0.05)]['p95'] * 1000:.2f} mm)",

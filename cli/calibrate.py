@@ -83,6 +83,14 @@ def command(calibration_config, model, compare_models, residual, iterations, res
     for name, srch in result.pose_searches.items():
         rows.append((f"pose search {name}", f"{srch.hypotheses} hypotheses, score {srch.score:.3f}, "
                      f"margin {srch.margin:.3f}"))
+        if srch.floor is not None:  # the mirror azimuth from the stations' floors
+            rows.append(("  floor azimuth", f"{srch.floor['azimuth_deg']:.1f} deg, floor share "
+                         f"{srch.floor['share']:.2f}{'' if srch.floor['used'] else ' (not decisive: not used)'}"))
+        for st_name, st in srch.stations.items():
+            g = st.global_search
+            if g is not None and g.get("method") == "upright":  # no initial pose: found from nothing
+                rows.append((f"  {st_name} found", f"{g['candidates']} candidates, share off the floor "
+                             f"{g['best_score']:.3f}, runner-up margin {g['margin']:.3f}"))
     if result.observability is not None:
         obs = result.observability
         if obs.condition_number is not None:

@@ -65,9 +65,13 @@ def test_the_json_records_search_harmonics_and_observability(rig):
     data = json.loads((out / "calib.json").read_text())
     assert data["covariance_parameters"][-4:] == ["a1", "b1", "a2", "b2"] and len(data["covariance"]) == 12
     search = data["initial_search"]["calibration"]
-    assert search["hypotheses"] >= 100 and search["margin"] > 0.1 and search["score"] > 0.9
+    assert search["hypotheses"] >= 50 and search["margin"] > 0.1 and search["score"] > 0.9
     assert set(search["stations"]) == {"s2", "s3"}
-    assert len(search["azimuths_deg"]) == len(search["azimuth_scores"]) >= 12
+    # the azimuth came from the floors (the whole circle tried), the joint search refined it
+    floor = search["floor"]
+    assert floor["used"] and len(floor["azimuths_deg"]) == len(floor["shares"]) >= 12
+    assert abs((floor["azimuth_deg"] - search["azimuth_deg"] + 180) % 360 - 180) < 3.0
+    assert len(search["azimuths_deg"]) == len(search["azimuth_scores"]) >= 3
     obs = data["observability"]
     assert obs["condition_number"] < 1e6 and len(obs["ground_truth"]["normal_eigenvalues"]) == 3
     assert all(v["inlier_share"] > 0.9 for v in obs["stations"].values())

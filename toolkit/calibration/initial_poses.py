@@ -21,6 +21,8 @@ the points answers the wide-radius queries of the coarse ICP several times faste
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -43,11 +45,13 @@ from toolkit.calibration.pose_search import (
 from toolkit.calibration.upright_search import (
     FLOOR_POINTS,
     MIN_FLOOR_SHARE,
+    Floor,
     OccupancyField,
     UprightSearch,
     fit_floor,
     floor_azimuth,
     search_upright,
+    structure_share,
 )
 from toolkit.geometry.mirror import nominal_mirror_plane
 from toolkit.geometry.se3 import transform_points
@@ -59,6 +63,7 @@ SEARCH_VOXEL_M = 0.15
 SAMPLE_ROWS = 20000  # raw rows per station kept for the searches (a random subset)
 CHECK_RADIUS_M = 0.3  # a given pose is trusted when this share of points is within this radius ...
 CHECK_SHARE = 0.8  # ... of the ground truth with the initial mirror
+CHECK_POINTS = 3000
 FLOOR_DECISIVE_SHARE = 0.2  # the floor gives the azimuth when its best joint share reaches this ...
 FLOOR_DECISIVE_RATIO = 2.0  # ... and this many times the median share over the azimuth circle
 UPRIGHT_HEADING_RANGE_DEG = 15.0  # headings tried about an upright search's poses in the joint search
@@ -98,42 +103,68 @@ def station_sample(name: str, raw: np.ndarray, theta: np.ndarray, pose: np.ndarr
 
 
 def given_pose_share(gt: GroundTruth, sample: StationSample, params: MirrorParams, model: str) -> float:
-    """Share of a station's sample points within `CHECK_RADIUS_M` of the ground truth at its given pose."""
-    W = transform_points(sample.pose, params.project(sample.raw[:2000], sample.theta[:2000], model))
+    """Share of a station's sample points within `CHECK_RADIUS_M` of the ground truth at its given
+    pose; of its points off the floor when it has one (a pose a metre off along the floor keeps
+    its floor points near the ground truth: measured 0.79 of all points, 0.25 of those off the
+    floor, at 1 m / 30° on the simulated garage, against 0.97 and 0.97 at 5 cm / 0.5°)."""
+    L = params.project(sample.raw[:CHECK_POINTS], sample.theta[:CHECK_POINTS], model)
+    floor = fit_floor(L)
+    if floor.share >= MIN_FLOOR_SHARE:
+        return float(structure_share(gt, sample.pose[None], L, floor, CHECK_RADIUS_M)[0])
+    W = transform_points(sample.pose, L)
     W = W[np.all(np.isfinite(W), axis=1)]
     return float(np.mean(nn_distance(gt, W, CHECK_RADIUS_M) < CHECK_RADIUS_M)) if len(W) else 0.0
 
 
-def search_calibration_poses(ctx: SearchContext, samples: list[StationSample], model: str, tilt_deg: float,
-                             distance_m: float, axis: np.ndarray, azimuth_rad: float | None) -> InitialSearch:
-    """Poses of all calibration stations and the mirror azimuth, searched jointly.
+@dataclass
+class FloorSearch:
+    """The mirror azimuth from the stations' floors (`upright_search.floor_azimuth`): None when
+    the floors are not decisive (then the pose search scans the azimuth circle)."""
 
-    `azimuth_rad` given (an initial mirror in the config): the azimuth is still refined
-    about it; None: the full circle is searched.
-    """
-    solver = ctx.solver
+    azimuth_rad: float | None
+    floors: dict[str, Floor]
+    info: dict  # for the JSON: grid, shares, per-station floor share and height
 
+
+def nominal_cloud(model: str, tilt_deg: float, distance_m: float, axis: np.ndarray) -> Callable:
+    """`cloud_at(azimuth_rad | None, raw, theta)`: raw rows projected with the nominal mirror."""
     def cloud_at(az: float | None, raw: np.ndarray, theta: np.ndarray) -> np.ndarray:
         return MirrorParams(nominal_mirror_plane(0.0 if az is None else az, tilt_deg, distance_m), axis).project(
             raw, theta, model)
+    return cloud_at
+
+
+def floor_search(samples: list[StationSample], cloud_at: Callable) -> FloorSearch:
+    """The azimuth that makes the stations' floors thinnest, if it is decisive."""
+    az_f, fl, f_grid, f_scores = floor_azimuth(
+        [lambda a, st=st: cloud_at(a, st.raw[:FLOOR_POINTS], st.theta[:FLOOR_POINTS]) for st in samples])
+    best_share = float(np.mean([f.share for f in fl]))
+    decisive = best_share >= FLOOR_DECISIVE_SHARE and best_share >= FLOOR_DECISIVE_RATIO * float(np.median(f_scores))
+    info = {"azimuth_deg": float(np.degrees(az_f)), "share": best_share, "used": bool(decisive),
+            "azimuths_deg": f_grid.tolist(), "shares": f_scores.tolist(),
+            "stations": {st.name: {"share": f.share, "height_m": f.height_m} for st, f in zip(samples, fl, strict=True)}}
+    log.info("floor: azimuth %.1f°, mean floor share %.3f (median over the circle %.3f)%s", np.degrees(az_f),
+             best_share, float(np.median(f_scores)), "" if decisive else ": not decisive, azimuth searched")
+    return FloorSearch(az_f if decisive else None, {st.name: f for st, f in zip(samples, fl, strict=True)}, info)
+
+
+def search_calibration_poses(ctx: SearchContext, samples: list[StationSample], model: str, tilt_deg: float,
+                             distance_m: float, axis: np.ndarray, azimuth_rad: float | None,
+                             floors: FloorSearch | None = None) -> InitialSearch:
+    """Poses of all calibration stations and the mirror azimuth, searched jointly.
+
+    `azimuth_rad` given (an initial mirror in the config): the azimuth is still refined
+    about it; None: from the floors (`floors`, or searched here), else the full circle.
+    """
+    solver = ctx.solver
+    cloud_at = nominal_cloud(model, tilt_deg, distance_m, axis)
 
     step = solver.azimuth_step_deg * 2.0
     grid = np.arange(0.0, 360.0, step)
-    floor_info: dict | None = None
-    floors: dict[str, object] = {}
-    if azimuth_rad is None:  # the floor's thinness gives the azimuth without poses or ground truth
-        az_f, fl, f_grid, f_scores = floor_azimuth(
-            [lambda a, st=st: cloud_at(a, st.raw[:FLOOR_POINTS], st.theta[:FLOOR_POINTS]) for st in samples])
-        best_share = float(np.mean([f.share for f in fl]))
-        decisive = best_share >= FLOOR_DECISIVE_SHARE and best_share >= FLOOR_DECISIVE_RATIO * float(np.median(f_scores))
-        floor_info = {"azimuth_deg": float(np.degrees(az_f)), "share": best_share, "used": bool(decisive),
-                      "azimuths_deg": f_grid.tolist(), "shares": f_scores.tolist(),
-                      "stations": {st.name: {"share": f.share, "height_m": f.height_m} for st, f in zip(samples, fl, strict=True)}}
-        log.info("floor: azimuth %.1f°, mean floor share %.3f (median over the circle %.3f)%s", np.degrees(az_f),
-                 best_share, float(np.median(f_scores)), "" if decisive else ": not decisive, azimuth searched")
-        if decisive:
-            azimuth_rad = az_f
-            floors = {st.name: f for st, f in zip(samples, fl, strict=True)}
+    if floors is None and azimuth_rad is None:
+        floors = floor_search(samples, cloud_at)
+    if floors is not None and floors.azimuth_rad is not None:
+        azimuth_rad = floors.azimuth_rad
     if azimuth_rad is not None:
         grid = np.degrees(azimuth_rad) + np.arange(-2, 3) * step / 2.0
     globals_: dict[str, PoseSearch] = {}
@@ -143,7 +174,8 @@ def search_calibration_poses(ctx: SearchContext, samples: list[StationSample], m
         if st.pose is not None:
             continue
         if known_az is not None:  # upright search: floor, FFT correlation, ICP of the best peaks
-            floor = floors.get(st.name) or fit_floor(cloud_at(known_az, st.raw[:FLOOR_POINTS], st.theta[:FLOOR_POINTS]))
+            floor = floors.floors[st.name] if floors is not None and floors.azimuth_rad == known_az else \
+                fit_floor(cloud_at(known_az, st.raw[:FLOOR_POINTS], st.theta[:FLOOR_POINTS]))
             if floor.share >= MIN_FLOOR_SHARE:
                 up = search_upright(ctx.gt, ctx.field, st.name,
                                     lambda rows, st=st, az=known_az: cloud_at(az, st.raw[rows], st.theta[rows]),
@@ -180,7 +212,7 @@ def search_calibration_poses(ctx: SearchContext, samples: list[StationSample], m
         out.stations[name].global_search = g.as_dict()
     for name, u in uprights.items():
         out.stations[name].global_search = u.as_dict()
-    out.floor = floor_info
+    out.floor = None if floors is None else floors.info
     return out
 
 

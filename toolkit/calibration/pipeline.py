@@ -31,7 +31,9 @@ from toolkit.calibration.decimate import range_mask, subsample, voxel_rows
 from toolkit.calibration.initial_poses import (
     CHECK_SHARE,
     SearchContext,
+    floor_search,
     given_pose_share,
+    nominal_cloud,
     search_calibration_poses,
     search_validation_pose,
     station_sample,
@@ -220,13 +222,16 @@ def _search_poses(problem: CalibrationProblem, ctx: SearchContext, solver: Solve
     # the searches draw from their own stream, so a run with good poses decimates exactly as before
     search_rng = np.random.default_rng(solver.seed + SEARCH_SEED_OFFSET)
     samples = [station_sample(st.name, st.raw, st.theta, st.pose, solver, search_rng) for st in problem.stations]
+    # no initial mirror: its azimuth from the stations' floors first (no pose needed), for the check and the search
+    floors = floor_search(samples, nominal_cloud(problem.model, tilt, dist, axis)) if az is None else None
     if solver.pose_search == "auto" and not missing and not force:
-        found = _initial_params(problem, [st.pose for st in problem.stations], ctx.full, solver, rng)
+        found = _initial_params(problem, [st.pose for st in problem.stations], ctx.full, solver, rng,
+                                None if floors is None else floors.azimuth_rad)
         shares = [given_pose_share(ctx.full, smp, found[0], problem.model) for smp in samples]
         if min(shares) >= CHECK_SHARE:
             return [st.pose for st in problem.stations], None, found
         log.info("given poses fail the check (inlier shares %s): searching", ", ".join(f"{v:.2f}" for v in shares))
-    search = search_calibration_poses(ctx, samples, problem.model, tilt, dist, axis, az)
+    search = search_calibration_poses(ctx, samples, problem.model, tilt, dist, axis, az, floors)
     return [search.poses[st.name] for st in problem.stations], search, None
 
 
