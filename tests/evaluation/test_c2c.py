@@ -152,3 +152,29 @@ def test_m3c2_offset_between_parallel_planes(tmp_path):
     assert down.statistics["mean"] == pytest.approx(-0.05, abs=0.001)
     res.save(tmp_path)
     assert pq.read_table(tmp_path / "distances.parquet").column_names == ["distance", "level_of_detection"]
+
+
+@pytest.mark.parametrize("parts", [2, 3, 5])
+@pytest.mark.parametrize("max_distance", [None, 0.3, 2.0])
+def test_reference_slabs_equal_an_independent_tree(parts, max_distance):
+    """The slab trees (parallel build) give each point the distance SciPy's single tree gives,
+    bit for bit: far outliers, points right on the slab cuts, and a reference whose coordinate
+    along the cut axis repeats (many points on a few planes x = const)."""
+    from scipy.spatial import cKDTree
+
+    from toolkit.evaluation.c2c import ReferenceSlabs
+
+    rng = np.random.default_rng(parts)
+    ref = np.column_stack([rng.uniform(0, 30, 6000), rng.uniform(0, 10, 6000), 0.01 * rng.standard_normal(6000)])
+    ref[:1500, 0] = rng.integers(0, 4, 1500) * 7.5  # repeated x values, some exactly at cell boundaries
+    cmp_ = np.column_stack([rng.uniform(-3, 33, 3000), rng.uniform(-1, 11, 3000), 0.05 * rng.standard_normal(3000)])
+    cmp_[:200, 2] += rng.uniform(1, 20, 200)  # outliers: their nearest point may lie in another slab
+    slabs = ReferenceSlabs(ref, parts=parts, min_points=1000)
+    assert len(slabs.trees) >= 2 and slabs.axis == 0
+    assert sum(t.n for t in slabs.trees) == len(ref)
+    cmp_[200:260, 0] = np.repeat(slabs.lo, 60 // len(slabs.lo) + 1)[:60]  # exactly on the slab starts
+    want = cKDTree(ref).query(cmp_, distance_upper_bound=np.inf if max_distance is None else max_distance)[0]
+    got = slabs.nearest(cmp_, np.inf if max_distance is None else max_distance)
+    np.testing.assert_array_equal(got, want)
+    res = c2c_distances(cmp_, ref, max_distance=max_distance, workers=1)  # one tree, the other path
+    np.testing.assert_array_equal(res.distances, np.where(np.isfinite(want), want, max_distance or np.inf))

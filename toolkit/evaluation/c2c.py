@@ -29,6 +29,7 @@ from toolkit.errors import InputError
 from toolkit.evaluation.figures import close, histogram_figure, save_figure
 from toolkit.evaluation.stats import DEFAULT_PERCENTILES, DEFAULT_THRESHOLDS_M, distance_statistics
 from toolkit.io.atomic import atomic_path, write_json_atomic
+from toolkit.parallel import local_workers, map_tasks
 
 log = logging.getLogger(__name__)
 
@@ -105,9 +106,12 @@ class C2CResult:
             cols = {"distance": np.asarray(self.distances, dtype=np.float64)}
             if self.level_of_detection is not None:
                 cols["level_of_detection"] = np.asarray(self.level_of_detection, dtype=np.float64)
-            # Table.from_arrays, not pa.table(dict): pa.table asks whether its input is a pandas
-            # DataFrame, which imports pandas (~0.5 s of the command's start-up).
-            table = pa.Table.from_arrays([pa.array(v) for v in cols.values()], names=list(cols))
+            # Arrow arrays straight over the float64 buffers (zero copy), not pa.table / pa.array:
+            # those ask whether their input is a pandas object, which imports pandas (~0.5 s of
+            # the command).
+            arrays = [pa.Array.from_buffers(pa.float64(), len(v), [None, pa.py_buffer(np.ascontiguousarray(v))])
+                      for v in cols.values()]
+            table = pa.Table.from_arrays(arrays, names=list(cols))
             pq.write_table(table, tmp)
         fig = self.histogram()
         png, svg = save_figure(fig, out, "c2c_histogram")
@@ -190,9 +194,14 @@ def c2c_distances(
     if method == "local_plane" and Q.shape[0] < 3:
         raise InputError(f"local_plane needs at least 3 reference points, the reference has {Q.shape[0]}")
     check_max_distance(max_distance)
-    if tree is None:
-        Q, tree = reference_tree(Q)
     bound = np.inf if max_distance is None else float(max_distance)
+    if method == "nearest" and tree is None:
+        index: ReferenceSlabs | KDTree = ReferenceSlabs(Q, local_workers() if workers is None or workers < 0
+                                                        else int(workers))
+    else:
+        if tree is None:
+            Q, tree = reference_tree(Q)
+        index = tree
     n = P.shape[0]
     dist = np.empty(n, dtype=np.float64)
     beyond = np.zeros(n, dtype=bool)
@@ -201,13 +210,13 @@ def c2c_distances(
     order = spatial_order(P)
     with query_threads(workers):
         if method == "nearest":  # one call: its result is one float64 per point anyway
-            dist[order] = nearest_distances(tree, P[order], bound)
+            dist[order] = nearest_distances(index, P[order], bound)
             beyond = ~np.isfinite(dist)
             dist[beyond] = bound
         else:  # k neighbours per point: in chunks, to bound the memory
             for s in range(0, n, _CHUNK):
                 sl = order[s:s + _CHUNK]
-                dist[sl], beyond[sl] = _local_plane_chunk(tree, Q, P[sl], kk, bound, vp)
+                dist[sl], beyond[sl] = _local_plane_chunk(index, Q, P[sl], kk, bound, vp)
     stats = distance_statistics(dist, percentiles, thresholds)
     log.info("c2c %s: %d points, mean %.4f m, %d beyond max", method, n, stats["mean"], beyond.sum())
     n_undef = n - stats["count"]
@@ -261,16 +270,83 @@ def reference_tree(Q: np.ndarray) -> tuple[np.ndarray, KDTree]:
     :data:`LEAFSIZE` points) over the points in spatial order, queried in spatial order
     (:func:`spatial_order`): the build's partitioning and neighbouring queries then walk memory
     that is in cache (~3x fewer CPU seconds at 1 M x 5 M than in input order, same answers)."""
-    Q = Q[spatial_order(Q)]
+    Q = np.take(Q, spatial_order(Q), axis=0)  # ~4x faster than Q[order] (one gather per row)
     return Q, KDTree(Q, leafsize=LEAFSIZE)
 
 
-def nearest_distances(tree: KDTree, P: np.ndarray, bound: float = np.inf) -> np.ndarray:
+def nearest_distances(tree: KDTree | ReferenceSlabs, P: np.ndarray, bound: float = np.inf) -> np.ndarray:
     """Exact distance from each point of `P` (N,3) to its nearest point in `tree`; ``inf`` where
     none lies within `bound` (a point at exactly `bound` counts as beyond, as in SciPy)."""
+    if isinstance(tree, ReferenceSlabs):
+        return tree.nearest(P, bound)
     d, _ = tree.query(np.ascontiguousarray(P, dtype=np.float64), k=1,
                       distance_upper_bound=None if not np.isfinite(bound) else float(bound))
     return d
+
+
+#: Fewest reference points per slab of :class:`ReferenceSlabs`: below, threads cost more than they save.
+SLAB_MIN_POINTS = 250_000
+
+
+class ReferenceSlabs:
+    """The reference in spatial order, cut into slabs along its longest axis, one k-d tree per
+    slab, the trees built in parallel threads (pykdtree's build releases the GIL): one tree over
+    5 M points is one core's work for most of a C2C command; two half-size trees take half the
+    wall time on two cores. The points are sorted once (:func:`spatial_order`, the longest
+    axis the major digit), so each slab is a contiguous run of them: no copy per slab.
+
+    :meth:`nearest` gives the same distances as one tree over all points: each point queries
+    its own slab's tree first; another slab can only hold a nearer point if the point's
+    distance to that slab's extent along the axis is below the distance found (and the bound),
+    and only those points query it too. The distance to a given reference point is computed
+    the same way in either tree, so the minimum is the same number.
+    """
+
+    def __init__(self, Q: np.ndarray, parts: int = 2, min_points: int = SLAB_MIN_POINTS) -> None:
+        """`Q` (M,3); up to `parts` slabs of at least `min_points` points each."""
+        Q = np.asarray(Q, dtype=np.float64)
+        n = len(Q)
+        parts = int(max(1, min(parts, n // max(int(min_points), 1))))
+        self.axis = int(np.argmax([np.ptp(Q[:, a]) for a in range(3)])) if n else 0
+        key = spatial_key(Q, self.axis)
+        order = np.argsort(key, kind="stable")
+        # Slab ends at cell boundaries of the major digit, as near to equal counts as they go.
+        major_counts = np.bincount(key >> 10, minlength=_GRID_CELLS)  # 5 bits per digit
+        ends = np.cumsum(major_counts)
+        cut = [int(ends[np.argmin(np.abs(ends - n * i / parts))]) for i in range(1, parts)]
+        self.starts = np.unique([0] + [c for c in cut if 0 < c < n])
+        stops = np.append(self.starts[1:], n)
+        self.points = np.empty_like(Q)
+
+        def gather(i: int) -> None:  # the two halves of the gather in parallel too
+            sl = slice(i * n // 2, (i + 1) * n // 2)
+            np.take(Q, order[sl], axis=0, out=self.points[sl])
+
+        map_tasks(gather, range(2), workers=2 if parts > 1 else 1)
+        slabs = [self.points[a:b] for a, b in zip(self.starts, stops, strict=True)]
+        self.trees = map_tasks(lambda S: KDTree(S, leafsize=LEAFSIZE), slabs, workers=len(slabs))
+        col = self.points[:, self.axis]
+        self.lo = np.array([col[a:b].min() for a, b in zip(self.starts, stops, strict=True)])
+        self.hi = np.array([col[a:b].max() for a, b in zip(self.starts, stops, strict=True)])
+
+    def nearest(self, P: np.ndarray, bound: float = np.inf) -> np.ndarray:
+        """Like :func:`nearest_distances` over all the reference points (see the class doc)."""
+        P = np.ascontiguousarray(P, dtype=np.float64)
+        if len(self.trees) == 1:
+            return nearest_distances(self.trees[0], P, bound)
+        x = P[:, self.axis]
+        own = np.searchsorted(self.lo[1:], x, side="right")  # the slab whose extent starts below x
+        d = np.full(len(P), np.inf)
+        for s, tree in enumerate(self.trees):
+            rows = np.flatnonzero(own == s)
+            if rows.size:
+                d[rows] = nearest_distances(tree, P[rows], bound)
+        for s, tree in enumerate(self.trees):
+            gap = np.maximum(self.lo[s] - x, x - self.hi[s])  # every point of slab s is >= gap away
+            rows = np.flatnonzero((own != s) & (gap < np.minimum(d, bound)))
+            if rows.size:
+                d[rows] = np.minimum(d[rows], nearest_distances(tree, P[rows], bound))
+        return d
 
 
 def query_threads(workers: int | None):
@@ -282,22 +358,32 @@ def query_threads(workers: int | None):
     return threadpool_limits(int(workers), user_api="openmp")
 
 
-def spatial_order(P: np.ndarray) -> np.ndarray:
-    """A permutation putting points (N,3) in the row-major order of a 32³ grid over their
-    bounding box, so that points close in space are close in memory. The cell key fits 15 bits,
-    so NumPy's stable sort of uint16 is a radix sort (~4x faster than a quicksort of int64)."""
-    if len(P) < 2:
-        return np.arange(len(P))
-    cells = 32
+#: Cells per axis of :func:`spatial_order`'s grid (32³ keys fit 15 bits).
+_GRID_CELLS = 32
+
+
+def spatial_key(P: np.ndarray, major: int = 0) -> np.ndarray:
+    """uint16 cell key of each point (N,3) in a 32³ grid over their bounding box, axis `major`
+    the most significant digit (then the others in x, y, z order)."""
     key = np.zeros(len(P), dtype=np.uint16)
-    for a in range(3):
+    for a in [major] + [b for b in range(3) if b != major]:
         col = P[:, a]
         lo, hi = float(col.min()), float(col.max())
-        c = ((col - lo) * (cells / max(hi - lo, 1e-300))).astype(np.uint16)
-        np.minimum(c, cells - 1, out=c)
-        key *= cells
+        c = ((col - lo) * (_GRID_CELLS / max(hi - lo, 1e-300))).astype(np.uint16)
+        np.minimum(c, _GRID_CELLS - 1, out=c)
+        key *= _GRID_CELLS
         key += c
-    return np.argsort(key, kind="stable")
+    return key
+
+
+def spatial_order(P: np.ndarray, major: int = 0) -> np.ndarray:
+    """A permutation putting points (N,3) in the row-major order of a 32³ grid over their
+    bounding box (:func:`spatial_key`), so that points close in space are close in memory. The
+    cell key fits 15 bits, so NumPy's stable sort of uint16 is a radix sort (~4x faster than a
+    quicksort of int64)."""
+    if len(P) < 2:
+        return np.arange(len(P))
+    return np.argsort(spatial_key(P, major), kind="stable")
 
 
 def check_max_distance(max_distance: float | None) -> None:
