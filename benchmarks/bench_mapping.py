@@ -7,6 +7,13 @@ against the truth: evo APE RMSE (SE(3) alignment), map-to-truth-surface distance
 against real time (wall clock, median of `--runs` runs for the main mode).
 
     python benchmarks/bench_mapping.py [--data DIR] [--runs 5] [--regen]
+    python benchmarks/bench_mapping.py --rss 150,600,3600 [--rss-dir /tmp/...] [--keep]
+
+`--rss`: peak RSS and wall time of `mirrorlidar map` (its own process, EKF trajectory source, the
+config `simulate mapping` writes) against the run's length (issue 16). Each run is simulated into
+`--rss-dir` unless already there (runs longer than the scene's ~600 s loop drive it several
+times), mapped, and deleted afterwards unless `--keep`; the section "Peak RSS against run length"
+of benchmarks/results/mapping.md is replaced.
 
 A reused dataset keeps its data files; the configs are written again by the current
 `simulate mapping` code (`*_bench.yaml` beside the dataset's own), so the options measured
@@ -29,7 +36,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks._common import write_results  # noqa: E402
+from benchmarks._common import machine, write_results  # noqa: E402
 from toolkit.evaluation.trajectory import ape_rmse_interpolated  # noqa: E402
 
 SHORT_LOOP = ((10.0, 10.0), (20.0, 10.0), (20.0, 14.5), (10.0, 14.5), (10.0, 10.0))
@@ -85,14 +92,146 @@ def _run(cfg_path: Path, out: Path) -> float:
     return time.perf_counter() - t0
 
 
+RSS_SECTION = "### Peak RSS against run length"
+
+
+def _cli() -> str:
+    return str(Path(sys.executable).with_name("mirrorlidar"))
+
+
+def _simulate(seconds: float, out: Path) -> float:
+    """`mirrorlidar simulate mapping --seconds S` into `out` (several laps of the scene's loop when
+    S is longer than one); returns its wall time."""
+    import subprocess
+
+    from toolkit.sim.scenes import build_scene
+
+    loop = [tuple(map(float, p[:2])) for p in np.asarray(build_scene("npp", seed=0).path)]
+    if loop[0] == loop[-1]:
+        loop = loop[:-1]
+    laps = int(np.ceil(seconds / 590.0))
+    wp = ";".join(f"{x:.6f},{y:.6f}" for x, y in loop * laps + loop[:1])
+    t0 = time.perf_counter()
+    subprocess.run([_cli(), "simulate", "mapping", "--seconds", str(seconds), "--waypoints", wp, "-o", str(out)],
+                   check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def rss_run(cfg: Path, out: Path, sample_s: float = 0.2) -> dict:
+    """`mirrorlidar map CFG -o OUT` in its own process: peak RSS (the kernel's ru_maxrss of the
+    child, as /usr/bin/time -v reports it), wall and CPU time, and the RSS (psutil, sampled every
+    `sample_s`) reached by the end of each phase line the command prints (stderr not a terminal)."""
+    import subprocess
+    import threading
+
+    import psutil
+
+    load = _load()
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([_cli(), "map", str(cfg), "-o", str(out)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    ps = psutil.Process(proc.pid)
+    high = [0]
+    done = threading.Event()
+
+    def sample() -> None:
+        while not done.is_set():
+            try:
+                high[0] = max(high[0], ps.memory_info().rss)
+            except psutil.Error:
+                return
+            done.wait(sample_s)
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    phases = []
+    for line in proc.stderr:  # type: ignore[union-attr]
+        if line.startswith("map: "):
+            phases.append((line[5:].split(":")[0], round(time.perf_counter() - t0, 1), high[0] / 2**20))
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    done.set()
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"mirrorlidar map {cfg} failed ({proc.returncode})")
+    stats = json.loads((out / "stage.json").read_text())["statistics"]
+    return {"peak_mib": usage.ru_maxrss / 1024, "sampled_mib": high[0] / 2**20, "wall_s": wall,
+            "cpu_s": usage.ru_utime + usage.ru_stime, "load_before": load, "load_after": _load(),
+            "phases": phases, "stats": stats}
+
+
+def rss_benchmark(lengths: list[float], folder: Path, keep: bool) -> str:
+    """The RSS section: one `rss_run` per run length (data simulated when absent)."""
+    import shutil
+
+    rows, profiles = [], []
+    for seconds in lengths:
+        data = folder / f"sim_{seconds:g}"
+        made = not (data / "manifest.json").is_file()
+        gen = _simulate(seconds, data) if made else 0.0
+        out = folder / f"out_{seconds:g}"
+        shutil.rmtree(out, ignore_errors=True)
+        r = rss_run(data / "map.yaml", out)
+        st = r["stats"]
+        rows.append(f"| {st['duration_s']:.0f} s | {st['points_used'] / 1e6:.1f} M | {st['nodes']} | "
+                    f"{st['map_points'] / 1e6:.2f} M | **{r['peak_mib']:.0f} MiB** | {r['sampled_mib']:.0f} MiB | "
+                    f"{r['wall_s']:.0f} s | {r['cpu_s']:.0f} s | {r['load_before']} → {r['load_after']} | "
+                    f"{gen:.0f} s |")
+        profiles.append(f"- {st['duration_s']:.0f} s: " + ", ".join(f"{name} {mib:.0f} MiB at {t:.0f} s"
+                                                                     for name, t, mib in r["phases"]))
+        shutil.rmtree(out, ignore_errors=True)
+        if made and not keep:
+            shutil.rmtree(data, ignore_errors=True)
+    stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    return f"""{RSS_SECTION} (issue 16, item 4), measured {stamp}
+
+`python benchmarks/bench_mapping.py --rss {",".join(f"{s:g}" for s in lengths)}`: `mirrorlidar map map.yaml -o OUT`
+in its own process on `simulate mapping --seconds S` (EKF trajectory source, the config `simulate
+mapping` writes: decimate 2, 1.5 m submaps, map voxel 0.05 m; runs beyond the scene's 602 s loop
+drive it again). Peak RSS is the kernel's high-water mark of the process (ru_maxrss, what
+`/usr/bin/time -v` prints), checked by psutil sampling every 0.2 s. Machine: {machine()}; load
+average 1/5/15 min before → after each run (2 cores, shared: wall times are inflated, RSS is not).
+
+| run | returns used | nodes | map points | peak RSS | sampled peak | wall | CPU | load | simulation |
+|---|---|---|---|---|---|---|---|---|---|
+{chr(10).join(rows)}
+
+RSS reached by the end of each phase (the command's stderr lines, sampled):
+{chr(10).join(profiles)}
+"""
+
+
+def _replace_section(path: Path, section: str) -> None:
+    text = path.read_text(encoding="utf-8") if path.is_file() else ""
+    start = text.find(RSS_SECTION)
+    if start < 0:
+        text = text.rstrip() + "\n\n" + section
+    else:
+        end = text.find("\n### ", start + len(RSS_SECTION))
+        text = text[:start] + section.rstrip() + ("\n" + text[end:] if end >= 0 else "\n")
+    path.write_text(text, encoding="utf-8")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
+    ap.add_argument("--rss", default=None, help="Run lengths (s), comma-separated: peak RSS of `map` only.")
+    ap.add_argument("--rss-dir", default="/tmp/mirrorlidar_bench_rss")
+    ap.add_argument("--keep", action="store_true", help="Keep the simulated runs of --rss.")
     ap.add_argument("--data", default="/tmp/mirrorlidar_bench_mapping")
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--regen", action="store_true")
     ap.add_argument("--only-data", action="store_true")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    if args.rss:
+        from benchmarks._common import RESULTS_DIR
+
+        folder = Path(args.rss_dir)
+        folder.mkdir(parents=True, exist_ok=True)
+        section = rss_benchmark([float(v) for v in args.rss.split(",")], folder, args.keep)
+        _replace_section(RESULTS_DIR / "mapping.md", section)
+        print(section)
+        return
     data = Path(args.data)
     from toolkit.sim.mapping_dataset import MappingDatasetConfig, write_mapping_dataset
     from toolkit.sim.scenes import build_scene

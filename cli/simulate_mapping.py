@@ -30,7 +30,7 @@ from toolkit.errors import InputError
 def command(seconds: float | None, full: bool, waypoints: str | None, rpm: float, vlp16: bool, pcap: bool,
             seed: int, out: str) -> None:
     """Husky + mirror rig (+ VLP-16) through the NPP hall: points, odometry bag/CSV, truth, map.yaml."""
-    from cli.common import echo_table, progress
+    from cli.common import echo_table
     from toolkit.sim.mapping_dataset import SHORT_LOOP, MappingDatasetConfig, write_mapping_dataset
 
     if seconds is not None and not 0 < seconds <= 3600:
@@ -51,9 +51,53 @@ def command(seconds: float | None, full: bool, waypoints: str | None, rpm: float
             raise InputError("--waypoints: two consecutive points are the same (a segment of zero length)")
     if wp is None and seconds is None and not full:
         wp = SHORT_LOOP  # issue 19: the default run finishes in under a minute
-    bar = progress(iter(range(10**9)), desc="mapping dataset", unit="segment")
-    ds = write_mapping_dataset(out, seed=seed, cfg=MappingDatasetConfig(waypoints=wp, seconds=seconds, rpm=rpm,
-                                                                        vlp16=vlp16, pcap=pcap),
-                               progress=lambda done, total: next(bar, None))
+    report = _SegmentProgress(vlp16)
+    try:
+        ds = write_mapping_dataset(out, seed=seed, cfg=MappingDatasetConfig(waypoints=wp, seconds=seconds, rpm=rpm,
+                                                                            vlp16=vlp16, pcap=pcap), progress=report)
+    finally:
+        report.close()
+    report.line(f"written: {ds.n_points} rig returns, {len(ds.files)} files in {report.total_s():.1f} s")
     echo_table([("seconds", ds.seconds), ("path_length_m", ds.path_length_m), ("points", ds.n_points),
                 ("files", len(ds.files))], title=f"mapping dataset written to {out}")
+
+
+class _SegmentProgress:
+    """`write_mapping_dataset`'s progress(done, total) callback: a bar over the simulated segments
+    on a terminal; otherwise one line per phase on stderr (the rig's segments, the VLP-16's)."""
+
+    def __init__(self, vlp16: bool) -> None:
+        import sys
+        import time
+
+        self.vlp16, self.tty, self.clock = vlp16, sys.stderr.isatty(), time.perf_counter
+        self.t0 = self.t_phase = self.clock()
+        self.bar = None
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.tty:
+            from tqdm import tqdm
+
+            if self.bar is None:
+                self.bar = tqdm(total=total, desc="mapping dataset", unit="segment", dynamic_ncols=True, leave=False)
+            self.bar.update(done - self.bar.n)
+            return
+        n_seg = total // 2 if self.vlp16 else total
+        if done == n_seg:
+            self.line(f"rig: {n_seg} segment{'' if n_seg == 1 else 's'} of points in {self.clock() - self.t_phase:.1f} s")
+            self.t_phase = self.clock()
+        elif self.vlp16 and done == total:
+            self.line(f"odometry bag, CSV, truth and VLP-16: {n_seg} segment{'' if n_seg == 1 else 's'} in "
+                      f"{self.clock() - self.t_phase:.1f} s")
+
+    def line(self, text: str) -> None:
+        """One phase line on stderr when it is not a terminal."""
+        if not self.tty:
+            click.echo(f"simulate mapping: {text}", err=True)
+
+    def total_s(self) -> float:
+        return self.clock() - self.t0
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
