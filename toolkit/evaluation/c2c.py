@@ -89,10 +89,12 @@ class C2CResult:
                 if ok.any() else float("nan")
         return s
 
-    def save(self, outdir: str | os.PathLike, export: str | os.PathLike | None = None) -> dict[str, Path]:
+    def save(self, outdir: str | os.PathLike, export: str | os.PathLike | None = None,
+             summary: dict | None = None) -> dict[str, Path]:
         """Write ``c2c.json``, ``distances.parquet`` (column ``distance``), the histogram
         ``c2c_histogram.png/.svg`` and, when `export` is a path (.ply .las .laz .pcd),
-        the compared cloud with a ``distance`` scalar field and a colour ramp."""
+        the compared cloud with a ``distance`` scalar field and a colour ramp. `summary`:
+        :meth:`summary`'s dict when the caller has it already (it sorts the distances twice)."""
         import pyarrow as pa
         import pyarrow.parquet as pq
 
@@ -100,7 +102,7 @@ class C2CResult:
         out.mkdir(parents=True, exist_ok=True)
         paths: dict[str, Path] = {}
         paths["json"] = out / "c2c.json"
-        write_json_atomic(paths["json"], self.summary())
+        write_json_atomic(paths["json"], self.summary() if summary is None else summary)
         paths["parquet"] = out / "distances.parquet"
         with atomic_path(paths["parquet"]) as tmp:
             cols = {"distance": np.asarray(self.distances, dtype=np.float64)}

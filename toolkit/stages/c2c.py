@@ -89,7 +89,7 @@ class C2CStageResult(StageResult):
     def save(self, path, export=None) -> list[Path]:
         if self.core is None:
             raise ValueError("a loaded C2C result is saved already")
-        return list(self.core.save(path, export=export).values())
+        return list(self.core.save(path, export=export, summary=self.statistics).values())
 
     @classmethod
     def _load(cls, path: Path, config: StageConfig) -> C2CStageResult:

@@ -134,9 +134,10 @@ def _handle_nonfinite(cloud: Cloud, path: Path, mode: str) -> Cloud:
         raise ValueError("nonfinite must be 'drop', 'error' or 'keep'")
     if mode == "keep" or len(cloud) == 0:
         return cloud
-    ok = np.isfinite(cloud.xyz).all(axis=1)
-    if ok.all():
+    finite = np.isfinite(cloud.xyz)
+    if finite.all():  # one flat pass; the per-point all(axis=1) is ~5x slower, needed only with a bad point
         return cloud
+    ok = finite.all(axis=1)
     first = int(np.flatnonzero(~ok)[0])
     nbad = int((~ok).sum())
     if mode == "error":

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from numpy.lib.recfunctions import structured_to_unstructured
 
 from toolkit.errors import InputError
 from toolkit.io.clouds.ascii_block import parse_numeric_block
@@ -94,7 +95,9 @@ def read(path: Path) -> Cloud:
     for c in ("x", "y", "z"):
         if c not in dtype.names:
             raise InputError(f"{path}: PLY vertices have no {c!r} property")
-    xyz = np.column_stack([arr["x"], arr["y"], arr["z"]]).astype(np.float64) if n else np.empty((0, 3))
+    # A view of the file's x, y, z when they are float64 side by side (no copy of the points;
+    # column_stack + astype made two), else one converting copy.
+    xyz = structured_to_unstructured(arr[["x", "y", "z"]], dtype=np.float64) if n else np.empty((0, 3))
     fields: dict[str, np.ndarray] = {}
     for k in dtype.names:
         if k in ("x", "y", "z"):
