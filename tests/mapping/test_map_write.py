@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from toolkit.geometry.se3 import make_pose
 from toolkit.io.clouds import read_cloud
-from toolkit.mapping.pipeline import MappingResult, map_points
+from toolkit.mapping.pipeline import MappingResult, iter_map_chunks, map_points
 from toolkit.mapping.submaps import StoredSubmap, Submap
 from toolkit.stages.map import MAP_LAZ, MAP_PLY, write_map
 
@@ -167,6 +167,7 @@ def test_map_command_streams_the_map_and_logs_its_phases(tmp_path, monkeypatch):
 
     def spy(out, names, submaps, result, voxel_m, **kw):
         in_memory["map"] = map_points(submaps, result, voxel_m)
+        in_memory["intensity"] = np.concatenate([c.intensity for c in iter_map_chunks(submaps, result, voxel_m)])
         return streamed(out, names, submaps, result, voxel_m, **kw)
 
     monkeypatch.setattr(map_stage, "write_map", spy)
@@ -178,9 +179,13 @@ def test_map_command_streams_the_map_and_logs_its_phases(tmp_path, monkeypatch):
     np.testing.assert_allclose(ply.xyz, xyz, rtol=0, atol=1e-9)
     np.testing.assert_array_equal(ply.fields["submap_id"], ids)
     np.testing.assert_array_equal(ply.fields["t"], tt)
+    # the point table's intensity (float32) follows every point through submaps and store
+    assert ply.fields["intensity"].dtype == np.float32 and len(ply.fields["intensity"]) == len(xyz)
+    np.testing.assert_array_equal(ply.fields["intensity"], in_memory["intensity"])
     las = read_cloud(out / "map.las")
     assert np.abs(las.xyz - xyz).max() <= 0.5e-4 + 1e-9
     np.testing.assert_array_equal(las.fields["submap_id"], ids)
+    np.testing.assert_array_equal(las.fields["intensity"], ply.fields["intensity"])
     stage = json.loads((out / "stage.json").read_text())
     graph = json.loads((out / "graph.json").read_text())
     assert stage["statistics"]["map_points"] == graph["input"]["map_points"] == len(xyz)

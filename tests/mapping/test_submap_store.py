@@ -29,15 +29,15 @@ def _chunks(seconds: float, seed: int = 0):
     rng = np.random.default_rng(seed)
     n = int(RATE * CHUNK_S)
     for t0 in np.arange(0.0, seconds, CHUNK_S):
-        yield rng.uniform(-10.0, 10.0, (n, 3)), np.sort(rng.uniform(t0, t0 + CHUNK_S, n))
+        yield rng.uniform(-10.0, 10.0, (n, 3)), np.sort(rng.uniform(t0, t0 + CHUNK_S, n)), rng.uniform(0, 1, n)
 
 
-def _build(seconds: float, store=None, voxel_m: float = 0.2):
+def _build(seconds: float, store=None, voxel_m: float = 0.2, intensity: bool = True):
     ext = np.eye(4)
     ext[:3, 3] = [0.1, 0.0, 0.8]
     b = SubmapBuilder(_run(seconds), 1.5, ext, voxel_m=voxel_m, store=store)
-    for p, t in _chunks(seconds):
-        b.add(p, t)
+    for p, t, i in _chunks(seconds):
+        b.add(p, t, i.astype(np.float32) if intensity else None)
     return b.finish()
 
 
@@ -51,6 +51,8 @@ def test_stored_submaps_equal_the_in_memory_ones(tmp_path):
         np.testing.assert_array_equal(a.pose, b.pose)
         np.testing.assert_array_equal(a.points, b.points)
         np.testing.assert_array_equal(a.times, b.times)
+        np.testing.assert_array_equal(a.intensity, b.intensity)
+        assert a.intensity.dtype == b.intensity.dtype == np.float32 and len(a.intensity) == len(a)
         for v in (0.0, 0.5):
             np.testing.assert_array_equal(np.asarray(a.cloud(v).points), np.asarray(b.cloud(v).points))
             np.testing.assert_array_equal(np.asarray(a.cloud(v).points), np.asarray(b.cloud(v).points))  # cached
@@ -62,16 +64,32 @@ def test_stored_submaps_equal_the_in_memory_ones(tmp_path):
     moved[:, 1, 3] += 0.01 * np.arange(len(mem))
     rm, rd = redeskew(mem, initial, moved), redeskew(disk, initial, moved)
     assert all(isinstance(s, StoredSubmap) for s in rd)
-    for a, b in zip(rm, rd, strict=True):
+    for a, b, c in zip(rm, rd, mem, strict=True):
         np.testing.assert_array_equal(a.points, b.points)
+        np.testing.assert_array_equal(b.intensity, c.intensity)  # the intensities move with their points
         np.testing.assert_array_equal(a.pose, b.pose)
         np.testing.assert_array_equal(np.asarray(a.cloud(0.5).points), np.asarray(b.cloud(0.5).points))
+
+
+def test_intensity_kept_only_where_every_chunk_has_it(tmp_path):
+    """The intensity of a point follows it through unwarping, voxel filter and disk; without
+    intensities the submaps have none."""
+    for store in (None, tmp_path / "s"):
+        subs = _build(6.0, store, voxel_m=0.0)
+        chunks = list(_chunks(6.0))
+        t_all = np.concatenate([t for _, t, _ in chunks])
+        i_all = np.concatenate([i for _, _, i in chunks]).astype(np.float32)
+        for s in subs:  # times are unique here: each point's intensity is the one it came with
+            np.testing.assert_array_equal(s.intensity, i_all[np.searchsorted(t_all, s.times)])
+        assert sum(len(s) for s in subs) == len(t_all)
+        assert all(s.intensity is None for s in _build(6.0, None if store is None else tmp_path / "n",
+                                                      intensity=False))
 
 
 def _peak_bytes(seconds: float, store) -> int:
     tracemalloc.start()
     try:
-        subs = _build(seconds, store, voxel_m=0.0)
+        subs = _build(seconds, store, voxel_m=0.0, intensity=False)
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()

@@ -188,9 +188,9 @@ def redeskew(submaps: list[Submap], initial_poses: np.ndarray, poses: np.ndarray
         if isinstance(s, StoredSubmap):  # stays on disk, beside the submaps it came from
             folder = s.folder / "redeskew"
             folder.mkdir(exist_ok=True)
-            out.append(StoredSubmap.save(folder, s.id, s.t0, X.copy(), local, s.times))
+            out.append(StoredSubmap.save(folder, s.id, s.t0, X.copy(), local, s.times, s.intensity))
             continue
-        out.append(Submap(s.id, s.t0, X.copy(), local.astype(np.float32), s.times))
+        out.append(Submap(s.id, s.t0, X.copy(), local.astype(np.float32), s.times, s.intensity))
     return out
 
 

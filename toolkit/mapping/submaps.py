@@ -60,19 +60,28 @@ class StoredSubmap(Submap):
     the memory of a run's submaps does not grow with their number.
     """
 
-    def __init__(self, id: int, t0: float, pose: np.ndarray, folder: Path, n: int) -> None:  # noqa: A002
-        self.id, self.t0, self.pose, self.intensity = id, t0, pose, None
-        self.folder, self._n = Path(folder), n
+    def __init__(self, id: int, t0: float, pose: np.ndarray, folder: Path, n: int,  # noqa: A002
+                 has_intensity: bool = False) -> None:
+        self.id, self.t0, self.pose = id, t0, pose
+        self.folder, self._n, self._has_intensity = Path(folder), n, has_intensity
 
     @classmethod
     def save(cls, folder: Path, id: int, t0: float, pose: np.ndarray, points: np.ndarray,  # noqa: A002
-             times: np.ndarray) -> StoredSubmap:
-        """Write the points (float32) and times of submap `id` into `folder`; its stored view."""
-        for stale in Path(folder).glob(f"{id}_cloud_*.npy"):  # clouds of an earlier submap `id` there
-            stale.unlink()
-        np.save(Path(folder) / f"{id}_points.npy", np.asarray(points, dtype=np.float32))
-        np.save(Path(folder) / f"{id}_times.npy", np.asarray(times, dtype=np.float64))
-        return cls(id, t0, pose, folder, len(points))
+             times: np.ndarray, intensity: np.ndarray | None = None) -> StoredSubmap:
+        """Write the points (float32), times and intensity (when given) of submap `id` into
+        `folder`; its stored view."""
+        folder = Path(folder)
+        for stale in [*folder.glob(f"{id}_cloud_*.npy"), folder / f"{id}_intensity.npy"]:  # of an earlier `id`
+            stale.unlink(missing_ok=True)
+        np.save(folder / f"{id}_points.npy", np.asarray(points, dtype=np.float32))
+        np.save(folder / f"{id}_times.npy", np.asarray(times, dtype=np.float64))
+        if intensity is not None:
+            np.save(folder / f"{id}_intensity.npy", np.asarray(intensity))
+        return cls(id, t0, pose, folder, len(points), intensity is not None)
+
+    @property
+    def intensity(self) -> np.ndarray | None:  # type: ignore[override]
+        return np.load(self.folder / f"{self.id}_intensity.npy") if self._has_intensity else None
 
     @property
     def points(self) -> np.ndarray:  # type: ignore[override]
@@ -139,19 +148,21 @@ class SubmapBuilder:
         self.t_nodes = node_times(trajectory, distance_m)
         self.node_poses = trajectory.interpolate(self.t_nodes)
         self._inv_rot = Rotation.from_matrix(self.node_poses[:, :3, :3]).inv()
-        self._parts: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+        self._parts: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray | None]]] = {}
         self.store = None if store is None else Path(store)
         self._spilled: dict[int, list[Path]] = {}  # submap id -> part files, in order of arrival
         self._n_parts: dict[int, int] = {}  # submap id -> chunks added (a spilled file holds several)
         if self.store is not None:
             self.store.mkdir(parents=True, exist_ok=True)
 
-    def add(self, points: np.ndarray, t: np.ndarray) -> None:
-        """Add sensor-frame points (N,3) with times (N,)."""
+    def add(self, points: np.ndarray, t: np.ndarray, intensity: np.ndarray | None = None) -> None:
+        """Add sensor-frame points (N,3) with times (N,) and, optionally, intensities (N,) (a submap
+        keeps intensities when every chunk of it had them)."""
         if len(points) == 0:
             return
         ok = np.isfinite(points).all(axis=1) & (t >= self.trajectory.t[0]) & (t <= self.trajectory.t[-1])
         points, t = points[ok], t[ok]
+        inten = None if intensity is None else np.asarray(intensity)[ok]
         if len(t) == 0:  # the chunk lies outside the trajectory's time span
             return
         ext = self.extrinsic
@@ -161,15 +172,18 @@ class SubmapBuilder:
         ids = np.clip(np.searchsorted(self.t_nodes, t, side="right") - 1, 0, len(self.t_nodes) - 1)
         order = np.argsort(ids, kind="stable")
         ids, world, t = ids[order], world[order], t[order]
+        inten = None if inten is None else inten[order]
         bounds = np.flatnonzero(np.diff(ids)) + 1
         for s, e in zip(np.r_[0, bounds], np.r_[bounds, len(ids)], strict=True):
             k = int(ids[s])
             local = self._inv_rot[k].apply(world[s:e] - self.node_poses[k, :3, 3])
             tt = t[s:e]
+            ii = None if inten is None else inten[s:e]
             if self.voxel_m > 0:
                 keep = _first_per_voxel(local, self.voxel_m)
                 local, tt = local[keep], tt[keep]
-            self._parts.setdefault(k, []).append((local.astype(np.float32), tt))
+                ii = None if ii is None else ii[keep]
+            self._parts.setdefault(k, []).append((local.astype(np.float32), tt, ii))
             self._n_parts[k] = self._n_parts.get(k, 0) + 1
         if self.store is not None:
             self._spill(int(ids[0]))
@@ -179,15 +193,17 @@ class SubmapBuilder:
         for k in [k for k in self._parts if k < before]:
             parts = self._parts.pop(k)
             path = self.store / f"part_{k}_{len(self._spilled.get(k, []))}.npz"
-            np.savez(path, points=np.concatenate([p for p, _ in parts]), times=np.concatenate([t for _, t in parts]))
+            inten = _joined([i for _, _, i in parts])
+            np.savez(path, points=np.concatenate([p for p, _, _ in parts]), times=np.concatenate([t for _, t, _ in parts]),
+                     **({} if inten is None else {"intensity": inten}))
             self._spilled.setdefault(k, []).append(path)
 
-    def _take(self, k: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    def _take(self, k: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
         """All parts of submap k in order of arrival (spilled files first), removed from the builder."""
         parts = []
         for path in self._spilled.pop(k, []):
             with np.load(path) as f:
-                parts.append((f["points"], f["times"]))
+                parts.append((f["points"], f["times"], f["intensity"] if "intensity" in f.files else None))
             path.unlink()
         return parts + self._parts.pop(k, [])
 
@@ -196,22 +212,29 @@ class SubmapBuilder:
         out: list[Submap] = []
         for k in sorted(set(self._parts) | set(self._spilled)):
             parts = self._take(k)
-            pts = np.concatenate([p for p, _ in parts])
-            tt = np.concatenate([t for _, t in parts])
+            pts = np.concatenate([p for p, _, _ in parts])
+            tt = np.concatenate([t for _, t, _ in parts])
+            inten = _joined([i for _, _, i in parts])
             chunks = self._n_parts.pop(k, 0)
             if self.voxel_m > 0 and chunks > 1:
                 keep = _first_per_voxel(pts, self.voxel_m)
                 pts, tt = pts[keep], tt[keep]
+                inten = None if inten is None else inten[keep]
             del parts
             if len(pts) < min_points:
                 log.info("submap at t=%.2f s has %d points (< %d): skipped", self.t_nodes[k], len(pts), min_points)
                 continue
             if self.store is not None:
                 out.append(StoredSubmap.save(self.store, len(out), float(self.t_nodes[k]), self.node_poses[k].copy(),
-                                             pts, tt))
+                                             pts, tt, inten))
             else:
-                out.append(Submap(len(out), float(self.t_nodes[k]), self.node_poses[k].copy(), pts, tt))
+                out.append(Submap(len(out), float(self.t_nodes[k]), self.node_poses[k].copy(), pts, tt, inten))
         return out
+
+
+def _joined(parts: list[np.ndarray | None]) -> np.ndarray | None:
+    """The parts' intensities concatenated, or None when a part has none."""
+    return None if any(i is None for i in parts) else np.concatenate(parts)  # type: ignore[arg-type]
 
 
 def _first_per_voxel(points: np.ndarray, voxel_m: float) -> np.ndarray:

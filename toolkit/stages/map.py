@@ -128,8 +128,19 @@ def _attitude(cfg, trajectory):
     return Trajectory(t[keep], poses[keep])
 
 
-def iter_sensor_chunks(cfg) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """(points in the sensor frame, t, sweep angle) chunks of the lidar stream, filtered."""
+def _table_columns(path: str) -> list[str]:
+    """The point table's column names ([] when unreadable: `iter_table_chunks` reports that)."""
+    import pyarrow.parquet as pq
+
+    try:
+        return list(pq.read_schema(path).names)
+    except (OSError, ValueError):
+        return []
+
+
+def iter_sensor_chunks(cfg, intensity: bool = False) -> Iterator[tuple]:
+    """(points in the sensor frame, t, sweep angle) chunks of the lidar stream, filtered; with
+    `intensity`, a fourth item: the returns' intensity (None when the point table has none)."""
     lid = cfg.lidar
     if lid.kind == "mirror":
         from toolkit.io.tables import iter_table_chunks
@@ -137,8 +148,11 @@ def iter_sensor_chunks(cfg) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray
         from toolkit.stages.projection import project_chunk
 
         calib = checked_calibration(lid.calibration)
+        columns = ["t", "x", "y", "z", "angle"]
+        if intensity and "intensity" in _table_columns(lid.points):
+            columns.append("intensity")
         row = 0
-        for ch in iter_table_chunks(lid.points, columns=["t", "x", "y", "z", "angle"], chunk_rows=lid.chunk_rows):
+        for ch in iter_table_chunks(lid.points, columns=columns, chunk_rows=lid.chunk_rows):
             n = len(ch["t"])
             sel = np.flatnonzero((row + np.arange(n)) % lid.decimate == 0)
             row += n
@@ -146,7 +160,8 @@ def iter_sensor_chunks(cfg) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray
             P = np.column_stack([pc["x"], pc["y"], pc["z"]])
             r = np.linalg.norm(P, axis=1)
             ok = np.isfinite(r) & (r >= lid.min_range_m) & (r <= lid.max_range_m)
-            yield P[ok], pc["t"][ok], pc["angle"][ok]
+            out = (P[ok], pc["t"][ok], pc["angle"][ok])
+            yield (*out, pc["intensity"][ok] if "intensity" in pc else None) if intensity else out
     else:
         from toolkit.io.velodyne import iter_velodyne_pcap
 
@@ -164,7 +179,8 @@ def iter_sensor_chunks(cfg) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray
             ok = sel & np.isfinite(r) & (r >= lid.min_range_m) & (r <= lid.max_range_m)
             ang = np.mod(np.arctan2(P[:, 0], P[:, 1]), 2 * np.pi)
             order = np.argsort(t[ok], kind="stable")
-            yield P[ok][order], t[ok][order], ang[ok][order]
+            out = (P[ok][order], t[ok][order], ang[ok][order])
+            yield (*out, vp.intensity[ok][order]) if intensity else out
 
 
 # ------------------------------------------------------------------------------------- stage
@@ -363,8 +379,8 @@ def _build(cfg, progress, store: Path, out: Path | None) -> tuple[dict, object, 
     t0 = time.perf_counter()
     builder = SubmapBuilder(traj, opts.submap_distance_m, ext, voxel_m=opts.submap_voxel_m, store=store)
     n_in = 0
-    for P, t, _ in progress(iter_sensor_chunks(cfg), desc="unwarp", unit="chunk"):
-        builder.add(P, t)
+    for P, t, _, inten in progress(iter_sensor_chunks(cfg, intensity=True), desc="unwarp", unit="chunk"):
+        builder.add(P, t, inten)
         n_in += len(t)
     t1 = time.perf_counter()
     subs = builder.finish()
