@@ -95,3 +95,25 @@ def test_a_point_beyond_the_las_range_is_an_error(tmp_path):
             sink.append(xyz, f)
             sink.append(xyz + [3.0e5, 0.0, 0.0], f)  # 300 km away from the first chunk's offset
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.slow
+def test_cloudcompare_reads_the_appended_ply(tmp_path):
+    """An independent reader: CloudCompare (headless) loads the patched-count PLY and exports the
+    same points (it holds coordinates as float32 around a shift: compared to 1e-4 m)."""
+    import shutil
+    import subprocess
+
+    if not (shutil.which("CloudCompare") and shutil.which("xvfb-run")):
+        pytest.skip("CloudCompare or xvfb-run not installed")
+    chunks = _chunks(2, sizes=(1500, 1500, 1500))
+    with appending_clouds([tmp_path / "m.ply"], SCHEMA) as sink:
+        for xyz, f in chunks:
+            sink.append(xyz - [4.0e5, 5.6e6, 0.0], f)  # local coordinates: CloudCompare asks about a shift otherwise
+    subprocess.run(["xvfb-run", "-a", "CloudCompare", "-SILENT", "-O", "m.ply", "-C_EXPORT_FMT", "ASC", "-PREC", "12",
+                    "-SAVE_CLOUDS"], cwd=tmp_path, check=True, timeout=300, capture_output=True)
+    (asc,) = tmp_path.glob("m_*.asc")
+    got = np.loadtxt(asc, ndmin=2)
+    xyz, _ = _whole(chunks)
+    assert got.shape[0] == len(xyz) == 4500
+    np.testing.assert_allclose(got[:, :3], xyz - [4.0e5, 5.6e6, 0.0], rtol=0, atol=1e-4)
