@@ -178,3 +178,32 @@ def test_reference_slabs_equal_an_independent_tree(parts, max_distance):
     np.testing.assert_array_equal(got, want)
     res = c2c_distances(cmp_, ref, max_distance=max_distance, workers=1)  # one tree, the other path
     np.testing.assert_array_equal(res.distances, np.where(np.isfinite(want), want, max_distance or np.inf))
+
+
+def test_histogram_png_and_svg_draw_the_counts(tmp_path):
+    """The Pillow/SVG histogram: the PNG's bar heights (pixels of the bar colour in a bin's
+    column) follow the bin counts; the SVG is XML with one bar per non-empty bin."""
+    import xml.etree.ElementTree as ET
+
+    from PIL import Image
+
+    from toolkit.evaluation.figures import _HIST_BOX, HIST_SIZE_PX, histogram
+
+    v = np.concatenate([np.full(400, 0.05), np.full(100, 0.25), np.full(200, 0.65)])
+    h = histogram(v, "distance [m]", "t", bins=10, value_range=(0.0, 1.0), marks=(0.1,))
+    np.testing.assert_array_equal(h.counts, [400, 0, 100, 0, 0, 0, 200, 0, 0, 0])
+    png, svg = h.save(tmp_path, "hist")
+    img = np.asarray(Image.open(png).convert("RGB")).astype(int)
+    assert img.shape[:2] == HIST_SIZE_PX[::-1]
+    x0, y0, x1, y1 = _HIST_BOX
+    bar = np.array([0x3A, 0x7D, 0xC9])
+    heights = []
+    for i in range(10):
+        col = img[y0:y1, int(x0 + (i + 0.5) * (x1 - x0) / 10)]
+        heights.append(int(np.all(np.abs(col - bar) < 8, axis=1).sum()))
+    plot_h = (y1 - y0) / 1.05  # the tallest bar reaches 1/1.05 of the plot area
+    np.testing.assert_allclose(heights, np.asarray(h.counts) / 400 * plot_h, atol=2)
+    root = ET.parse(svg).getroot()
+    paths = [e for e in root.iter() if e.tag.endswith("path")]
+    assert len(paths) == 1 and paths[0].get("d").count("Z") == 3
+    assert any((e.text or "") == "10 cm" for e in root.iter())

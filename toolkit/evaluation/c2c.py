@@ -26,7 +26,7 @@ import numpy as np
 from pykdtree.kdtree import KDTree
 
 from toolkit.errors import InputError
-from toolkit.evaluation.figures import close, histogram_figure, save_figure
+from toolkit.evaluation.figures import Histogram, histogram
 from toolkit.evaluation.stats import DEFAULT_PERCENTILES, DEFAULT_THRESHOLDS_M, distance_statistics
 from toolkit.io.atomic import atomic_path, write_json_atomic
 from toolkit.parallel import local_workers, map_tasks
@@ -36,8 +36,9 @@ log = logging.getLogger(__name__)
 METHODS = ("nearest", "local_plane")
 ALL_METHODS = METHODS + ("m3c2",)
 _CHUNK = 250_000
-#: Points per k-d tree leaf: 32 builds ~20 % faster than pykdtree's 16 and queries no slower on
-#: the 1 M x 5 M benchmark pairs (bounded and exact; benchmarks/bench_c2c.py --leafsize).
+#: Points per k-d tree leaf. pykdtree's default is 16; on the benchmark's surface pair (5 M
+#: reference points, spatially sorted; 1 M queries bounded at 1 m) 32 built in 0.48 instead of
+#: 0.60 CPU s and queried in 0.68 instead of 0.94 (pykdtree 1.4.3, one run each, load ~7).
 LEAFSIZE = 32
 
 
@@ -115,16 +116,13 @@ class C2CResult:
                       for v in cols.values()]
             table = pa.Table.from_arrays(arrays, names=list(cols))
             pq.write_table(table, tmp)
-        fig = self.histogram()
-        png, svg = save_figure(fig, out, "c2c_histogram")
-        close(fig)
-        paths["png"], paths["svg"] = png, svg
+        paths["png"], paths["svg"] = self.histogram().save(out, "c2c_histogram")
         if export is not None:
             paths["cloud"] = self.export_cloud(export)
         return paths
 
-    def histogram(self, bins: int = 100):
-        """Fig. 12/18-like histogram with a 10 cm mark."""
+    def histogram(self, bins: int = 100) -> Histogram:
+        """Fig. 12/18-like histogram with a 10 cm mark (:class:`toolkit.evaluation.figures.Histogram`)."""
         d = self.distances
         if self.method == "nearest":
             hi = self.max_distance if self.max_distance else float(np.nanpercentile(d, 99.5)) if d.size else 1.0
@@ -137,7 +135,7 @@ class C2CResult:
         share = self.statistics["share_below"].get("0.1", float("nan"))
         title = f"C2C ({self.method}): n={self.statistics['count']}, mean={self.statistics['mean'] * 100:.2f} cm, "\
                 f"{share * 100:.1f}% < 10 cm"
-        return histogram_figure(d, "distance to reference [m]", title, bins=bins, value_range=rng, marks=marks)
+        return histogram(d, "distance to reference [m]", title, bins=bins, value_range=rng, marks=marks)
 
     def export_cloud(self, path: str | os.PathLike) -> Path:
         """The compared cloud with a ``distance`` field and RGB from a colour ramp (Fig. 16)."""

@@ -115,10 +115,6 @@ def run_c2c(config: C2CConfig) -> C2CStageResult:
     from toolkit.evaluation.c2c import c2c_distances
 
     def compute(out: Path | None) -> C2CStageResult:
-        if out is not None:  # the histogram's matplotlib loads beside the reading and the search
-            from toolkit.evaluation.figures import preload
-
-            preload()
         if config.tiled():
             return tiled(out)
         c = read_points(config.compared, "compared").xyz
