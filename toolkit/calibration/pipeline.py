@@ -52,6 +52,7 @@ from toolkit.calibration.pose_search import InitialSearch
 from toolkit.calibration.result import CalibrationResult, IterationRecord, StationResult
 from toolkit.constants import COUNTS_PER_REV
 from toolkit.errors import InputError
+from toolkit.geometry.mirror import nominal_mirror_plane
 from toolkit.geometry.se3 import transform_points
 from toolkit.geometry.tait_bryan import pose_from_tait_bryan
 
@@ -225,11 +226,20 @@ def _search_poses(problem: CalibrationProblem, ctx: SearchContext, solver: Solve
     # no initial mirror: its azimuth from the stations' floors first (no pose needed), for the check and the search
     floors = floor_search(samples, nominal_cloud(problem.model, tilt, dist, axis)) if az is None else None
     if solver.pose_search == "auto" and not missing and not force:
-        found = _initial_params(problem, [st.pose for st in problem.stations], ctx.full, solver, rng,
-                                None if floors is None else floors.azimuth_rad)
-        shares = [given_pose_share(ctx.full, smp, found[0], problem.model) for smp in samples]
-        if min(shares) >= CHECK_SHARE:
-            return [st.pose for st in problem.stations], None, found
+        given = [st.pose for st in problem.stations]
+        if floors is not None and floors.azimuth_rad is not None:
+            # the quick check with the nominal mirror at the floor's azimuth: a pose a metre off is
+            # told apart without the mirror search first; when it passes, the mirror is searched
+            # from the given poses as before (the same initial mirror, so the same decimation)
+            quick = MirrorParams(nominal_mirror_plane(floors.azimuth_rad, tilt, dist), axis)
+            shares = [given_pose_share(ctx.full, smp, quick, problem.model) for smp in samples]
+            if min(shares) >= CHECK_SHARE:
+                return given, None, _initial_params(problem, given, ctx.full, solver, rng)
+        else:
+            found = _initial_params(problem, given, ctx.full, solver, rng)
+            shares = [given_pose_share(ctx.full, smp, found[0], problem.model) for smp in samples]
+            if min(shares) >= CHECK_SHARE:
+                return given, None, found
         log.info("given poses fail the check (inlier shares %s): searching", ", ".join(f"{v:.2f}" for v in shares))
     search = search_calibration_poses(ctx, samples, problem.model, tilt, dist, axis, az, floors)
     return [search.poses[st.name] for st in problem.stations], search, None
