@@ -320,7 +320,9 @@ class ReferenceSlabs:
 
         def gather(i: int) -> None:  # the two halves of the gather in parallel too
             sl = slice(i * n // 2, (i + 1) * n // 2)
-            np.take(Q, order[sl], axis=0, out=self.points[sl])
+            # mode="clip": with the default "raise" NumPy buffers `out` (one more copy); the
+            # indices are a permutation, always in range.
+            np.take(Q, order[sl], axis=0, out=self.points[sl], mode="clip")
 
         map_tasks(gather, range(2), workers=2 if parts > 1 else 1)
         slabs = [self.points[a:b] for a, b in zip(self.starts, stops, strict=True)]
