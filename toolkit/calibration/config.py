@@ -55,7 +55,8 @@ class StationConfig(_Strict):
     """One static station: its CSV log and its initial pose (px, py, pz, om, fi, ka).
 
     The pose may be rough (position off by a metre or two, heading by any angle: it is searched)
-    or absent (found by global registration against the ground truth), issue 17.
+    or absent (found against the ground truth: for an upright rig from its floor and an FFT
+    correlation over the TLS footprint × headings, else by FPFH + RANSAC), issue 17.
     """
 
     name: str

@@ -66,6 +66,7 @@ CHECK_SHARE = 0.8  # ... of the ground truth with the initial mirror
 CHECK_POINTS = 3000
 FLOOR_DECISIVE_SHARE = 0.2  # the floor gives the azimuth when its best joint share reaches this ...
 FLOOR_DECISIVE_RATIO = 2.0  # ... and this many times the median share over the azimuth circle
+FLOOR_GRID_DEG = 5.0  # the joint search tries the floor's azimuth and ± this
 UPRIGHT_HEADING_RANGE_DEG = 15.0  # headings tried about an upright search's poses in the joint search
 GLOBAL_CANDIDATES = 4  # distinct global-registration results carried into the joint search
 POLISH_POINTS = 5000  # points and radii of the last refinement of a searched pose
@@ -165,7 +166,11 @@ def search_calibration_poses(ctx: SearchContext, samples: list[StationSample], m
         floors = floor_search(samples, cloud_at)
     if floors is not None and floors.azimuth_rad is not None:
         azimuth_rad = floors.azimuth_rad
-    if azimuth_rad is not None:
+    refine = (10.0, 5.0, 2.0)
+    if floors is not None and floors.azimuth_rad is not None and azimuth_rad == floors.azimuth_rad:
+        # the floor's azimuth is good to ~1° (measured 0.0–0.4° on the simulator): a narrow grid
+        grid, refine = np.degrees(azimuth_rad) + np.array([-FLOOR_GRID_DEG, 0.0, FLOOR_GRID_DEG]), (2.0,)
+    elif azimuth_rad is not None:
         grid = np.degrees(azimuth_rad) + np.arange(-2, 3) * step / 2.0
     globals_: dict[str, PoseSearch] = {}
     uprights: dict[str, UprightSearch] = {}
@@ -206,7 +211,7 @@ def search_calibration_poses(ctx: SearchContext, samples: list[StationSample], m
     if len(uprights) == len(samples):  # every heading from the upright search (3° grid, then ICP)
         heading_range = min(heading_range, UPRIGHT_HEADING_RANGE_DEG)
     out = joint_search(ctx.gt, samples, cloud_at, grid, solver.heading_step_deg, heading_range,
-                       solver.search_radius_m)
+                       solver.search_radius_m, refine)
     polish(ctx, out, samples, cloud_at)
     for name, g in globals_.items():
         out.stations[name].global_search = g.as_dict()

@@ -3,8 +3,10 @@
 `calibrate_problem` reads like eq. 13:
 
 0. check + initialise — observability of the data (points, angle coverage, encoder, ground
-   truth planes); station poses searched when rough or absent (heading × azimuth, FPFH +
-   RANSAC); config values, or the nominal mirror with the normal's azimuth searched;
+   truth planes); without an initial mirror, the normal's azimuth from the stations' floors
+   (thinnest floor, no pose needed); station poses searched when rough (heading × azimuth) or
+   absent (upright search: FFT correlation over the footprint × headings, FPFH + RANSAC when
+   there is no floor); config values, or the nominal mirror with its azimuth and tilt refined;
 1. decimate   — min range, voxel grid, keep the raw rows;
 2. match      — nearest TLS point within a shrinking radius;
 3. linearise  — point-to-point / point-to-plane residuals, analytic Jacobians, robust weights;

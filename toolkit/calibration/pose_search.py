@@ -270,14 +270,15 @@ def rough_pose_global(gt: GroundTruth, target: FeatureTarget, sample: StationSam
 
 def joint_search(gt: GroundTruth, samples: list[StationSample], cloud_at: Callable,
                  azimuths_deg: np.ndarray | None, heading_step_deg: float, heading_range_deg: float,
-                 radii: list[float]) -> InitialSearch:
+                 radii: list[float], refine_steps_deg: tuple[float, ...] = (10.0, 5.0, 2.0)) -> InitialSearch:
     """Heading × azimuth hypotheses for all stations together (each station has a rough pose).
 
     `cloud_at(azimuth_rad | None, raw, theta)` projects raw rows into the Livox frame with the
     mirror at that azimuth (None: the fixed mirror). Coarse: every azimuth × every heading turn,
     ICP on a few points over `radii[:-1]`; the joint score of an azimuth is the mean over
     stations of their best inlier share. Fine: the three best azimuths, their two best headings
-    per station, ICP on more points to `radii[-1]`, then the azimuth refined ±10°, ±5°, ±2°.
+    per station, ICP on more points to `radii[-1]`, then the azimuth refined by ± each of
+    `refine_steps_deg` (10°, 5°, 2°).
     """
     t0 = time.perf_counter()
     fixed = azimuths_deg is None
@@ -319,7 +320,7 @@ def joint_search(gt: GroundTruth, samples: list[StationSample], cloud_at: Callab
             best = (sc, az, poses, shares, i)
     sc, az, poses, shares, bi = best
     if not fixed:  # refine the azimuth about the best coarse one, poses carried along
-        for step in (10.0, 5.0, 2.0):
+        for step in refine_steps_deg:
             for cand in (az - np.radians(step), az + np.radians(step)):
                 c_sc, c_poses, c_shares = fine(cand, [T[None] for T in poses])
                 if c_sc > sc:
