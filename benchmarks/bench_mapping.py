@@ -36,7 +36,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks._common import machine, write_results  # noqa: E402
+from benchmarks._common import machine, status, write_results  # noqa: E402
 from toolkit.evaluation.trajectory import ape_rmse_interpolated  # noqa: E402
 
 SHORT_LOOP = ((10.0, 10.0), (20.0, 10.0), (20.0, 14.5), (10.0, 14.5), (10.0, 10.0))
@@ -164,7 +164,7 @@ def rss_benchmark(lengths: list[float], folder: Path, keep: bool) -> str:
     """The RSS section: one `rss_run` per run length (data simulated when absent)."""
     import shutil
 
-    rows, profiles = [], []
+    rows, profiles, peaks = [], [], []
     for seconds in lengths:
         data = folder / f"sim_{seconds:g}"
         made = not (data / "manifest.json").is_file()
@@ -173,6 +173,7 @@ def rss_benchmark(lengths: list[float], folder: Path, keep: bool) -> str:
         shutil.rmtree(out, ignore_errors=True)
         r = rss_run(data / "map.yaml", out)
         st = r["stats"]
+        peaks.append((float(st["duration_s"]), r["peak_mib"]))
         rows.append(f"| {st['duration_s']:.0f} s | {st['points_used'] / 1e6:.1f} M | {st['nodes']} | "
                     f"{st['map_points'] / 1e6:.2f} M | **{r['peak_mib']:.0f} MiB** | {r['sampled_mib']:.0f} MiB | "
                     f"{r['wall_s']:.0f} s | {r['cpu_s']:.0f} s | {r['load_before']} → {r['load_after']} | "
@@ -183,6 +184,15 @@ def rss_benchmark(lengths: list[float], folder: Path, keep: bool) -> str:
         if made and not keep:
             shutil.rmtree(data, ignore_errors=True)
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    (d0, m0), (d1, m1) = min(peaks), max(peaks)
+    slope = (m1 - m0) / (d1 - d0) if d1 > d0 else float("nan")
+    hour = next((m for d, m in peaks if d >= 3590), None)
+    if hour is not None:
+        target = f"| 16 | peak RSS of `map` for a 1 h run ≤ 3 GiB | {hour / 1024:.2f} GiB (run) | {status(hour <= 3072)} |"
+    else:
+        est = m1 + slope * (3600 - d1)
+        target = (f"| 16 | peak RSS of `map` for a 1 h run ≤ 3 GiB | {est / 1024:.2f} GiB extrapolated linearly from "
+                  f"{d0:.0f}–{d1:.0f} s; the 1 h run was not made | measured |")
     return f"""{RSS_SECTION} (issue 16, item 4), measured {stamp}
 
 `python benchmarks/bench_mapping.py --rss {",".join(f"{s:g}" for s in lengths)}`: `mirrorlidar map map.yaml -o OUT`
@@ -196,8 +206,18 @@ average 1/5/15 min before → after each run (2 cores, shared: wall times are in
 |---|---|---|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
 
+Growth of the peak with the run: {slope:.3f} MiB per second of run between {d0:.0f} s and {d1:.0f} s (before
+this step, with the submaps on disk but the map held whole: 1.8 MiB/s, 832 MiB at 150 s; before that
+6.4 MiB/s, 4.5 GB at 602 s).
+
 RSS reached by the end of each phase (the command's stderr lines, sampled):
 {chr(10).join(profiles)}
+
+### Targets
+
+| issue | target | measured | status |
+|---|---|---|---|
+{target}
 """
 
 
@@ -208,6 +228,8 @@ def _replace_section(path: Path, section: str) -> None:
         text = text.rstrip() + "\n\n" + section
     else:
         end = text.find("\n### ", start + len(RSS_SECTION))
+        while end >= 0 and text.startswith("\n### Targets", end):  # the section's own targets table
+            end = text.find("\n### ", end + 1)
         text = text[:start] + section.rstrip() + ("\n" + text[end:] if end >= 0 else "\n")
     path.write_text(text, encoding="utf-8")
 
