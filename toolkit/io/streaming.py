@@ -8,8 +8,11 @@ plus its halo). A :class:`GridIndex` answers both. It comes in two kinds with on
   ``argsort``), each cell a slice;
 - :class:`DiskGridIndex`: the points streamed once from the file (LAS/LAZ through laspy's
   chunk iterator, Parquet by row group: :func:`toolkit.io.clouds.iter_cloud_chunks`) into
-  Parquet files in a folder, one file per streamed chunk with one row group per grid cell,
-  described by ``index.json``. Building it is a single pass at bounded memory; a later run
+  Arrow IPC files (LZ4) in a folder, one file per streamed chunk with one record batch per
+  grid cell, described by ``index.json``. Arrow IPC, not Parquet: every read touches each
+  chunk's file, and a Parquet footer of thousands of row groups costs ~0.1 s to parse and
+  ~10 MB to keep (the 50 M x 200 M run held 1.1 GB of them), where the IPC footer is a flat
+  table of batch offsets read in ~1 ms, so nothing needs caching. Building it is a single pass at bounded memory; a later run
   on the same file (same size, modification time and cell size) reuses it;
 - :class:`CopcGridIndex`: a COPC file (``*.copc.laz``) answered by spatial queries (laspy's
   ``CopcReader``: only the octree nodes that meet the box are read and decompressed), with no
@@ -46,7 +49,7 @@ log = logging.getLogger(__name__)
 
 CHUNK_POINTS = 2_000_000  # points per streamed chunk (~100 MB with their row numbers and keys)
 IN_MEMORY_POINTS = 30_000_000  # a file with at most this many points is indexed in memory (~1.2 GB)
-_INDEX_VERSION = 2
+_INDEX_VERSION = 3  # 3: Arrow IPC parts (2 was Parquet)
 _OFF = np.int64(1) << 30  # |cell index| < 2^30: (ix + _OFF) << 32 stays below 2^63
 
 Transform = Callable[[np.ndarray], np.ndarray]  # (n,3) -> (n,3), e.g. into a DEM's CRS
@@ -210,7 +213,7 @@ class _Part:
 
 
 class DiskGridIndex(GridIndex):
-    """A :class:`GridIndex` stored as Parquet files in a folder (built by :func:`build_disk_index`)."""
+    """A :class:`GridIndex` stored as Arrow IPC files in a folder (built by :func:`build_disk_index`)."""
 
     def __init__(self, directory: str | os.PathLike) -> None:
         self.directory = Path(directory)
@@ -222,8 +225,6 @@ class DiskGridIndex(GridIndex):
         self._keys = np.asarray(meta["keys"], dtype=np.int64)
         self._sizes = np.asarray(meta["sizes"], dtype=np.int64)
         self._zr = (np.asarray(meta["zmin"], dtype=float), np.asarray(meta["zmax"], dtype=float))
-        self._meta: dict[str, object] = {}
-        self._lock = threading.Lock()
 
     def __getstate__(self) -> dict:  # pickled to Dask workers: the folder, not the open files
         return {"directory": str(self.directory)}
@@ -241,7 +242,7 @@ class DiskGridIndex(GridIndex):
         return self._zr
 
     def _read(self, keys: np.ndarray, columns: list[str]) -> dict[str, np.ndarray]:
-        import pyarrow.parquet as pq
+        import pyarrow as pa
 
         out: dict[str, list[np.ndarray]] = {c: [] for c in columns}
         for part in self._parts:
@@ -250,14 +251,12 @@ class DiskGridIndex(GridIndex):
             groups = pos[np.isin(part.keys[pos], keys)] if len(pos) else pos
             if not len(groups):
                 continue
-            path = self.directory / part.file
-            with self._lock:  # the footer of each part is parsed once per process
-                md = self._meta.get(part.file)
-                if md is None:
-                    md = self._meta[part.file] = pq.read_metadata(path)
-            t = pq.ParquetFile(path, metadata=md).read_row_groups(sorted(set(groups.tolist())), columns=columns)
-            for c in columns:
-                out[c].append(t.column(c).to_numpy())
+            with pa.OSFile(str(self.directory / part.file), "rb") as f:  # read, not mapped: RSS = what is used
+                reader = pa.ipc.open_file(f)
+                for g in sorted(set(groups.tolist())):
+                    batch = reader.get_batch(g)
+                    for c in columns:
+                        out[c].append(batch.column(c).to_numpy())
         return {c: (np.concatenate(v) if v else np.empty(0)) for c, v in out.items()}
 
     def cell_points(self, key: int) -> tuple[np.ndarray, np.ndarray]:
@@ -472,7 +471,6 @@ def build_disk_index(
     `transform_id` names it in the fingerprint, so a different transform builds a new index.
     """
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
     p = Path(path)
     if not p.is_file():
@@ -508,12 +506,12 @@ def build_disk_index(
             order = np.argsort(k, kind="stable")
             k, P, rows = k[order], P[order], rows[order]
             uk, starts, counts = np.unique(k, return_index=True, return_counts=True)
-            name = f"part-{i:05d}.parquet"
-            table = pa.table({"x": P[:, 0], "y": P[:, 1], "z": P[:, 2], "row": rows})
-            schema = table.schema
-            with pq.ParquetWriter(tmp / name, schema, compression="lz4") as w:
-                for s, c in zip(starts, counts, strict=True):  # one row group per cell (a loop over cells)
-                    w.write_table(table.slice(int(s), int(c)), row_group_size=int(c))
+            name = f"part-{i:05d}.arrow"
+            batch = pa.record_batch({"x": P[:, 0], "y": P[:, 1], "z": P[:, 2], "row": rows})
+            opts = pa.ipc.IpcWriteOptions(compression="lz4")
+            with pa.OSFile(str(tmp / name), "wb") as sink, pa.ipc.new_file(sink, batch.schema, options=opts) as w:
+                for s, c in zip(starts, counts, strict=True):  # one record batch per cell (a loop over cells)
+                    w.write_batch(batch.slice(int(s), int(c)))
             parts.append({"file": name, "keys": uk.tolist()})
             zlo, zhi = np.minimum.reduceat(P[:, 2], starts), np.maximum.reduceat(P[:, 2], starts)
             for key, c, a, b in zip(uk.tolist(), counts.tolist(), zlo.tolist(), zhi.tolist(), strict=True):
