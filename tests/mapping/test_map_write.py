@@ -194,6 +194,10 @@ def test_map_command_streams_the_map_and_logs_its_phases(tmp_path, monkeypatch):
     loaded = map_stage.MapResult.load(out)
     assert not loaded.is_empty() and loaded.map_names == ("map.ply", "map.las")
     np.testing.assert_array_equal(loaded.read_map().xyz, ply.xyz)
+    files = loaded.save(tmp_path / "copy")  # saved elsewhere: the map files are copied
+    assert sorted(f.name for f in files) == ["graph.json", "map.las", "map.ply", "trajectory_tum.txt"]
+    assert (tmp_path / "copy" / "map.las").read_bytes() == (out / "map.las").read_bytes()
+    np.testing.assert_array_equal(read_cloud(tmp_path / "copy" / "map.ply").xyz, ply.xyz)
     # one line per phase, with counts and seconds
     lines = [ln for ln in res.stderr.splitlines() if ln.startswith("map: ")]
     heads = [ln.split(":")[1].strip() for ln in lines]

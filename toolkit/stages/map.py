@@ -264,9 +264,9 @@ class MapResult(StageResult):
     def _files(self) -> list[str]:
         return ["trajectory_tum.txt", *self.map_names, "graph.json"]
 
-    def save(self, path) -> list[Path]:
-        """Write the trajectory and graph.json into `path`; the map files are already there when the
-        stage streamed them into it, else they are copied from where this result's map is."""
+    def save(self, path, map_written: bool = False) -> list[Path]:
+        """Write the trajectory and graph.json into `path`, and the map files copied from where this
+        result's map is (`map_path`) unless `map_written` (the stage streamed them into `path`)."""
         import shutil
 
         from toolkit.io.atomic import atomic_path, write_json_atomic
@@ -275,10 +275,11 @@ class MapResult(StageResult):
         out = Path(path)
         out.mkdir(parents=True, exist_ok=True)
         write_tum(out / "trajectory_tum.txt", self.trajectory)
-        for name in self.map_names:
-            if not (out / name).is_file():
+        for name in () if map_written else self.map_names:
+            src = self.map_path(name)
+            if not (out / name).exists() or not (out / name).samefile(src):
                 with atomic_path(out / name) as tmp:
-                    shutil.copyfile(self.map_path(name), tmp)
+                    shutil.copyfile(src, tmp)
         write_json_atomic(out / "graph.json", self.graph)
         return [out / n for n in self._files()]
 
@@ -413,7 +414,7 @@ def _build(cfg, progress, store: Path, out: Path | None) -> tuple[dict, object, 
 def _saved(res: MapResult, out: Path | None) -> MapResult:
     """`res` with its other files written beside the streamed map (nothing without an output)."""
     if out is not None:
-        res.saved = res.save(out)
+        res.saved = res.save(out, map_written=True)
     return res
 
 
@@ -497,11 +498,11 @@ class ScanMapResult(MapResult):
     def _files(self) -> list[str]:
         return [*super()._files(), "health.json"]
 
-    def save(self, path) -> list[Path]:
+    def save(self, path, map_written: bool = False) -> list[Path]:
         from toolkit.io.atomic import write_json_atomic
 
         out = Path(path)
-        files = super().save(out)
+        files = super().save(out, map_written)
         write_json_atomic(out / "health.json", self.health)
         return files + [out / "health.json"]
 
