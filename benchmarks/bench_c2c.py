@@ -22,6 +22,7 @@ load; reading the two PLY files in process is timed too, to show how much of a c
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -35,8 +36,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from benchmarks._common import behind_section, fmt_time, interleave, targets_table, write_results  # noqa: E402
-from toolkit.evaluation.c2c import c2c_distances, reference_tree  # noqa: E402
+from toolkit.evaluation.c2c import ReferenceSlabs, c2c_distances  # noqa: E402
 from toolkit.io.clouds import read_cloud, write_cloud  # noqa: E402
+from toolkit.parallel import local_workers  # noqa: E402
 
 N_REF = 5_000_000
 N_CMP = 1_000_000
@@ -132,7 +134,8 @@ def run_pair(pair: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str]
     N = {"ours": "ours: c2c_distances (exact)",
          "ours_max": f"ours: c2c_distances, max distance {md} m",
          "read": "ours: read the two PLY files (read_cloud), part of the command",
-         "tree": f"ours: KD-tree build over the {N_REF:,} reference points (spatially sorted), part of c2c_distances",
+         "tree": f"ours: k-d trees over the {N_REF:,} reference points (spatially sorted, one per slab, built "
+                 f"in parallel), part of c2c_distances",
          "cli": "ours: `mirrorlidar evaluate c2c` command (read PLY, write outputs)",
          "cli_max": f"ours: `mirrorlidar evaluate c2c --max-distance-m {md}` command",
          "o3d": "Open3D compute_point_cloud_distance (exact)",
@@ -153,7 +156,7 @@ def run_pair(pair: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str]
            N["ours_max"]: lambda: out.__setitem__("ours_max", c2c_distances(
                cmp_, ref, max_distance=MAX_DIST, keep_points=False).distances),
            N["read"]: lambda: (read_cloud(cmp_path), read_cloud(ref_path)),
-           N["tree"]: lambda: reference_tree(ref),  # as c2c_distances builds it
+           N["tree"]: lambda: ReferenceSlabs(ref, local_workers()),  # as c2c_distances builds it
            N["cli"]: lambda: subprocess.run(cli, check=True, capture_output=True),
            N["cli_max"]: lambda: subprocess.run(cli + ["--max-distance-m", str(MAX_DIST)], check=True,
                                                capture_output=True),
@@ -161,12 +164,14 @@ def run_pair(pair: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str]
            N["scipy"]: scipy_run}
     have_cc = bool(shutil.which("CloudCompare") and shutil.which("xvfb-run"))
     cc_comp: dict[str, list[float]] = {"cc": [], "cc_max": []}
+    timed_out: set[str] = set()
     if have_cc:
         def cc_fn(key, max_dist):
             def run():
                 w, c = cloudcompare(cmp_path, ref_path, tmp, max_dist, tag=key)
-                if not np.isfinite(w):
-                    raise RuntimeError(f"CloudCompare gave no result within {CC_TIMEOUT:g} s")
+                if not np.isfinite(w):  # its time is a lower bound; no distances to compare
+                    timed_out.add(key)
+                    return
                 cc_comp[key].append(c)
             return run
 
@@ -177,19 +182,31 @@ def run_pair(pair: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str]
     slow = {}
     if have_cc and cc_exact_runs < runs and N["cc"] in fns:  # CC's exact run can take minutes: fewer of them
         slow = {N["cc"]: fns.pop(N["cc"])}
-    st = interleave(fns, runs=runs, warmup=0)
+    loads: dict[str, list[float]] = {}
+
+    def with_load(name, fn):  # the 1-min load average as each run starts, to print beside its time
+        def run():
+            loads.setdefault(name, []).append(os.getloadavg()[0])
+            return fn()
+        return run
+
+    st = interleave({k: with_load(k, f) for k, f in fns.items()}, runs=runs, warmup=0)
     if slow:
-        st.update(interleave(slow, runs=cc_exact_runs, warmup=0))
+        st.update(interleave({k: with_load(k, f) for k, f in slow.items()}, runs=cc_exact_runs, warmup=0))
     S = {k: st[v] for k, v in N.items() if v in st}
+    for k in S:
+        S[k]["load"] = loads.get(N[k], [float("nan")])
 
     # ----- table: each row against ours of the same kind (in process / command, exact / max distance)
     base_of = {"o3d": "ours", "scipy": "ours", "cc": "cli", "cc_max": "cli_max", "ours": "ours",
                "ours_max": "ours_max", "cli": "cli", "cli_max": "cli_max", "read": "cli", "tree": "ours"}
-    lines = ["| method | wall time median (min–max), runs | CPU s (median) | time / ours | note |",
-             "|---|---|---|---|---|"]
+    lines = ["| method | wall time median (min–max), runs | CPU s (median) | load (1 min) at the runs | time / ours | "
+             "note |", "|---|---|---|---|---|---|"]
     for key, r in S.items():
         note = ""
-        if key in cc_comp and cc_comp[key]:
+        if key in timed_out:
+            note = f"**timed out after {CC_TIMEOUT:g} s** in at least one run: its time is a lower bound"
+        elif key in cc_comp and cc_comp[key]:
             note = f"its own compute time {np.median(cc_comp[key]):.2f} s (median)"
         elif key in ("read", "tree"):
             note = "in process"
@@ -197,7 +214,13 @@ def run_pair(pair: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str]
         rel = "1.00× (ours)" if key == base_of[key] else f"{r['median'] / b['median']:.2f}×"
         if key in ("read", "tree"):
             rel = f"{r['median'] / b['median']:.0%} of our {'command' if key == 'read' else 'exact call'}"
-        lines.append(f"| {N[key]} | {fmt_time(r)}, {r['runs']} | {r['cpu']:.2f} | {rel} | {note} |")
+        if key in ("cc", "cc_max"):  # round by round (same load) and by CPU seconds too
+            rel += f"; CPU {r['cpu'] / b['cpu']:.2f}×"
+            paired = _paired_ratio(r, b)
+            if paired is not None:
+                rel += f"; per round {paired:.2f}× (median)"
+        load = ", ".join(f"{x:.1f}" for x in r["load"])
+        lines.append(f"| {N[key]} | {fmt_time(r)}, {r['runs']} | {r['cpu']:.2f} | {load} | {rel} | {note} |")
     lines.append("")
     lines.append(f"{title}. " + "'time / ours' divides by ours of the same kind: in-process peers by our exact in-process "
                  "call, CloudCompare by our command with the same max distance; > 1 means ours is faster. "
@@ -212,7 +235,7 @@ def run_pair(pair: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str]
                "|---|---|---|---|---|---|"]
         worst = 0.0
         for key, mdist in (("cc", None), ("cc_max", MAX_DIST)):
-            if key not in S:
+            if key not in S or key in timed_out:
                 continue
             cc = read_cloud(tmp / f"{key}_cmp.ply")
             fkey = next(k for k in cc.fields if "C2C" in k or "dist" in k.lower())
@@ -277,6 +300,14 @@ def run_pair(pair: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str]
     targets = [(t[0], f"{pair}: {t[1]}", t[2], t[3]) for t in targets]
     behind = [f"{pair}: {b}" for b in behind]
     return body, targets, behind
+
+
+def _paired_ratio(peer: dict, ours: dict) -> float | None:
+    """Median over rounds of peer wall / our wall, each pair run one after the other (same load);
+    None when the two were not run in the same rounds."""
+    if peer["runs"] != ours["runs"] or peer is ours:
+        return None
+    return float(np.median(np.asarray(peer["walls"]) / np.asarray(ours["walls"])))
 
 
 def main() -> None:
