@@ -10,8 +10,10 @@ is M3C2 (Lague et al. 2013) through py4dgeo, an optional dependency (``pip insta
 
 The search is pykdtree's k-d tree (OpenMP queries over all cores): it builds ~2x faster than
 SciPy's ``cKDTree`` and answers the same queries in fewer CPU seconds, with the same exact
-distances (benchmarks/results/c2c.md); distances match CloudCompare's to float32 precision
-(tests/evaluation/test_c2c.py runs the CloudCompare CLI when installed).
+distances; for ``nearest`` the reference is cut into slabs whose trees are built in parallel
+(:class:`ReferenceSlabs`, same distances again). Distances match CloudCompare's to float32
+precision (tests/evaluation/test_c2c.py runs the CloudCompare CLI when installed; speed in
+benchmarks/results/c2c.md).
 """
 
 from __future__ import annotations
@@ -269,7 +271,8 @@ def reference_tree(Q: np.ndarray) -> tuple[np.ndarray, KDTree]:
     """(`Q` in spatial order, its k-d tree), the tree C2C queries. pykdtree (leaves of
     :data:`LEAFSIZE` points) over the points in spatial order, queried in spatial order
     (:func:`spatial_order`): the build's partitioning and neighbouring queries then walk memory
-    that is in cache (~3x fewer CPU seconds at 1 M x 5 M than in input order, same answers)."""
+    that is in cache (at 1 M x 5 M: the build ~3x, the queries ~1.5x fewer CPU seconds than in
+    input order, the sort included; same answers)."""
     Q = np.take(Q, spatial_order(Q), axis=0)  # ~4x faster than Q[order] (one gather per row)
     return Q, KDTree(Q, leafsize=LEAFSIZE)
 
@@ -311,7 +314,7 @@ class ReferenceSlabs:
         key = spatial_key(Q, self.axis)
         order = np.argsort(key, kind="stable")
         # Slab ends at cell boundaries of the major digit, as near to equal counts as they go.
-        major_counts = np.bincount(key >> 10, minlength=_GRID_CELLS)  # 5 bits per digit
+        major_counts = np.bincount(key >> (2 * _GRID_BITS), minlength=_GRID_CELLS)
         ends = np.cumsum(major_counts)
         cut = [int(ends[np.argmin(np.abs(ends - n * i / parts))]) for i in range(1, parts)]
         self.starts = np.unique([0] + [c for c in cut if 0 < c < n])
@@ -330,6 +333,8 @@ class ReferenceSlabs:
         col = self.points[:, self.axis]
         self.lo = np.array([col[a:b].min() for a, b in zip(self.starts, stops, strict=True)])
         self.hi = np.array([col[a:b].max() for a, b in zip(self.starts, stops, strict=True)])
+        if not (np.isfinite(self.lo).all() and np.isfinite(self.hi).all()):  # NaN extents prove nothing
+            raise InputError("the reference has points with non-finite coordinates; drop them first")
 
     def nearest(self, P: np.ndarray, bound: float = np.inf) -> np.ndarray:
         """Like :func:`nearest_distances` over all the reference points (see the class doc)."""
@@ -360,8 +365,9 @@ def query_threads(workers: int | None):
     return threadpool_limits(int(workers), user_api="openmp")
 
 
-#: Cells per axis of :func:`spatial_order`'s grid (32³ keys fit 15 bits).
-_GRID_CELLS = 32
+#: Cells per axis of :func:`spatial_order`'s grid: 2**5 = 32, so a 32³ key fits 15 bits.
+_GRID_BITS = 5
+_GRID_CELLS = 1 << _GRID_BITS
 
 
 def spatial_key(P: np.ndarray, major: int = 0) -> np.ndarray:
