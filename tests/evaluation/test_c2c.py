@@ -207,3 +207,15 @@ def test_histogram_png_and_svg_draw_the_counts(tmp_path):
     paths = [e for e in root.iter() if e.tag.endswith("path")]
     assert len(paths) == 1 and paths[0].get("d").count("Z") == 3
     assert any((e.text or "") == "10 cm" for e in root.iter())
+
+
+def test_reference_slabs_refuse_nan_on_the_cut_axis():
+    """A NaN coordinate would make a slab's extent NaN, and a NaN extent proves nothing about
+    which slab holds a point's nearest neighbour: a one-line InputError, not a silent miss."""
+    from toolkit.errors import InputError
+    from toolkit.evaluation.c2c import ReferenceSlabs
+
+    ref = np.random.default_rng(0).uniform(0, 10, (4000, 3)) * [3, 1, 1]
+    ref[17, 0] = np.nan
+    with pytest.raises(InputError, match="non-finite"):
+        ReferenceSlabs(ref, parts=2, min_points=1000)
