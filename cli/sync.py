@@ -118,8 +118,10 @@ def _batch(captures, list_file, scheduler, values: dict, names: dict, config_fil
                          "encoder after a TAB in the --from-list file")
     jobs = expand_captures(captures, list_file)
     paths = batch_outputs(out, [c for c, _ in jobs])
-    configs = [build_config(SyncStageConfig, config_file, dict(values, capture=str(c), output=str(o.absolute()),
-                                                               encoder=None if e is None else str(e)), names)
+    # absolute paths: a Dask worker may run in another folder (or on another machine sharing them)
+    configs = [build_config(SyncStageConfig, config_file,
+                            dict(values, capture=str(c.absolute()), output=str(o.absolute()),
+                                 encoder=None if e is None else str(e.absolute())), names)
                for (c, e), o in zip(jobs, paths, strict=True)]
     reuse_freed_memory()
     res = run_sync_batch(configs, out / BATCH_REPORT, scheduler=scheduler)
