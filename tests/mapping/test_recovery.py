@@ -72,3 +72,58 @@ def test_options_are_range_checked():
         RecoveryOptions(voxel_m=0.0)
     with pytest.raises(ValueError, match="min_fitness"):
         RecoveryOptions(min_fitness=1.5)
+
+
+def test_prior_and_grid_options_are_range_checked():
+    with pytest.raises(ValueError, match="prior_min_fitness"):
+        RecoveryOptions(prior_min_fitness=0.0)
+    with pytest.raises(ValueError, match="grid_radius_m"):
+        RecoveryOptions(grid_radius_m=-1.0)
+    with pytest.raises(ValueError, match="max_iterations"):
+        RecoveryOptions(max_iterations=0)
+
+
+@pytest.fixture(scope="module")
+def stop_and_go(npp_scene):
+    """Three scans of the NPP hall with stop-and-go steps: 6 m and a 90° turn, then 5 m."""
+    from toolkit.geometry.tait_bryan import pose_from_tait_bryan
+    from toolkit.sim.mapping_dataset import multibeam_scan
+
+    poses = np.stack([pose_from_tait_bryan(np.array([x, y, 0.8, 0.0, 0.0, np.radians(h)]))
+                      for x, y, h in [(12.0, 12.0, 0.0), (18.0, 12.5, 90.0), (18.5, 14.0, 60.0)]])
+    rng = np.random.default_rng(4)
+    return [multibeam_scan(npp_scene, T, 20_000, rng) for T in poses], poses
+
+
+@pytest.mark.slow
+def test_grid_recovers_stop_and_go_steps_without_prediction(stop_and_go):
+    scans, truth = stop_and_go
+    frames = list(zip(scans, [0.0, 1.0, 2.0], strict=True))
+    plain = checked_odometry(frames, RecoveryOptions(global_registration=False), initial_pose=truth[0])
+    assert plain.failed  # the ±2 m ring and headings of the default search cannot reach 6 m
+    res = checked_odometry(frames, RecoveryOptions(global_registration=False, grid_radius_m=8.0),
+                           initial_pose=truth[0])
+    assert res.failed == [] and [h.method for h in res.health[1:]] == ["grid", "grid"]
+    err = np.linalg.norm(res.trajectory.poses[:, :3, 3] - truth[:, :3, 3], axis=1)
+    assert np.max(err) <= 0.05
+
+
+@pytest.mark.slow
+def test_rough_prior_is_refined_coarse_to_fine_within_its_bounds(stop_and_go):
+    from toolkit.mapping.ndt import _angle_deg
+
+    scans, truth = stop_and_go
+    frames = list(zip(scans, [0.0, 1.0, 2.0], strict=True))
+    wrong = truth.copy()
+    wrong[1] = truth[1] @ np.array([[np.cos(0.14), -np.sin(0.14), 0, 1.6], [np.sin(0.14), np.cos(0.14), 0, -0.8],
+                                    [0, 0, 1, 0], [0, 0, 0, 1.0]])  # 1.8 m / 8° off
+    res = checked_odometry(frames, RecoveryOptions(global_registration=False), priors=wrong)
+    assert res.failed == []
+    err = np.linalg.norm(res.trajectory.poses[:, :3, 3] - truth[:, :3, 3], axis=1)
+    assert np.max(err) <= 0.05
+    assert res.health[1].correction_m == pytest.approx(1.79, abs=0.05)
+    assert res.health[1].correction_deg == pytest.approx(_angle_deg(np.linalg.inv(wrong[1]) @ truth[1]), abs=0.5)
+    # a prior that is farther off than its bounds is not "corrected" to wherever ICP ends up
+    tight = checked_odometry(frames, RecoveryOptions(global_registration=False, prior_max_correction_m=0.5,
+                                                     prior_sigma_m_per_m=0.0), priors=wrong)
+    assert 1 in tight.failed and "failed" in tight.summary()

@@ -1,5 +1,6 @@
-"""`mirrorlidar map --scans DIR` end to end on a simulated scan folder, and the IMM real scans
-(issue 16): checked odometry + GICP + factor graph, outputs as DESIGN.md §4 promises."""
+"""`mirrorlidar map --scans DIR` and `--bag FILE` end to end on simulated sequences (issue 16):
+checked odometry + GICP + factor graph, outputs as DESIGN.md §4 promises; the map's planar
+thickness measure (the real IMM scans are in test_imm.py)."""
 
 from __future__ import annotations
 
@@ -67,47 +68,56 @@ def test_map_scan_folder_errors(tmp_path):
     assert res.exit_code == 2 and "--scan-period-s" in res.output and "greater than 0" in res.output
 
 
-# --------------------------------------------------------------------------- the real IMM scans
-IMM_SCANS = 14
-@pytest.fixture(scope="module")
-def imm(realdata):
-    d = realdata / "imm"
-    if not (d / "data_processed").is_dir():
-        pytest.skip(f"{d} not available")
-    from toolkit.io.poses import read_initial_poses
-    from toolkit.io.scans import ScanFolder
-
-    folder = ScanFolder(d / "data_processed")
-    priors = read_initial_poses(d / "model_processed_pointXYZIRNL.xml", len(folder),
-                                names=[f.name for f in folder.files])
-    # every second point keeps the test time modest; the first 14 scans end before the 20.5 m
-    # step from scan 13 to 14, where the checked odometry still fails (issue 16, not yet met)
-    frames = [(p[::2], t) for p, t in (folder[k] for k in range(IMM_SCANS))]
-    return frames, priors[:IMM_SCANS]
+# the real IMM scans: tests/mapping/test_imm.py
 
 
-def _clouds(frames):
-    import open3d as o3d
-
-    out = []
-    for p, _ in frames:
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)).voxel_down_sample(0.1)
-        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.5, max_nn=30))
-        out.append(pc)
-    return out
-
-
+# --------------------------------------------------------------------------- a ROS bag end to end
 @pytest.mark.slow
-def test_imm_rough_poses_as_priors_make_a_consistent_map(imm):
-    from toolkit.mapping.recovery import RecoveryOptions
-    from toolkit.mapping.scan_map import map_scans, pairwise_corrections
+def test_map_bag_cli(tmp_path, npp_scene):
+    """`mirrorlidar map --bag`: a PointCloud2 bag written with rosbags from a simulated sequence
+    (the fast-turn loop's zig-zag: 0.6 m steps and 45° turns), trajectory APE against the truth."""
+    from toolkit.evaluation.trajectory import ape_rmse_interpolated
+    from toolkit.io.rosbag import BagWriter
+    from toolkit.sim.mapping_dataset import fast_turn_poses, multibeam_scan
 
-    frames, priors = imm
-    clouds = _clouds(frames)
-    pairs = [(i, i + 1) for i in range(len(frames) - 1)]
-    before = np.median(pairwise_corrections(clouds, priors, pairs), axis=0)
-    assert before[0] > 0.2 and before[1] > 1.0  # rough poses: 0.29 m / 2.4° here (0.39 m / 2.2° over all 66)
-    res = map_scans(frames, priors=priors, odometry=RecoveryOptions(voxel_m=0.5, max_range_m=80.0))
-    assert res.odometry.failed == []
-    after = np.median(pairwise_corrections(clouds, res.trajectory.poses, pairs), axis=0)
-    assert after[0] <= 0.02 and after[1] <= 0.1  # issue 16: <= 2 cm / 0.1°
+    truth_all = fast_turn_poses()
+    sel = np.arange(21, 33)  # straight, the zig-zag (±45° per scan), straight again
+    truth = Trajectory(truth_all.t[sel] + 50.0, truth_all.poses[sel])
+    rng = np.random.default_rng(1)
+    bag = tmp_path / "scans.bag"  # ROS1 (tests/io/test_bag_clouds.py reads ROS2 folders too)
+    with BagWriter(bag, ros=1) as w:
+        for t, T in zip(truth.t, truth.poses, strict=True):
+            s = multibeam_scan(npp_scene, T, 10_000, rng)
+            w.write_pointcloud2("/points", int(round(t * 1e9)), s, np.full(len(s), 7.0), np.full(len(s), t))
+    out = tmp_path / "out"
+    res = CliRunner().invoke(app, ["map", "--bag", str(bag), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    traj = _read_tum(out / "trajectory_tum.txt")
+    np.testing.assert_allclose(traj.t, truth.t, atol=1e-6)  # one pose per message, at its time
+    ape = ape_rmse_interpolated(Trajectory(traj.t, traj.poses), truth)
+    assert ape <= 0.05  # issue 16's bound for the fast-turn run is 10 cm
+    health = json.loads((out / "health.json").read_text())
+    assert health["failed"] == [] and len(health["per_frame"]) == len(sel)
+    graph = json.loads((out / "graph.json").read_text())
+    assert graph["input"]["n_scans"] == len(sel) and str(bag) in graph["input"]["scans"]
+    stage = json.loads((out / "stage.json").read_text())
+    assert stage["command"][:3] == ["mirrorlidar", "map", "--bag"]
+
+
+def test_planar_thickness_against_closed_form():
+    """Two scans of one plane, 1 cm noise each: aligned, the merged thickness is one scan's noise;
+    offset by 4 cm along the normal, it is sqrt(σ² + (d/2)²) (two equal halves d apart)."""
+    from toolkit.mapping.scan_map import planar_thickness
+
+    rng = np.random.default_rng(3)
+
+    def scan(dz: float) -> np.ndarray:
+        xy = rng.uniform(0.0, 4.0, (40_000, 2))
+        return np.c_[xy, 0.5 + dz + rng.normal(0.0, 0.01, len(xy))]
+
+    a = planar_thickness([scan(0.0), scan(0.0)])
+    assert a.cells == 16 and a.single_m == pytest.approx(0.01, rel=0.05) and a.ratio == pytest.approx(1.0, abs=0.05)
+    b = planar_thickness([scan(0.0), scan(0.04)])
+    assert b.merged_m == pytest.approx(np.hypot(0.01, 0.02), rel=0.05) and b.single_m == pytest.approx(0.01, rel=0.05)
+    edge = planar_thickness([scan(0.0), rng.uniform(0.0, 4.0, (40_000, 3))])  # a volume: no plane in it
+    assert edge.cells == 0 and np.isnan(edge.merged_m)

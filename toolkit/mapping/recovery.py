@@ -13,14 +13,21 @@ point-to-point ICP) or Open3D:
    and the size of the correction against the motion model; a frame passes when fitness ≥
    `min_fitness` and the correction is within `max_correction_m` / `max_correction_deg`
    (counting only the points that overlap the map was tried for scans 20 m apart, and let
-   misaligned frames of the fast-turn loop pass: 4.6 m APE instead of 1 cm);
+   misaligned frames of the fast-turn loop pass: 4.6 m APE instead of 1 cm). With a rough prior
+   the bounds are the prior's (`prior_bounds`: `prior_max_correction_*` growing with the step),
+   and fitness ≥ `prior_min_fitness` suffices: agreement with the prior is the second test;
+3b. with a prior, on failure: a coarse-to-fine ICP from it (`coarse_to_fine_m`, large distances
+   first, again from each smaller first distance while the result slides out of the prior's
+   bounds, as along a street whose walls do not fix the position along it);
 4. recover (on failure): re-register from the last good pose without the prediction, over
    heading hypotheses (`heading_hypotheses_deg` about the sensor's z axis, each from the last
-   position and from the predicted one) with a coarse-to-fine ICP; if none passes, Open3D's
+   position and from the predicted one) with a coarse-to-fine ICP, or, with `grid_radius_m` > 0,
+   from the best cells of a correlative heading × translation grid around the prediction (for
+   stop-and-go steps of several metres that no prediction foresees); if none passes, Open3D's
    global registration (FPFH features + RANSAC) against the local map, refined by the same ICP.
-   A recovery is accepted only when it is consistent: it passes the judgement, and no other
-   hypothesis that converged somewhere else (more than `distinct_m` / `distinct_deg` away) fits
-   within `ambiguity_margin` of it;
+   A recovery is accepted only when it is consistent: it passes the judgement (with a prior:
+   within its bounds), and no other hypothesis that converged somewhere else (more than
+   `distinct_m` / `distinct_deg` away) fits within `ambiguity_margin` of it;
 5. update: the local map takes the frame only when its pose was accepted. A frame that could
    not be recovered keeps the predicted pose, is marked ``failed`` in its health record, is not
    added to the map, and the failure is counted in the summary and logged as a warning.
@@ -44,7 +51,7 @@ from toolkit.mapping.ndt import _angle_deg
 log = logging.getLogger(__name__)
 
 #: the health record's `method` values
-METHODS = ("first", "tracking", "prior", "hypotheses", "global", "failed")
+METHODS = ("first", "tracking", "prior", "coarse", "hypotheses", "grid", "global", "failed")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,6 +63,7 @@ class RecoveryOptions:
     max_range_m: float = 60.0
     max_points_per_voxel: int = 20
     initial_threshold_m: float = 2.0
+    max_iterations: int = 500  # of the fine ICP (KISS-ICP's default; a slide runs them all)
     min_motion_m: float = 0.1
     inlier_m: float = 0.5
     min_fitness: float = 0.6
@@ -73,6 +81,19 @@ class RecoveryOptions:
     global_registration: bool = True
     fpfh_radius_m: float = 2.5
     ransac_iterations: int = 200_000
+    # rough prior poses (--initial-poses): their error grows with the step between two scans
+    prior_max_correction_m: float = 2.5
+    prior_max_correction_deg: float = 12.0
+    prior_sigma_m_per_m: float = 0.1
+    prior_sigma_deg_per_m: float = 0.2
+    prior_min_fitness: float = 0.3
+    coarse_to_fine_m: tuple[float, ...] = (2.0, 1.0, 0.5)
+    # heading x translation grid (0: off): a correlative search around the prediction before ICP
+    grid_radius_m: float = 0.0
+    grid_step_m: float = 1.5
+    grid_heading_step_deg: float = 10.0
+    grid_points: int = 200
+    grid_candidates: int = 6
 
     def __post_init__(self) -> None:
         for name in ("voxel_m", "max_range_m", "inlier_m", "coarse_m", "initial_threshold_m"):
@@ -83,6 +104,12 @@ class RecoveryOptions:
             raise ValueError(f"odometry.min_fitness: must be in (0, 1], got {self.min_fitness}")
         if self.max_range_m <= self.min_range_m:
             raise ValueError("odometry.max_range_m must be larger than odometry.min_range_m")
+        if not 0.0 < self.prior_min_fitness <= 1.0:
+            raise ValueError(f"odometry.prior_min_fitness: must be in (0, 1], got {self.prior_min_fitness}")
+        if self.max_iterations < 1:
+            raise ValueError(f"odometry.max_iterations: must be at least 1, got {self.max_iterations}")
+        if self.grid_radius_m < 0 or not (self.grid_step_m > 0 and self.grid_heading_step_deg > 0):
+            raise ValueError("odometry.grid_radius_m must be >= 0, grid_step_m and grid_heading_step_deg > 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,7 +156,8 @@ class OdometryResult:
         n = len(self.health)
         by = {m: sum(h.method == m for h in self.health) for m in METHODS}
         text = (f"odometry: {n} frames, {n - len(self.failed)} registered "
-                f"({by['tracking'] + by['prior']} tracked, {by['hypotheses']} recovered by heading hypotheses, "
+                f"({by['tracking'] + by['prior']} tracked, {by['coarse']} coarse-to-fine from the prior, "
+                f"{by['hypotheses']} recovered by heading hypotheses, {by['grid']} by the heading x translation grid, "
                 f"{by['global']} by global registration), {len(self.failed)} failed")
         if self.failed:
             text += f" (frames {_ranges(self.failed)})"
@@ -173,7 +201,7 @@ class CheckedOdometry:
         self.options = o = options
         self.local_map = VoxelHashMap(voxel_size=o.voxel_m, max_distance=o.max_range_m,
                                       max_points_per_voxel=o.max_points_per_voxel)
-        self.registration = Registration(max_num_iterations=500, convergence_criterion=1e-4, max_num_threads=0)
+        self.registration = Registration(max_num_iterations=o.max_iterations, convergence_criterion=1e-4, max_num_threads=0)
         self.coarse_registration = Registration(max_num_iterations=o.coarse_iterations, convergence_criterion=1e-3,
                                                 max_num_threads=0)
         self.threshold = kiss_icp_pybind._AdaptiveThreshold(initial_threshold=o.initial_threshold_m,
@@ -214,63 +242,158 @@ class CheckedOdometry:
         d, _ = self._tree.query(world, distance_upper_bound=self.options.inlier_m, workers=-1)
         return float(np.mean(np.isfinite(d)))
 
-    def judge(self, fitness: float, prediction: np.ndarray, pose: np.ndarray) -> tuple[bool, float, float]:
-        """(passes, correction m, correction deg) of a registration against its prediction."""
+    def judge(self, fitness: float, prediction: np.ndarray, pose: np.ndarray,
+              bounds: tuple[float, float, float] | None = None) -> tuple[bool, float, float]:
+        """(passes, correction m, correction deg) of a registration against its prediction;
+        `bounds` (min fitness, max correction m, deg) default to the options' tracking bounds."""
         corr = np.linalg.inv(prediction) @ pose
         cm, cd = float(np.linalg.norm(corr[:3, 3])), _angle_deg(corr)
         o = self.options
-        ok = bool(np.all(np.isfinite(pose)) and fitness >= o.min_fitness
-                  and cm <= o.max_correction_m and cd <= o.max_correction_deg)
+        f_min, m_max, d_max = (o.min_fitness, o.max_correction_m, o.max_correction_deg) if bounds is None else bounds
+        ok = bool(np.all(np.isfinite(pose)) and fitness >= f_min and cm <= m_max and cd <= d_max)
         return ok, cm, cd
 
-    def recover(self, source: np.ndarray, frame: np.ndarray, prediction: np.ndarray
-                ) -> tuple[str, np.ndarray, float] | None:
-        """Re-register without the prediction (heading hypotheses, then global); None if no
-        consistent result."""
+    def prior_bounds(self, motion: np.ndarray) -> tuple[float, float, float]:
+        """Judgement bounds of a frame predicted by a rough prior: its error (`prior_max_correction_*`)
+        grows with the step (`prior_sigma_*_per_m`), and agreement with it is the second test, so
+        a partial overlap (scans far apart) needs only `prior_min_fitness`."""
         o = self.options
+        step = float(np.linalg.norm(motion[:3, 3]))
+        return (o.prior_min_fitness, o.prior_max_correction_m + o.prior_sigma_m_per_m * step,
+                o.prior_max_correction_deg + o.prior_sigma_deg_per_m * step)
+
+    def coarse_to_fine(self, source: np.ndarray, guess: np.ndarray, schedule: tuple[float, ...]) -> np.ndarray:
+        """ICP from `guess` over the correspondence distances of `schedule` (on a subsample, a few
+        iterations each), then on the whole frame at the last distance."""
+        sub = source[:: max(1, len(source) // (4 * self.options.coarse_points))]
+        T = guess
+        for d in schedule:
+            T = self.align(sub, T, d, d / 3.0, coarse=True)
+        return self.align(source, T, schedule[-1], schedule[-1] / 3.0)
+
+    def grid(self, source: np.ndarray, center: np.ndarray, radius_m: float, max_heading_deg: float = 180.0
+             ) -> list[np.ndarray]:
+        """Correlative heading × translation search: the poses (heading about the sensor's z, offset
+        in `center`'s horizontal plane within `radius_m`) where most of a subsample of the frame
+        falls near the local map, best first and mutually distinct, as ICP starts.
+
+        Hand-written (vectorised k-d tree look-ups): scoring a dense grid without ICP is what makes
+        stop-and-go steps of several metres, with no usable prediction, affordable."""
+        o = self.options
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+
+            self._tree = cKDTree(self.local_map.point_cloud())
+        sub = source[:: max(1, len(source) // o.grid_points)]
+        g = np.arange(-radius_m, radius_m + 1e-9, o.grid_step_m)
+        gx, gy = np.meshgrid(g, g)
+        keep = np.hypot(gx, gy) <= radius_m + 1e-9
+        offs = np.c_[gx[keep], gy[keep], np.zeros(keep.sum())] @ center[:3, :3].T  # in the world
+        n_h = max(1, int(round(2 * max_heading_deg / o.grid_heading_step_deg)))
+        heads = (np.arange(n_h) * o.grid_heading_step_deg - max_heading_deg if max_heading_deg < 180
+                 else np.arange(n_h) * o.grid_heading_step_deg)
+        scores = np.empty((len(heads), len(offs)))
+        tol = max(o.grid_step_m, o.inlier_m)  # a grid cell's half-diagonal: the pose is that far at most
+        for a, h in enumerate(heads):
+            T = _yaw(center, float(h))
+            w = sub @ T[:3, :3].T + T[:3, 3]
+            q = (w[None, :, :] + offs[:, None, :]).reshape(-1, 3)
+            d, _ = self._tree.query(q, distance_upper_bound=tol, workers=-1)
+            scores[a] = np.isfinite(d).reshape(len(offs), len(sub)).mean(axis=1)
+        order = np.argsort(-scores, axis=None)
+        picked, out = [], []
+        for flat in order:
+            a, b = np.unravel_index(flat, scores.shape)
+            if any(abs((heads[a] - heads[a2] + 180) % 360 - 180) < 1.5 * o.grid_heading_step_deg
+                   and np.linalg.norm(offs[b] - offs[b2]) < 1.5 * o.grid_step_m for a2, b2 in picked):
+                continue
+            picked.append((a, b))
+            T = _yaw(center, float(heads[a]))
+            T[:3, 3] += offs[b]
+            out.append(T)
+            if len(out) >= o.grid_candidates:
+                break
+        return out
+
+    def recover(self, source: np.ndarray, frame: np.ndarray, prediction: np.ndarray,
+                bounds: tuple[float, float, float] | None = None) -> tuple[str, np.ndarray, float] | None:
+        """Re-register without trusting the prediction (heading hypotheses, or the heading ×
+        translation grid when `grid_radius_m` > 0, then global); None if no consistent result.
+        With `bounds` (a rough prior's, `prior_bounds`) a result must also agree with the prior."""
+        o = self.options
+        f_min = o.min_fitness if bounds is None else bounds[0]
+
+        def agrees(T: np.ndarray) -> bool:
+            return bounds is None or self.judge(1.0, prediction, T, bounds)[0]
+
+        def keep(results: list[tuple[float, np.ndarray]]) -> list[tuple[float, np.ndarray]]:
+            return [r for r in results if agrees(r[1])]
+
         fine = 3.0 * max(self.threshold._compute_threshold(), o.inlier_m)
-        starts = [self.last_pose]
-        ring = [np.zeros(3)] + [r * np.array([np.cos(a), np.sin(a), 0.0]) for r in o.position_hypotheses_m
-                                for a in np.arange(8) * np.pi / 4]
-        for off in ring:  # offsets in the last good pose's horizontal plane, around the predicted position
-            moved = self.last_pose.copy()
-            moved[:3, 3] = prediction[:3, 3] + self.last_pose[:3, :3] @ off
-            if np.linalg.norm(moved[:3, 3] - self.last_pose[:3, 3]) > 0.5 * o.inlier_m:
-                starts.append(moved)
-        # coarse: every hypothesis on a subsample with a few iterations; fine: the best few only
-        sub = source[:: max(1, len(source) // o.coarse_points)]
-        coarse = []
-        for base in starts:
-            for h in o.heading_hypotheses_deg:
-                T = self.align(sub, _yaw(base, h), o.coarse_m, o.coarse_m / 3.0, coarse=True)
+        if o.grid_radius_m > 0:
+            radius = o.grid_radius_m if bounds is None else min(o.grid_radius_m, bounds[1])
+            heading = 180.0 if bounds is None else min(180.0, bounds[2])
+            coarse = []
+            sub = source[:: max(1, len(source) // o.coarse_points)]
+            for T in self.grid(source, prediction, radius, heading):
+                for d in o.coarse_to_fine_m:
+                    T = self.align(sub, T, d, d / 3.0, coarse=True)
                 coarse.append((self.fitness(sub, T), T))
-        coarse.sort(key=lambda r: -r[0])
-        results = []
-        for _, T in coarse[:o.refine_best]:
-            T = self.align(source, T, o.coarse_m, o.coarse_m / 3.0)
-            T = self.align(source, T, fine, fine / 3.0)
-            results.append((self.fitness(source, T), T))
-        best = self._consistent(results)
-        if best is not None:
-            return "hypotheses", best[1], best[0]
+            coarse = keep(sorted(coarse, key=lambda r: -r[0]))
+            results = []
+            for _, T in coarse[:o.refine_best]:
+                T = self.align(source, T, fine, fine / 3.0)
+                results.append((self.fitness(source, T), T))
+            # the runners-up stay in as coarse results: a second basin that fits as well is ambiguity
+            best = self._consistent(keep(results) + coarse[o.refine_best:], f_min)
+            if best is not None:
+                return "grid", best[1], best[0]
+        else:
+            starts = [self.last_pose]
+            ring = [np.zeros(3)] + [r * np.array([np.cos(a), np.sin(a), 0.0]) for r in o.position_hypotheses_m
+                                    for a in np.arange(8) * np.pi / 4]
+            for off in ring:  # offsets in the last good pose's horizontal plane, around the predicted position
+                moved = self.last_pose.copy()
+                moved[:3, 3] = prediction[:3, 3] + self.last_pose[:3, :3] @ off
+                if np.linalg.norm(moved[:3, 3] - self.last_pose[:3, 3]) > 0.5 * o.inlier_m:
+                    starts.append(moved)
+            # coarse: every hypothesis on a subsample with a few iterations; fine: the best few only
+            sub = source[:: max(1, len(source) // o.coarse_points)]
+            coarse = []
+            for base in starts:
+                for h in o.heading_hypotheses_deg:
+                    T = self.align(sub, _yaw(base, h), o.coarse_m, o.coarse_m / 3.0, coarse=True)
+                    coarse.append((self.fitness(sub, T), T))
+            coarse = keep(sorted(coarse, key=lambda r: -r[0]))
+            results = []
+            for _, T in coarse[:o.refine_best]:
+                T = self.align(source, T, o.coarse_m, o.coarse_m / 3.0)
+                T = self.align(source, T, fine, fine / 3.0)
+                results.append((self.fitness(source, T), T))
+            best = self._consistent(keep(results), f_min)
+            if best is not None:
+                return "hypotheses", best[1], best[0]
         if o.global_registration:
             T = self._global(frame)
             if T is not None:
                 T = self.align(source, T, o.coarse_m, o.coarse_m / 3.0)
                 T = self.align(source, T, fine, fine / 3.0)
                 f = self.fitness(source, T)
-                if f >= o.min_fitness:
+                if f >= f_min and agrees(T):
                     results.append((f, T))
-                    best = self._consistent(results)
+                    best = self._consistent(results, f_min)
                     if best is not None:
                         return "global", best[1], best[0]
         return None
 
-    def _consistent(self, results: list[tuple[float, np.ndarray]]) -> tuple[float, np.ndarray] | None:
+    def _consistent(self, results: list[tuple[float, np.ndarray]], min_fitness: float
+                    ) -> tuple[float, np.ndarray] | None:
         o = self.options
+        if not results:
+            return None
         results = sorted(results, key=lambda r: -r[0])
         f0, T0 = results[0]
-        if not f0 >= o.min_fitness:
+        if not f0 >= min_fitness:
             return None
         for f, T in results[1:]:
             d = np.linalg.inv(T0) @ T
@@ -319,14 +442,29 @@ class CheckedOdometry:
             self._update(frame, self.last_pose, None)
             return self.last_pose.copy(), FrameHealth(k, t, "first", 1.0, 0.0, 0.0, 1.0, False, True)
         prediction = self.last_pose @ self._pending @ (self.last_delta if motion is None else motion)
+        # a rough prior: bounds grow with its step (`prior_bounds`), coarse-to-fine from it on failure
+        bounds = None if motion is None else self.prior_bounds(self._pending @ motion)
         sigma = self.threshold._compute_threshold()
         pose = self.align(source, prediction, 3.0 * sigma, sigma)
         fit = self.fitness(source, pose)
-        ok, cm, cd = self.judge(fit, prediction, pose)
+        ok, cm, cd = self.judge(fit, prediction, pose, bounds)
         if ok:
             self._update(frame, pose, np.linalg.inv(prediction) @ pose)
             return pose, FrameHealth(k, t, "tracking" if motion is None else "prior", fit, cm, cd, fit, False, True)
-        found = self.recover(source, frame, prediction)
+        if motion is not None:
+            # large distances first; where they slide out of the prior's bounds (a street whose
+            # walls do not fix the position along it), the same schedule from a smaller first step
+            sched = self.options.coarse_to_fine_m
+            for first in range(len(sched)):
+                T = self.coarse_to_fine(source, prediction, sched[first:])
+                f = self.fitness(source, T)
+                ok2, cm2, cd2 = self.judge(f, prediction, T, bounds)
+                if ok2:
+                    self._update(frame, T, None)
+                    log.info("odometry: frame %d registered coarse-to-fine from the prior from %.1f m (fitness %.3f, "
+                             "correction %.2f m / %.1f°)", k, sched[first], f, cm2, cd2)
+                    return T, FrameHealth(k, t, "coarse", f, cm2, cd2, fit, True, True)
+        found = self.recover(source, frame, prediction, bounds)
         if found is None:
             log.warning("odometry: frame %d (t=%.3f s) failed: tracking fitness %.3f, correction %.2f m / %.1f°, "
                         "no consistent recovery; pose carried from the prediction, frame left out of the map",

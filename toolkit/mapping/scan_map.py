@@ -111,3 +111,77 @@ def pairwise_corrections(clouds: Sequence, poses: np.ndarray, pairs: Sequence[tu
         c = np.linalg.inv(init) @ T
         out.append((np.linalg.norm(c[:3, 3]), np.degrees(Rotation.from_matrix(c[:3, :3]).magnitude())))
     return np.asarray(out, dtype=np.float64).reshape(-1, 2)
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanarThickness:
+    """How thin the map's planar surfaces are (issue 16), over the cells where at least two scans
+    each see a plane: the RMS point-to-plane distance of all scans' points together (`merged_m`,
+    median over cells) against that of one scan's points alone (`single_m`, its noise)."""
+
+    merged_m: float
+    single_m: float
+    cells: int
+
+    @property
+    def ratio(self) -> float:
+        """merged / single: 1 when the scans lie on each other as well as one scan's noise allows."""
+        return self.merged_m / self.single_m
+
+
+def planar_thickness(points_world: Sequence[np.ndarray], cell_m: float = 1.0, min_points: int = 20,
+                     max_flatness: float = 0.05) -> PlanarThickness:
+    """`PlanarThickness` of scans already in the world frame (one (N,3) array per scan).
+
+    A cell counts when ≥ 2 scans have ≥ `min_points` points in it and each one's own points are
+    planar (smallest / middle covariance eigenvalue ≤ `max_flatness`); the RMS distance to the
+    best plane is the square root of the smallest eigenvalue. Hand-written, vectorised: the
+    per-(cell, scan) covariances come from summed moments (np.add.at), so the merged cell's
+    covariance is the sum of its scans' moments, with no second pass over the points.
+    """
+    cells, owners, blocks = [], [], []
+    for s, p in enumerate(points_world):
+        p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
+        p = p[np.isfinite(p).all(axis=1)]
+        if len(p) == 0:
+            continue
+        key = np.floor(p / cell_m).astype(np.int64)
+        uk, inv = np.unique(key, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        m = np.zeros((len(uk), 10))  # n, sum x (3), sum x x^T (6: xx yy zz xy xz yz)
+        np.add.at(m[:, 0], inv, 1.0)
+        np.add.at(m[:, 1:4], inv, p)
+        np.add.at(m[:, 4:10], inv, np.c_[p * p, p[:, 0] * p[:, 1], p[:, 0] * p[:, 2], p[:, 1] * p[:, 2]])
+        ok = m[:, 0] >= min_points
+        cells.append(uk[ok])
+        owners.append(np.full(int(ok.sum()), s))
+        blocks.append(m[ok])
+    if not cells:
+        return PlanarThickness(float("nan"), float("nan"), 0)
+    cells_a, m = np.concatenate(cells), np.concatenate(blocks)
+
+    def eig(mm: np.ndarray) -> np.ndarray:
+        n = mm[:, :1]
+        mu = mm[:, 1:4] / n
+        c = np.empty((len(mm), 3, 3))
+        sq = mm[:, 4:10] / n
+        c[:, 0, 0], c[:, 1, 1], c[:, 2, 2] = (sq[:, i] - mu[:, i] ** 2 for i in range(3))
+        c[:, 0, 1] = c[:, 1, 0] = sq[:, 3] - mu[:, 0] * mu[:, 1]
+        c[:, 0, 2] = c[:, 2, 0] = sq[:, 4] - mu[:, 0] * mu[:, 2]
+        c[:, 1, 2] = c[:, 2, 1] = sq[:, 5] - mu[:, 1] * mu[:, 2]
+        return np.clip(np.linalg.eigvalsh(c), 0.0, None)  # ascending
+
+    ev = eig(m)
+    planar = ev[:, 0] <= max_flatness * np.maximum(ev[:, 1], 1e-12)
+    uc, cid = np.unique(cells_a, axis=0, return_inverse=True)
+    cid = cid.reshape(-1)
+    n_scans = np.bincount(cid, minlength=len(uc))
+    n_planar = np.bincount(cid, weights=planar.astype(float), minlength=len(uc))
+    good = (n_scans >= 2) & (n_planar == n_scans)
+    if not good.any():
+        return PlanarThickness(float("nan"), float("nan"), 0)
+    merged = np.zeros((len(uc), 10))
+    np.add.at(merged, cid, m)
+    merged_rms = np.sqrt(eig(merged[good])[:, 0])
+    single_rms = np.sqrt(ev[good[cid], 0])
+    return PlanarThickness(float(np.median(merged_rms)), float(np.median(single_rms)), int(good.sum()))
