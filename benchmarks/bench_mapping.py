@@ -160,29 +160,38 @@ def rss_run(cfg: Path, out: Path, sample_s: float = 0.2) -> dict:
             "phases": phases, "stats": stats}
 
 
-def rss_benchmark(lengths: list[float], folder: Path, keep: bool) -> str:
-    """The RSS section: one `rss_run` per run length (data simulated when absent)."""
+def rss_benchmark(lengths: list[float], folder: Path, keep: bool, reuse: bool = False) -> str:
+    """The RSS section: one `rss_run` per run length (data simulated when absent). Each run's
+    figures go to ``rss_<S>.json`` in `folder`; with `reuse` a run found there is not made again
+    (the runs of one section can then be made at different times, each with its own load)."""
     import shutil
 
     rows, profiles, peaks = [], [], []
     for seconds in lengths:
         data = folder / f"sim_{seconds:g}"
-        made = not (data / "manifest.json").is_file()
-        gen = _simulate(seconds, data) if made else 0.0
-        out = folder / f"out_{seconds:g}"
-        shutil.rmtree(out, ignore_errors=True)
-        r = rss_run(data / "map.yaml", out)
+        saved = folder / f"rss_{seconds:g}.json"
+        if reuse and saved.is_file():
+            r = json.loads(saved.read_text())
+        else:
+            made = not (data / "manifest.json").is_file()
+            gen = _simulate(seconds, data) if made else 0.0
+            out = folder / f"out_{seconds:g}"
+            shutil.rmtree(out, ignore_errors=True)
+            r = rss_run(data / "map.yaml", out)
+            r["simulation_s"], r["measured_utc"] = gen, time.strftime("%H:%M UTC", time.gmtime())
+            saved.write_text(json.dumps(r))
+            shutil.rmtree(out, ignore_errors=True)
+            if made and not keep:
+                shutil.rmtree(data, ignore_errors=True)
+        gen = r["simulation_s"]
         st = r["stats"]
         peaks.append((float(st["duration_s"]), r["peak_mib"]))
         rows.append(f"| {st['duration_s']:.0f} s | {st['points_used'] / 1e6:.1f} M | {st['nodes']} | "
                     f"{st['map_points'] / 1e6:.2f} M | **{r['peak_mib']:.0f} MiB** | {r['sampled_mib']:.0f} MiB | "
                     f"{r['wall_s']:.0f} s | {r['cpu_s']:.0f} s | {r['load_before']} → {r['load_after']} | "
-                    f"{gen:.0f} s |")
+                    f"{gen:.0f} s | {r['measured_utc']} |")
         profiles.append(f"- {st['duration_s']:.0f} s: " + ", ".join(f"{name} {mib:.0f} MiB at {t:.0f} s"
                                                                      for name, t, mib in r["phases"]))
-        shutil.rmtree(out, ignore_errors=True)
-        if made and not keep:
-            shutil.rmtree(data, ignore_errors=True)
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     (d0, m0), (d1, m1) = min(peaks), max(peaks)
     slope = (m1 - m0) / (d1 - d0) if d1 > d0 else float("nan")
@@ -202,8 +211,8 @@ drive it again). Peak RSS is the kernel's high-water mark of the process (ru_max
 `/usr/bin/time -v` prints), checked by psutil sampling every 0.2 s. Machine: {machine()}; load
 average 1/5/15 min before → after each run (2 cores, shared: wall times are inflated, RSS is not).
 
-| run | returns used | nodes | map points | peak RSS | sampled peak | wall | CPU | load | simulation |
-|---|---|---|---|---|---|---|---|---|---|
+| run | returns used | nodes | map points | peak RSS | sampled peak | wall | CPU | load | simulation | at |
+|---|---|---|---|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
 
 Growth of the peak with the run: {slope:.3f} MiB per second of run between {d0:.0f} s and {d1:.0f} s (before
@@ -239,6 +248,7 @@ def main() -> None:
     ap.add_argument("--rss", default=None, help="Run lengths (s), comma-separated: peak RSS of `map` only.")
     ap.add_argument("--rss-dir", default="/tmp/mirrorlidar_bench_rss")
     ap.add_argument("--keep", action="store_true", help="Keep the simulated runs of --rss.")
+    ap.add_argument("--reuse", action="store_true", help="With --rss: reuse runs measured before (rss_<S>.json).")
     ap.add_argument("--data", default="/tmp/mirrorlidar_bench_mapping")
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--regen", action="store_true")
@@ -250,7 +260,7 @@ def main() -> None:
 
         folder = Path(args.rss_dir)
         folder.mkdir(parents=True, exist_ok=True)
-        section = rss_benchmark([float(v) for v in args.rss.split(",")], folder, args.keep)
+        section = rss_benchmark([float(v) for v in args.rss.split(",")], folder, args.keep, args.reuse)
         _replace_section(RESULTS_DIR / "mapping.md", section)
         print(section)
         return
