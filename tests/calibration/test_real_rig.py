@@ -65,7 +65,9 @@ def test_the_json_records_search_harmonics_and_observability(rig):
     data = json.loads((out / "calib.json").read_text())
     assert data["covariance_parameters"][-4:] == ["a1", "b1", "a2", "b2"] and len(data["covariance"]) == 12
     search = data["initial_search"]["calibration"]
-    assert search["hypotheses"] >= 50 and search["margin"] > 0.1 and search["score"] > 0.9
+    # every azimuth tried × 7 headings (±45° every 15°) × 2 stations
+    assert search["hypotheses"] == 14 * len(search["azimuths_deg"]) and search["margin"] > 0.1
+    assert search["score"] > 0.9
     assert set(search["stations"]) == {"s2", "s3"}
     # the azimuth came from the floors (the whole circle tried), the joint search refined it
     floor = search["floor"]
