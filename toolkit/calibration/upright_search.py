@@ -270,7 +270,8 @@ def search_upright(gt: GroundTruth, field_: OccupancyField, name: str, cloud: Ca
                    raw: np.ndarray, theta: np.ndarray, floor: Floor, radii: list[float],
                    min_margin: float = MIN_MARGIN) -> UprightSearch:
     """Pose of one upright station from nothing: correlation peaks over the footprint × headings,
-    the best distinct ones refined by ICP and scored by inlier share. `cloud(rows)` projects
+    the best distinct ones refined by ICP and scored by the share of the points off the floor
+    near the ground truth (`structure_share`). `cloud(rows)` projects
     the station's sample rows into the Livox frame (mirror fixed). Raises
     `AmbiguousPoseError` when a distinct runner-up scores within `min_margin` of the best."""
     t0 = time.perf_counter()
@@ -283,12 +284,12 @@ def search_upright(gt: GroundTruth, field_: OccupancyField, name: str, cloud: Ca
     R0 = Lv @ UPRIGHT
     Q = P @ R0.T
     headings = np.radians(np.arange(0.0, 360.0, HEADING_STEP_DEG))
-    S, used = field_.correlate(Q, floor.height_m, headings)
+    S, _ = field_.correlate(Q, floor.height_m, headings)
     peaks = sorted(_peaks(S, np.degrees(headings), PEAKS_PER_HEADING), reverse=True)
     z = field_.floor_z + floor.height_m
     cands, rows = [], []
     for sc, h, i, j in peaks:
-        x, y = field_.origin + (np.array([i, j]) + 0.0) * CELL_M
+        x, y = field_.origin + np.array([i, j]) * CELL_M  # ICP takes up the cell's rounding
         T = np.eye(4)
         T[:3, :3] = rot_z(headings[h]) @ R0
         T[:3, 3] = (x, y, z)
