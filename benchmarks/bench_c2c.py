@@ -226,7 +226,7 @@ def run_pair(pair: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str]
                  "call, CloudCompare by our command with the same max distance; > 1 means ours is faster. "
                  "CPU s include child processes (the commands, CloudCompare and its X server).")
     targets = []
-    o3d_ratio = S["o3d"]["median"] / S["ours"]["median"]
+    o3d_ratio = S["o3d"]["median"] / S["ours"]["median"] if "o3d" in S and "ours" in S else None
     diffs = [f"max |ours − {name}| = {np.abs(out['ours'] - out[k]).max():.1e} m"
              for k, name in (("o3d", "Open3D"), ("scipy", "SciPy")) if k in out]
     agr = []
@@ -259,8 +259,9 @@ def run_pair(pair: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str]
     else:
         targets.append((7, "≥ 3× faster than the CloudCompare CLI", "CloudCompare not installed here: "
                         "not measured", False))
-    targets.append((7, "no slower than Open3D compute_point_cloud_distance (in process, exact)",
-                    f"Open3D takes {o3d_ratio:.2f}× our time", o3d_ratio >= 1.0))
+    if o3d_ratio is not None:
+        targets.append((7, "no slower than Open3D compute_point_cloud_distance (in process, exact)",
+                        f"Open3D takes {o3d_ratio:.2f}× our time", o3d_ratio >= 1.0))
     behind = []
     if have_cc:
         for key, cli_key, ip_key, label in (("cc", "cli", "ours", "exact"),
@@ -288,7 +289,7 @@ def run_pair(pair: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str]
                    f" The max-distance option speeds our distances up {S['ours']['median'] / dist:.2f}× over "
                    f"the exact ones, CloudCompare's {S['cc']['median'] / S['cc_max']['median']:.2f}×; the "
                    f"KD-tree build ({tr:.2f} s) is paid in full either way."))
-    if o3d_ratio < 1.0:
+    if o3d_ratio is not None and o3d_ratio < 1.0:
         behind.append(f"c2c exact, in process: Open3D is {1 / o3d_ratio:.2f}× faster than ours.")
     body = (f"### Pair: {title}\n\nReference {N_REF:,} points, compared {N_CMP:,} points with {OUTLIER_SHARE:.0%} "
             f"outliers. {runs} rounds, every method once per round"
