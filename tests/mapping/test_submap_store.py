@@ -53,6 +53,7 @@ def test_stored_submaps_equal_the_in_memory_ones(tmp_path):
         np.testing.assert_array_equal(a.times, b.times)
         np.testing.assert_array_equal(a.intensity, b.intensity)
         assert a.intensity.dtype == b.intensity.dtype == np.float32 and len(a.intensity) == len(a)
+        assert a.intensity_dtype() == b.intensity_dtype() == np.float32
         for v in (0.0, 0.5):
             np.testing.assert_array_equal(np.asarray(a.cloud(v).points), np.asarray(b.cloud(v).points))
             np.testing.assert_array_equal(np.asarray(a.cloud(v).points), np.asarray(b.cloud(v).points))  # cached
@@ -82,8 +83,8 @@ def test_intensity_kept_only_where_every_chunk_has_it(tmp_path):
         for s in subs:  # times are unique here: each point's intensity is the one it came with
             np.testing.assert_array_equal(s.intensity, i_all[np.searchsorted(t_all, s.times)])
         assert sum(len(s) for s in subs) == len(t_all)
-        assert all(s.intensity is None for s in _build(6.0, None if store is None else tmp_path / "n",
-                                                      intensity=False))
+        assert all(s.intensity is None and s.intensity_dtype() is None
+                   for s in _build(6.0, None if store is None else tmp_path / "n", intensity=False))
 
 
 def _peak_bytes(seconds: float, store) -> int:

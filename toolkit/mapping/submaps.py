@@ -41,6 +41,10 @@ class Submap:
     def __len__(self) -> int:
         return len(self.points)
 
+    def intensity_dtype(self) -> np.dtype | None:
+        """The intensities' dtype, None without intensities (a stored submap does not read them)."""
+        return None if self.intensity is None else np.asarray(self.intensity).dtype
+
     def cloud(self, voxel_m: float):
         """Open3D point cloud of the points, voxel-downsampled (cached per voxel size)."""
         import open3d as o3d
@@ -82,6 +86,11 @@ class StoredSubmap(Submap):
     @property
     def intensity(self) -> np.ndarray | None:  # type: ignore[override]
         return np.load(self.folder / f"{self.id}_intensity.npy") if self._has_intensity else None
+
+    def intensity_dtype(self) -> np.dtype | None:
+        if not self._has_intensity:
+            return None
+        return np.load(self.folder / f"{self.id}_intensity.npy", mmap_mode="r").dtype  # the header only
 
     @property
     def points(self) -> np.ndarray:  # type: ignore[override]

@@ -307,9 +307,10 @@ def write_map(out: Path | None, names: tuple[str, ...], submaps: list, result, v
     if node_scan is not None:
         schema["scan"] = np.dtype(np.int32)
     schema["t"] = np.dtype(np.float64)
-    with_intensity = bool(submaps) and all(s.intensity is not None for s in submaps)
+    dtypes = [s.intensity_dtype() for s in submaps]  # stored submaps: read from the files' headers
+    with_intensity = bool(submaps) and all(d is not None for d in dtypes)
     if with_intensity:
-        schema["intensity"] = np.result_type(*[np.asarray(s.intensity).dtype for s in submaps])
+        schema["intensity"] = np.result_type(*dtypes)
     paths = [] if out is None else [Path(out) / n for n in names]
     chunks = iter_map_chunks(submaps, result, voxel_m)
     if progress:  # bars on a terminal (the line below reports the phase)
