@@ -25,6 +25,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -106,13 +107,21 @@ def cloudcompare(cmp_path: Path, ref_path: Path, cwd: Path, max_dist: float | No
         exe += ["-MAX_DIST", str(max_dist)]
     exe += ["-SAVE_CLOUDS", "FILE", f"{cwd / (tag + '_cmp.ply')} {cwd / (tag + '_ref.ply')}"]
     t0 = time.perf_counter()
+    # Its own session: at the time-out the whole group (xvfb-run, Xvfb, CloudCompare) is killed;
+    # subprocess.run's time-out killed xvfb-run only and left CloudCompare computing, orphaned.
+    proc = subprocess.Popen(exe, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     try:
-        out = subprocess.run(exe, cwd=cwd, check=True, capture_output=True, text=True, timeout=CC_TIMEOUT)
+        stdout, stderr = proc.communicate(timeout=CC_TIMEOUT)
     except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
         return float("inf"), float("nan")
+    if proc.returncode:
+        raise subprocess.CalledProcessError(proc.returncode, exe, stdout, stderr)
     wall = time.perf_counter() - t0
     comp = sum(float(x) for x in re.findall(r"\[(?:computeApproxDistances|ComputeDistances)\] Time: ([\d.]+) s",
-                                            out.stdout))
+                                            stdout))
     return wall, comp
 
 
