@@ -212,7 +212,7 @@ def c2c_distances(
     order = spatial_order(P)
     with query_threads(workers):
         if method == "nearest":  # one call: its result is one float64 per point anyway
-            dist[order] = nearest_distances(index, P[order], bound)
+            dist[order] = nearest_distances(index, np.take(P, order, axis=0), bound)  # take: ~4x P[order]
             beyond = ~np.isfinite(dist)
             dist[beyond] = bound
         else:  # k neighbours per point: in chunks, to bound the memory
@@ -347,12 +347,12 @@ class ReferenceSlabs:
         for s, tree in enumerate(self.trees):
             rows = np.flatnonzero(own == s)
             if rows.size:
-                d[rows] = nearest_distances(tree, P[rows], bound)
+                d[rows] = nearest_distances(tree, np.take(P, rows, axis=0), bound)
         for s, tree in enumerate(self.trees):
             gap = np.maximum(self.lo[s] - x, x - self.hi[s])  # every point of slab s is >= gap away
             rows = np.flatnonzero((own != s) & (gap < np.minimum(d, bound)))
             if rows.size:
-                d[rows] = np.minimum(d[rows], nearest_distances(tree, P[rows], bound))
+                d[rows] = np.minimum(d[rows], nearest_distances(tree, np.take(P, rows, axis=0), bound))
         return d
 
 

@@ -98,7 +98,7 @@ def _nearest(P: np.ndarray, Q: np.ndarray, bound: float, workers: int) -> np.nda
     o = spatial_order(P)
     d = np.empty(len(P))
     with query_threads(workers):
-        d[o] = nearest_distances(tree, P[o], bound)
+        d[o] = nearest_distances(tree, np.take(P, o, axis=0), bound)
     return d
 
 
