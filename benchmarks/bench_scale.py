@@ -230,9 +230,9 @@ def main_cli(argv: list[str]) -> None:
     for nm in sizes:
         r = cli_case(nm, md, tile_m)
         done.append(r)
-        ic, ir = r["index"].get("cmp.laz", (0, float("nan")))[1], r["index"].get("ref.laz", (0, float("nan")))[1]
+        ic, ir = (f"{r['index'][f][1]:.0f}" if f in r["index"] else "in memory" for f in ("cmp.laz", "ref.laz"))
         lines.append(f"| {nm:g} M | {REF_FACTOR * nm:g} M | {mode} | {r['gen']:.0f} ({r['laz_gib']:.2f}) | "
-                     f"{ic:.0f} / {ir:.0f} | {r['index_gib']:.2f} | {r['wall']:.0f} | "
+                     f"{ic} / {ir} | {r['index_gib']:.2f} | {r['wall']:.0f} | "
                      f"{r['user'] + r['sys']:.0f} | {r['rss_gib']:.2f} | {r['n'] / r['wall'] / 1e6:.3f} M | "
                      f"{r['load0']} -> {r['load1']} |")
         print(lines[-1], json.dumps({k: r[k] for k in ("stats",)}, default=str)[:400], flush=True)
