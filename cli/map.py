@@ -1,7 +1,7 @@
 """`mirrorlidar map CONFIG.yaml -o OUTDIR`: motion unwarping, submaps, NDT and the factor graph (§5).
 
 Writes OUTDIR/trajectory_tum.txt (the optimised base_link trajectory), OUTDIR/map.ply (points
-with scalar fields submap_id and t; also map.las with `output.las`; streamed submap by submap),
+with scalar fields submap_id, t and intensity; also map.las with `output.las`; streamed submap by submap),
 OUTDIR/graph.json and OUTDIR/stage.json. The driver is the map stage, `toolkit.stages.map.run_map`.
 Progress: bars on a terminal, else one line per phase on stderr (``map: unwarp: 134 chunks in 9.8 s``).
 """
