@@ -64,3 +64,25 @@ def test_simulate_and_map_print_one_line_per_phase(tmp_path):
     assert lines[2].startswith(f"map: NDT consecutive: {2 * n - 3} pairs in ")  # (i, i+1) and (i, i+2)
     assert lines[3].startswith(f"map: graph (first): {n} nodes, ")
     assert lines[6].startswith(f"map: map write: {stats['map_points']} points of {n} submaps into map.ply in ")
+
+
+def test_bars_on_a_terminal_lines_otherwise(monkeypatch):
+    """`map`'s progress: tqdm bars (cli.common.progress) and no phase lines when stderr is a
+    terminal; no bars and a line handler otherwise, removed when the command is done."""
+    import sys
+
+    import cli.common
+    from cli.map import _EchoHandler, phase_reporting
+
+    def handlers():
+        return [h for h in PROGRESS_LOG.handlers if isinstance(h, _EchoHandler)]
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
+    with phase_reporting() as prog:
+        assert prog is cli.common.progress and not handlers()
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
+    level, propagate = PROGRESS_LOG.level, PROGRESS_LOG.propagate
+    with phase_reporting() as prog:
+        assert prog is None and len(handlers()) == 1
+        assert PROGRESS_LOG.isEnabledFor(logging.INFO) and not PROGRESS_LOG.propagate
+    assert not handlers() and (PROGRESS_LOG.level, PROGRESS_LOG.propagate) == (level, propagate)
