@@ -115,9 +115,9 @@ def test_planar_thickness_against_closed_form():
         xy = rng.uniform(0.0, 4.0, (40_000, 2))
         return np.c_[xy, 0.5 + dz + rng.normal(0.0, 0.01, len(xy))]
 
-    a = planar_thickness([scan(0.0), scan(0.0)])
+    a = planar_thickness([scan(0.0), scan(0.0)], cell_m=1.0, min_points=20)
     assert a.cells == 16 and a.single_m == pytest.approx(0.01, rel=0.05) and a.ratio == pytest.approx(1.0, abs=0.05)
-    b = planar_thickness([scan(0.0), scan(0.04)])
+    b = planar_thickness([scan(0.0), scan(0.04)], cell_m=1.0, min_points=20)
     assert b.merged_m == pytest.approx(np.hypot(0.01, 0.02), rel=0.05) and b.single_m == pytest.approx(0.01, rel=0.05)
     edge = planar_thickness([scan(0.0), rng.uniform(0.0, 4.0, (40_000, 3))])  # a volume: no plane in it
     assert edge.cells == 0 and np.isnan(edge.merged_m)

@@ -129,7 +129,7 @@ class PlanarThickness:
         return self.merged_m / self.single_m
 
 
-def planar_thickness(points_world: Sequence[np.ndarray], cell_m: float = 1.0, min_points: int = 20,
+def planar_thickness(points_world: Sequence[np.ndarray], cell_m: float = 2.0, min_points: int = 10,
                      max_flatness: float = 0.05) -> PlanarThickness:
     """`PlanarThickness` of scans already in the world frame (one (N,3) array per scan).
 
