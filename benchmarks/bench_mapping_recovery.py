@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -49,12 +50,11 @@ def fast_turns(rays: int) -> dict:
 
 
 def imm() -> dict | None:
-    import open3d as o3d
-
+    from tests.mapping.test_imm import IMM_ODOMETRY, imm_clouds, world
     from toolkit.io.poses import read_initial_poses
     from toolkit.io.scans import ScanFolder
-    from toolkit.mapping.recovery import RecoveryOptions, checked_odometry
-    from toolkit.mapping.scan_map import map_scans, pairwise_corrections
+    from toolkit.mapping.recovery import checked_odometry
+    from toolkit.mapping.scan_map import map_scans, pairwise_corrections, planar_thickness
 
     if not (IMM / "data_processed").is_dir():
         return None
@@ -62,35 +62,51 @@ def imm() -> dict | None:
     priors = read_initial_poses(IMM / "model_processed_pointXYZIRNL.xml", len(folder),
                                 names=[f.name for f in folder.files])
     frames = [(p[::2], t) for p, t in folder]
-    clouds = []
-    for p, _ in frames:
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)).voxel_down_sample(0.1)
-        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.5, max_nn=30))
-        clouds.append(pc)
+    clouds = imm_clouds(frames)
     pairs = [(i, i + 1) for i in range(len(frames) - 1)]
     before = pairwise_corrections(clouds, priors, pairs)
-    opts = RecoveryOptions(voxel_m=0.5, max_range_m=80.0)
-    t0 = time.perf_counter()
-    res = map_scans(frames, priors=priors, odometry=opts)
-    t_map = time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = map_scans(frames, priors=priors, odometry=IMM_ODOMETRY)
+    t_map, c_map = time.perf_counter() - t0, time.process_time() - c0
+    load_map = os.getloadavg()[0]
     after = pairwise_corrections(clouds, res.trajectory.poses, pairs)
-    t0 = time.perf_counter()
-    free = checked_odometry(frames, opts)
-    t_free = time.perf_counter() - t0
+    odo_only = pairwise_corrections(clouds, res.odometry.trajectory.poses, pairs)
+    t0, c0 = time.perf_counter(), time.process_time()
+    free = checked_odometry(frames, IMM_ODOMETRY)
+    t_free, c_free = time.perf_counter() - t0, time.process_time() - c0
+    load_free = os.getloadavg()[0]
     free_c = pairwise_corrections(clouds, free.trajectory.poses, pairs)
-    return {"n": len(frames), "before": before, "after": after, "t_map": t_map, "summary_priors": res.odometry.summary(),
-            "free_summary": free.summary(), "free_recovered": free.recovered, "t_free": t_free, "free": free_c,
-            "factors": res.graph.graph.factors}
+    return {"n": len(frames), "before": before, "after": after, "odo_only": odo_only, "t_map": t_map, "c_map": c_map,
+            "summary_priors": res.odometry.summary(), "prior_recovered": res.odometry.recovered,
+            "free_summary": free.summary(), "free_recovered": free.recovered, "t_free": t_free, "c_free": c_free,
+            "free": free_c, "factors": res.graph.graph.factors, "load_map": load_map, "load_free": load_free,
+            "thin_before": planar_thickness(world(frames, priors)),
+            "thin_after": planar_thickness(world(frames, res.trajectory.poses)),
+            "thin_free": planar_thickness(world(frames, free.trajectory.poses)),
+            "free_methods": {h.index: h.method for h in free.health if h.recovered and h.accepted},
+            "free_failed": free.failed}
+
+
+def _row(name: str, c: np.ndarray, thin) -> str:
+    m, p90 = np.median(c, axis=0), np.percentile(c, 90, axis=0)
+    return (f"| {name} | {100 * m[0]:.1f} cm / {m[1]:.3f}° | {100 * p90[0]:.1f} cm / {p90[1]:.2f}° | "
+            f"{100 * c[:, 0].max():.1f} cm / {c[:, 1].max():.2f}° | "
+            + ("–" if thin is None else f"{1000 * thin.merged_m:.1f} mm ({thin.ratio:.2f}× one scan)") + " |")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--rays", type=int, default=30_000)
     ap.add_argument("--no-imm", action="store_true")
+    ap.add_argument("--no-fast-turns", action="store_true", help="only the IMM scans")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    ft = fast_turns(args.rays)
-    body = f"""Fast-turn loop (simulated NPP hall, {ft['n']} scans 0.5 s apart over {ft['length_m']:.1f} m, no IMU,
+    body = ""
+    if args.no_fast_turns:
+        body += "Fast-turn loop: not run in this measurement (`--no-fast-turns`; `tests/mapping/test_recovery.py` asserts it).\n"
+    else:
+        ft = fast_turns(args.rays)
+        body += f"""Fast-turn loop (simulated NPP hall, {ft['n']} scans 0.5 s apart over {ft['length_m']:.1f} m, no IMU,
 heading changes up to 45° between consecutive scans, {args.rays} rays per scan of a 360° × 40° multi-beam
 lidar, 2 cm range noise); one run each (seconds under the load above):
 
@@ -104,20 +120,38 @@ Target (issue 16): APE ≤ 10 cm where KISS-ICP alone loses track — {'met' if 
 """
     im = None if args.no_imm else imm()
     if im is not None:
-        b, a, f = (np.median(im[k], axis=0) for k in ("before", "after", "free"))
+        a = np.median(im["after"], axis=0)
+        tb, ta = im["thin_before"], im["thin_after"]
         body += f"""
-Real IMM scans ({im['n']} stop-and-go scans of a multi-beam lidar, every second point): median (max) correction a fine
-coarse-to-fine point-to-plane ICP (Open3D, 1.0 → 0.1 m) still applies between consecutive scans:
+### Real IMM scans ({im['n']} stop-and-go scans of a multi-beam lidar, steps 1–20.5 m, every second point)
 
-| poses | median correction | max correction |
-|---|---|---|
-| rough poses of the XML | {100 * b[0]:.1f} cm / {b[1]:.2f}° | {100 * im['before'][:, 0].max():.0f} cm / {im['before'][:, 1].max():.1f}° |
-| mapped with them as priors (checked odometry + GICP + graph) | {100 * a[0]:.1f} cm / {a[1]:.3f}° | {100 * im['after'][:, 0].max():.1f} cm / {im['after'][:, 1].max():.2f}° |
-| checked odometry without any poses | {100 * f[0]:.1f} cm / {f[1]:.3f}° | {100 * im['free'][:, 0].max():.1f} cm / {im['free'][:, 1].max():.2f}° |
+Correction a fine coarse-to-fine point-to-plane ICP (Open3D, 1.0 → 0.1 m; independent of the mapping's
+KISS-ICP odometry and GICP factors) still applies between consecutive scans ({len(im['before'])} pairs), and the map's planar
+thickness (RMS point-to-plane distance of all scans' points in a cell where ≥ 2 scans each see a plane, median
+over {ta.cells} cells of 2 m; one scan's own noise there: {1000 * ta.single_m:.1f} mm):
 
-With priors: {im['summary_priors']}; graph factors {im['factors']}; {im['n'] / im['t_map']:.2f} scans/s
-({im['t_map']:.0f} s). Without poses: {im['free_summary']}; recovered frames {im['free_recovered']};
-{im['n'] / im['t_free']:.2f} scans/s. Target ≤ 2 cm / 0.1° — {'met' if a[0] <= 0.02 and a[1] <= 0.1 else '**not met**'}.
+| poses | median | p90 | max | planar thickness |
+|---|---|---|---|---|
+{_row("rough poses of the XML", im["before"], tb)}
+{_row("checked odometry with them as priors (before the graph)", im["odo_only"], None)}
+{_row("mapped with them as priors (odometry + GICP + graph)", im["after"], ta)}
+{_row("checked odometry without any poses", im["free"], im["thin_free"])}
+
+Options: `tests/mapping/test_imm.py`'s `IMM_ODOMETRY` (voxel 0.5 m, range ≤ 80 m, min fitness 0.3, heading ×
+translation grid within 10 m, no FPFH). With priors: {im['summary_priors']}; frames that needed the coarse-to-fine
+or a search: {im['prior_recovered']}; graph factors {im['factors']}; **{im['n'] / im['t_map']:.2f} scans/s**
+({im['t_map']:.0f} s wall, {im['c_map']:.0f} s CPU, 1-min load {im['load_map']:.1f} when it ended).
+Without poses: {im['free_summary']}; recovered frames (method) {im['free_methods']};
+**{im['n'] / im['t_free']:.2f} scans/s** ({im['t_free']:.0f} s wall, {im['c_free']:.0f} s CPU, 1-min load
+{im['load_free']:.1f} when it ended).
+
+### Targets
+
+| issue | target | measured | status |
+|---|---|---|---|
+| 16 | IMM with rough poses as priors: median pairwise correction ≤ 2 cm / 0.1° (from 0.39 m / 2.2°) | {100 * a[0]:.1f} cm / {a[1]:.3f}° (from {100 * np.median(im['before'][:, 0]):.0f} cm / {np.median(im['before'][:, 1]):.1f}°) | {'met' if a[0] <= 0.02 and a[1] <= 0.1 else '**not met**'} |
+| 16 | IMM planar surfaces as thin as one scan's noise | {ta.ratio:.2f}× (rough poses {tb.ratio:.2f}×) | {'met' if ta.ratio <= 1.3 else '**not met**'} |
+| 16 | IMM without poses: through all 66 scans | {im['n'] - len(im['free_failed'])} of {im['n']} registered, failed: {im['free_failed'] or 'none'} | {'met' if not im['free_failed'] else '**not met**'} |
 """
     path = write_results("mapping_recovery", "Mapping: checked odometry through fast turns, scan folders (`map --scans`)", body)
     print(path.read_text())
