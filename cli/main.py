@@ -25,6 +25,23 @@ def _interrupted_outside_a_command(signum, frame) -> None:  # noqa: ARG001 - sig
     os._exit(130)
 
 
+def _interrupt_in_a_command(signum, frame) -> None:
+    """Ctrl-C while a command runs: KeyboardInterrupt, except inside a finaliser (a ``__del__``, e.g.
+    llvmlite freeing a compiled module), where Python would print it as "Exception ignored ...
+    Traceback" and drop it, so the command went on and exited 0; there it is sent again a moment
+    later, once the finaliser is done (seen in CI: 1 of 5 interrupts at 2.2 s into a sync)."""
+    f = frame
+    while f is not None:
+        if f.f_code.co_name == "__del__":
+            import _thread
+            import threading
+
+            threading.Timer(0.01, _thread.interrupt_main, (signum,)).start()
+            return
+        f = f.f_back
+    raise KeyboardInterrupt
+
+
 # First thing when this module is the program (console script or `python -m cli.main`), before the
 # heavy imports below; under a test runner that imports it the handlers stay as they are.
 _AS_PROGRAM = os.path.basename(sys.argv[0]) in ("mirrorlidar", "main.py") if sys.argv else False
@@ -51,7 +68,7 @@ class _Main(click.Group):
     def invoke(self, ctx: click.Context):  # noqa: D401 - click API
         quiet = signal.getsignal(signal.SIGINT) is _interrupted_outside_a_command
         if quiet:  # the command may clean up after a KeyboardInterrupt
-            signal.signal(signal.SIGINT, signal.default_int_handler)
+            signal.signal(signal.SIGINT, _interrupt_in_a_command)
         try:
             return super().invoke(ctx)
         except InputError as exc:
