@@ -212,25 +212,14 @@ class _Part:
     keys: np.ndarray  # ascending cell keys, one row group each
 
 
-class DiskGridIndex(GridIndex):
-    """A :class:`GridIndex` stored as Arrow IPC files in a folder (built by :func:`build_disk_index`)."""
+class _RecordedCells(GridIndex):
+    """A :class:`GridIndex` whose per-cell keys, sizes and z ranges come from a JSON record
+    (``index.json`` of the disk index, ``copc.json`` of a COPC file)."""
 
-    def __init__(self, directory: str | os.PathLike) -> None:
-        self.directory = Path(directory)
-        meta = json.loads((self.directory / "index.json").read_text(encoding="utf-8"))
-        self.cell_m = float(meta["cell_m"])
-        self.count = int(meta["count"])
-        self.bounds = tuple(meta["bounds"])
-        self._parts = [_Part(p["file"], np.asarray(p["keys"], dtype=np.int64)) for p in meta["parts"]]
+    def _adopt_cells(self, meta: dict) -> None:
         self._keys = np.asarray(meta["keys"], dtype=np.int64)
         self._sizes = np.asarray(meta["sizes"], dtype=np.int64)
         self._zr = (np.asarray(meta["zmin"], dtype=float), np.asarray(meta["zmax"], dtype=float))
-
-    def __getstate__(self) -> dict:  # pickled to Dask workers: the folder, not the open files
-        return {"directory": str(self.directory)}
-
-    def __setstate__(self, state: dict) -> None:
-        self.__init__(state["directory"])
 
     def keys(self) -> np.ndarray:
         return self._keys
@@ -240,6 +229,25 @@ class DiskGridIndex(GridIndex):
 
     def cell_zrange(self) -> tuple[np.ndarray, np.ndarray]:
         return self._zr
+
+
+class DiskGridIndex(_RecordedCells):
+    """A :class:`GridIndex` stored as Arrow IPC files in a folder (built by :func:`build_disk_index`)."""
+
+    def __init__(self, directory: str | os.PathLike) -> None:
+        self.directory = Path(directory)
+        meta = json.loads((self.directory / "index.json").read_text(encoding="utf-8"))
+        self.cell_m = float(meta["cell_m"])
+        self.count = int(meta["count"])
+        self.bounds = tuple(meta["bounds"])
+        self._parts = [_Part(p["file"], np.asarray(p["keys"], dtype=np.int64)) for p in meta["parts"]]
+        self._adopt_cells(meta)
+
+    def __getstate__(self) -> dict:  # pickled to Dask workers: the folder, not the open files
+        return {"directory": str(self.directory)}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["directory"])
 
     def _read(self, keys: np.ndarray, columns: list[str]) -> dict[str, np.ndarray]:
         import pyarrow as pa
@@ -276,7 +284,7 @@ def is_copc(source) -> bool:
     return not isinstance(source, np.ndarray | GridIndex) and str(source).lower().endswith(COPC_SUFFIX)
 
 
-class CopcGridIndex(GridIndex):
+class CopcGridIndex(_RecordedCells):
     """A :class:`GridIndex` over a COPC file: boxes by COPC spatial queries (see module doc).
 
     `directory` keeps ``copc.json`` (cell sizes, z ranges, fingerprinted as the disk index is)
@@ -350,18 +358,7 @@ class CopcGridIndex(GridIndex):
                      self.cell_m, time.perf_counter() - t0)
         self.count = int(meta["count"])
         self.bounds = tuple(float(b) for b in meta["bounds"])
-        self._keys = np.asarray(meta["keys"], dtype=np.int64)
-        self._sizes = np.asarray(meta["sizes"], dtype=np.int64)
-        self._zr = (np.asarray(meta["zmin"], dtype=float), np.asarray(meta["zmax"], dtype=float))
-
-    def keys(self) -> np.ndarray:
-        return self._keys
-
-    def cell_sizes(self) -> np.ndarray:
-        return self._sizes
-
-    def cell_zrange(self) -> tuple[np.ndarray, np.ndarray]:
-        return self._zr
+        self._adopt_cells(meta)
 
     def _query(self, lo, hi) -> np.ndarray:
         """The file's points in the x, y box [lo, hi] grown by one cell and two scale steps (so a
