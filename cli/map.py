@@ -22,7 +22,8 @@ from toolkit.stages.map import MapStageConfig, ScanMapStageConfig
 #: The options of a scan-sequence run, by config field.
 SCAN_FLAGS = {"initial_poses": "--initial-poses", "scan_period_s": "--scan-period-s",
               "odometry_voxel_m": "--odometry-voxel-m", "min_range_m": "--min-range-m", "max_range_m": "--max-range-m",
-              "map_voxel_m": "--map-voxel-m"}
+              "map_voxel_m": "--map-voxel-m", "odometry_min_fitness": "--odometry-min-fitness",
+              "grid_radius_m": "--grid-radius-m"}
 
 
 class _EchoHandler(logging.Handler):
@@ -78,10 +79,16 @@ def phase_reporting(prefix: str = "map: ") -> Iterator[Callable | None]:
               help="With --scans: drop points farther than this from the scanner, m (default 80).")
 @click.option("--map-voxel-m", "map_voxel_m", type=float, default=None,
               help="With --scans: one map point per voxel per scan, m (default 0.05).")
+@click.option("--odometry-min-fitness", "odometry_min_fitness", type=float, default=None,
+              help="With --scans: inlier share a frame's registration needs (default 0.6; 0.3 suits "
+                   "stop-and-go scans metres apart).")
+@click.option("--grid-radius-m", "grid_radius_m", type=float, default=None,
+              help="With --scans: search a lost frame over headings x translations within this radius of "
+                   "its prediction, m (default 0: off; set it to the largest step between scans).")
 @stage_options("Output folder: trajectory_tum.txt, map.ply, graph.json, stage.json (with --scans also map.laz, "
                "health.json).")
 def command(map_config, scans, bag, topic, initial_poses, scan_period_s, odometry_voxel_m, min_range_m, max_range_m,
-            map_voxel_m, output, config_file, allow_empty) -> None:
+            map_voxel_m, odometry_min_fitness, grid_radius_m, output, config_file, allow_empty) -> None:
     """Unwarp, aggregate submaps, match them with NDT and optimise the factor graph (paper §5).
 
     \b
@@ -96,7 +103,8 @@ def command(map_config, scans, bag, topic, initial_poses, scan_period_s, odometr
     from cli.common import echo_table
 
     scan_flags = {"initial_poses": initial_poses, "scan_period_s": scan_period_s, "odometry_voxel_m": odometry_voxel_m,
-                  "min_range_m": min_range_m, "max_range_m": max_range_m, "map_voxel_m": map_voxel_m}
+                  "min_range_m": min_range_m, "max_range_m": max_range_m, "map_voxel_m": map_voxel_m,
+                  "odometry_min_fitness": odometry_min_fitness, "grid_radius_m": grid_radius_m}
     if scans is not None or bag is not None:
         if map_config is not None:
             raise click.UsageError("Give either CONFIG.yaml or --scans DIR / --bag FILE, not both.")

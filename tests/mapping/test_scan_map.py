@@ -68,6 +68,32 @@ def test_map_scan_folder_errors(tmp_path):
     assert res.exit_code == 2 and "--scan-period-s" in res.output and "greater than 0" in res.output
 
 
+def test_map_scans_odometry_options_reach_the_odometry(tmp_path, monkeypatch):
+    """--odometry-min-fitness and --grid-radius-m (what stop-and-go scans metres apart need, as
+    the IMM scans) are the checked odometry's options, and are recorded in stage.json's command."""
+    import toolkit.mapping.scan_map as scan_map
+    from toolkit.io.clouds import write_cloud
+
+    for i in range(3):
+        write_cloud(tmp_path / "scans" / f"s{i}.ply", np.random.default_rng(i).uniform(-5, 5, (200, 3)))
+    seen = {}
+
+    def fake_map_scans(frames, priors, options, odometry, progress=None):
+        seen["odometry"] = odometry
+        raise ValueError("stopped after the options were seen")
+
+    monkeypatch.setattr(scan_map, "map_scans", fake_map_scans)
+    res = CliRunner().invoke(app, ["map", "--scans", str(tmp_path / "scans"), "--odometry-min-fitness", "0.3",
+                                   "--grid-radius-m", "10", "-o", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "stopped after the options were seen" in res.output
+    assert seen["odometry"].min_fitness == 0.3 and seen["odometry"].grid_radius_m == 10.0
+    res = CliRunner().invoke(app, ["map", "--scans", str(tmp_path / "scans"), "--grid-radius-m", "-1",
+                                   "-o", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "--grid-radius-m" in res.output and "Traceback" not in res.output
+    res = CliRunner().invoke(app, ["map", "CONFIG.yaml", "--grid-radius-m", "5", "-o", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "--grid-radius-m needs --scans" in res.output
+
+
 # the real IMM scans: tests/mapping/test_imm.py
 
 

@@ -464,6 +464,12 @@ class ScanMapStageConfig(StageConfig):
     min_range_m: float = Field(1.0, ge=0, allow_inf_nan=False)
     max_range_m: float = Field(80.0, gt=0, allow_inf_nan=False)
     map_voxel_m: float = Field(0.05, ge=0, allow_inf_nan=False, description="One map point per voxel per scan.")
+    odometry_min_fitness: float = Field(0.6, gt=0, le=1, allow_inf_nan=False,
+                                        description="Inlier share a frame's registration needs to be accepted "
+                                                    "(lower for stop-and-go scans with partial overlap).")
+    grid_radius_m: float = Field(0.0, ge=0, le=1000, allow_inf_nan=False,
+                                 description="Radius of the heading x translation search around a lost frame's "
+                                             "prediction, m (0: off; set it to the largest step between scans).")
 
     @model_validator(mode="after")
     def _one_source(self) -> ScanMapStageConfig:
@@ -480,7 +486,9 @@ class ScanMapStageConfig(StageConfig):
         return args + ["--scan-period-s", fmt_number(self.scan_period_s),
                        "--odometry-voxel-m", fmt_number(self.odometry_voxel_m),
                        "--min-range-m", fmt_number(self.min_range_m), "--max-range-m", fmt_number(self.max_range_m),
-                       "--map-voxel-m", fmt_number(self.map_voxel_m)]
+                       "--map-voxel-m", fmt_number(self.map_voxel_m),
+                       "--odometry-min-fitness", fmt_number(self.odometry_min_fitness),
+                       "--grid-radius-m", fmt_number(self.grid_radius_m)]
 
 
 class ScanMapResult(MapResult):
@@ -544,7 +552,8 @@ def build_scans(config: ScanMapStageConfig, progress=None, out: Path | None = No
     if len(folder) < 2:
         raise InputError(f"{source}: {len(folder)} scan; mapping needs at least 2")
     odo_opts = RecoveryOptions(voxel_m=config.odometry_voxel_m, min_range_m=config.min_range_m,
-                               max_range_m=config.max_range_m)
+                               max_range_m=config.max_range_m, min_fitness=config.odometry_min_fitness,
+                               grid_radius_m=config.grid_radius_m)
     try:
         res = map_scans(_Frames(folder), priors, scan_mapping_options(map_voxel_m=config.map_voxel_m),
                         odo_opts, progress=progress)
