@@ -80,6 +80,10 @@ def command(calibration_config, model, compare_models, residual, iterations, res
     if len(result.encoder_harmonics):  # issue 17: harmonics, pose search, observability
         rows.append(("encoder harmonics a1 b1 .. (deg)", " ".join(f"{math.degrees(v):.4f}" for v in
                                                                   result.encoder_harmonics)))
+        eff = result.harmonics_effect
+        if eff and eff.get("rms_with_m") is not None and eff.get("rms_without_m") is not None:
+            rows.append(("  residual with / without", f"{eff['rms_with_m'] * 1e3:.2f} / {eff['rms_without_m'] * 1e3:.2f} "
+                         f"mm (mirror, poses fixed); points moved {eff['moved_rms_m'] * 1e3:.2f} mm RMS"))
     for name, srch in result.pose_searches.items():
         rows.append((f"pose search {name}", f"{srch.hypotheses} hypotheses, score {srch.score:.3f}, "
                      f"margin {srch.margin:.3f}"))

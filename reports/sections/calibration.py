@@ -102,6 +102,12 @@ def _one(ctx: Context, path: Path, d: dict, sec: Section, truth) -> str:
                ("solve time", "–" if d.get("seconds") is None else f"{d['seconds']:.2f} s"),
                ("encoder harmonics a1 b1 a2 b2 …", " ".join(f"{v:.4f}°" for v in d.get("encoder_harmonics_deg") or [])
                 or "none")]
+    eff = d.get("harmonics_effect") or {}
+    if eff.get("rms_with_m") is not None and eff.get("rms_without_m") is not None:
+        summary.append(("residual RMS with / without the harmonics",
+                        f"{H.mm(eff['rms_with_m'], 2)} / {H.mm(eff['rms_without_m'], 2)} (mirror and poses held; "
+                        f"the harmonics move the points {H.mm(eff.get('moved_rms_m'), 2)} RMS, "
+                        f"{H.mm(eff.get('moved_max_m'), 2)} at most)"))
     parts.append(H.kv_table(summary))
     st = d.get("stations") or {}
     tst = _truth_stations(truth[0]) if truth is not None else {}

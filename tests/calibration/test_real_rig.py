@@ -94,3 +94,24 @@ def test_a_ten_point_station_log_is_one_line_exit_2(rig, tmp_path):
     result = CliRunner().invoke(app, ["calibrate", str(tmp_path / "c.yaml"), "-o", str(tmp_path / "c.json")])
     assert result.exit_code == 2, result.output
     assert "only 10 usable points" in result.output and not (tmp_path / "c.json").exists()
+
+
+@pytest.mark.slow
+def test_the_json_says_how_much_the_harmonics_change_the_residual(rig):
+    """harmonics_effect: the residual with the estimated harmonics is below the one with them set
+    to zero (mirror and poses held), and the displacement they cause matches the one measured
+    independently on the validation stations' exact logs (calibrated model, harmonics on vs off)."""
+    out, result = rig
+    eff = json.loads((out / "calib.json").read_text())["harmonics_effect"]
+    assert eff["rms_with_m"] < eff["rms_without_m"] and eff["n_with"] > 10_000
+    calib = load_calibration(out / "calib.json")
+    bare = calib.model_copy(update={"encoder_harmonics": []})
+    moved = []
+    for name in load_calibration(out / "truth.json").model_extra["validation_stations"]:
+        ex = read_log(out / "exact" / f"station{name[1:]}.csv")
+        raw = np.column_stack([ex["x"], ex["y"], ex["z"]])
+        moved.append(np.linalg.norm(calib.project(raw, ex["angle"]) - bare.project(raw, ex["angle"]), axis=1))
+    independent = float(np.sqrt(np.mean(np.concatenate(moved) ** 2)))
+    assert independent > 2e-3  # harmonics of 0.058° / 0.022° at 3-40 m
+    assert 0.6 < eff["moved_rms_m"] / independent < 1.6, (eff, independent)
+    assert "residual with / without" in result.output

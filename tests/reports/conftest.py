@@ -55,7 +55,10 @@ def make_run(root: Path, seed: int = 1, n_map: int = 12000, simulated: bool = Fa
                          "s1": {"pose_tait_bryan": [4, 2, 0.5, 0, 1.5707, 0.2], "role": "validation",
                                 "rms_m": rms * 1.2, "n_correspondences": 4000}},
             "rms_m": rms, "n_correspondences": 9000, "iterations": 12, "covariance": cov.tolist(),
-            "converged": True, "history": hist}))
+            "converged": True, "history": hist,
+            **({"encoder_harmonics": [1e-3, 5e-4],
+                "harmonics_effect": {"rms_with_m": rms, "rms_without_m": 0.0034, "n_with": 9000, "n_without": 8990,
+                                     "moved_rms_m": 0.0061, "moved_max_m": 0.0459}} if model == "physical" else {})}))
     pd.DataFrame({"station": np.repeat(["s2", "s3"], 500), "residual_m": rng.normal(0, 0.002, 1000)}
                  ).to_parquet(run / "calibration" / "residuals_physical.parquet")
     # planes: Table 1 with a Fig. 4-like figure

@@ -60,6 +60,8 @@ def test_numbers_come_from_the_artefacts(built, run_dir):
     assert f"{c2c['mean'] * 100:.2f} cm" in html
     cal = json.loads((run_dir / "calibration" / "calib_paper.json").read_text())
     assert f"{cal['rms_m'] * 1000:.2f} mm" in html
+    # issue 17: how much the encoder harmonics change the residual (physical model's JSON)
+    assert "2.10 mm / 3.40 mm" in html and "6.10 mm RMS, 45.90 mm at most" in html
     # the paper's printed Table 1 appears, labelled, beside the run's values
     assert "paper σ_livox" in html and "2.8 cm" in html
     # physical vs paper model comparison uses both files' RMS: 8.5 / 2.1

@@ -30,6 +30,7 @@ import numpy as np
 from toolkit.calibration.config import CalibrationConfig, SolverConfig
 from toolkit.calibration.correspondences import GroundTruth, nn_distance
 from toolkit.calibration.decimate import range_mask, subsample, voxel_rows
+from toolkit.calibration.harmonics_effect import harmonics_effect
 from toolkit.calibration.initial_poses import (
     CHECK_SHARE,
     SearchContext,
@@ -314,6 +315,12 @@ def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None =
             log.info("the given poses led nowhere (%s): searching them", exc)
             report.warnings = list(checked)  # the abandoned attempt's warnings (inliers, conditioning, K) go
     history = list(out.history)
+    effect = harmonics_effect(gt, observations, params, out.poses, problem.model, solver.radius_m[-1],
+                              solver.max_variation if solver.residual == "point_to_plane" else None)
+    if effect is not None:
+        log.info("encoder harmonics: residual RMS %.2f mm with them, %.2f mm without (same mirror and poses); "
+                 "they move the points %.2f mm RMS", 1e3 * effect["rms_with_m"], 1e3 * effect["rms_without_m"],
+                 1e3 * effect["moved_rms_m"])
     # Validation stations: eq. 3, calibration fixed; rough or missing poses searched first.
     searches = {} if pose_search is None else {"calibration": pose_search}
     for st in problem.validation:
@@ -344,7 +351,7 @@ def calibrate_problem(problem: CalibrationProblem, solver: SolverConfig | None =
         initial_azimuth_rad=None if search is None else search.azimuth_rad,
         initial_tilt_deg=None if search is None else search.tilt_deg, seconds=time.perf_counter() - t0, timings=timings,
         encoder_harmonics=params.harmonics, covariance_parameters=list(params.names()),
-        observability=report, pose_searches=searches,
+        observability=report, pose_searches=searches, harmonics_effect=effect,
     )
 
 

@@ -79,6 +79,7 @@ class CalibrationResult:
     covariance_parameters: list[str] = field(default_factory=lambda: list(CALIB_NAMES))
     observability: Observability | None = None
     pose_searches: dict[str, InitialSearch] = field(default_factory=dict)  # "calibration" + validation names
+    harmonics_effect: dict | None = None  # residual with / without the harmonics (harmonics_effect.py)
 
     def calibration_stations(self) -> list[StationResult]:
         return [s for s in self.stations.values() if s.role == "calibration"]
@@ -121,5 +122,6 @@ class CalibrationResult:
             "timings_s": {k: float(v) for k, v in self.timings.items()},
             "observability": None if self.observability is None else self.observability.as_dict(),
             "initial_search": {k: v.as_dict() for k, v in self.pose_searches.items()} or None,
+            "harmonics_effect": self.harmonics_effect,
             "history": [h.as_dict() for h in self.history],
         })
