@@ -60,6 +60,20 @@ def map_tasks(
         return list(ex.map(lambda it: fn(it, **shared), items))
 
 
+def map_threads(fn: Callable[[Any], Any], items: Sequence[Any], workers: int | None = None) -> list[Any]:
+    """``[fn(item) for item in items]`` on threads of this process, never on a cluster: for a
+    kernel's own parallel parts (NumPy and k-d tree work that releases the GIL) whose results
+    live in this process's memory, whatever ``$DASK_SCHEDULER_ADDRESS`` says."""
+    items = list(items)
+    n = min(workers or local_workers(), len(items))
+    if n <= 1:
+        return [fn(it) for it in items]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(n) as ex:
+        return list(ex.map(fn, items))
+
+
 def _distributed(fn, items, shared, address):
     try:
         from distributed import Client

@@ -219,3 +219,20 @@ def test_reference_slabs_refuse_nan_on_the_cut_axis():
     ref[17, 0] = np.nan
     with pytest.raises(InputError, match="non-finite"):
         ReferenceSlabs(ref, parts=2, min_points=1000)
+
+
+def test_reference_slabs_stay_in_process_whatever_the_dask_address_says(monkeypatch):
+    """The slab trees are built on this process's threads (their results live in its memory):
+    with $DASK_SCHEDULER_ADDRESS naming a scheduler that does not exist, C2C neither tries to
+    reach it nor differs from SciPy by a bit."""
+    from scipy.spatial import cKDTree
+
+    from toolkit.evaluation.c2c import ReferenceSlabs
+
+    monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", "tcp://127.0.0.1:9")
+    rng = np.random.default_rng(3)
+    ref = rng.uniform(0, 10, (8000, 3)) * [4, 1, 0.1]
+    cmp_ = rng.uniform(-1, 11, (2000, 3)) * [4, 1, 0.1]
+    slabs = ReferenceSlabs(ref, parts=4, min_points=1000)
+    assert len(slabs.trees) == 4
+    np.testing.assert_array_equal(slabs.nearest(cmp_, 0.5), cKDTree(ref).query(cmp_, distance_upper_bound=0.5)[0])
