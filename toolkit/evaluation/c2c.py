@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,7 +32,7 @@ from toolkit.errors import InputError
 from toolkit.evaluation.figures import Histogram, histogram
 from toolkit.evaluation.stats import DEFAULT_PERCENTILES, DEFAULT_THRESHOLDS_M, distance_statistics
 from toolkit.io.atomic import atomic_path, write_json_atomic
-from toolkit.parallel import local_workers, map_tasks
+from toolkit.parallel import local_workers, map_threads
 
 log = logging.getLogger(__name__)
 
@@ -197,28 +198,35 @@ def c2c_distances(
         raise InputError(f"local_plane needs at least 3 reference points, the reference has {Q.shape[0]}")
     check_max_distance(max_distance)
     bound = np.inf if max_distance is None else float(max_distance)
-    if method == "nearest" and tree is None:
-        index: ReferenceSlabs | KDTree = ReferenceSlabs(Q, local_workers() if workers is None or workers < 0
-                                                        else int(workers))
-    else:
-        if tree is None:
-            Q, tree = reference_tree(Q)
-        index = tree
+    n_threads = local_workers() if workers is None or workers < 0 else int(workers)
+    # The compared points' spatial order is computed beside the reference's index: the index's
+    # cut along its axis runs on one core and leaves the other free for it.
+    with ThreadPoolExecutor(1) as beside:
+        ordering = beside.submit(_ordered, P) if n_threads > 1 else None
+        if method == "nearest" and tree is None:
+            # Two slabs per core: on the surface pair of benchmarks/bench_c2c.py (5 M points) four
+            # slabs on 2 cores built + queried in 1.26 s against 1.44 s for two (the smaller
+            # gathers and builds stay in cache); on the room pair the same within noise.
+            index: ReferenceSlabs | KDTree = ReferenceSlabs(Q, SLABS_PER_THREAD * n_threads)
+        else:
+            if tree is None:
+                Q, tree = reference_tree(Q)
+            index = tree
+        order, P_sorted = _ordered(P) if ordering is None else ordering.result()
     n = P.shape[0]
     dist = np.empty(n, dtype=np.float64)
     beyond = np.zeros(n, dtype=bool)
     vp = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=float).reshape(3)
     kk = max(3, min(int(k), Q.shape[0]))
-    order = spatial_order(P)
     with query_threads(workers):
         if method == "nearest":  # one call: its result is one float64 per point anyway
-            dist[order] = nearest_distances(index, np.take(P, order, axis=0), bound)  # take: ~4x P[order]
+            dist[order] = nearest_distances(index, P_sorted, bound)
             beyond = ~np.isfinite(dist)
             dist[beyond] = bound
         else:  # k neighbours per point: in chunks, to bound the memory
             for s in range(0, n, _CHUNK):
                 sl = order[s:s + _CHUNK]
-                dist[sl], beyond[sl] = _local_plane_chunk(index, Q, P[sl], kk, bound, vp)
+                dist[sl], beyond[sl] = _local_plane_chunk(index, Q, P_sorted[s:s + _CHUNK], kk, bound, vp)
     stats = distance_statistics(dist, percentiles, thresholds)
     log.info("c2c %s: %d points, mean %.4f m, %d beyond max", method, n, stats["mean"], beyond.sum())
     n_undef = n - stats["count"]
@@ -229,6 +237,12 @@ def c2c_distances(
     return C2CResult(distances=dist, method=method, max_distance=max_distance, beyond_max=beyond,
                      statistics=stats, k=kk if method == "local_plane" else None,
                      compared_xyz=P if keep_points else None)
+
+
+def _ordered(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(:func:`spatial_order` of `P`, `P` in that order)."""
+    order = spatial_order(P)
+    return order, np.take(P, order, axis=0, mode="clip")  # take: ~4x faster than P[order]
 
 
 def m3c2_distances(
@@ -289,14 +303,17 @@ def nearest_distances(tree: KDTree | ReferenceSlabs, P: np.ndarray, bound: float
 
 #: Fewest reference points per slab of :class:`ReferenceSlabs`: below, threads cost more than they save.
 SLAB_MIN_POINTS = 250_000
+#: Slabs of :class:`ReferenceSlabs` per query thread in :func:`c2c_distances`.
+SLABS_PER_THREAD = 2
 
 
 class ReferenceSlabs:
-    """The reference in spatial order, cut into slabs along its longest axis, one k-d tree per
-    slab, the trees built in parallel threads (pykdtree's build releases the GIL): one tree over
-    5 M points is one core's work for most of a C2C command; two half-size trees take half the
-    wall time on two cores. The points are sorted once (:func:`spatial_order`, the longest
-    axis the major digit), so each slab is a contiguous run of them: no copy per slab.
+    """The reference cut into slabs along its longest axis, one k-d tree per slab, everything
+    after the cut done in parallel threads (NumPy's gathers and sorts and pykdtree's build
+    release the GIL): one tree over 5 M points is one core's work for most of a C2C command;
+    slabs each spatially sorted (:func:`spatial_order`) and built on a core of their own take
+    half the wall time on two cores. Only the cut (the cell of each point along the axis) runs
+    on one core.
 
     :meth:`nearest` gives the same distances as one tree over all points: each point queries
     its own slab's tree first; another slab can only hold a nearer point if the point's
@@ -315,28 +332,29 @@ class ReferenceSlabs:
         if not np.isfinite(extent).all():  # a NaN slab extent would prove nothing
             raise InputError("the reference has points with non-finite coordinates; drop them first")
         self.axis = int(np.argmax(extent))
-        key = spatial_key(Q, self.axis)
-        order = np.argsort(key, kind="stable")
-        # Slab ends at cell boundaries of the major digit, as near to equal counts as they go.
-        major_counts = np.bincount(key >> (2 * _GRID_BITS), minlength=_GRID_CELLS)
-        ends = np.cumsum(major_counts)
-        cut = [int(ends[np.argmin(np.abs(ends - n * i / parts))]) for i in range(1, parts)]
-        self.starts = np.unique([0] + [c for c in cut if 0 < c < n])
-        stops = np.append(self.starts[1:], n)
-        self.points = np.empty_like(Q)
+        if parts == 1:
+            selections: list[np.ndarray | None] = [None]
+        else:
+            # Slab ends at cell boundaries along the axis (32 cells), as near to equal counts as they go.
+            col = Q[:, self.axis]
+            cell = _grid_cells(col, float(col.min()), extent[self.axis])
+            ends = np.cumsum(np.bincount(cell, minlength=_GRID_CELLS))
+            last = sorted({int(np.argmin(np.abs(ends - n * i / parts))) for i in range(1, parts)})
+            bounds = [0] + [c + 1 for c in last if 0 < ends[c] < n] + [_GRID_CELLS]
+            selections = [np.flatnonzero((cell >= a) & (cell < b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+            selections = [rows for rows in selections if len(rows)]
 
-        def gather(i: int) -> None:  # the two halves of the gather in parallel too
-            sl = slice(i * n // 2, (i + 1) * n // 2)
-            # mode="clip": with the default "raise" NumPy buffers `out` (one more copy); the
+        def build(rows: np.ndarray | None) -> tuple[KDTree, float, float]:
+            S = Q if rows is None else np.take(Q, rows, axis=0)
+            # mode="clip": with the default "raise" NumPy buffers the result (one more copy); the
             # indices are a permutation, always in range.
-            np.take(Q, order[sl], axis=0, out=self.points[sl], mode="clip")
+            S = np.take(S, spatial_order(S, self.axis), axis=0, mode="clip")
+            return KDTree(S, leafsize=LEAFSIZE), float(S[:, self.axis].min()), float(S[:, self.axis].max())
 
-        map_tasks(gather, range(2), workers=2 if parts > 1 else 1)
-        slabs = [self.points[a:b] for a, b in zip(self.starts, stops, strict=True)]
-        self.trees = map_tasks(lambda S: KDTree(S, leafsize=LEAFSIZE), slabs, workers=len(slabs))
-        col = self.points[:, self.axis]
-        self.lo = np.array([col[a:b].min() for a, b in zip(self.starts, stops, strict=True)])
-        self.hi = np.array([col[a:b].max() for a, b in zip(self.starts, stops, strict=True)])
+        built = map_threads(build, selections)
+        self.trees = [b[0] for b in built]
+        self.lo = np.array([b[1] for b in built])
+        self.hi = np.array([b[2] for b in built])
 
     def nearest(self, P: np.ndarray, bound: float = np.inf) -> np.ndarray:
         """Like :func:`nearest_distances` over all the reference points (see the class doc)."""
@@ -372,17 +390,21 @@ _GRID_BITS = 5
 _GRID_CELLS = 1 << _GRID_BITS
 
 
+def _grid_cells(col: np.ndarray, lo: float, extent: float) -> np.ndarray:
+    """uint16 cell (0..31) of each coordinate in `col` on a 32-cell grid from `lo` over `extent`."""
+    c = ((col - lo) * (_GRID_CELLS / max(extent, 1e-300))).astype(np.uint16)
+    return np.minimum(c, _GRID_CELLS - 1, out=c)
+
+
 def spatial_key(P: np.ndarray, major: int = 0) -> np.ndarray:
     """uint16 cell key of each point (N,3) in a 32³ grid over their bounding box, axis `major`
     the most significant digit (then the others in x, y, z order)."""
     key = np.zeros(len(P), dtype=np.uint16)
     for a in [major] + [b for b in range(3) if b != major]:
         col = P[:, a]
-        lo, hi = float(col.min()), float(col.max())
-        c = ((col - lo) * (_GRID_CELLS / max(hi - lo, 1e-300))).astype(np.uint16)
-        np.minimum(c, _GRID_CELLS - 1, out=c)
+        lo = float(col.min())
         key *= _GRID_CELLS
-        key += c
+        key += _grid_cells(col, lo, float(col.max()) - lo)
     return key
 
 

@@ -15,6 +15,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from toolkit.errors import InputError
+from toolkit.parallel import map_threads
 from toolkit.stages._base import Finite, PositiveFinite, StageConfig, StageResult, arg_path, fmt_number
 from toolkit.stages._runner import execute, extra_tmp
 from toolkit.stages._tiling import TilingOptions
@@ -117,8 +118,8 @@ def run_c2c(config: C2CConfig) -> C2CStageResult:
     def compute(out: Path | None) -> C2CStageResult:
         if config.tiled():
             return tiled(out)
-        c = read_points(config.compared, "compared").xyz
-        r = read_points(config.reference, "reference").xyz
+        c, r = (cloud.xyz for cloud in map_threads(lambda a: read_points(*a), [(config.compared, "compared"),
+                                                                           (config.reference, "reference")]))
         vp = None if config.viewpoint is None else np.asarray(config.viewpoint, dtype=np.float64)
         keep = config.export is not None
         if config.method == "m3c2":
