@@ -308,3 +308,28 @@ def test_calibrate_result_loads_back_with_its_statistics(tmp_path, calib, name):
     assert back.statistics == stats and back.model == "physical"
     assert back.calibration.model_dump() == c.model_dump()
     assert back.config.model_dump() == cfg.model_dump()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice values are Linux's")
+def test_the_input_hashes_run_at_idle_priority_and_leave_the_process_alone(tmp_path, monkeypatch):
+    """The SHA-256 thread lowers its own priority only (the stage's computation keeps the
+    process's), and its digests are the files' SHA-256."""
+    import hashlib
+    import threading
+
+    from toolkit.stages import _runner
+
+    f = tmp_path / "input.bin"
+    f.write_bytes(np.random.default_rng(0).bytes(1 << 20))
+    seen, real = {}, _runner._sha256
+
+    def spy(path):
+        seen["nice"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        return real(path)
+
+    monkeypatch.setattr(_runner, "_sha256", spy)
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    got = _runner._Hasher({"log": f}).result()
+    assert got["log"]["sha256"] == hashlib.sha256(f.read_bytes()).hexdigest() and got["log"]["bytes"] == 1 << 20
+    assert seen["nice"] == max(before, _runner.HASHER_NICE)
+    assert os.getpriority(os.PRIO_PROCESS, 0) == before

@@ -25,6 +25,7 @@ import datetime as _dt
 import logging
 import os
 import shutil
+import sys
 import tempfile
 import threading
 import time
@@ -117,6 +118,22 @@ def _sha256(path: Path) -> str | None:
     return file_sha256(path)
 
 
+#: Nice value of the input-hashing thread (Linux): it runs on the cores the stage leaves idle.
+HASHER_NICE = 19
+
+
+def _yield_to_the_computation() -> None:
+    """Lower the calling thread's scheduling priority (Linux, where a thread has a nice value of
+    its own): the inputs' SHA-256 then use the cores the stage's computation leaves idle instead
+    of taking one from it (measured on `evaluate c2c` of 1 M x 5 M points, 2 cores: the hashing
+    of the two 144 MB inputs added 0.1-0.6 s to a 2.1 s command at normal priority). Elsewhere
+    setpriority would renice the whole process, so it is left alone."""
+    if not sys.platform.startswith("linux"):
+        return
+    with contextlib.suppress(OSError, AttributeError):
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), HASHER_NICE)
+
+
 class _Hasher(threading.Thread):
     def __init__(self, inputs: dict[str, Path], skip: tuple[str, ...] = ()) -> None:
         super().__init__(name="stage-input-hashes", daemon=True)
@@ -124,6 +141,7 @@ class _Hasher(threading.Thread):
         self.start()
 
     def run(self) -> None:
+        _yield_to_the_computation()
         try:
             for label, p in self.inputs.items():
                 if label not in self.skip:
