@@ -37,7 +37,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from benchmarks._common import behind_section, fmt_time, interleave, targets_table, write_results  # noqa: E402
-from toolkit.evaluation.c2c import ReferenceSlabs, c2c_distances  # noqa: E402
+from toolkit.evaluation.c2c import SLABS_PER_THREAD, ReferenceSlabs, c2c_distances  # noqa: E402
 from toolkit.io.clouds import read_cloud, write_cloud  # noqa: E402
 from toolkit.parallel import local_workers  # noqa: E402
 
@@ -165,7 +165,7 @@ def run_pair(pair: str, tmp: Path, runs: int, cc_exact_runs: int, skip: set[str]
            N["ours_max"]: lambda: out.__setitem__("ours_max", c2c_distances(
                cmp_, ref, max_distance=MAX_DIST, keep_points=False).distances),
            N["read"]: lambda: (read_cloud(cmp_path), read_cloud(ref_path)),
-           N["tree"]: lambda: ReferenceSlabs(ref, local_workers()),  # as c2c_distances builds it
+           N["tree"]: lambda: ReferenceSlabs(ref, SLABS_PER_THREAD * local_workers()),  # as c2c_distances builds it
            N["cli"]: lambda: subprocess.run(cli, check=True, capture_output=True),
            N["cli_max"]: lambda: subprocess.run(cli + ["--max-distance-m", str(MAX_DIST)], check=True,
                                                capture_output=True),
