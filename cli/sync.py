@@ -76,7 +76,7 @@ def command(captures, encoder, list_file, scheduler, livox_port, encoder_port, b
     failed.
     """
     from toolkit.errors import InputError
-    from toolkit.stages.sync import is_batch
+    from toolkit.stages.batch import is_batch
     from toolkit.sync.health import health_rows
 
     sync = nested_values(sync_options, PREFIX, OPTION_NAMES)

@@ -139,13 +139,14 @@ def test_list_file_with_encoders_and_several_paths(tmp_path, captures, singles):
 
 
 @pytest.mark.parametrize("args, needle", [
-    (["{d}/c0.pcap", "{d}/sub/c0.pcap"], "share the name 'c0'"),
+    (["{d}/sub/c0.pcap", "{d}/more/sub/c0.pcap"], "share the name 'c0'"),  # stems and folders repeat
     (["{d}/*.nothing"], "matches no capture"),
     (["{d}/c0.pcap", "{d}/c1.pcap", "--encoder", "{d}/c1.pcap"], "--from-list"),
 ])
 def test_batch_input_errors_are_one_line(tmp_path, captures, args, needle):
-    (captures / "sub").mkdir(exist_ok=True)
-    (captures / "sub" / "c0.pcap").write_bytes((captures / "c0.pcap").read_bytes())
+    for sub in (captures / "sub", captures / "more" / "sub"):
+        sub.mkdir(parents=True, exist_ok=True)
+        (sub / "c0.pcap").write_bytes((captures / "c0.pcap").read_bytes())
     r = run("sync", *[a.format(d=captures) for a in args], "-o", tmp_path / "out")
     assert r.exit_code == 2, r.output
     assert needle in r.stderr and r.stderr.strip().count("\n") == 0

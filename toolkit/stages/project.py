@@ -178,3 +178,45 @@ def run_project(config: ProjectConfig, progress=None) -> ProjectResult:
         return ProjectResult(config, {"count_in": n_in, "count": n_out, "finite": n_fin, **stats}, cols)
 
     return execute(config, compute)
+
+
+# --------------------------------------------------------------------------- many logs (issue 20, item 3)
+#: A batch's per-log output name (in OUT/<log stem>/) without its extension, and its report.
+BATCH_STEM = "points"
+BATCH_REPORT = "batch_project.json"
+
+
+def batch_outputs(out_dir: Path, logs: list[Path], extension: str = ".parquet") -> list[Path]:
+    """``out_dir/<log stem>/points<extension>`` for each log (`toolkit.stages.batch.batch_names`:
+    where stems repeat, as for a batch sync's ``*/points.parquet``, the logs' folder names)."""
+    from toolkit.stages import batch
+
+    if extension.lower() not in OUTPUT_EXTENSIONS:
+        raise InputError(f"unknown output format {extension!r} (use one of {' '.join(OUTPUT_EXTENSIONS)})")
+    return batch.batch_outputs(out_dir, logs, BATCH_STEM + extension.lower(), "log")
+
+
+def _projected(config: ProjectConfig) -> dict:
+    res = run_project(config)
+    s = res.statistics
+    return {"points": s["count"], "points_in": s["count_in"], "finite": s["finite"], "warnings": list(res.warnings)}
+
+
+def project_task(config: ProjectConfig) -> dict:
+    """One log of a batch (`toolkit.stages.batch.batch_task`): `run_project` into its output; a
+    failure is the log's one-line reason, and the other logs finish."""
+    from toolkit.stages.batch import batch_task
+
+    return batch_task(config, "log", config.log, _projected, blank={"points": None, "points_in": None, "finite": None})
+
+
+def run_project_batch(configs: list[ProjectConfig], report: Path, *, scheduler: str | None = None,
+                      workers: int | None = None):
+    """Every config's log as one task (this machine's cores, or the Dask cluster at `scheduler` /
+    ``$DASK_SCHEDULER_ADDRESS``) and the combined report `report` (JSON: per log status, points,
+    reason, timing)."""
+    from toolkit.stages.batch import run_batch
+
+    return run_batch(project_task, configs, report, totals=("points", "points_in"), what="logs",
+                     scheduler=scheduler, workers=workers)
+

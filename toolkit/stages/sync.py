@@ -15,7 +15,6 @@ a capture that fails is recorded with its one-line reason and the others finish.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import ClassVar, Literal
@@ -167,130 +166,45 @@ def run_sync(config: SyncStageConfig, progress=None) -> SyncStageResult:
 #: points.stage.json) and the combined report ``OUT/batch_health.json``.
 BATCH_POINTS = "points.parquet"
 BATCH_REPORT = "batch_health.json"
-_GLOB_CHARS = frozenset("*?[")
-
-
-def is_batch(captures: Sequence[str], list_file: str | None = None) -> bool:
-    """Whether the command line names a batch: several captures, a glob pattern or a list file
-    (a single plain path keeps the single-capture behaviour, output a .parquet file)."""
-    return list_file is not None or len(captures) > 1 or any(_GLOB_CHARS & set(str(c)) for c in captures)
-
-
 def expand_captures(captures: Sequence[str], list_file: str | None = None) -> list[tuple[Path, Path | None]]:
-    """(capture, encoder or None) for every capture named: plain paths as given, glob patterns
-    expanded (sorted; one matching nothing is an error), and the lines of `list_file`: one
-    capture per line, optionally a tab and its encoder log; blank lines and ``#`` comments
-    skipped, relative paths relative to the list file."""
-    import glob
+    """(capture, encoder or None) for every capture named (`toolkit.stages.batch.expand_inputs`:
+    globs expanded, a list file's lines are CAPTURE or CAPTURE<TAB>ENCODER)."""
+    from toolkit.stages.batch import expand_inputs
 
-    from toolkit.errors import InputError
-
-    out: list[tuple[Path, Path | None]] = []
-    for c in captures:
-        if _GLOB_CHARS & set(str(c)) and not Path(c).exists():
-            hits = sorted(glob.glob(str(c), recursive=True))
-            if not hits:
-                raise InputError(f"{c}: the pattern matches no capture")
-            out += [(Path(h), None) for h in hits]
-        else:
-            out.append((Path(c), None))
-    if list_file is not None:
-        lf = Path(list_file)
-        try:
-            text = lf.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise InputError(f"{lf}: cannot read the capture list ({exc})") from None
-        for i, line in enumerate(text.splitlines(), 1):
-            if not line.strip() or line.lstrip().startswith("#"):
-                continue
-            fields = [f.strip() for f in line.split("\t")]
-            if len(fields) > 2 or not fields[0]:
-                raise InputError(f"{lf}:{i}: expected 'CAPTURE' or 'CAPTURE<TAB>ENCODER', got {line!r}")
-            cap, enc = (lf.parent / fields[0]), (lf.parent / fields[1] if len(fields) == 2 and fields[1] else None)
-            out.append((cap, enc))
-    if not out:
-        raise InputError("no capture given")
-    return out
+    return expand_inputs(captures, list_file, "capture", "ENCODER")
 
 
 def batch_outputs(out_dir: Path, captures: Sequence[Path]) -> list[Path]:
-    """``out_dir/<capture stem>/points.parquet`` for each capture; two captures with the same
-    stem would write over each other, so that is an error naming them."""
-    from toolkit.errors import InputError
+    """``out_dir/<capture stem>/points.parquet`` for each capture (`toolkit.stages.batch.batch_names`:
+    where stems repeat, the captures' folder names)."""
+    from toolkit.stages import batch
 
-    seen: dict[str, Path] = {}
-    for c in captures:
-        if c.stem in seen:
-            raise InputError(f"{seen[c.stem]} and {c} share the name {c.stem!r}: batch outputs are "
-                             f"{out_dir}/<capture stem>/{BATCH_POINTS}; rename one or run them separately")
-        seen[c.stem] = c
-    return [Path(out_dir) / c.stem / BATCH_POINTS for c in captures]
+    return batch.batch_outputs(out_dir, captures, BATCH_POINTS, "capture")
 
 
-def _one_line(exc: BaseException) -> str:
-    from toolkit.errors import InputError
-
-    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-    return text if isinstance(exc, InputError) and text else f"{type(exc).__name__}: {text}".rstrip(": ")
+def _synced(config: SyncStageConfig) -> dict:
+    res = run_sync(config)
+    s = res.statistics
+    return {"points": s["points_written"], "drops": s["drops"], "points_no_angle": s["points_no_angle"],
+            "warnings": list(res.warnings)}
 
 
 def sync_task(config: SyncStageConfig) -> dict:
-    """One capture of a batch (a task on the local pool or a Dask worker): `run_sync` into its
-    output; any failure is caught and returned as the capture's one-line reason, so the other
-    captures finish. Start and end are wall-clock (epoch) seconds, `worker` names the process
-    and thread that ran it."""
-    import socket
-    import threading
-    import time
+    """One capture of a batch (`toolkit.stages.batch.batch_task`): `run_sync` into its output,
+    its points, drops and points without angle recorded; a failure is the capture's one-line
+    reason, and the other captures finish."""
+    from toolkit.stages.batch import batch_task
 
-    t0 = time.time()
-    rec: dict = {"capture": str(config.capture), "output": str(config.output), "status": "ok", "reason": None,
-                 "points": None, "drops": None, "points_no_angle": None}
-    try:
-        res = run_sync(config)
-        s = res.statistics
-        rec.update(points=s["points_written"], drops=s["drops"], points_no_angle=s["points_no_angle"],
-                   warnings=list(res.warnings))
-    except Exception as exc:  # reported per capture (see docstring); Ctrl-C is not an Exception
-        rec.update(status="failed", reason=_one_line(exc), output=None)
-        folder = Path(config.output).parent if config.output is not None else None
-        if folder is not None and folder.is_dir() and not any(folder.iterdir()):
-            folder.rmdir()  # the stage left nothing in the capture's folder: no empty output folder
-    rec.update(start=t0, end=time.time(),
-               worker=f"{socket.gethostname()}:{os.getpid()}:{threading.current_thread().name}")
-    rec["seconds"] = round(rec["end"] - rec["start"], 3)
-    return rec
-
-
-class BatchSyncResult:
-    """The per-capture records of a batch (input order) and where the combined report is."""
-
-    def __init__(self, records: list[dict], report: Path, summary: dict) -> None:
-        self.records, self.report, self.summary = records, report, summary
-
-    @property
-    def failed(self) -> list[dict]:
-        return [r for r in self.records if r["status"] != "ok"]
+    return batch_task(config, "capture", config.capture, _synced,
+                      blank={"points": None, "drops": None, "points_no_angle": None})
 
 
 def run_sync_batch(configs: Sequence[SyncStageConfig], report: Path, *, scheduler: str | None = None,
-                   workers: int | None = None) -> BatchSyncResult:
+                   workers: int | None = None):
     """Run every config's capture as one task (``toolkit.parallel.map_tasks``: this machine's
     cores, or the Dask cluster at `scheduler` / ``$DASK_SCHEDULER_ADDRESS``) and write the
     combined health report `report` (JSON): per capture status, points, drops, reason, timing."""
-    import time
+    from toolkit.stages.batch import run_batch
 
-    from toolkit.io.atomic import write_json_atomic
-    from toolkit.parallel import local_workers, map_tasks, scheduler_address
-
-    t0 = time.time()
-    records = map_tasks(sync_task, list(configs), scheduler=scheduler, workers=workers)
-    addr = scheduler_address(scheduler)
-    summary = {"captures": len(records), "ok": sum(r["status"] == "ok" for r in records),
-               "failed": sum(r["status"] != "ok" for r in records),
-               "points": sum(r["points"] or 0 for r in records), "drops": sum(r["drops"] or 0 for r in records),
-               "scheduler": addr or f"local threads ({workers or local_workers()})",
-               "wall_time_s": round(time.time() - t0, 3)}
-    Path(report).parent.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(Path(report), {"summary": summary, "captures": records})
-    return BatchSyncResult(records, Path(report), summary)
+    return run_batch(sync_task, configs, report, totals=("points", "drops"), what="captures",
+                     scheduler=scheduler, workers=workers)
