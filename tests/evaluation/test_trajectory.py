@@ -172,3 +172,21 @@ def test_records_which_input_was_which(tmp_path):
     fig = res.plot_xy()
     legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert legend == ["reference (truth_tum.txt)", "estimate (traj.txt)"]
+
+
+def test_quick_ape_on_a_straight_path_aligns_by_the_first_pose():
+    """ape_rmse_interpolated (the mapping tests' and benchmark's figure) on a straight truth, where
+    Umeyama's SE(3) alignment is undetermined: aligned by the first pose (as evaluate_trajectory
+    falls back), so a rigid offset costs nothing and a drift shows as its RMS."""
+    from toolkit.evaluation.trajectory import ape_rmse_interpolated
+    from toolkit.unwarp import Trajectory as Interp
+
+    t = np.linspace(0.0, 10.0, 101)
+    truth = np.repeat(np.eye(4)[None], len(t), axis=0)
+    truth[:, 0, 3] = 0.5 * t  # a straight leg along x
+    est = truth.copy()
+    est[:, 1, 3] += 1.0  # a rigid offset
+    assert ape_rmse_interpolated(Interp(t, est), Interp(t, truth)) < 1e-9
+    est[:, 2, 3] += 0.01 * t  # plus a vertical drift of 1 cm/s
+    assert ape_rmse_interpolated(Interp(t, est), Interp(t, truth)) == pytest.approx(
+        np.sqrt(np.mean((0.01 * t) ** 2)), rel=1e-6)

@@ -267,14 +267,21 @@ def ape_rmse_interpolated(estimate, truth) -> float:
 
     `estimate` and `truth` are any objects with `.t` (s) and `.interpolate(t) -> (M,4,4)`, such
     as `toolkit.unwarp.Trajectory`; the quick figure used by the mapping tests and benchmark.
+    A truth without spread (a straight path, where Umeyama's alignment is undetermined) is aligned
+    by its first pose instead, with a warning.
     """
     from evo.core import metrics
+    from evo.core.geometry import GeometryException
     from evo.core.trajectory import PoseTrajectory3D
 
     t = estimate.t[(estimate.t >= truth.t[0]) & (estimate.t <= truth.t[-1])]
     ref = PoseTrajectory3D(poses_se3=list(truth.interpolate(t)), timestamps=t)
     est = PoseTrajectory3D(poses_se3=list(estimate.interpolate(t)), timestamps=t)
-    est.align(ref, correct_scale=False)
+    try:
+        est.align(ref, correct_scale=False)
+    except GeometryException:  # a straight path has no spread to align by: by the first pose, as evaluate_trajectory
+        log.warning("APE: the truth has no spread for an SE(3) alignment (a straight path); aligned by the first pose")
+        est.align_origin(ref)
     ape = metrics.APE(metrics.PoseRelation.translation_part)
     ape.process_data((ref, est))
     return float(ape.get_statistic(metrics.StatisticsType.rmse))
