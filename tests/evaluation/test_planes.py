@@ -206,3 +206,38 @@ def test_min_points_from_config():
     for bad in (-1, 2.5, "x", True):
         with pytest.raises(InputError, match="min_system_points"):
             min_points_from_config({"min_system_points": bad}, "f.yaml")
+
+
+def test_streamed_selection_from_files_equals_the_in_memory_table(tmp_path, monkeypatch):
+    """`evaluate planes` streams the clouds chunk by chunk and keeps only the features' points
+    (issue 20): from LAZ files read in 700-point chunks, two system files pooled, the table's
+    numbers equal `evaluate_planes` over the whole arrays in memory."""
+    import yaml
+
+    import toolkit.io.streaming as streaming
+    from toolkit.io.clouds import write_cloud
+    from toolkit.stages.planes import PlanesConfig, run_planes
+
+    ref, sys_, feats, _ = _scene(seed=4)
+    rng = np.random.default_rng(1)
+    ref, sys_ = ref[rng.permutation(len(ref))], sys_[rng.permutation(len(sys_))]  # features spread over chunks
+    write_cloud(tmp_path / "ref.laz", ref)
+    half = len(sys_) // 2
+    write_cloud(tmp_path / "sys_a.laz", sys_[:half])
+    write_cloud(tmp_path / "sys_b.laz", sys_[half:])
+    (tmp_path / "features.yaml").write_text(yaml.safe_dump({"sensor": SENSOR.tolist(), "features": [
+        {"name": "floor", "box": [0.5, 0.5, -0.3, 3.5, 4.5, 0.3]},
+        {"name": "wall", "box": [5.7, 0.5, 0.5, 6.3, 4.5, 2.5]},
+        {"name": "far", "center": [2.5, 30.0, 1.5], "radius": 1.4}]}))
+    monkeypatch.setattr(streaming, "CHUNK_POINTS", 700)
+    got = run_planes(PlanesConfig(reference=tmp_path / "ref.laz", clouds=[tmp_path / "sys_a.laz", tmp_path / "sys_b.laz"],
+                                  features=tmp_path / "features.yaml")).statistics["rows"]
+    from toolkit.io.clouds import read_cloud
+
+    # the in-memory path over the same (LAZ-quantised) points
+    R = read_cloud(tmp_path / "ref.laz").xyz
+    S = np.vstack([read_cloud(tmp_path / "sys_a.laz").xyz, read_cloud(tmp_path / "sys_b.laz").xyz])
+    want = evaluate_planes(R, S, feats, sensor=SENSOR).summary()["rows"]
+    assert len(got) == len(want) == 4  # three features and the cumulative row
+    for g, w in zip(got, want, strict=True):
+        assert g == w

@@ -253,12 +253,45 @@ def evaluate_planes(
     """
     reference = np.asarray(reference, dtype=float)
     cloud = np.asarray(cloud, dtype=float)
-    g_sensor = None if sensor is None else np.asarray(sensor, dtype=float).reshape(3)
     centroid = cloud.mean(axis=0) if cloud.size else np.zeros(3)
+    return fit_features([reference[f.contains(reference)] for f in features], [cloud[f.contains(cloud)] for f in features],
+                        features, centroid, sensor, spacing_m, min_system_points)
+
+
+def select_feature_points(sources: Sequence, features: Sequence[PlanarFeature],
+                          chunk_points: int | None = None) -> tuple[list[np.ndarray], np.ndarray, list[int]]:
+    """Each feature's points of the clouds `sources` (files or (N,3) arrays, in order), the
+    clouds' centroid and their point counts (one per source), streamed chunk by chunk (`toolkit.io.streaming.iter_xyz`): only the
+    features' points are held, so a cloud larger than memory can be evaluated, and the points
+    come out in file order, as the in-memory selection gives them (issue 20)."""
+    from toolkit.io.streaming import CHUNK_POINTS, iter_xyz
+
+    picked: list[list[np.ndarray]] = [[] for _ in features]
+    total, counts = np.zeros(3), []
+    for src in sources:
+        chunks = [np.asarray(src, dtype=float)] if isinstance(src, np.ndarray) else \
+            iter_xyz(src, chunk_points or CHUNK_POINTS)
+        counts.append(0)
+        for P in chunks:
+            P = P[np.isfinite(P).all(axis=1)] if isinstance(src, np.ndarray) else P
+            total += P.sum(axis=0)
+            counts[-1] += len(P)
+            for k, feat in enumerate(features):
+                picked[k].append(P[feat.contains(P)])
+    sel = [np.concatenate(parts) if parts else np.empty((0, 3)) for parts in picked]
+    n = sum(counts)
+    return sel, (total / n if n else np.zeros(3)), counts
+
+
+def fit_features(ref_points: Sequence[np.ndarray], sys_points: Sequence[np.ndarray], features: Sequence[PlanarFeature],
+                 centroid: np.ndarray, sensor: np.ndarray | None = None, spacing_m: float | None = None,
+                 min_system_points: int = MIN_SYSTEM_POINTS) -> PlanesResult:
+    """Table 1 from each feature's selected reference and system points (see
+    :func:`evaluate_planes`); `centroid` of the system cloud orients a plane whose feature has
+    no sensor position."""
+    g_sensor = None if sensor is None else np.asarray(sensor, dtype=float).reshape(3)
     fits: list[FeatureFit] = []
-    for feat in features:
-        ref = reference[feat.contains(reference)]
-        sys_ = cloud[feat.contains(cloud)]
+    for feat, ref, sys_ in zip(features, ref_points, sys_points, strict=True):
         if ref.shape[0] < MIN_POINTS:
             raise InputError(f"feature {feat.name!r}: only {ref.shape[0]} reference points inside its region")
         if sys_.shape[0] == 0:

@@ -140,34 +140,44 @@ def run_planes(config: PlanesConfig) -> PlanesStageResult:
     from toolkit.evaluation.planes import (
         MIN_SYSTEM_POINTS,
         detect_planar_features,
-        evaluate_planes,
         features_from_config,
+        fit_features,
         min_points_from_config,
+        select_feature_points,
     )
     from toolkit.io.config_yaml import load_yaml
     from toolkit.stages._runner import execute
     from toolkit.stages.c2c import read_points
 
     def compute(out: Path | None) -> PlanesStageResult:
-        ref = read_points(config.reference, "reference").xyz
-        cloud = np.concatenate([read_points(c, "system").xyz for c in config.clouds])
         sensor = None if config.sensor is None else np.asarray(config.sensor, dtype=float)
         min_sys = MIN_SYSTEM_POINTS
+        ref = None
         if config.features is not None:
             data = load_yaml(config.features, "planar features")
             feats, yaml_sensor = features_from_config(data, str(config.features))
             min_sys = min_points_from_config(data, str(config.features))
             if sensor is None:
                 sensor = yaml_sensor
-        else:
+        else:  # detection needs the whole reference
+            ref = read_points(config.reference, "reference").xyz
             feats = detect_planar_features(ref, distance_threshold=config.auto_threshold_m,
                                            min_points=config.auto_min_points, max_planes=config.auto_max_planes)
             if not feats:
                 raise InputError(f"{config.reference}: no planar feature with {config.auto_min_points} points found")
         if sensor is None and config.stations_from is not None:
             feats = assign_nearest_station(feats, station_positions(config.stations_from, config.stations))
-        res = evaluate_planes(ref, cloud, feats, sensor=sensor, spacing_m=config.spacing_m,
-                              min_system_points=min_sys)
+        # The features' points only, streamed: clouds larger than memory are fine (issue 20); the
+        # same points in the same order as reading the clouds whole.
+        ref_sel, _, n_ref = select_feature_points([config.reference if ref is None else ref], feats)
+        if n_ref[0] == 0:
+            raise InputError(f"{config.reference}: reference cloud has no points")
+        sys_sel, centroid, n_sys = select_feature_points(list(config.clouds), feats)
+        for path, n in zip(config.clouds, n_sys, strict=True):
+            if n == 0:
+                raise InputError(f"{path}: system cloud has no points")
+        res = fit_features(ref_sel, sys_sel, feats, centroid, sensor=sensor, spacing_m=config.spacing_m,
+                           min_system_points=min_sys)
         return PlanesStageResult(config, res.summary(), res)
 
     return execute(config, compute)
