@@ -160,13 +160,48 @@ def rss_run(cfg: Path, out: Path, sample_s: float = 0.2) -> dict:
             "phases": phases, "stats": stats}
 
 
+#: Map points graded against the scene per run of the RSS section (a random subset of the map).
+GRADE_POINTS = 3_000_000
+
+
+def _grade_streamed(data: Path, out: Path) -> dict:
+    """APE of a run's trajectory (SE(3)-aligned) and the distance of up to GRADE_POINTS random
+    map points to the scene's true surfaces: that memory stays flat does not cost accuracy."""
+    import open3d as o3d
+
+    from toolkit.io.clouds import read_cloud
+    from toolkit.sim.scenes import build_scene
+
+    truth = _load_traj(data / "truth_tum.txt")
+    ape = ape_rmse_interpolated(_load_traj(out / "trajectory_tum.txt"), truth)
+    xyz = read_cloud(out / "map.ply").xyz
+    pick = np.random.default_rng(0).choice(len(xyz), min(len(xyz), GRADE_POINTS), replace=False)
+    scene = build_scene("npp", seed=0)
+    d = scene.raycaster.compute_distance(o3d.core.Tensor(xyz[pick].astype(np.float32))).numpy()
+    return {"ape_m": ape, "alignment": truth_alignment(truth), "map_median_m": float(np.median(d)),
+            "map_p90_m": float(np.percentile(d, 90)), "graded_points": int(len(pick))}
+
+
+def truth_alignment(truth) -> str:
+    """``se3``, or ``origin`` when the truth's positions have no spread for Umeyama's alignment
+    (a straight leg: `ape_rmse_interpolated` then aligns by the first pose), by evo's own test."""
+    from evo.core.geometry import GeometryException, umeyama_alignment
+
+    P = truth.interpolate(truth.t)[:, :3, 3].T
+    try:
+        umeyama_alignment(P, P)
+    except GeometryException:
+        return "origin"
+    return "se3"
+
+
 def rss_benchmark(lengths: list[float], folder: Path, keep: bool, reuse: bool = False) -> str:
     """The RSS section: one `rss_run` per run length (data simulated when absent). Each run's
     figures go to ``rss_<S>.json`` in `folder`; with `reuse` a run found there is not made again
     (the runs of one section can then be made at different times, each with its own load)."""
     import shutil
 
-    rows, profiles, peaks = [], [], []
+    rows, profiles, peaks, graded = [], [], [], []
     for seconds in lengths:
         data = folder / f"sim_{seconds:g}"
         saved = folder / f"rss_{seconds:g}.json"
@@ -179,6 +214,7 @@ def rss_benchmark(lengths: list[float], folder: Path, keep: bool, reuse: bool = 
             shutil.rmtree(out, ignore_errors=True)
             r = rss_run(data / "map.yaml", out)
             r["simulation_s"], r["measured_utc"] = gen, time.strftime("%H:%M UTC", time.gmtime())
+            r["grade"] = _grade_streamed(data, out)
             saved.write_text(json.dumps(r))
             shutil.rmtree(out, ignore_errors=True)
             if made and not keep:
@@ -186,10 +222,16 @@ def rss_benchmark(lengths: list[float], folder: Path, keep: bool, reuse: bool = 
         gen = r["simulation_s"]
         st = r["stats"]
         peaks.append((float(st["duration_s"]), r["peak_mib"]))
+        g = r.get("grade") or {}
+        if g and g.get("alignment") != "origin":  # the issue's targets are on the NPP loop, not one leg of it
+            graded.append((float(st["duration_s"]), g, st["duration_s"] / r["wall_s"]))
+        origin = g.get("alignment") == "origin"
+        acc = (f"{100 * g['ape_m']:.2f} cm{' (†)' if origin else ''} | {100 * g['map_median_m']:.2f} cm"
+               if g else "— | —")
         rows.append(f"| {st['duration_s']:.0f} s | {st['points_used'] / 1e6:.1f} M | {st['nodes']} | "
                     f"{st['map_points'] / 1e6:.2f} M | **{r['peak_mib']:.0f} MiB** | {r['sampled_mib']:.0f} MiB | "
-                    f"{r['wall_s']:.0f} s | {r['cpu_s']:.0f} s | {r['load_before']} → {r['load_after']} | "
-                    f"{gen:.0f} s | {r['measured_utc']} |")
+                    f"{r['wall_s']:.0f} s | {st['duration_s'] / r['wall_s']:.1f}× | {r['cpu_s']:.0f} s | {acc} | "
+                    f"{r['load_before']} → {r['load_after']} | {gen:.0f} s | {r['measured_utc']} |")
         profiles.append(f"- {st['duration_s']:.0f} s: " + ", ".join(f"{name} {mib:.0f} MiB at {t:.0f} s"
                                                                      for name, t, mib in r["phases"]))
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
@@ -202,6 +244,11 @@ def rss_benchmark(lengths: list[float], folder: Path, keep: bool, reuse: bool = 
         est = m1 + slope * (3600 - d1)
         target = (f"| 16 | peak RSS of `map` for a 1 h run ≤ 3 GiB | {est / 1024:.2f} GiB extrapolated linearly from "
                   f"{d0:.0f}–{d1:.0f} s; the 1 h run was not made | measured |")
+    for d, g, rt in graded:  # issue 16: the NPP loop's accuracy and speed held with the streamed map
+        target += (f"\n| 16 | {d:.0f} s run: APE ≤ 5 cm | {100 * g['ape_m']:.2f} cm | {status(g['ape_m'] <= 0.05)} |"
+                   f"\n| 16 | {d:.0f} s run: map-to-truth median ≤ 2 cm | {100 * g['map_median_m']:.2f} cm | "
+                   f"{status(g['map_median_m'] <= 0.02)} |"
+                   f"\n| 16 | {d:.0f} s run: ≥ 5× real time | {rt:.1f}× | {status(rt >= 5.0)} |")
     return f"""{RSS_SECTION} (issue 16, item 4), measured {stamp}
 
 `python benchmarks/bench_mapping.py --rss {",".join(f"{s:g}" for s in lengths)}`: `mirrorlidar map map.yaml -o OUT`
@@ -209,10 +256,15 @@ in its own process on `simulate mapping --seconds S` (EKF trajectory source, the
 mapping` writes: decimate 2, 1.5 m submaps, map voxel 0.05 m; runs beyond the scene's 602 s loop
 drive it again). Peak RSS is the kernel's high-water mark of the process (ru_maxrss, what
 `/usr/bin/time -v` prints), checked by psutil sampling every 0.2 s. Machine: {machine()}; load
-average 1/5/15 min before → after each run (2 cores, shared: wall times are inflated, RSS is not).
+average 1/5/15 min before → after each run (above 2, other jobs shared the 2 cores: wall times are
+inflated, RSS is not). Accuracy of the same runs: APE of `trajectory_tum.txt` against the
+simulator's truth (SE(3) alignment), and the median distance of {GRADE_POINTS:,} random map points
+(all when fewer) to the scene's true surfaces; "real time" is the run's length over the wall time.
+(†): the run is one straight leg of the loop, where an SE(3) alignment is undetermined; its APE is
+after aligning the first poses only, so a heading error at the start grows into it (not a target).
 
-| run | returns used | nodes | map points | peak RSS | sampled peak | wall | CPU | load | simulation | at |
-|---|---|---|---|---|---|---|---|---|---|---|
+| run | returns used | nodes | map points | peak RSS | sampled peak | wall | real time | CPU | APE (SE(3)) | map → truth median | load | simulation | at |
+|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
 
 Growth of the peak with the run: {slope:.3f} MiB per second of run between {d0:.0f} s and {d1:.0f} s (before
