@@ -60,3 +60,25 @@ def test_errors_name_the_line(tmp_path, body, msg):
         read_tum(p)
     with pytest.raises(InputError, match="not found"):
         read_tum(tmp_path / "missing.txt")
+
+
+def test_write_tum_in_blocks_equals_one_block(tmp_path, monkeypatch):
+    """Written block by block (a long trajectory's text is never held whole): the same bytes as
+    formatting all rows at once, for a length that is not a multiple of the block; empty: empty."""
+    import io as _io
+
+    import toolkit.io.trajectory as tio
+
+    rng = np.random.default_rng(2)
+    n = 2 * 7 + 3
+    poses = np.repeat(np.eye(4)[None], n, axis=0)
+    poses[:, :3, 3] = rng.normal(size=(n, 3)) * 50
+    poses[:, :3, :3] = Rotation.random(n, random_state=3).as_matrix()
+    traj = Trajectory(1.7e9 + np.sort(rng.uniform(0, 100, n)), poses)
+    monkeypatch.setattr(tio, "TUM_BLOCK_ROWS", 7)
+    tio.write_tum(tmp_path / "t.txt", traj)
+    whole = _io.StringIO()
+    np.savetxt(whole, traj.to_tum_array(), fmt=["%.9f"] + ["%.17g"] * 7)
+    assert (tmp_path / "t.txt").read_text() == whole.getvalue()
+    tio.write_tum(tmp_path / "e.txt", Trajectory(np.zeros(0), np.zeros((0, 4, 4))))
+    assert (tmp_path / "e.txt").read_text() == ""

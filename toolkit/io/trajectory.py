@@ -16,7 +16,7 @@ import numpy as np
 
 from toolkit.errors import InputError
 from toolkit.geometry.trajectory import Trajectory
-from toolkit.io.atomic import write_text_atomic
+from toolkit.io.atomic import atomic_path
 
 log = logging.getLogger(__name__)
 
@@ -69,12 +69,18 @@ def read_tum(path: str | os.PathLike) -> Trajectory:
     return Trajectory.from_tum_array(a)
 
 
+#: Rows formatted at a time by `write_tum`: the text of a long trajectory is never held whole
+#: (a 1 h EKF trajectory at 100 Hz, 360 k rows, took 111 MiB more RSS as one string).
+TUM_BLOCK_ROWS = 20_000
+
+
 def write_tum(path: str | os.PathLike, traj: Trajectory) -> Path:
-    """Write ``t x y z qx qy qz qw`` rows atomically (9 decimals for time, full precision poses)."""
-    a = traj.to_tum_array()
-    buf = io.StringIO()
-    np.savetxt(buf, a, fmt=["%.9f"] + ["%.17g"] * 7)
-    write_text_atomic(path, buf.getvalue())
+    """Write ``t x y z qx qy qz qw`` rows atomically (9 decimals for time, full precision poses),
+    block by block."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        for s in range(0, len(traj), TUM_BLOCK_ROWS):
+            block = Trajectory(traj.t[s:s + TUM_BLOCK_ROWS], traj.poses[s:s + TUM_BLOCK_ROWS])
+            np.savetxt(f, block.to_tum_array(), fmt=["%.9f"] + ["%.17g"] * 7)
     return Path(path)
 
 
