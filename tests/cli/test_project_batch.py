@@ -47,7 +47,7 @@ def test_batch_projects_every_log_like_a_single_run(logs, tmp_path):
     out = tmp_path / "out"
     r = run("project", f"{d}/*.csv", "--calibration", calib, "-o", out)
     assert r.exit_code == 1, r.output  # the broken log failed, the others finished
-    assert "broken.csv  FAILED:" in r.output and "Traceback" not in r.output
+    assert "broken  FAILED:" in r.output and "Traceback" not in r.output
     report = json.loads((out / BATCH_REPORT).read_text(encoding="utf-8"))
     assert report["summary"]["logs"] == 5 and report["summary"]["ok"] == 4 and report["summary"]["failed"] == 1
     recs = {Path(x["log"]).stem: x for x in report["logs"]}
@@ -84,6 +84,7 @@ def test_outputs_of_a_batch_sync_are_named_by_their_folders(logs, tmp_path):
         (tmp_path / "synced" / name / "points.csv").write_bytes((d / "st0.csv").read_bytes())
     r = run("project", f"{tmp_path}/synced/*/points.csv", "--calibration", calib, "-o", tmp_path / "out")
     assert r.exit_code == 0, r.output
+    assert "  a  " in r.output and "  b  " in r.output  # the table names them by folder too
     assert (tmp_path / "out" / "a" / "points.parquet").is_file() and (tmp_path / "out" / "b" / "points.parquet").is_file()
     (tmp_path / "x" / "a").mkdir(parents=True)
     (tmp_path / "x" / "a" / "points.csv").write_bytes((d / "st0.csv").read_bytes())
