@@ -332,10 +332,20 @@ def node_corrections(result: MappingResult) -> Trajectory:
     return Trajectory(result.node_t, corr)
 
 
+#: samples per block of `corrected_trajectory`: its temporaries (SLERP weights, rotations, 4×4
+#: corrections) are a few hundred bytes per sample, so a 1 h run at 100 Hz done at once added a
+#: transient of hundreds of MiB at the end of `map`; blocks keep it at a few MiB
+CORRECTION_BLOCK = 20_000
+
+
 def corrected_trajectory(trajectory: Trajectory, result: MappingResult) -> Trajectory:
     """The input trajectory moved by the node corrections, SLERP-interpolated in time."""
-    c = node_corrections(result).interpolate(trajectory.t)
-    return Trajectory(trajectory.t, np.einsum("nij,njk->nik", c, trajectory.poses))
+    corr = node_corrections(result)
+    out = np.empty_like(trajectory.poses)
+    for a in range(0, len(trajectory.t), CORRECTION_BLOCK):
+        b = a + CORRECTION_BLOCK
+        np.matmul(corr.interpolate(trajectory.t[a:b]), trajectory.poses[a:b], out=out[a:b])
+    return Trajectory(trajectory.t, out)
 
 
 @dataclasses.dataclass(frozen=True)
