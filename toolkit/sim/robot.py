@@ -18,7 +18,6 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
 from toolkit.geometry.trajectory import Trajectory
@@ -189,6 +188,8 @@ def wheel_odometry(truth: DriveTruth, noise: RobotNoise = RobotNoise(), seed: in
 def _gauss_markov(rng: np.random.Generator, sigma: np.ndarray, dt: float, tau: float) -> np.ndarray:
     """First-order Gauss-Markov noise with time-varying stationary std `sigma` (vectorised
     with scipy.signal.lfilter for a constant coefficient)."""
+    from scipy.signal import lfilter  # 0.9 s to import (scipy.stats): only when noise is drawn
+
     phi = math.exp(-dt / tau)
     white = rng.normal(0.0, 1.0, len(sigma)) * math.sqrt(1 - phi * phi)
     white[0] = rng.normal()
