@@ -28,6 +28,17 @@ class GicpOptions:
     max_correction_deg: float = 10.0
     info_distance_m: float = 0.3
     info_points: int = 1500
+    fitness_distance_m: float = 0.25  # the acceptance fitness's inlier distance, whatever the schedule's last one
+    estimator: str = "generalized"  # or "point_to_plane" (the target's normals within normal_radius_m)
+    normal_radius_m: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"mapping.gicp.estimator: one of {', '.join(ESTIMATORS)}, got {self.estimator!r}")
+
+
+#: `GicpOptions.estimator` values: Open3D's plane-to-plane GICP, or point-to-plane ICP
+ESTIMATORS = ("generalized", "point_to_plane")
 
 
 def match_gicp(target, source, initial: np.ndarray, options: GicpOptions = GicpOptions(),
@@ -36,18 +47,26 @@ def match_gicp(target, source, initial: np.ndarray, options: GicpOptions = GicpO
     import open3d as o3d
 
     reg = o3d.pipelines.registration
+    if options.estimator == "point_to_plane":
+        target = o3d.geometry.PointCloud(target)  # a copy: the submap's cached cloud stays as it is
+        target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=options.normal_radius_m, max_nn=30))
+        estimation = reg.TransformationEstimationPointToPlane()
+        run = reg.registration_icp
+    else:
+        estimation = reg.TransformationEstimationForGeneralizedICP()
+        run = reg.registration_generalized_icp
     T = np.asarray(initial, dtype=np.float64)
     res = None
     for dist in options.max_distance_m:
-        res = reg.registration_generalized_icp(
-            source, target, float(dist), T, reg.TransformationEstimationForGeneralizedICP(),
-            reg.ICPConvergenceCriteria(max_iteration=options.max_iterations))
+        res = run(source, target, float(dist), T, estimation,
+                  reg.ICPConvergenceCriteria(max_iteration=options.max_iterations))
         T = np.asarray(res.transformation)
     corr = np.linalg.inv(initial) @ T
     bounded = (np.linalg.norm(corr[:3, 3]) <= options.max_correction_m
                and _angle_deg(corr) <= options.max_correction_deg)
     converged = bool(bounded and np.all(np.isfinite(T)))
-    fitness = float(res.fitness) if res is not None else 0.0
+    finite = bool(np.all(np.isfinite(T)))
+    fitness = float(reg.evaluate_registration(source, target, options.fitness_distance_m, T).fitness) if finite else 0.0
     accepted = converged and fitness >= options.min_fitness
     reason = "ok" if accepted else ("correction too large" if not converged
                                     else f"fitness {fitness:.3f} < {options.min_fitness}")

@@ -1,0 +1,69 @@
+"""The GICP candidate matcher (`toolkit.mapping.gicp`): both estimators recover a known motion
+between two noisy scans of a box-shaped room, and the acceptance fitness does not depend on the
+schedule's last correspondence distance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from toolkit.mapping.gicp import GicpOptions, match_gicp
+from toolkit.mapping.ndt import _angle_deg
+
+
+def _room(rng: np.random.Generator, n: int = 6000) -> np.ndarray:
+    """Points on the floor, three walls and a pillar (planes in every direction)."""
+    u = rng.uniform(0, 1, (n, 2))
+    floor = np.c_[12 * u[:, 0] - 6, 10 * u[:, 1] - 5, np.zeros(n)]
+    wall_x = np.c_[np.full(n, 6.0), 10 * u[:, 0] - 5, 3 * u[:, 1]]
+    wall_y = np.c_[12 * u[:, 0] - 6, np.full(n, 5.0), 3 * u[:, 1]]
+    wall_y2 = np.c_[12 * u[:, 0] - 6, np.full(n, -5.0), 3 * u[:, 1]]
+    pillar = np.c_[np.full(n // 4, 1.0), 0.5 * u[: n // 4, 0], 3 * u[: n // 4, 1]]
+    return np.concatenate([floor, wall_x, wall_y, wall_y2, pillar])
+
+
+def _cloud(p: np.ndarray):
+    import open3d as o3d
+
+    return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)).voxel_down_sample(0.1)
+
+
+@pytest.fixture(scope="module")
+def pair():
+    rng = np.random.default_rng(3)
+    truth = np.eye(4)
+    truth[:3, :3] = Rotation.from_euler("xyz", [0.5, -0.3, 4.0], degrees=True).as_matrix()
+    truth[:3, 3] = [0.4, -0.25, 0.05]
+    scene = _room(rng)
+    target = scene + rng.normal(0, 0.005, scene.shape)
+    # the source scan sees the same room from the moved pose: target = truth · source
+    src = (scene - truth[:3, 3]) @ truth[:3, :3] + rng.normal(0, 0.005, scene.shape)
+    return _cloud(target), _cloud(src), truth
+
+
+@pytest.mark.parametrize("estimator", ["generalized", "point_to_plane"])
+def test_both_estimators_recover_the_motion(pair, estimator):
+    target, source, truth = pair
+    m = match_gicp(target, source, np.eye(4), GicpOptions(estimator=estimator, downsample_m=0.1))
+    err = np.linalg.inv(truth) @ m.transformation
+    assert m.accepted, m.reason
+    assert np.linalg.norm(err[:3, 3]) < 0.005 and _angle_deg(err) < 0.05
+    assert m.fitness > 0.9
+
+
+def test_fitness_is_measured_at_its_own_distance(pair):
+    """A schedule ending at 0.05 m (finer than the 0.1 m voxels) left Open3D's own fitness low
+    enough to reject every match; the acceptance fitness is the share within `fitness_distance_m`."""
+    import open3d as o3d
+
+    target, source, _ = pair
+    opts = GicpOptions(downsample_m=0.1, max_distance_m=(1.5, 0.6, 0.25, 0.05))
+    m = match_gicp(target, source, np.eye(4), opts)
+    ev = o3d.pipelines.registration.evaluate_registration(source, target, opts.fitness_distance_m, m.transformation)
+    assert m.fitness == pytest.approx(ev.fitness) and m.accepted
+
+
+def test_unknown_estimator_is_an_error():
+    with pytest.raises(ValueError, match="estimator"):
+        GicpOptions(estimator="point_to_point")
