@@ -46,3 +46,14 @@ def band_scan(scene, truth: Trajectory, extrinsic: np.ndarray, t: np.ndarray, se
 def surface_distance(scene, xyz: np.ndarray) -> np.ndarray:
     """Unsigned distance of points to the scene's truth mesh."""
     return scene.raycaster.compute_distance(o3d.core.Tensor(xyz.astype(np.float32))).numpy()
+
+
+def room_points(rng: np.random.Generator, n: int = 6000) -> np.ndarray:
+    """Points on the floor, three walls and a pillar (planes in every direction)."""
+    u = rng.uniform(0, 1, (n, 2))
+    floor = np.c_[12 * u[:, 0] - 6, 10 * u[:, 1] - 5, np.zeros(n)]
+    wall_x = np.c_[np.full(n, 6.0), 10 * u[:, 0] - 5, 3 * u[:, 1]]
+    wall_y = np.c_[12 * u[:, 0] - 6, np.full(n, 5.0), 3 * u[:, 1]]
+    wall_y2 = np.c_[12 * u[:, 0] - 6, np.full(n, -5.0), 3 * u[:, 1]]
+    pillar = np.c_[np.full(n // 4, 1.0), 0.5 * u[: n // 4, 0], 3 * u[: n // 4, 1]]
+    return np.concatenate([floor, wall_x, wall_y, wall_y2, pillar])

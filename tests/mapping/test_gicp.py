@@ -8,19 +8,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from tests.helpers.mapping import room_points
 from toolkit.mapping.gicp import GicpOptions, match_gicp
 from toolkit.mapping.ndt import _angle_deg
-
-
-def _room(rng: np.random.Generator, n: int = 6000) -> np.ndarray:
-    """Points on the floor, three walls and a pillar (planes in every direction)."""
-    u = rng.uniform(0, 1, (n, 2))
-    floor = np.c_[12 * u[:, 0] - 6, 10 * u[:, 1] - 5, np.zeros(n)]
-    wall_x = np.c_[np.full(n, 6.0), 10 * u[:, 0] - 5, 3 * u[:, 1]]
-    wall_y = np.c_[12 * u[:, 0] - 6, np.full(n, 5.0), 3 * u[:, 1]]
-    wall_y2 = np.c_[12 * u[:, 0] - 6, np.full(n, -5.0), 3 * u[:, 1]]
-    pillar = np.c_[np.full(n // 4, 1.0), 0.5 * u[: n // 4, 0], 3 * u[: n // 4, 1]]
-    return np.concatenate([floor, wall_x, wall_y, wall_y2, pillar])
 
 
 def _cloud(p: np.ndarray):
@@ -35,7 +25,7 @@ def pair():
     truth = np.eye(4)
     truth[:3, :3] = Rotation.from_euler("xyz", [0.5, -0.3, 4.0], degrees=True).as_matrix()
     truth[:3, 3] = [0.4, -0.25, 0.05]
-    scene = _room(rng)
+    scene = room_points(rng)
     target = scene + rng.normal(0, 0.005, scene.shape)
     # the source scan sees the same room from the moved pose: target = truth · source
     src = (scene - truth[:3, 3]) @ truth[:3, :3] + rng.normal(0, 0.005, scene.shape)

@@ -147,3 +147,44 @@ def test_planar_thickness_against_closed_form():
     assert b.merged_m == pytest.approx(np.hypot(0.01, 0.02), rel=0.05) and b.single_m == pytest.approx(0.01, rel=0.05)
     edge = planar_thickness([scan(0.0), rng.uniform(0.0, 4.0, (40_000, 3))])  # a volume: no plane in it
     assert edge.cells == 0 and np.isnan(edge.merged_m)
+
+
+def _scans_of_a_room(poses: np.ndarray, seed: int = 5):
+    """Open3D clouds with normals: the room seen from each pose (sensor frame), 5 mm noise."""
+    import open3d as o3d
+
+    from tests.helpers.mapping import room_points
+
+    rng = np.random.default_rng(seed)
+    scene = room_points(rng)
+    out = []
+    for T in poses:
+        p = (scene - T[:3, 3]) @ T[:3, :3] + rng.normal(0, 0.005, scene.shape)
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)).voxel_down_sample(0.1)
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.5, max_nn=30))
+        out.append(pc)
+    return out
+
+
+def test_pairwise_corrections_and_the_measures_floor():
+    """With the true poses the fine ICP applies ~nothing and its loops close; a scan moved by
+    0.2 m / 1° shows that correction on both its pairs."""
+    from scipy.spatial.transform import Rotation
+
+    from toolkit.mapping.scan_map import pairwise_corrections, triplet_residuals
+
+    poses = np.tile(np.eye(4), (3, 1, 1))
+    poses[:, :3, 3] = [[0, 0, 0], [0.5, 0.2, 0], [1.0, -0.1, 0.02]]
+    poses[:, :3, :3] = Rotation.from_euler("z", [[0], [3], [-2]], degrees=True).as_matrix()
+    clouds = _scans_of_a_room(poses)
+    pairs = [(0, 1), (1, 2)]
+    c = pairwise_corrections(clouds, poses, pairs)
+    assert c.shape == (2, 2) and np.all(c[:, 0] < 0.003) and np.all(c[:, 1] < 0.03)
+    r = triplet_residuals(clouds, poses)
+    assert r.shape == (1, 2) and r[0, 0] < 0.003 and r[0, 1] < 0.03
+    moved = poses.copy()
+    moved[1] = poses[1] @ np.r_[np.c_[Rotation.from_euler("z", 1.0, degrees=True).as_matrix(), [0.2, 0, 0]],
+                                [[0, 0, 0, 1]]]
+    c = pairwise_corrections(clouds, moved, pairs)
+    np.testing.assert_allclose(c[:, 1], 1.0, atol=0.05)
+    assert np.all(c[:, 0] > 0.15)

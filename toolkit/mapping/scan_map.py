@@ -91,26 +91,54 @@ def map_scans(frames: Sequence[tuple], priors: np.ndarray | None = None,
     return ScanMappingResult(odo, nodes, res, Trajectory(odo.trajectory.t, poses), subs)
 
 
-def pairwise_corrections(clouds: Sequence, poses: np.ndarray, pairs: Sequence[tuple[int, int]],
-                         max_distance_m: tuple[float, ...] = (1.0, 0.5, 0.2, 0.1)) -> np.ndarray:
-    """Self-consistency of a map (issue 16): for each overlapping pair (i, j), the correction
-    (metres, degrees) a fine coarse-to-fine point-to-plane ICP (Open3D) still applies to the
-    relative pose i←j of `poses`. `clouds` are Open3D clouds with normals, in their scan frames."""
+def pairwise_icp(clouds: Sequence, poses: np.ndarray, pairs: Sequence[tuple[int, int]],
+                 max_distance_m: tuple[float, ...] = (1.0, 0.5, 0.2, 0.1)) -> np.ndarray:
+    """(len(pairs),4,4) relative poses i←j a coarse-to-fine point-to-plane ICP (Open3D) finds from
+    those of `poses`; `clouds`: Open3D clouds with normals, in their scan frames."""
     import open3d as o3d
-    from scipy.spatial.transform import Rotation
 
     reg = o3d.pipelines.registration
-    out = []
-    for i, j in pairs:
-        init = np.linalg.inv(poses[i]) @ poses[j]
-        T = init
+    out = np.empty((len(pairs), 4, 4))
+    for k, (i, j) in enumerate(pairs):
+        T = np.linalg.inv(poses[i]) @ poses[j]
         for d in max_distance_m:
             T = np.asarray(reg.registration_icp(clouds[j], clouds[i], float(d), T,
                                                 reg.TransformationEstimationPointToPlane(),
                                                 reg.ICPConvergenceCriteria(max_iteration=50)).transformation)
-        c = np.linalg.inv(init) @ T
-        out.append((np.linalg.norm(c[:3, 3]), np.degrees(Rotation.from_matrix(c[:3, :3]).magnitude())))
-    return np.asarray(out, dtype=np.float64).reshape(-1, 2)
+        out[k] = T
+    return out
+
+
+def pairwise_corrections(clouds: Sequence, poses: np.ndarray, pairs: Sequence[tuple[int, int]],
+                         max_distance_m: tuple[float, ...] = (1.0, 0.5, 0.2, 0.1)) -> np.ndarray:
+    """Self-consistency of a map (issue 16): for each overlapping pair (i, j), the correction
+    (metres, degrees) a fine coarse-to-fine point-to-plane ICP (`pairwise_icp`) still applies to
+    the relative pose i←j of `poses`."""
+    icp = pairwise_icp(clouds, poses, pairs, max_distance_m)
+    init = np.stack([np.linalg.inv(poses[i]) @ poses[j] for i, j in pairs]).reshape(-1, 4, 4)
+    return _sizes(np.linalg.inv(init) @ icp)
+
+
+def triplet_residuals(clouds: Sequence, poses: np.ndarray,
+                      max_distance_m: tuple[float, ...] = (1.0, 0.5, 0.2, 0.1)) -> np.ndarray:
+    """The floor of `pairwise_corrections` itself: for every triplet (i, i+1, i+2), how far the
+    ICP's i←i+1←i+2 misses its own i←i+2 (metres, degrees). A measure whose loops do not close
+    within x cannot judge a map much below x per pair; no map is needed (`poses` only starts it)."""
+    n = len(poses)
+    one = pairwise_icp(clouds, poses, [(i, i + 1) for i in range(n - 1)], max_distance_m)
+    two = pairwise_icp(clouds, poses, [(i, i + 2) for i in range(n - 2)], max_distance_m)
+    return _sizes(one[:-1] @ one[1:] @ np.linalg.inv(two))
+
+
+def _sizes(T: np.ndarray) -> np.ndarray:
+    """(N,2) translation (m) and rotation angle (degrees) of (N,4,4) transforms."""
+    from scipy.spatial.transform import Rotation
+
+    T = np.asarray(T, dtype=np.float64).reshape(-1, 4, 4)
+    if len(T) == 0:
+        return np.empty((0, 2))
+    return np.c_[np.linalg.norm(T[:, :3, 3], axis=1), np.degrees(Rotation.from_matrix(T[:, :3, :3]).magnitude())
+                 ].reshape(-1, 2)
 
 
 @dataclasses.dataclass(frozen=True)
