@@ -7,6 +7,9 @@
 VENV := .venv
 BIN := $(VENV)/bin
 OUT ?= reports_out
+# pytest caches its assertion-rewritten test modules as bytecode; with PYTHONDONTWRITEBYTECODE set
+# (some images set it) every run rewrites all of them again: 18 s of collection instead of 8 s
+PYTEST := env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest
 
 install:
 	@bash scripts/bootstrap.sh
@@ -15,10 +18,10 @@ lint: install
 	$(BIN)/ruff check toolkit cli reports tests benchmarks
 
 test: install lint
-	$(BIN)/python -m pytest -q -n 2
+	$(PYTEST) -q -n 2
 
 test-fast: install
-	$(BIN)/python -m pytest -q -m "not slow" -n 2
+	$(PYTEST) -q -m "not slow" -n 2
 
 reproduce: install
 	$(BIN)/mirrorlidar reproduce -o $(OUT)

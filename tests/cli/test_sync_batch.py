@@ -16,6 +16,9 @@ from tests.helpers import rigdata
 from toolkit.stages.sync import BATCH_POINTS, BATCH_REPORT, SyncStageConfig, run_sync_batch
 from toolkit.sync.run import sidecar_paths
 
+#: batches of whole captures: the whole module is left out of `make test-fast`
+pytestmark = pytest.mark.slow
+
 GOOD = ("c0", "c1", "c2", "c3")
 
 
@@ -164,7 +167,6 @@ def test_single_capture_rejects_scheduler(tmp_path, captures):
     assert not (tmp_path / "o.parquet").exists()
 
 
-@pytest.mark.slow
 def test_batch_on_a_dask_cluster_equals_local(batch, captures, tmp_path):
     """--scheduler: the same captures on a distributed.LocalCluster give the same outputs."""
     distributed = pytest.importorskip("distributed")

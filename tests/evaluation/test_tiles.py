@@ -15,6 +15,9 @@ from toolkit.io.clouds import write_cloud
 from toolkit.io.dem import DEM, read_dem, write_dem
 from toolkit.io.streaming import DiskGridIndex, MemoryGridIndex, build_disk_index
 
+#: tiled runs against the in-memory path: the whole module is left out of `make test-fast`
+pytestmark = pytest.mark.slow
+
 
 def _terrain(x, y):
     return 0.5 * np.sin(x / 7.0) + 0.3 * np.cos(y / 5.0)
@@ -88,7 +91,6 @@ def test_grid_index_box_queries_equal_a_mask(tmp_path):
     assert build_disk_index(tmp_path / "p.parquet", 7.0, tmp_path / "idx").count == 1000
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("max_distance", [None, 1.0])
 def test_tiled_from_laz_files_through_disk_index(tmp_path, max_distance):
     from toolkit.io.clouds import read_cloud
@@ -114,7 +116,6 @@ def _dem(cell=1.0, shape=(70, 90), crs="EPSG:32633"):
     return dem
 
 
-@pytest.mark.slow
 def test_tiled_dem_differences_identical(tmp_path):
     dem = _dem()
     write_dem(tmp_path / "dem.tif", dem, dtype="float64")

@@ -17,6 +17,9 @@ from toolkit.evaluation.tiles import c2c_distances_tiled
 from toolkit.io.clouds import read_cloud
 from toolkit.io.streaming import CopcGridIndex, DiskGridIndex, MemoryGridIndex, grid_index
 
+#: COPC files written and streamed: the whole module is left out of `make test-fast`
+pytestmark = pytest.mark.slow
+
 copc = pytest.importorskip("copclib", reason="copclib (copc-lib) writes the test's COPC files")
 
 

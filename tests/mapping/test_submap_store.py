@@ -6,10 +6,14 @@ from __future__ import annotations
 import tracemalloc
 
 import numpy as np
+import pytest
 
 from toolkit.mapping.pipeline import redeskew
 from toolkit.mapping.submaps import StoredSubmap, SubmapBuilder
 from toolkit.unwarp import Trajectory
+
+#: memory measured over many submaps: the whole module is left out of `make test-fast`
+pytestmark = pytest.mark.slow
 
 RATE = 40_000  # points per second
 CHUNK_S = 0.5

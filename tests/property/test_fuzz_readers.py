@@ -25,6 +25,9 @@ from toolkit.io.livox import PACKET_LENGTH, decode_livox_packets, encode_livox_p
 from toolkit.io.lvx import iter_lvx, write_lvx
 from toolkit.io.pcap import iter_udp_batches, write_pcap_arrays
 
+#: Hypothesis examples through every reader: the whole module is left out of `make test-fast`
+pytestmark = pytest.mark.slow
+
 # deterministic in CI; MIRRORLIDAR_FUZZ_EXAMPLES=5000 runs a longer, randomised campaign
 _DEEP = int(os.environ.get("MIRRORLIDAR_FUZZ_EXAMPLES", "0"))
 FUZZ = settings(max_examples=_DEEP or 120, deadline=None, derandomize=not _DEEP, database=None,
@@ -119,7 +122,6 @@ def _read_all_pcap(path: Path) -> list[int]:
     return out
 
 
-@pytest.mark.slow
 @FUZZ
 @given(st.integers(1, 30), st.integers(0, 10_000), st.floats(0, 1))
 def test_pcap_truncated_anywhere_keeps_complete_records(n, seed, frac):
@@ -137,7 +139,6 @@ def test_pcap_truncated_anywhere_keeps_complete_records(n, seed, frac):
     assert got == lengths[:complete]
 
 
-@pytest.mark.slow
 @FUZZ
 @given(st.integers(1, 20), st.integers(0, 10_000), edits_st)
 def test_pcap_mutated_bytes(n, seed, edits):
@@ -207,7 +208,6 @@ def test_lvx_mutated(lvx_bytes, edits):
 finite = st.floats(-1e4, 1e4, allow_nan=False, allow_infinity=False)
 
 
-@pytest.mark.slow
 @FUZZ
 @given(st.lists(st.tuples(*[finite] * 6), min_size=1, max_size=50), st.integers(0, 60),
        st.sampled_from(["1,2,3", "a,b,c,d,e,f", "1,2,3,4,5,6,7", "", "1,2,3,4,5,nan", "1;2;3;4;5;6", "x,y"]))  # fmt: skip
@@ -271,7 +271,6 @@ def clouds(draw):
     return xyz, fields
 
 
-@pytest.mark.slow
 @FUZZ
 @given(clouds(), st.sampled_from(["ascii", "binary", "binary_compressed"]))
 def test_pcd_round_trip_any_fields(cloud, kind):
@@ -359,7 +358,6 @@ def named_clouds(draw):
     return xyz, fields
 
 
-@pytest.mark.slow
 @FUZZ
 @given(named_clouds(), st.sampled_from([".ply", ".las", ".laz", ".parquet", ".csv", ".txt", ".pcd"]))
 def test_every_format_round_trips_any_named_fields(cloud, ext):

@@ -23,6 +23,9 @@ from toolkit.io.tables import read_table
 from toolkit.sync import sync_capture
 from toolkit.sync.flags import FLAG_REPEATED_STAMP
 
+#: whole `mirrorlidar sync` runs on damaged captures: the whole module is left out of `make test-fast`
+pytestmark = pytest.mark.slow
+
 LIVOX_PORT, ENCODER_PORT = 56001, 10001
 
 

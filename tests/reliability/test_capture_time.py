@@ -18,6 +18,9 @@ from tests.helpers.grading import grade
 from tests.helpers.synth import make_capture
 from toolkit.io.tables import read_table
 
+#: whole `mirrorlidar sync` runs per clock fault: the whole module is left out of `make test-fast`
+pytestmark = pytest.mark.slow
+
 
 def run(*args):
     return CliRunner().invoke(app, [str(a) for a in args])

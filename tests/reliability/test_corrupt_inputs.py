@@ -24,6 +24,9 @@ from toolkit.errors import InputError
 from toolkit.io.csvlog import write_log
 from toolkit.io.tables import read_table
 
+#: whole CLI commands on damaged inputs: the whole module is left out of `make test-fast`
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -84,7 +87,6 @@ def _counts(o: object, prefix: str = "") -> list[tuple[str, object]]:
 # ----------------------------------------------------------------------------- pcap captures
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize(
     ("name", "content", "needle"),
     [
@@ -138,7 +140,6 @@ def test_sync_truncated_capture_counted_in_health(good_capture, tmp_path):
     assert any(v for k, v in _counts(h) if "truncat" in k), h
 
 
-@pytest.mark.slow
 def test_sync_corrupt_record_length(good_capture, tmp_path):
     data = bytearray(good_capture.read_bytes())
     off, _ = _records(bytes(data))[500]
@@ -174,7 +175,6 @@ def test_sync_wrong_packet_lengths_and_unknown_types_are_counted(good_sync, tmp_
     assert len(read_table(tmp_path / "out.parquet", columns=["t"])["t"]) == h["livox"]["points_written"]
 
 
-@pytest.mark.slow
 def test_sync_all_unknown_data_types_is_an_error(tmp_path):
     lv, _ = rigdata.livox_packets()
     bad = lv.copy()
@@ -225,7 +225,6 @@ def test_sync_failure_keeps_earlier_output(good_capture, tmp_path):
 # ----------------------------------------------------------------------------- LVX
 
 
-@pytest.mark.slow
 def test_lvx_truncated_and_corrupt(tmp_path):
     from toolkit.io.lvx import iter_lvx
 
@@ -271,7 +270,6 @@ def _log(path: Path, n: int = 50) -> Path:
     return path
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize(
     ("junk", "needle"),
     [("1,2,3", "line 7: expected 6 fields, found 3"), ("1,2,three,4,5,6", "line 7: field 3 is not a number"),
@@ -322,7 +320,6 @@ def test_project_bad_calibration(tmp_path, calib, needle):
     assert outputs(tmp_path) == []
 
 
-@pytest.mark.slow
 def test_project_unknown_station_and_bad_pose(tmp_path, calib_json):
     log = _log(tmp_path / "station.csv")
     assert_input_error(run("project", log, "--calibration", calib_json, "--station", "s9", "-o", tmp_path / "out.ply"),
@@ -399,7 +396,6 @@ def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
                           cwd=cwd, env=env, timeout=120)  # fmt: skip
 
 
-@pytest.mark.slow
 def test_exit_codes_and_debug_traceback_in_a_real_process(tmp_path, calib_json):
     log = _log(tmp_path / "station.csv")
     bad = tmp_path / "bad.csv"
@@ -450,7 +446,6 @@ def test_project_output_records_input_hashes(tmp_path, calib_json):
     assert file_sha256(log) in md and file_sha256(calib_json) in md
 
 
-@pytest.mark.slow
 def test_interrupted_sync_leaves_no_partial_output_and_keeps_the_old_one(tmp_path):
     """SIGINT in the middle of a real `mirrorlidar sync` run: exit 130, old output intact, no temporaries."""
     import signal
