@@ -53,8 +53,15 @@ def imm() -> dict | None:
     from tests.mapping.test_imm import IMM_ODOMETRY, imm_clouds, world
     from toolkit.io.poses import read_initial_poses
     from toolkit.io.scans import ScanFolder
+    from toolkit.mapping.gicp import GicpOptions
     from toolkit.mapping.recovery import checked_odometry
-    from toolkit.mapping.scan_map import map_scans, pairwise_corrections, planar_thickness
+    from toolkit.mapping.scan_map import (
+        map_scans,
+        pairwise_corrections,
+        planar_thickness,
+        scan_mapping_options,
+        triplet_residuals,
+    )
 
     if not (IMM / "data_processed").is_dir():
         return None
@@ -71,6 +78,10 @@ def imm() -> dict | None:
     load_map = os.getloadavg()[0]
     after = pairwise_corrections(clouds, res.trajectory.poses, pairs)
     odo_only = pairwise_corrections(clouds, res.odometry.trajectory.poses, pairs)
+    floor = triplet_residuals(clouds, res.trajectory.poses)
+    # the same map with point-to-plane factors: the measure's own estimator (not independent of it)
+    p2p = map_scans(frames, priors=priors, options=scan_mapping_options(gicp=GicpOptions(estimator="point_to_plane")),
+                    odometry=IMM_ODOMETRY)
     t0, c0 = time.perf_counter(), time.process_time()
     free = checked_odometry(frames, IMM_ODOMETRY)
     t_free, c_free = time.perf_counter() - t0, time.process_time() - c0
@@ -84,7 +95,9 @@ def imm() -> dict | None:
             "thin_after": planar_thickness(world(frames, res.trajectory.poses)),
             "thin_free": planar_thickness(world(frames, free.trajectory.poses)),
             "free_methods": {h.index: h.method for h in free.health if h.recovered and h.accepted},
-            "free_failed": free.failed}
+            "free_failed": free.failed, "floor": floor,
+            "p2p": pairwise_corrections(clouds, p2p.trajectory.poses, pairs),
+            "thin_p2p": planar_thickness(world(frames, p2p.trajectory.poses))}
 
 
 def _row(name: str, c: np.ndarray, thin) -> str:
@@ -136,6 +149,14 @@ over {ta.cells} cells of 2 m; one scan's own noise there: {1000 * ta.single_m:.1
 {_row("checked odometry with them as priors (before the graph)", im["odo_only"], None)}
 {_row("mapped with them as priors (odometry + GICP + graph)", im["after"], ta)}
 {_row("checked odometry without any poses", im["free"], im["thin_free"])}
+{_row("mapped as above, point-to-plane factors instead of GICP (the measure's own estimator)", im["p2p"], im["thin_p2p"])}
+
+The measure's own floor: around the {len(im['floor'])} triplets (i, i+1, i+2) of the mapped poses, the same ICP's
+i←i+1←i+2 misses its own i←i+2 by {100 * np.median(im['floor'][:, 0]):.1f} cm / {np.median(im['floor'][:, 1]):.3f}° (median; p90
+{100 * np.percentile(im['floor'][:, 0], 90):.1f} cm / {np.percentile(im['floor'][:, 1], 90):.2f}°). The measure's loops do not close better than that, so
+differences of a few hundredths of a degree in the median correction are within its own error; with
+point-to-plane factors (the measure's estimator) the map agrees more with the measure while its planar surfaces
+(an estimator-free measure) get thicker.
 
 Options: `tests/mapping/test_imm.py`'s `IMM_ODOMETRY` (voxel 0.5 m, range ≤ 80 m, min fitness 0.3, heading ×
 translation grid within 10 m, no FPFH). With priors: {im['summary_priors']}; frames that needed the coarse-to-fine
