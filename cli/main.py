@@ -62,6 +62,19 @@ from toolkit.errors import InputError, PartialInputWarning  # noqa: E402
 COMMAND_MODULES = ("simulate", "sync", "project", "calibrate", "map", "evaluate", "report", "reproduce")
 
 
+def _interrupt_in_chain(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt caused `exc`: Python wraps one raised inside ``__set_name__``
+    (numba builds classes while it compiles) in a RuntimeError, and Ctrl-C there is still Ctrl-C."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
+
+
 class _Main(click.Group):
     """Group that turns user-input errors into one line and exit code 2."""
 
@@ -84,6 +97,9 @@ class _Main(click.Group):
         except Exception as exc:  # internal failure: exit 1, traceback only with --debug
             if ctx.obj and ctx.obj.get("debug"):
                 raise
+            if _interrupt_in_chain(exc):
+                click.echo("Interrupted.", err=True)
+                sys.exit(130)
             click.echo(f"Internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", err=True)
             code = 1
         finally:

@@ -40,3 +40,34 @@ def test_python_s_own_handler_drops_it_there():
     # "Exception ignored ... Traceback" and the program goes on
     p = _run("signal.default_int_handler")
     assert p.stdout.strip() == "went on" and "Exception ignored" in p.stderr
+
+
+def test_an_interrupt_wrapped_by_set_name_exits_130():
+    """CI, 2026-12-17: Ctrl-C while numba built a class during compilation surfaced as
+    "RuntimeError: Error calling __set_name__ ..." (the KeyboardInterrupt is its cause), and the
+    command said "Internal error" with exit 1."""
+    import click
+    from click.testing import CliRunner
+
+    from cli.main import _Main
+
+    class Described:
+        def __set_name__(self, owner, name):
+            raise KeyboardInterrupt
+
+    @click.group(cls=_Main)
+    def group():
+        pass
+
+    @group.command()
+    def build():
+        type("Compiled", (), {"attr": Described()})  # Python wraps the interrupt in a RuntimeError
+
+    @group.command()
+    def broken():
+        raise RuntimeError("not an interrupt")
+
+    res = CliRunner().invoke(group, ["build"])
+    assert res.exit_code == 130 and "Interrupted." in res.output and "Internal error" not in res.output
+    res = CliRunner().invoke(group, ["broken"])
+    assert res.exit_code == 1 and "Internal error: RuntimeError: not an interrupt" in res.output
