@@ -246,6 +246,28 @@ def test_a_failing_stage_leaves_nothing_and_stale_temporaries_are_removed(tmp_pa
     _no_leftovers(tmp_path)
 
 
+def test_ctrl_c_just_after_the_temporary_folder_is_made_leaves_nothing(tmp_path, monkeypatch):
+    """CI, 2026-12-17 (a loaded machine): a SIGINT sent as soon as the stage's temporary folder
+    appeared landed before the runner's `try`, and the folder stayed behind."""
+    import signal
+    import tempfile
+
+    from toolkit.stages import _runner
+
+    real = tempfile.mkdtemp
+
+    def mkdtemp_then_ctrl_c(*args, **kwargs):
+        made = real(*args, **kwargs)
+        os.kill(os.getpid(), signal.SIGINT)  # delivered at the next bytecode, as a late signal is
+        return made
+
+    monkeypatch.setattr(_runner.tempfile, "mkdtemp", mkdtemp_then_ctrl_c)
+    ran = []
+    with pytest.raises(KeyboardInterrupt):
+        execute(_Cfg(output=tmp_path / "out"), lambda tmp: ran.append(tmp))
+    assert ran == [] and list(tmp_path.iterdir()) == []
+
+
 def test_empty_statistics_are_refused_by_the_runner(tmp_path):
     with pytest.raises(InputError, match="allow-empty"):
         execute(_Cfg(output=tmp_path / "o"), lambda tmp: _Res(_Cfg(), {"count": 0}))

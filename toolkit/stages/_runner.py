@@ -203,9 +203,13 @@ def execute(config: StageConfig, compute: Callable[[Path | None], R]) -> R:
     final = check_output_target(config, inputs)
     remove_stale(final)
     final.parent.mkdir(parents=True, exist_ok=True)
-    tmpdir = Path(tempfile.mkdtemp(prefix=_tmp_prefix(final), dir=final.parent))
-    os.chmod(tmpdir, 0o777 & ~_umask())  # mkdtemp's 0700 would stay on a renamed output folder
+    tmpdir: Path | None = None
     try:
+        # Ctrl-C held off until the folder exists and the `finally` below owns it: an interrupt
+        # landing between mkdtemp and the `try` left it behind (CI, 2026-12-17, a loaded machine)
+        with interrupts_deferred():
+            tmpdir = Path(tempfile.mkdtemp(prefix=_tmp_prefix(final), dir=final.parent))
+            os.chmod(tmpdir, 0o777 & ~_umask())  # mkdtemp's 0700 would stay on a renamed output folder
         hasher = _Hasher(inputs, config.self_hashed())
         tmp_out = tmpdir / final.name if config.output_kind() == "file" else tmpdir
         result = compute(tmp_out)
@@ -235,7 +239,8 @@ def execute(config: StageConfig, compute: Callable[[Path | None], R]) -> R:
         log.info("%s -> %s in %.1f s", record["stage"], final, record["wall_time_s"])
         return result
     finally:
-        shutil.rmtree(tmpdir, ignore_errors=True)
+        if tmpdir is not None:
+            shutil.rmtree(tmpdir, ignore_errors=True)
 
 
 def _inside(p: Path, folder: Path) -> bool:
