@@ -56,23 +56,10 @@ import warnings  # noqa: E402
 
 import click  # noqa: E402
 
-from toolkit.errors import InputError, PartialInputWarning  # noqa: E402
+from toolkit.errors import InputError, PartialInputWarning, caused_by_interrupt  # noqa: E402
 
 # Order here is the order in `mirrorlidar --help`.
 COMMAND_MODULES = ("simulate", "sync", "project", "calibrate", "map", "evaluate", "report", "reproduce")
-
-
-def _interrupt_in_chain(exc: BaseException) -> bool:
-    """Whether a KeyboardInterrupt caused `exc`: Python wraps one raised inside ``__set_name__``
-    (numba builds classes while it compiles) in a RuntimeError, and Ctrl-C there is still Ctrl-C."""
-    seen: set[int] = set()
-    e: BaseException | None = exc
-    while e is not None and id(e) not in seen:
-        if isinstance(e, KeyboardInterrupt):
-            return True
-        seen.add(id(e))
-        e = e.__cause__ or e.__context__
-    return False
 
 
 class _Main(click.Group):
@@ -95,13 +82,15 @@ class _Main(click.Group):
             click.echo("Interrupted.", err=True)
             code = 130
         except Exception as exc:  # internal failure: exit 1, traceback only with --debug
-            if ctx.obj and ctx.obj.get("debug"):
-                raise
-            if _interrupt_in_chain(exc):
+            if caused_by_interrupt(exc):  # Ctrl-C that Python wrapped (toolkit.errors)
                 click.echo("Interrupted.", err=True)
-                sys.exit(130)
-            click.echo(f"Internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", err=True)
-            code = 1
+                code = 130
+            elif ctx.obj and ctx.obj.get("debug"):
+                raise
+            else:
+                click.echo(f"Internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)",
+                           err=True)
+                code = 1
         finally:
             if quiet:
                 signal.signal(signal.SIGINT, _interrupted_outside_a_command)

@@ -101,11 +101,10 @@ def _batch(logs, list_file, extension: str, scheduler, values: dict, config_file
     click.echo(f"Batch project: {s['logs']} logs, {s['ok']} ok, {s['failed']} failed ({s['scheduler']}, "
                f"{s['wall_time_s']:.1f} s)")
     # each log by its batch name (its output folder): `*/points.parquet` logs share a file name
-    names = [o.parent.name for o in paths]
-    width = max(len(n) for n in names)
-    for name, r in zip(names, res.records, strict=True):
+    width = max(len(r["name"]) for r in res.records)
+    for r in res.records:
         state = f"{r['points']} points" if r["status"] == "ok" else f"FAILED: {r['reason']}"
-        click.echo(f"  {name:<{width}}  {state}")
+        click.echo(f"  {r['name']:<{width}}  {state}")
     click.echo(f"wrote {out}/<log>/points{extension} for {s['ok']} logs, {res.report}")
     if res.failed:
         click.get_current_context().exit(1)

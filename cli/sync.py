@@ -125,10 +125,14 @@ def _batch(captures, list_file, scheduler, values: dict, names: dict, config_fil
                for (c, e), o in zip(jobs, paths, strict=True)]
     reuse_freed_memory()
     res = run_sync_batch(configs, out / BATCH_REPORT, scheduler=scheduler)
+    # each capture by its file name, or, where those repeat (run1/capture.pcap, run2/capture.pcap),
+    # by its batch name (its output folder)
+    files = [Path(r["capture"]).name for r in res.records]
+    labels = files if len(set(files)) == len(files) else [r["name"] for r in res.records]
     rows = [("capture", "points", "drops", "status")]
-    rows += [(Path(r["capture"]).name, "" if r["points"] is None else str(r["points"]),
+    rows += [(label, "" if r["points"] is None else str(r["points"]),
               "" if r["drops"] is None else str(r["drops"]),
-              "ok" if r["status"] == "ok" else f"FAILED: {r['reason']}") for r in res.records]
+              "ok" if r["status"] == "ok" else f"FAILED: {r['reason']}") for label, r in zip(labels, res.records, strict=True)]
     widths = [max(len(r[i]) for r in rows) for i in range(3)]
     s = res.summary
     click.echo(f"Batch sync: {s['captures']} captures, {s['ok']} ok, {s['failed']} failed ({s['scheduler']}, "

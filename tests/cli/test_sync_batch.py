@@ -180,3 +180,19 @@ def test_batch_on_a_dask_cluster_equals_local(batch, captures, tmp_path):
     assert report["summary"]["ok"] == 4 and report["summary"]["failed"] == 1
     for name in GOOD:
         assert_same_output(out / name / BATCH_POINTS, batch[1] / name / BATCH_POINTS)
+
+
+def test_captures_with_the_same_file_name_are_told_apart_by_their_folders(captures, tmp_path):
+    """run1/capture.pcap and run2/capture.pcap: the table and the report name each by its output
+    folder, not both 'capture.pcap'."""
+    for name, src in (("run1", "c0"), ("run2", "c1")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "capture.pcap").write_bytes((captures / f"{src}.pcap").read_bytes())
+    out = tmp_path / "out"
+    r = run("sync", f"{tmp_path}/run*/capture.pcap", "-o", out)
+    assert r.exit_code == 0, r.output
+    rows = [ln.split()[0] for ln in r.output.splitlines() if ln.strip().endswith("ok")]
+    assert rows == ["run1", "run2"]
+    report = json.loads((out / BATCH_REPORT).read_text(encoding="utf-8"))
+    assert [c["name"] for c in report["captures"]] == ["run1", "run2"]
+    assert all((out / n / BATCH_POINTS).is_file() for n in ("run1", "run2"))

@@ -16,7 +16,7 @@ import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from toolkit.errors import InputError
+from toolkit.errors import InputError, caused_by_interrupt
 from toolkit.stages._base import StageConfig
 
 _GLOB_CHARS = frozenset("*?[")
@@ -104,10 +104,14 @@ def batch_task(config: StageConfig, key: str, source: Path, run: Callable[[Stage
     import time
 
     t0 = time.time()
-    rec: dict = {key: str(source), "output": str(config.output), "status": "ok", "reason": None, **(blank or {})}
+    # `name`: the input's output folder (OUTPUT/<name>/, `batch_outputs`), what the summary tables show
+    rec: dict = {key: str(source), "name": Path(config.output).parent.name, "output": str(config.output),
+                 "status": "ok", "reason": None, **(blank or {})}
     try:
         rec.update(run(config))
     except Exception as exc:  # reported per input (see docstring); Ctrl-C is not an Exception
+        if caused_by_interrupt(exc):  # ... unless Python wrapped it in one: it stops the batch
+            raise KeyboardInterrupt from exc
         rec.update(status="failed", reason=one_line(exc), output=None)
         folder = Path(config.output).parent if config.output is not None else None
         if folder is not None and folder.is_dir() and not any(folder.iterdir()):
