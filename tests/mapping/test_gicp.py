@@ -52,6 +52,10 @@ def test_fitness_is_measured_at_its_own_distance(pair):
     m = match_gicp(target, source, np.eye(4), opts)
     ev = o3d.pipelines.registration.evaluate_registration(source, target, opts.fitness_distance_m, m.transformation)
     assert m.fitness == pytest.approx(ev.fitness) and m.accepted
+    # the default schedule ends at that distance: Open3D's own fitness is used, and it is the same
+    d = match_gicp(target, source, np.eye(4), GicpOptions(downsample_m=0.1))
+    ev = o3d.pipelines.registration.evaluate_registration(source, target, opts.fitness_distance_m, d.transformation)
+    assert d.fitness == pytest.approx(ev.fitness)
 
 
 def test_unknown_estimator_is_an_error():

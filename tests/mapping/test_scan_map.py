@@ -188,3 +188,10 @@ def test_pairwise_corrections_and_the_measures_floor():
     c = pairwise_corrections(clouds, moved, pairs)
     np.testing.assert_allclose(c[:, 1], 1.0, atol=0.05)
     assert np.all(c[:, 0] > 0.15)
+
+
+def test_no_pairs_no_corrections():
+    from toolkit.mapping.scan_map import pairwise_corrections, triplet_residuals
+
+    assert pairwise_corrections([], np.tile(np.eye(4), (2, 1, 1)), []).shape == (0, 2)
+    assert triplet_residuals([None, None], np.tile(np.eye(4), (2, 1, 1))).shape == (0, 2)

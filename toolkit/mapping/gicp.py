@@ -64,9 +64,14 @@ def match_gicp(target, source, initial: np.ndarray, options: GicpOptions = GicpO
     corr = np.linalg.inv(initial) @ T
     bounded = (np.linalg.norm(corr[:3, 3]) <= options.max_correction_m
                and _angle_deg(corr) <= options.max_correction_deg)
-    converged = bool(bounded and np.all(np.isfinite(T)))
     finite = bool(np.all(np.isfinite(T)))
-    fitness = float(reg.evaluate_registration(source, target, options.fitness_distance_m, T).fitness) if finite else 0.0
+    converged = bounded and finite
+    if not finite:
+        fitness = 0.0
+    elif res is not None and options.max_distance_m[-1] == options.fitness_distance_m:
+        fitness = float(res.fitness)  # Open3D's own, at the final pose and this distance: no second search
+    else:
+        fitness = float(reg.evaluate_registration(source, target, options.fitness_distance_m, T).fitness)
     accepted = converged and fitness >= options.min_fitness
     reason = "ok" if accepted else ("correction too large" if not converged
                                     else f"fitness {fitness:.3f} < {options.min_fitness}")

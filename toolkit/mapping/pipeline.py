@@ -333,8 +333,8 @@ def node_corrections(result: MappingResult) -> Trajectory:
 
 
 #: samples per block of `corrected_trajectory`: its temporaries (SLERP weights, rotations, 4×4
-#: corrections) are a few hundred bytes per sample, so a 1 h run at 100 Hz done at once added a
-#: transient of hundreds of MiB at the end of `map`; blocks keep it at a few MiB
+#: corrections) are ~150 bytes per sample, so a 1 h run at 100 Hz done at once peaked at 96.5 MiB
+#: (tracemalloc) where the output alone is 43.9 MiB; in blocks, 47.4 MiB
 CORRECTION_BLOCK = 20_000
 
 

@@ -98,9 +98,9 @@ def pairwise_icp(clouds: Sequence, poses: np.ndarray, pairs: Sequence[tuple[int,
     import open3d as o3d
 
     reg = o3d.pipelines.registration
-    out = np.empty((len(pairs), 4, 4))
+    out = _relative(poses, pairs)
     for k, (i, j) in enumerate(pairs):
-        T = np.linalg.inv(poses[i]) @ poses[j]
+        T = out[k]
         for d in max_distance_m:
             T = np.asarray(reg.registration_icp(clouds[j], clouds[i], float(d), T,
                                                 reg.TransformationEstimationPointToPlane(),
@@ -115,8 +115,14 @@ def pairwise_corrections(clouds: Sequence, poses: np.ndarray, pairs: Sequence[tu
     (metres, degrees) a fine coarse-to-fine point-to-plane ICP (`pairwise_icp`) still applies to
     the relative pose i←j of `poses`."""
     icp = pairwise_icp(clouds, poses, pairs, max_distance_m)
-    init = np.stack([np.linalg.inv(poses[i]) @ poses[j] for i, j in pairs]).reshape(-1, 4, 4)
-    return _sizes(np.linalg.inv(init) @ icp)
+    return _sizes(np.linalg.inv(_relative(poses, pairs)) @ icp)
+
+
+def _relative(poses: np.ndarray, pairs: Sequence[tuple[int, int]]) -> np.ndarray:
+    """(len(pairs),4,4) relative poses i←j of `poses` (none for no pairs)."""
+    ij = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    P = np.asarray(poses, dtype=np.float64)
+    return np.linalg.inv(P[ij[:, 0]]) @ P[ij[:, 1]]
 
 
 def triplet_residuals(clouds: Sequence, poses: np.ndarray,
@@ -125,6 +131,8 @@ def triplet_residuals(clouds: Sequence, poses: np.ndarray,
     ICP's i←i+1←i+2 misses its own i←i+2 (metres, degrees). A measure whose loops do not close
     within x cannot judge a map much below x per pair; no map is needed (`poses` only starts it)."""
     n = len(poses)
+    if n < 3:
+        return np.empty((0, 2))
     one = pairwise_icp(clouds, poses, [(i, i + 1) for i in range(n - 1)], max_distance_m)
     two = pairwise_icp(clouds, poses, [(i, i + 2) for i in range(n - 2)], max_distance_m)
     return _sizes(one[:-1] @ one[1:] @ np.linalg.inv(two))
@@ -135,10 +143,9 @@ def _sizes(T: np.ndarray) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
     T = np.asarray(T, dtype=np.float64).reshape(-1, 4, 4)
-    if len(T) == 0:
+    if len(T) == 0:  # SciPy's Rotation takes no empty stack
         return np.empty((0, 2))
-    return np.c_[np.linalg.norm(T[:, :3, 3], axis=1), np.degrees(Rotation.from_matrix(T[:, :3, :3]).magnitude())
-                 ].reshape(-1, 2)
+    return np.c_[np.linalg.norm(T[:, :3, 3], axis=1), np.degrees(Rotation.from_matrix(T[:, :3, :3]).magnitude())]
 
 
 @dataclasses.dataclass(frozen=True)
