@@ -25,6 +25,25 @@ log = logging.getLogger(__name__)
 
 _CACHES = ("_q", "_seg")
 
+#: Poses converted at a time by the whole-trajectory conversions (`pose_matrices`, the knot
+#: quaternions, `travelled_distance`): SciPy's Rotation conversions build temporaries of ~200 B
+#: per pose (the submap builder's setup on a 1 h trajectory at 100 Hz peaked 75 MiB of RSS above
+#: its result at once, 20 MiB in blocks; issue 16: memory flat in the run's length).
+BLOCK = 20_000
+
+
+def pose_matrices(xyz: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
+    """World←body 4×4 poses (N,4,4) from positions (N,3) and quaternions (N,4, x y z w; normalised
+    here), converted `BLOCK` poses at a time (the same values as one conversion of all)."""
+    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    quat = np.asarray(quat_xyzw, dtype=np.float64).reshape(-1, 4)
+    poses = np.zeros((len(xyz), 4, 4))
+    poses[:, 3, 3] = 1.0
+    for a in range(0, len(xyz), BLOCK):
+        poses[a:a + BLOCK, :3, :3] = Rotation.from_quat(quat[a:a + BLOCK]).as_matrix()
+    poses[:, :3, 3] = xyz
+    return poses
+
 
 @dataclasses.dataclass(eq=False)
 class Trajectory:
@@ -69,8 +88,11 @@ class Trajectory:
         """Knot quaternions (x, y, z, w), signs chosen so consecutive ones are in one hemisphere."""
         q = self.__dict__.get("_q")
         if q is None:
-            q = self.rotations.as_quat()
-            flip = np.cumsum(np.r_[0, np.einsum("ij,ij->i", q[1:], q[:-1]) < 0]) % 2 == 1
+            q = np.empty((len(self.t), 4))
+            for a in range(0, len(q), BLOCK):  # not all at once: see BLOCK
+                q[a:a + BLOCK] = Rotation.from_matrix(self.poses[a:a + BLOCK, :3, :3]).as_quat()
+            # a sign change between neighbours flips every later knot: the parity of the changes so far
+            flip = np.logical_xor.accumulate(np.r_[False, np.einsum("ij,ij->i", q[1:], q[:-1]) < 0])
             q[flip] *= -1
             object.__setattr__(self, "_q", q)
         return q
@@ -106,11 +128,8 @@ class Trajectory:
     def from_tum(cls, rows: np.ndarray) -> Trajectory:
         """From TUM rows ``t x y z qx qy qz qw`` (N,8); quaternions normalised."""
         a = np.asarray(rows, dtype=np.float64).reshape(-1, 8)
-        poses = np.tile(np.eye(4), (a.shape[0], 1, 1))
-        if a.shape[0]:
-            poses[:, :3, :3] = Rotation.from_quat(a[:, 4:8]).as_matrix()
-        poses[:, :3, 3] = a[:, 1:4]
-        return cls(a[:, 0], poses)
+        # the times copied: a view would keep all of `rows` (64 B per pose) alive with the trajectory
+        return cls(a[:, 0].copy(), pose_matrices(a[:, 1:4], a[:, 4:8]))
 
     def to_tum(self) -> np.ndarray:
         """TUM rows ``t x y z qx qy qz qw`` (N,8), qw ≥ 0."""
@@ -136,14 +155,31 @@ class Trajectory:
         return cls(np.asarray(traj.timestamps, dtype=float), np.asarray(traj.poses_se3, dtype=float))  # type: ignore[attr-defined]
 
     def travelled_distance(self) -> np.ndarray:
-        """Cumulative path length (N,) along the positions, starting at 0."""
-        steps = np.linalg.norm(np.diff(self.positions, axis=0), axis=1)
-        return np.concatenate([[0.0], np.cumsum(steps)])
+        """Cumulative path length (N,) along the positions, starting at 0 (the steps computed
+        `BLOCK` at a time into the result, then summed in place: no whole-run temporaries)."""
+        p = self.positions
+        out = np.zeros(max(len(p), 1))
+        for a in range(1, len(p), BLOCK):
+            b = min(a + BLOCK, len(p))
+            out[a:b] = np.linalg.norm(p[a:b] - p[a - 1:b - 1], axis=1)
+        return np.cumsum(out, out=out)
 
     def slice(self, t0: float, t1: float) -> Trajectory:
         """Knots with t0 <= t <= t1."""
         keep = (self.t >= t0) & (self.t <= t1)
         return Trajectory(self.t[keep], self.poses[keep])
+
+    def _knots(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Knot interval `i` and fraction `a` in it of each query time (clamped to the knot span;
+        two knots or more)."""
+        tq = np.asarray(t, dtype=np.float64).reshape(-1)
+        outside = (tq < self.t[0]) | (tq > self.t[-1])
+        if np.any(outside):
+            log.debug("trajectory: %d of %d query times outside [%.3f, %.3f] s, clamped",
+                      int(outside.sum()), len(tq), self.t[0], self.t[-1])
+            tq = np.clip(tq, self.t[0], self.t[-1])
+        i = np.clip(np.searchsorted(self.t, tq, side="right") - 1, 0, len(self.t) - 2)
+        return i, (tq - self.t[i]) / (self.t[i + 1] - self.t[i])
 
     def rotation_translation_at(self, t: np.ndarray) -> tuple[Rotation, np.ndarray]:
         """Rotation (SLERP) and translation (linear) at times `t` (M,), clamped to the knot span.
@@ -152,17 +188,11 @@ class Trajectory:
         M 4×4 matrices when only points need transforming.
         """
         self._require_interpolable()
-        tq = np.asarray(t, dtype=np.float64).reshape(-1)
         if len(self.t) == 1:
-            rot = Rotation.from_matrix(np.repeat(self.poses[:1, :3, :3], len(tq), axis=0))
-            return rot, np.repeat(self.positions[:1], len(tq), axis=0)
-        outside = (tq < self.t[0]) | (tq > self.t[-1])
-        if np.any(outside):
-            log.debug("trajectory: %d of %d query times outside [%.3f, %.3f] s, clamped",
-                      int(outside.sum()), len(tq), self.t[0], self.t[-1])
-            tq = np.clip(tq, self.t[0], self.t[-1])
-        i = np.clip(np.searchsorted(self.t, tq, side="right") - 1, 0, len(self.t) - 2)
-        a = (tq - self.t[i]) / (self.t[i + 1] - self.t[i])
+            m = np.asarray(t).size
+            rot = Rotation.from_matrix(np.repeat(self.poses[:1, :3, :3], m, axis=0))
+            return rot, np.repeat(self.positions[:1], m, axis=0)
+        i, a = self._knots(t)
         omega, inv_sin = self._segments
         om, inv = omega[i], inv_sin[i]
         w0 = np.where(inv > 0, np.sin((1.0 - a) * om) * inv, 1.0 - a)
@@ -172,6 +202,16 @@ class Trajectory:
         p = self.positions
         trans = p[i] + a[:, None] * (p[i + 1] - p[i])
         return rot, trans
+
+    def translation_at(self, t: np.ndarray) -> np.ndarray:
+        """The (M,3) translations of `rotation_translation_at` alone (the same values), without
+        the SLERP of the rotations (e.g. for positions differentiated in time)."""
+        self._require_interpolable()
+        if len(self.t) == 1:
+            return np.repeat(self.positions[:1], np.asarray(t).size, axis=0)
+        i, a = self._knots(t)
+        p = self.positions
+        return p[i] + a[:, None] * (p[i + 1] - p[i])
 
     def slerp_reference(self, t: np.ndarray) -> Rotation:
         """Rotations at `t` by SciPy's `Slerp` (the reference the closed form is tested against)."""
@@ -199,4 +239,4 @@ class Trajectory:
         return Trajectory(self.t, poses)
 
 
-__all__ = ["Trajectory"]
+__all__ = ["BLOCK", "Trajectory", "pose_matrices"]

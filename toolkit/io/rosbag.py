@@ -439,35 +439,53 @@ def iter_pointcloud2(path: str | os.PathLike, topic: str | None = None) -> Itera
             yield CloudChunk(stamp, xyz, inten, tt)
 
 
+def _rows(reader, conns, fields, width: int) -> np.ndarray:
+    """One float64 row of `width` numbers per message of `conns` (bag order), ``fields(msg)``.
+
+    The rows go straight into one array sized by the connections' message counts, not into
+    per-message Python tuples: those took ~500 B per message (~170 MiB for the IMU of a 1 h run
+    at 100 Hz) where a row is 8 B per number (issue 16). A bag whose index counts fewer
+    messages than it holds grows the array; the rows read are returned either way."""
+    count = sum(int(getattr(c, "msgcount", 0) or 0) for c in conns)
+    out = np.empty((max(count, 16), width))
+    n = 0
+    for conn, _, raw in reader.messages(connections=conns):
+        if n == len(out):
+            out = np.concatenate([out, np.empty_like(out)])
+        out[n] = fields(reader.deserialize(raw, conn.msgtype))
+        n += 1
+    return out[:n]
+
+
+def _stamp(m) -> float:
+    """A message's header stamp in seconds."""
+    return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+
+
+def _odometry_fields(m) -> tuple[float, ...]:
+    """The row of an Odometry message: t, position, orientation (x y z w), twist (linear, angular)."""
+    p, o = m.pose.pose.position, m.pose.pose.orientation
+    lv, av = m.twist.twist.linear, m.twist.twist.angular
+    return (_stamp(m), p.x, p.y, p.z, o.x, o.y, o.z, o.w, lv.x, lv.y, lv.z, av.x, av.y, av.z)
+
+
+def _imu_fields(m) -> tuple[float, ...]:
+    """The row of an Imu message: t, orientation (x y z w), angular velocity, linear acceleration."""
+    o, w, a = m.orientation, m.angular_velocity, m.linear_acceleration
+    return (_stamp(m), o.x, o.y, o.z, o.w, w.x, w.y, w.z, a.x, a.y, a.z)
+
+
 def read_odometry(path: str | os.PathLike, topic: str | None = None):
     """(t_s (M,), poses (M,4,4), twist (M,6)) from nav_msgs/Odometry, in bag order."""
-    from scipy.spatial.transform import Rotation
+    from toolkit.geometry.trajectory import pose_matrices
 
-    ts, pos, quat, tw = [], [], [], []
     with _reader(path) as r:
-        for conn, _, raw in r.messages(connections=_connections(r, path, ("/Odometry",), topic, "Odometry")):
-            m = r.deserialize(raw, conn.msgtype)
-            ts.append(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
-            p, o = m.pose.pose.position, m.pose.pose.orientation
-            pos.append((p.x, p.y, p.z))
-            quat.append((o.x, o.y, o.z, o.w))
-            lv, av = m.twist.twist.linear, m.twist.twist.angular
-            tw.append((lv.x, lv.y, lv.z, av.x, av.y, av.z))
-    poses = np.tile(np.eye(4), (len(ts), 1, 1))
-    if ts:
-        poses[:, :3, :3] = Rotation.from_quat(np.asarray(quat)).as_matrix()
-        poses[:, :3, 3] = np.asarray(pos)
-    return np.asarray(ts), poses, np.asarray(tw).reshape(-1, 6)
+        a = _rows(r, _connections(r, path, ("/Odometry",), topic, "Odometry"), _odometry_fields, 14)
+    return a[:, 0].copy(), pose_matrices(a[:, 1:4], a[:, 4:8]), a[:, 8:14].copy()
 
 
 def read_imu(path: str | os.PathLike, topic: str | None = None):
     """(t_s, orientation_xyzw (M,4), angular_velocity (M,3), linear_acceleration (M,3))."""
-    ts, q, w, a = [], [], [], []
     with _reader(path) as r:
-        for conn, _, raw in r.messages(connections=_connections(r, path, ("/Imu",), topic, "Imu")):
-            m = r.deserialize(raw, conn.msgtype)
-            ts.append(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
-            q.append((m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w))
-            w.append((m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z))
-            a.append((m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z))
-    return np.asarray(ts), np.asarray(q).reshape(-1, 4), np.asarray(w).reshape(-1, 3), np.asarray(a).reshape(-1, 3)
+        a = _rows(r, _connections(r, path, ("/Imu",), topic, "Imu"), _imu_fields, 11)
+    return a[:, 0].copy(), a[:, 1:5].copy(), a[:, 5:8].copy(), a[:, 8:11].copy()

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.errors import InputError
-from toolkit.geometry.trajectory import Trajectory
+from toolkit.geometry.trajectory import BLOCK, Trajectory
 from toolkit.io.atomic import atomic_path
 
 log = logging.getLogger(__name__)
@@ -71,7 +71,7 @@ def read_tum(path: str | os.PathLike) -> Trajectory:
 
 #: Rows formatted at a time by `write_tum`: the text of a long trajectory is never held whole
 #: (a 1 h EKF trajectory at 100 Hz, 360 k rows, took 111 MiB more RSS as one string).
-TUM_BLOCK_ROWS = 20_000
+TUM_BLOCK_ROWS = BLOCK
 
 
 def write_tum(path: str | os.PathLike, traj: Trajectory) -> Path:

@@ -20,8 +20,9 @@ import time
 from collections.abc import Callable, Iterator
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from toolkit.geometry.trajectory import Trajectory
+from toolkit.geometry.trajectory import BLOCK, Trajectory
 from toolkit.mapping.gicp import GicpOptions, match_gicp
 from toolkit.mapping.graph import GraphOptions, GraphResult, optimize_graph
 from toolkit.mapping.ndt import NdtMatch, NdtOptions, match_ndt
@@ -200,27 +201,69 @@ def gravity_in_body(attitude: Trajectory, t: np.ndarray) -> np.ndarray:
     return rot.inv().apply(np.tile([0.0, 0.0, 1.0], (len(t), 1)))
 
 
-def _window_average(ts: np.ndarray, g_s: np.ndarray, trajectory: Trajectory, node_t: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per node: mean unit 'up' of the samples (ts, g_s body vectors) in its span, rotated into
-    the node's body frame with the trajectory; sample count, span (s), angular scatter (rad)."""
+#: IMU/attitude samples per block of the per-node gravity averages: their temporaries (SLERP
+#: weights, rotations, second differences) are ~400 B per sample, which for a 1 h run at 100 Hz
+#: at once took 143 MiB of RSS late in the run; in blocks 21 MiB (issue 16: memory flat in the
+#: run's length).
+GRAVITY_BLOCK = BLOCK
+
+
+def _node_blocks(k: np.ndarray, size: int) -> Iterator[slice]:
+    """Slices of about `size` samples of the node indices `k` (non-decreasing for time-ordered
+    samples), cut where the node changes: each node's sums are then taken in one `bincount`,
+    added in the same order as over the whole array (the same bits as one pass)."""
+    a, n = 0, len(k)
+    while a < n:
+        b = a + size
+        if b < n:
+            cut = a + int(np.searchsorted(k[a:], k[b], side="left"))
+            if cut <= a:  # a node longer than a block: up to its end
+                cut = a + int(np.searchsorted(k[a:], k[b], side="right"))
+            b = cut if a < cut <= n else b  # unordered samples: any cut is right, only slower to match bits
+        yield slice(a, min(b, n))
+        a = min(b, n)
+
+
+def _window_average(ts: np.ndarray, up_at: Callable[[np.ndarray], np.ndarray], trajectory: Trajectory,
+                    node_t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per node: mean unit 'up' of the samples at times `ts` in its span, rotated into the node's
+    body frame with the trajectory; sample count, span (s), angular scatter (rad).
+
+    `up_at(rows)` gives the samples' 'up' vectors (body frame, any length) at the indices `rows`
+    of `ts`: they are computed `GRAVITY_BLOCK` samples at a time, so only the node-frame vectors
+    (24 B per sample) are held for the scatter, not a whole run of temporaries."""
     ends = np.r_[node_t[1:], float(trajectory.t[-1])]
-    k = np.searchsorted(node_t, ts, side="right") - 1
-    ok = (k >= 0) & (ts < ends[np.clip(k, 0, len(node_t) - 1)]) & (ts <= trajectory.t[-1])
-    k, ts, g_s = k[ok], ts[ok], g_s[ok]
-    g_s = g_s / np.linalg.norm(g_s, axis=1, keepdims=True)
-    r_s, _ = trajectory.rotation_translation_at(ts)
-    r_n, _ = trajectory.rotation_translation_at(node_t)
-    g_n = (r_n[k].inv() * r_s).apply(g_s)
     n = len(node_t)
+    k_all = np.searchsorted(node_t, ts, side="right") - 1
+    rows = np.flatnonzero((k_all >= 0) & (ts < ends[np.clip(k_all, 0, n - 1)]) & (ts <= trajectory.t[-1]))
+    k = k_all[rows]
+    del k_all
+    r_n, _ = trajectory.rotation_translation_at(node_t)
     count = np.bincount(k, minlength=n)
-    sums = np.stack([np.bincount(k, weights=g_n[:, c], minlength=n) for c in range(3)], axis=1)
+    sums = np.zeros((n, 3))
+    blocks = []
+    for s in _node_blocks(k, GRAVITY_BLOCK):
+        g_s = up_at(rows[s])
+        g_s = g_s / np.linalg.norm(g_s, axis=1, keepdims=True)
+        r_s, _ = trajectory.rotation_translation_at(ts[rows[s]])
+        g_n = (r_n[k[s]].inv() * r_s).apply(g_s)
+        for c in range(3):
+            sums[:, c] += np.bincount(k[s], weights=g_n[:, c], minlength=n)
+        blocks.append((s, g_n))
     mean = np.zeros((n, 3))
     have = count > 0
     mean[have] = sums[have] / np.linalg.norm(sums[have], axis=1, keepdims=True)
-    dev = np.linalg.norm(g_n - mean[k], axis=1) ** 2
-    scatter = np.sqrt(np.bincount(k, weights=dev, minlength=n) / np.maximum(count, 1) / 2.0)  # per axis
+    dev_sum = np.zeros(n)
+    for s, g_n in blocks:
+        dev_sum += np.bincount(k[s], weights=np.linalg.norm(g_n - mean[k[s]], axis=1) ** 2, minlength=n)
+    scatter = np.sqrt(dev_sum / np.maximum(count, 1) / 2.0)  # per axis
     return mean, count, np.where(have, ends - node_t, 0.0), scatter
+
+
+def _body_up(rotations: Trajectory, rows: np.ndarray) -> np.ndarray:
+    """The world 'up' (0, 0, 1) in the body frames of the poses `rows` of `rotations`."""
+    rot = Rotation.from_matrix(rotations.poses[rows, :3, :3])
+    return rot.inv().apply(np.tile([0.0, 0.0, 1.0], (len(rows), 1)))
 
 
 def windowed_gravity(attitude: Trajectory, trajectory: Trajectory, node_t: np.ndarray, sigma_deg: float,
@@ -233,8 +276,7 @@ def windowed_gravity(attitude: Trajectory, trajectory: Trajectory, node_t: np.nd
     seconds averages down by √(window / correlation_s). Nodes without samples fall back to the
     sample at their start.
     """
-    g_s = attitude.rotations.inv().apply(np.tile([0.0, 0.0, 1.0], (len(attitude.t), 1)))
-    mean, count, span, _ = _window_average(attitude.t, g_s, trajectory, node_t)
+    mean, count, span, _ = _window_average(attitude.t, lambda rows: _body_up(attitude, rows), trajectory, node_t)
     out = gravity_in_body(attitude, node_t)
     out[count > 0] = mean[count > 0]
     return out, np.radians(sigma_deg) / np.sqrt(np.maximum(1.0, span / correlation_s))
@@ -251,7 +293,8 @@ def accelerometer_gravity(t_imu: np.ndarray, specific_force: np.ndarray, traject
     `sigma_floor_deg` (accelerometer bias and the motion model are not free of error). The AHRS
     attitude output of the simulated run carries a tilt error correlated over ~1 s (0.5°) whose
     mean over the whole loop is still 0.04° (3 cm at 40 m); the accelerometer's white noise
-    averages to < 0.001° over the same samples (measured against truth).
+    averages to < 0.001° over the same samples (measured against truth). The samples are
+    processed `GRAVITY_BLOCK` at a time (`_window_average`).
     """
     ts = np.asarray(t_imu, dtype=np.float64)
     ok = (ts >= trajectory.t[0] + diff_s) & (ts <= trajectory.t[-1] - diff_s)
@@ -259,13 +302,15 @@ def accelerometer_gravity(t_imu: np.ndarray, specific_force: np.ndarray, traject
     if len(ts) == 0:
         raise ValueError("accelerometer: no samples inside the trajectory span")
 
-    def pos(x: np.ndarray) -> np.ndarray:
-        return trajectory.rotation_translation_at(x)[1]
+    def up_at(rows: np.ndarray) -> np.ndarray:
+        """f − Rᵀa of the samples `rows`: the body 'up' (times g) the accelerometer measured."""
+        tr = ts[rows]
+        pos = trajectory.translation_at
+        acc_world = (pos(tr + diff_s) - 2.0 * pos(tr) + pos(tr - diff_s)) / diff_s**2
+        rot, _ = trajectory.rotation_translation_at(tr)
+        return f[rows] - rot.inv().apply(acc_world)
 
-    acc_world = (pos(ts + diff_s) - 2.0 * pos(ts) + pos(ts - diff_s)) / diff_s**2
-    rot, _ = trajectory.rotation_translation_at(ts)
-    g_s = f - rot.inv().apply(acc_world)
-    mean, count, _, scatter = _window_average(ts, g_s, trajectory, node_t)
+    mean, count, _, scatter = _window_average(ts, up_at, trajectory, node_t)
     have = count > 0
     if not np.all(have):  # nodes without samples: the trajectory's own tilt, loosely
         mean[~have] = gravity_in_body(trajectory, node_t[~have])
@@ -335,7 +380,7 @@ def node_corrections(result: MappingResult) -> Trajectory:
 #: samples per block of `corrected_trajectory`: its temporaries (SLERP weights, rotations, 4×4
 #: corrections) are ~150 bytes per sample, so a 1 h run at 100 Hz done at once peaked at 96.5 MiB
 #: (tracemalloc) where the output alone is 43.9 MiB; in blocks, 47.4 MiB
-CORRECTION_BLOCK = 20_000
+CORRECTION_BLOCK = BLOCK
 
 
 def corrected_trajectory(trajectory: Trajectory, result: MappingResult) -> Trajectory:

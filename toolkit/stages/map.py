@@ -9,8 +9,10 @@ streamed submap by submap into its files (`write_map`), never held whole (issue 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -71,7 +73,7 @@ def _read_csv_trajectory(path: str, offset: float):
         raise InputError(f"{path}: expected 8 columns t,x,y,z,qx,qy,qz,qw, found {a.shape[1]}")
     a[:, 0] += offset
     keep = np.r_[True, np.diff(a[:, 0]) > 0]
-    return Trajectory.from_tum(a[keep])
+    return Trajectory.from_tum(a if keep.all() else a[keep])  # no copy of the rows when none repeats
 
 
 def trajectory_from_bag(cfg):
@@ -114,6 +116,14 @@ def ekf_from_bag(cfg):
     return ekf_localization(odom, imu)
 
 
+def _accelerometer(cfg) -> tuple[np.ndarray, np.ndarray] | None:
+    """(t, specific force (N,3)) of the bag's IMU when the config's attitude is ``accelerometer``."""
+    if cfg.attitude != "accelerometer":
+        return None
+    t_imu, _, _, f_imu = _imu(cfg.trajectory)
+    return t_imu, f_imu
+
+
 def _attitude(cfg, trajectory):
     from toolkit.unwarp import Trajectory
 
@@ -121,11 +131,15 @@ def _attitude(cfg, trajectory):
         return None
     if cfg.attitude == "trajectory":
         return trajectory
+    from toolkit.geometry.trajectory import BLOCK
+
     t, q, _, _ = _imu(cfg.trajectory)
-    poses = np.tile(np.eye(4), (len(t), 1, 1))
-    poses[:, :3, :3] = q.as_matrix()
-    keep = np.r_[True, np.diff(t) > 0]
-    return Trajectory(t[keep], poses[keep])
+    keep = np.flatnonzero(np.r_[True, np.diff(t) > 0])
+    poses = np.zeros((len(keep), 4, 4))
+    poses[:, 3, 3] = 1.0
+    for a in range(0, len(keep), BLOCK):  # the rotation matrices block by block (see BLOCK)
+        poses[a:a + BLOCK, :3, :3] = q[keep[a:a + BLOCK]].as_matrix()
+    return Trajectory(t[keep], poses)
 
 
 def _table_columns(path: str) -> list[str]:
@@ -181,6 +195,51 @@ def iter_sensor_chunks(cfg, intensity: bool = False) -> Iterator[tuple]:
             order = np.argsort(t[ok], kind="stable")
             out = (P[ok][order], t[ok][order], ang[ok][order])
             yield (*out, vp.intensity[ok][order]) if intensity else out
+
+
+#: glibc's mallopt parameter and the two thresholds `long_lived_blocks_mapped` switches between:
+#: 1 MiB while a run's per-sample inputs are made, 32 MiB (glibc's own dynamic maximum) after
+M_MMAP_THRESHOLD, LONG_LIVED_MMAP_BYTES, STREAMING_MMAP_BYTES = -3, 1 << 20, 32 << 20
+
+
+def _mallopt(value: int) -> bool:
+    """glibc's ``mallopt(M_MMAP_THRESHOLD, value)``; False where glibc is not the allocator."""
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    if not sys.platform.startswith("linux") or not name:
+        return False
+    try:
+        return bool(ctypes.CDLL(name).mallopt(M_MMAP_THRESHOLD, value))
+    except (OSError, AttributeError):
+        return False
+
+
+@contextlib.contextmanager
+def long_lived_blocks_mapped(enabled: bool = True) -> Iterator[bool]:
+    """Blocks of 1 MiB or more allocated inside get their own mmap, outside glibc's heap.
+
+    Why (issue 16, measured with `simulate mapping` runs of 150 / 600 / 1200 s): the peak RSS
+    of `map` grew 640 / 723 / 763 MiB while the live heap (memray) grew 132 -> 150 MiB from 150 to
+    600 s. glibc's dynamic mmap threshold rises to the largest block freed (tens of MiB after
+    the trajectory is parsed), so the run's long-lived per-sample arrays (trajectory, its
+    interpolation tables, IMU: 1-50 MiB each, in proportion to the run) land in the heap,
+    the streaming phases' temporaries pile up around them and the heap cannot shrink. With
+    every block >= 1 MiB mapped for the whole run the peak was flat (621 / 626 MiB) but
+    unwarping took twice as long (page faults on every chunk's arrays); so only the arrays
+    that live for the run are made inside this, and the streaming phases run with the
+    threshold at 32 MiB, where glibc's own dynamic one ends on these runs: 637 / 670 MiB at
+    150 / 1200 s, unwarping as fast as before. Yields whether the threshold was set (glibc
+    only; elsewhere a no-op). mallopt cannot hand the threshold back to glibc's dynamic rule,
+    so a process that maps keeps the fixed 32 MiB afterwards."""
+    if not enabled or not _mallopt(LONG_LIVED_MMAP_BYTES):
+        yield False
+        return
+    try:
+        yield True
+    finally:
+        _mallopt(STREAMING_MMAP_BYTES)
 
 
 # ------------------------------------------------------------------------------------- stage
@@ -341,10 +400,45 @@ def build(cfg, progress=None, out: Path | None = None) -> tuple[dict, object, di
         return _build(cfg, progress, Path(store), out)
 
 
+def _trajectory(cfg, ext: np.ndarray, progress, secs: dict):
+    """The run's trajectory from the config's source (csv, bag, ekf or KISS-ICP over the lidar)."""
+    from toolkit.mapping.kiss import iter_sweeps, kiss_icp_odometry
+
+    tr = cfg.trajectory
+    if tr.source == "csv":
+        return _read_csv_trajectory(tr.csv, tr.time_offset_s)
+    if tr.source == "bag":
+        return trajectory_from_bag(tr)
+    if tr.source == "ekf":
+        return ekf_from_bag(tr)
+    t0 = time.perf_counter()
+    sweeps = iter_sweeps(iter_sensor_chunks(cfg))
+    gyro = None
+    if tr.kiss_gyro and tr.bag is not None:
+        t_imu, _, w_imu, _ = _imu(tr)
+        gyro = (t_imu, w_imu)
+    traj = kiss_icp_odometry(sweeps, ext, voxel_size=tr.kiss_voxel_m, max_range=tr.kiss_max_range_m,
+                             min_range=cfg.lidar.min_range_m, progress=progress,
+                             sweeps_per_frame=tr.kiss_sweeps_per_frame, gyro=gyro)
+    if tr.bag is not None:  # the map frame: the platform odometry's frame at the first frame
+        traj = traj.transformed(left=trajectory_from_bag(tr).interpolate(traj.t[:1])[0])
+    secs["kiss_icp"] = time.perf_counter() - t0
+    return traj
+
+
+def _unwarp(builder, cfg, progress) -> int:
+    """Stream the lidar into the submap builder; the number of points read. (Its own function so
+    that the last chunk, up to ~40 MiB, is not held by the caller through the rest of the run.)"""
+    n_in = 0
+    for P, t, _, inten in progress(iter_sensor_chunks(cfg, intensity=True), desc="unwarp", unit="chunk"):
+        builder.add(P, t, inten)
+        n_in += len(t)
+    return n_in
+
+
 def _build(cfg, progress, store: Path, out: Path | None) -> tuple[dict, object, dict, tuple[str, ...]]:
     from toolkit.geometry.tait_bryan import pose_from_tait_bryan
     from toolkit.io.trajectory import Trajectory as TumTrajectory
-    from toolkit.mapping.kiss import iter_sweeps, kiss_icp_odometry
     from toolkit.mapping.pipeline import PROGRESS_LOG, build_map, corrected_trajectory, phase_progress
     from toolkit.mapping.submaps import SubmapBuilder
 
@@ -353,39 +447,18 @@ def _build(cfg, progress, store: Path, out: Path | None) -> tuple[dict, object, 
     ext = pose_from_tait_bryan(np.asarray(cfg.lidar.extrinsic_tait_bryan, dtype=np.float64))
     tr = cfg.trajectory
     secs = {}
-    if tr.source == "csv":
-        traj = _read_csv_trajectory(tr.csv, tr.time_offset_s)
-    elif tr.source == "bag":
-        traj = trajectory_from_bag(tr)
-    elif tr.source == "ekf":
-        traj = ekf_from_bag(tr)
-    else:
+    with long_lived_blocks_mapped(tr.source != "kiss_icp"):  # KISS-ICP streams the lidar: not in there
+        traj = _trajectory(cfg, ext, progress, secs)
+        attitude, accel = _attitude(cfg, traj), _accelerometer(cfg)
+        opts = cfg.mapping.options(ahrs=attitude is not None or accel is not None,
+                                   map_voxel_m=cfg.output.map_voxel_m)
         t0 = time.perf_counter()
-        sweeps = iter_sweeps(iter_sensor_chunks(cfg))
-        gyro = None
-        if tr.kiss_gyro and tr.bag is not None:
-            t_imu, _, w_imu, _ = _imu(tr)
-            gyro = (t_imu, w_imu)
-        traj = kiss_icp_odometry(sweeps, ext, voxel_size=tr.kiss_voxel_m, max_range=tr.kiss_max_range_m,
-                                 min_range=cfg.lidar.min_range_m, progress=progress,
-                                 sweeps_per_frame=tr.kiss_sweeps_per_frame, gyro=gyro)
-        if tr.bag is not None:  # the map frame: the platform odometry's frame at the first frame
-            traj = traj.transformed(left=trajectory_from_bag(tr).interpolate(traj.t[:1])[0])
-        secs["kiss_icp"] = time.perf_counter() - t0
-    attitude = _attitude(cfg, traj)
-    accel = None
-    if cfg.attitude == "accelerometer":
-        t_imu, _, _, f_imu = _imu(cfg.trajectory)
-        accel = (t_imu, f_imu)
-    opts = cfg.mapping.options(ahrs=attitude is not None or accel is not None, map_voxel_m=cfg.output.map_voxel_m)
-    t0 = time.perf_counter()
-    builder = SubmapBuilder(traj, opts.submap_distance_m, ext, voxel_m=opts.submap_voxel_m, store=store)
-    n_in = 0
-    for P, t, _, inten in progress(iter_sensor_chunks(cfg, intensity=True), desc="unwarp", unit="chunk"):
-        builder.add(P, t, inten)
-        n_in += len(t)
+        # the builder makes the trajectory's interpolation tables, which live for the run too
+        builder = SubmapBuilder(traj, opts.submap_distance_m, ext, voxel_m=opts.submap_voxel_m, store=store)
+    n_in = _unwarp(builder, cfg, progress)
     t1 = time.perf_counter()
     subs = builder.finish()
+    del builder  # it holds the trajectory, released below
     secs["unwarp_submaps"] = time.perf_counter() - t0
     PROGRESS_LOG.info("submaps: %d submaps of %d points (of %d read) in %.1f s", len(subs), sum(len(s) for s in subs),
                       n_in, time.perf_counter() - t1)
@@ -395,7 +468,12 @@ def _build(cfg, progress, store: Path, out: Path | None) -> tuple[dict, object, 
     result = build_map(subs, attitude, opts, progress=progress, trajectory=traj, accelerometer=accel)
     secs.update(result.seconds)
     t0 = time.perf_counter()
-    final = corrected_trajectory(traj, result)
+    duration = float(traj.t[-1] - traj.t[0])
+    with long_lived_blocks_mapped():  # held until the run's end, like the inputs
+        final = corrected_trajectory(traj, result)
+    # the input trajectory, attitude and IMU samples (~230 B per 100 Hz sample, 80 MiB for 1 h)
+    # are not needed from here: only the corrected trajectory is held while the map is written
+    del traj, attitude, accel
     names = (MAP_PLY, MAP_LAS) if cfg.output.las else (MAP_PLY,)
     n_map = write_map(out, names, subs, result, cfg.output.map_voxel_m, progress=bars)
     secs["map_points"] = time.perf_counter() - t0
@@ -404,7 +482,7 @@ def _build(cfg, progress, store: Path, out: Path | None) -> tuple[dict, object, 
     graph["seconds"] = secs
     graph["input"] = {"lidar_kind": cfg.lidar.kind, "trajectory_source": tr.source, "attitude": cfg.attitude,
                       "points_used": n_in, "map_points": n_map,
-                      "duration_s": float(traj.t[-1] - traj.t[0])}
+                      "duration_s": duration}
     acc = sum(1 for m in result.matches if m.accepted)
     summary = {"nodes": len(subs), "ndt_candidates": len(result.matches), "ndt_accepted": acc,
                "loop_closures": graph["factors"]["ndt_loop"], "map_points": n_map, "points_used": n_in,
