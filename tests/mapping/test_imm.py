@@ -9,6 +9,8 @@ Every second point of each scan keeps the tests' time modest.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -20,6 +22,8 @@ from toolkit.mapping.recovery import RecoveryOptions
 #: frame that converges needs far fewer; one that slides along a street would spend 500)
 IMM_ODOMETRY = RecoveryOptions(voxel_m=0.5, max_range_m=80.0, min_fitness=0.3, grid_radius_m=10.0,
                                global_registration=False, max_iterations=100)
+#: without poses the correlative search reaches 30 m around a lost frame (the longest step is 20.5 m)
+IMM_POSE_FREE = dataclasses.replace(IMM_ODOMETRY, grid_radius_m=30.0)
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +93,7 @@ def free15(imm):
     from toolkit.mapping.recovery import checked_odometry
 
     frames, _ = imm
-    return checked_odometry(frames[:15], IMM_ODOMETRY)
+    return checked_odometry(frames[:15], IMM_POSE_FREE)
 
 
 def _step_disagreement(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -100,13 +104,14 @@ def _step_disagreement(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 @pytest.mark.slow
 def test_without_poses_recovery_reports_where_it_fails(free15, mapped):
-    """Without poses the checked odometry gets through scans 0–13 (most by the heading ×
-    translation grid: stop-and-go steps of 4–9 m), and the 20.5 m step to scan 14, beyond the
-    grid's 10 m, is reported failed, never carried silently. Issue 16 asks for all 66 scans: not
-    met yet (the scans after a failure are predicted from a stale map; see the results file)."""
+    """Without poses the checked odometry gets through scans 0–13 (most by the correlative
+    search: stop-and-go steps of 4–9 m), and the 20.5 m step to scan 14 is reported failed,
+    never carried silently: the search finds places 40 m along the street that fit it as well
+    as its own (measured 2026-12-17). Issue 16 asks for all 66 scans: not met (see the results file)."""
     res = free15
     assert res.failed == [14] and "1 failed (frames 14)" in res.summary()
     assert len(res.recovered) >= 5  # stop-and-go: the constant-velocity prediction misses most steps
+    assert {res.health[k].method for k in res.recovered} == {"grid"}
     # the registered steps agree with the map made with the poses as priors (an independent path:
     # priors + coarse-to-fine + GICP + graph): median 3 cm
     err = _step_disagreement(res.trajectory.poses[:14], mapped.trajectory.poses[:14])

@@ -10,7 +10,7 @@ import pytest
 from toolkit.evaluation.trajectory import ape_rmse_interpolated as ape
 from toolkit.geometry.trajectory import Trajectory
 from toolkit.mapping.kiss import kiss_icp_odometry
-from toolkit.mapping.recovery import OdometryResult, RecoveryOptions, checked_odometry
+from toolkit.mapping.recovery import CheckedOdometry, OdometryResult, RecoveryOptions, checked_odometry
 
 
 @pytest.fixture(scope="module")
@@ -81,6 +81,10 @@ def test_prior_and_grid_options_are_range_checked():
         RecoveryOptions(grid_radius_m=-1.0)
     with pytest.raises(ValueError, match="max_iterations"):
         RecoveryOptions(max_iterations=0)
+    with pytest.raises(ValueError, match="rejoin"):
+        RecoveryOptions(rejoin_min_fitness=0.0)
+    with pytest.raises(ValueError, match="free_space_weight"):
+        RecoveryOptions(free_space_weight=-1.0)
 
 
 @pytest.fixture(scope="module")
@@ -127,3 +131,29 @@ def test_rough_prior_is_refined_coarse_to_fine_within_its_bounds(stop_and_go):
     tight = checked_odometry(frames, RecoveryOptions(global_registration=False, prior_max_correction_m=0.5,
                                                      prior_sigma_m_per_m=0.0), priors=wrong)
     assert 1 in tight.failed and "failed" in tight.summary()
+
+
+@pytest.mark.slow
+def test_a_segment_rejoins_the_map_where_its_frames_fit(stop_and_go):
+    """Frames tracked on their own after a lost one (a segment, in a world that starts at a wrong
+    prediction) are placed back on the map by the correlative search; a segment that fits
+    nowhere is not."""
+    from toolkit.geometry.tait_bryan import pose_from_tait_bryan
+
+    scans, truth = stop_and_go
+    odo = CheckedOdometry(RecoveryOptions(global_registration=False, grid_radius_m=8.0), truth[0])
+    odo.register(scans[0], 0.0)
+    frames = [odo.preprocess(s)[0] for s in scans[1:]]
+    wrong = pose_from_tait_bryan(np.array([9.0, -4.0, 0.0, 0.0, 0.0, np.radians(40.0)]))
+    seg_poses = [wrong @ T for T in truth[1:]]  # the segment's world: off by 9.8 m / 40°
+    joined = odo.rejoin(frames, seg_poses)
+    assert joined is not None
+    C, fitness = joined
+    placed = [C @ P for P in seg_poses]
+    err = [np.linalg.norm(P[:3, 3] - T[:3, 3]) for P, T in zip(placed, truth[1:], strict=True)]
+    assert max(err) <= 0.05 and fitness >= RecoveryOptions().rejoin_min_fitness
+    odo.adopt(frames, placed)
+    np.testing.assert_allclose(odo.last_pose, placed[-1])
+    assert len(odo.local_map.point_cloud()) > 0 and odo.fitness(odo.preprocess(scans[2])[1], truth[2]) > 0.9
+    junk = np.random.default_rng(1).uniform(-30, 30, (20_000, 3))
+    assert odo.rejoin([odo.preprocess(junk)[0]], [np.eye(4)]) is None

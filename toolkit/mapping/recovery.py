@@ -22,12 +22,14 @@ point-to-point ICP) or Open3D:
 4. recover (on failure): re-register from the last good pose without the prediction, over
    heading hypotheses (`heading_hypotheses_deg` about the sensor's z axis, each from the last
    position and from the predicted one) with a coarse-to-fine ICP, or, with `grid_radius_m` > 0,
-   from the best cells of a correlative heading × translation grid around the prediction (for
-   stop-and-go steps of several metres that no prediction foresees); if none passes, Open3D's
-   global registration (FPFH features + RANSAC) against the local map, refined by the same ICP.
-   A recovery is accepted only when it is consistent: it passes the judgement (with a prior:
-   within its bounds), and no other hypothesis that converged somewhere else (more than
-   `distinct_m` / `distinct_deg` away) fits within `ambiguity_margin` of it;
+   from the best poses of a correlative heading × translation search around the prediction
+   (`toolkit.mapping.correlative`: for stop-and-go steps of several metres that no prediction
+   foresees); if none passes, Open3D's global registration (FPFH features + RANSAC) against the
+   local map, refined by the same ICP. Results are ranked by fitness times the share of the
+   frame's rays that do not see through the map (a slide along a street keeps the fitness, not
+   the free space). A recovery is accepted only when it is consistent: it passes the judgement
+   (with a prior: within its bounds), and no other hypothesis that converged somewhere else (more
+   than `distinct_m` / `distinct_deg` away) scores within `ambiguity_margin` of it;
 5. update: the local map takes the frame only when its pose was accepted. A frame that could
    not be recovered keeps the predicted pose, is marked ``failed`` in its health record, is not
    added to the map, and the failure is counted in the summary and logged as a warning.
@@ -43,15 +45,19 @@ import logging
 from collections.abc import Callable, Iterable
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from toolkit.geometry.trajectory import Trajectory
+from toolkit.mapping.correlative import correlative_search, see_through_share, yawed
 from toolkit.mapping.ndt import _angle_deg
 
 log = logging.getLogger(__name__)
 
+#: a segment is tried against the map at this many lengths from `rejoin_frames` on; as it drives
+#: away from the map its overlap with it only shrinks, and each try is a search out to tens of metres
+REJOIN_ATTEMPTS = 3
+
 #: the health record's `method` values
-METHODS = ("first", "tracking", "prior", "coarse", "hypotheses", "grid", "global", "failed")
+METHODS = ("first", "tracking", "prior", "coarse", "hypotheses", "grid", "global", "rejoined", "failed")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,10 +96,16 @@ class RecoveryOptions:
     coarse_to_fine_m: tuple[float, ...] = (2.0, 1.0, 0.5)
     # heading x translation grid (0: off): a correlative search around the prediction before ICP
     grid_radius_m: float = 0.0
-    grid_step_m: float = 1.5
-    grid_heading_step_deg: float = 10.0
-    grid_points: int = 200
-    grid_candidates: int = 6
+    grid_step_m: float = 1.0  # horizontal cell of the correlative search (`correlative_search`)
+    grid_slab_m: float = 2.0  # its height slabs
+    grid_heading_step_deg: float = 2.0
+    grid_candidates: int = 10
+    free_space_weight: float = 1.0  # weight of the rays that see through the map, in the search and its check
+    # without priors, with the grid: frames after a lost one are tracked as a segment of their
+    # own, placed on the map by the same search once it has this many frames (0: off; tried at
+    # `REJOIN_ATTEMPTS` lengths, then its frames stay failed)
+    rejoin_frames: int = 2
+    rejoin_min_fitness: float = 0.5  # a wrong join corrupts the rest of the run: more evidence than a frame
 
     def __post_init__(self) -> None:
         for name in ("voxel_m", "max_range_m", "inlier_m", "coarse_m", "initial_threshold_m"):
@@ -108,8 +120,14 @@ class RecoveryOptions:
             raise ValueError(f"odometry.prior_min_fitness: must be in (0, 1], got {self.prior_min_fitness}")
         if self.max_iterations < 1:
             raise ValueError(f"odometry.max_iterations: must be at least 1, got {self.max_iterations}")
-        if self.grid_radius_m < 0 or not (self.grid_step_m > 0 and self.grid_heading_step_deg > 0):
-            raise ValueError("odometry.grid_radius_m must be >= 0, grid_step_m and grid_heading_step_deg > 0")
+        if self.grid_radius_m < 0 or not (self.grid_step_m > 0 and self.grid_heading_step_deg > 0
+                                          and self.grid_slab_m > 0):
+            raise ValueError("odometry.grid_radius_m must be >= 0, grid_step_m, grid_slab_m and "
+                             "grid_heading_step_deg > 0")
+        if self.rejoin_frames < 0 or not 0.0 < self.rejoin_min_fitness <= 1.0:
+            raise ValueError("odometry.rejoin_frames must be >= 0 and odometry.rejoin_min_fitness in (0, 1]")
+        if not self.free_space_weight >= 0:
+            raise ValueError(f"odometry.free_space_weight: must be >= 0, got {self.free_space_weight}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,7 +176,8 @@ class OdometryResult:
         text = (f"odometry: {n} frames, {n - len(self.failed)} registered "
                 f"({by['tracking'] + by['prior']} tracked, {by['coarse']} coarse-to-fine from the prior, "
                 f"{by['hypotheses']} recovered by heading hypotheses, {by['grid']} by the heading x translation grid, "
-                f"{by['global']} by global registration), {len(self.failed)} failed")
+                f"{by['global']} by global registration, {by['rejoined']} rejoined after a lost frame), "
+                f"{len(self.failed)} failed")
         if self.failed:
             text += f" (frames {_ranges(self.failed)})"
         return text
@@ -182,12 +201,6 @@ def _ranges(ix: list[int]) -> str:
     if start is not None:
         out.append(f"{start}" if start == prev else f"{start}-{prev}")
     return ", ".join(out)
-
-
-def _yaw(T: np.ndarray, deg: float) -> np.ndarray:
-    R = np.eye(4)
-    R[:3, :3] = Rotation.from_euler("z", deg, degrees=True).as_matrix()
-    return T @ R
 
 
 class CheckedOdometry:
@@ -232,15 +245,28 @@ class CheckedOdometry:
 
     def fitness(self, source: np.ndarray, pose: np.ndarray) -> float:
         """Share of `source` points (moved by `pose`) within `inlier_m` of the local map."""
-        from scipy.spatial import cKDTree
-
-        if self._tree is None:
-            self._tree = cKDTree(self.local_map.point_cloud())
         if len(source) == 0:
             return 0.0
         world = source @ pose[:3, :3].T + pose[:3, 3]
-        d, _ = self._tree.query(world, distance_upper_bound=self.options.inlier_m, workers=-1)
+        d, _ = self.tree().query(world, distance_upper_bound=self.options.inlier_m, workers=-1)
         return float(np.mean(np.isfinite(d)))
+
+    def tree(self):
+        """k-d tree of the local map's points (rebuilt after each map update)."""
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+
+            self._tree = cKDTree(self.local_map.point_cloud())
+        return self._tree
+
+    def checked_score(self, frame: np.ndarray, fitness: float, pose: np.ndarray) -> float:
+        """A recovery's score: fitness times the share of the frame's rays that do not see through
+        the map (`see_through_share`; a slide along a street keeps the fitness, not the free space)."""
+        w = self.options.free_space_weight
+        if w == 0:
+            return fitness
+        see = see_through_share(self.tree(), frame, pose, 0.6 * self.options.inlier_m)
+        return fitness * max(0.0, 1.0 - w * see)
 
     def judge(self, fitness: float, prediction: np.ndarray, pose: np.ndarray,
               bounds: tuple[float, float, float] | None = None) -> tuple[bool, float, float]:
@@ -271,83 +297,74 @@ class CheckedOdometry:
             T = self.align(sub, T, d, d / 3.0, coarse=True)
         return self.align(source, T, schedule[-1], schedule[-1] / 3.0)
 
-    def grid(self, source: np.ndarray, center: np.ndarray, radius_m: float, max_heading_deg: float = 180.0
-             ) -> list[np.ndarray]:
-        """Correlative heading × translation search: the poses (heading about the sensor's z, offset
-        in `center`'s horizontal plane within `radius_m`) where most of a subsample of the frame
-        falls near the local map, best first and mutually distinct, as ICP starts.
-
-        Hand-written (vectorised k-d tree look-ups): scoring a dense grid without ICP is what makes
-        stop-and-go steps of several metres, with no usable prediction, affordable."""
+    def search(self, source: np.ndarray, frame: np.ndarray, rays: np.ndarray, center: np.ndarray,
+               radius_m: float, max_heading_deg: float = 180.0,
+               agrees: Callable[[np.ndarray], bool] = lambda T: True) -> list[tuple[float, float, np.ndarray]]:
+        """(score, fitness, pose) results, best first, of the correlative search around `center`
+        (`correlative_search` on `frame`), each start refined coarse-to-fine on a subsample of
+        `source`, the best `refine_best` on the whole of it; `rays`: the points whose rays from the
+        sensor's origin are checked for seeing through the map (`checked_score`); `agrees`: a
+        filter on the poses (a prior's bounds)."""
         o = self.options
-        if self._tree is None:
-            from scipy.spatial import cKDTree
+        fine = 3.0 * max(self.threshold._compute_threshold(), o.inlier_m)
+        sub = source[:: max(1, len(source) // o.coarse_points)]
 
-            self._tree = cKDTree(self.local_map.point_cloud())
-        sub = source[:: max(1, len(source) // o.grid_points)]
-        g = np.arange(-radius_m, radius_m + 1e-9, o.grid_step_m)
-        gx, gy = np.meshgrid(g, g)
-        keep = np.hypot(gx, gy) <= radius_m + 1e-9
-        offs = np.c_[gx[keep], gy[keep], np.zeros(keep.sum())] @ center[:3, :3].T  # in the world
-        n_h = max(1, int(round(2 * max_heading_deg / o.grid_heading_step_deg)))
-        heads = (np.arange(n_h) * o.grid_heading_step_deg - max_heading_deg if max_heading_deg < 180
-                 else np.arange(n_h) * o.grid_heading_step_deg)
-        scores = np.empty((len(heads), len(offs)))
-        tol = max(o.grid_step_m, o.inlier_m)  # a grid cell's half-diagonal: the pose is that far at most
-        for a, h in enumerate(heads):
-            T = _yaw(center, float(h))
-            w = sub @ T[:3, :3].T + T[:3, 3]
-            q = (w[None, :, :] + offs[:, None, :]).reshape(-1, 3)
-            d, _ = self._tree.query(q, distance_upper_bound=tol, workers=-1)
-            scores[a] = np.isfinite(d).reshape(len(offs), len(sub)).mean(axis=1)
-        order = np.argsort(-scores, axis=None)
-        picked, out = [], []
-        for flat in order:
-            a, b = np.unravel_index(flat, scores.shape)
-            if any(abs((heads[a] - heads[a2] + 180) % 360 - 180) < 1.5 * o.grid_heading_step_deg
-                   and np.linalg.norm(offs[b] - offs[b2]) < 1.5 * o.grid_step_m for a2, b2 in picked):
-                continue
-            picked.append((a, b))
-            T = _yaw(center, float(heads[a]))
-            T[:3, 3] += offs[b]
-            out.append(T)
-            if len(out) >= o.grid_candidates:
-                break
-        return out
+        def best_first(results: list) -> list:
+            return sorted((r for r in results if agrees(r[2])), key=lambda r: -r[0])
+
+        starts = correlative_search(
+            self.local_map.point_cloud(), frame, center, radius_m, max_heading_deg, cell_m=o.grid_step_m,
+            slab_m=o.grid_slab_m, heading_step_deg=o.grid_heading_step_deg, candidates=o.grid_candidates,
+            distinct_m=max(o.distinct_m, 3 * o.grid_step_m),
+            distinct_deg=max(o.distinct_deg, 3 * o.grid_heading_step_deg), free_weight=o.free_space_weight)
+        coarse = []
+        for _, T in starts:
+            for d in o.coarse_to_fine_m:
+                T = self.align(sub, T, d, d / 3.0, coarse=True)
+            f = self.fitness(sub, T)
+            coarse.append((self.checked_score(rays, f, T), f, T))
+        coarse = best_first(coarse)
+        results = []
+        for _, _, T in coarse[:o.refine_best]:
+            T = self.align(source, T, fine, fine / 3.0)
+            f = self.fitness(source, T)
+            results.append((self.checked_score(rays, f, T), f, T))
+        # the runners-up stay in as coarse results: a second basin that scores as well is ambiguity
+        return best_first(results) + coarse[o.refine_best:]
 
     def recover(self, source: np.ndarray, frame: np.ndarray, prediction: np.ndarray,
-                bounds: tuple[float, float, float] | None = None) -> tuple[str, np.ndarray, float] | None:
-        """Re-register without trusting the prediction (heading hypotheses, or the heading ×
-        translation grid when `grid_radius_m` > 0, then global); None if no consistent result.
-        With `bounds` (a rough prior's, `prior_bounds`) a result must also agree with the prior."""
+                bounds: tuple[float, float, float] | None = None,
+                tracked: tuple[float, np.ndarray] | None = None) -> tuple[str, np.ndarray, float] | None:
+        """Re-register without trusting the prediction (heading hypotheses, or the correlative
+        heading × translation search when `grid_radius_m` > 0, then global); None if no consistent
+        result. With `bounds` (a rough prior's, `prior_bounds`) a result must also agree with the prior.
+
+        Candidates, with the tracking result that was judged failed (`tracked`: fitness, pose; a
+        stop-and-go step can fit well and still be beyond the tracking bounds), are ranked by
+        `checked_score` (fitness less the rays that see through the map) and must reach the
+        fitness bound; the best is taken only when no distinct one scores within
+        `ambiguity_margin` of it (`_consistent`). The method reported is the search's, also when
+        it confirms the tracked pose: the search is what made the frame acceptable."""
         o = self.options
         f_min = o.min_fitness if bounds is None else bounds[0]
 
         def agrees(T: np.ndarray) -> bool:
             return bounds is None or self.judge(1.0, prediction, T, bounds)[0]
 
-        def keep(results: list[tuple[float, np.ndarray]]) -> list[tuple[float, np.ndarray]]:
-            return [r for r in results if agrees(r[1])]
+        def scored(f: float, T: np.ndarray) -> tuple[float, float, np.ndarray]:
+            return self.checked_score(frame, f, T), f, T
+
+        def best_first(results: list[tuple[float, float, np.ndarray]]) -> list[tuple[float, float, np.ndarray]]:
+            return sorted((r for r in results if agrees(r[2])), key=lambda r: -r[0])
 
         fine = 3.0 * max(self.threshold._compute_threshold(), o.inlier_m)
+        sub = source[:: max(1, len(source) // o.coarse_points)]
         if o.grid_radius_m > 0:
-            radius = o.grid_radius_m if bounds is None else min(o.grid_radius_m, bounds[1])
-            heading = 180.0 if bounds is None else min(180.0, bounds[2])
-            coarse = []
-            sub = source[:: max(1, len(source) // o.coarse_points)]
-            for T in self.grid(source, prediction, radius, heading):
-                for d in o.coarse_to_fine_m:
-                    T = self.align(sub, T, d, d / 3.0, coarse=True)
-                coarse.append((self.fitness(sub, T), T))
-            coarse = keep(sorted(coarse, key=lambda r: -r[0]))
-            results = []
-            for _, T in coarse[:o.refine_best]:
-                T = self.align(source, T, fine, fine / 3.0)
-                results.append((self.fitness(source, T), T))
-            # the runners-up stay in as coarse results: a second basin that fits as well is ambiguity
-            best = self._consistent(keep(results) + coarse[o.refine_best:], f_min)
-            if best is not None:
-                return "grid", best[1], best[0]
+            center, radius, heading = prediction, o.grid_radius_m, 180.0
+            if bounds is not None:
+                radius, heading = min(o.grid_radius_m, bounds[1]), min(180.0, bounds[2])
+            results = self.search(source, frame, frame, center, radius, heading, agrees)
+            method = "grid"
         else:
             starts = [self.last_pose]
             ring = [np.zeros(3)] + [r * np.array([np.cos(a), np.sin(a), 0.0]) for r in o.position_hypotheses_m
@@ -358,21 +375,24 @@ class CheckedOdometry:
                 if np.linalg.norm(moved[:3, 3] - self.last_pose[:3, 3]) > 0.5 * o.inlier_m:
                     starts.append(moved)
             # coarse: every hypothesis on a subsample with a few iterations; fine: the best few only
-            sub = source[:: max(1, len(source) // o.coarse_points)]
             coarse = []
             for base in starts:
                 for h in o.heading_hypotheses_deg:
-                    T = self.align(sub, _yaw(base, h), o.coarse_m, o.coarse_m / 3.0, coarse=True)
+                    T = self.align(sub, yawed(base, h), o.coarse_m, o.coarse_m / 3.0, coarse=True)
                     coarse.append((self.fitness(sub, T), T))
-            coarse = keep(sorted(coarse, key=lambda r: -r[0]))
+            coarse = [r for r in sorted(coarse, key=lambda r: -r[0]) if agrees(r[1])]
             results = []
             for _, T in coarse[:o.refine_best]:
                 T = self.align(source, T, o.coarse_m, o.coarse_m / 3.0)
                 T = self.align(source, T, fine, fine / 3.0)
-                results.append((self.fitness(source, T), T))
-            best = self._consistent(keep(results), f_min)
-            if best is not None:
-                return "hypotheses", best[1], best[0]
+                results.append(scored(self.fitness(source, T), T))
+            results = best_first(results)
+            method = "hypotheses"
+        if tracked is not None and agrees(tracked[1]):
+            results = results + [scored(*tracked)]
+        best = self._consistent(results, f_min)
+        if best is not None:
+            return method, best[1], best[0]
         if o.global_registration:
             T = self._global(frame)
             if T is not None:
@@ -380,26 +400,26 @@ class CheckedOdometry:
                 T = self.align(source, T, fine, fine / 3.0)
                 f = self.fitness(source, T)
                 if f >= f_min and agrees(T):
-                    results.append((f, T))
-                    best = self._consistent(results, f_min)
+                    best = self._consistent(best_first(results + [scored(f, T)]), f_min)
                     if best is not None:
                         return "global", best[1], best[0]
         return None
 
-    def _consistent(self, results: list[tuple[float, np.ndarray]], min_fitness: float
+    def _consistent(self, results: list[tuple[float, float, np.ndarray]], min_fitness: float
                     ) -> tuple[float, np.ndarray] | None:
+        """(fitness, pose) of the best-scored of (score, fitness, pose) `results`, if its fitness
+        reaches `min_fitness` and no other such result more than `distinct_m` / `distinct_deg` away
+        scores within `ambiguity_margin` of it."""
         o = self.options
+        results = sorted((r for r in results if r[1] >= min_fitness), key=lambda r: -r[0])
         if not results:
             return None
-        results = sorted(results, key=lambda r: -r[0])
-        f0, T0 = results[0]
-        if not f0 >= min_fitness:
-            return None
-        for f, T in results[1:]:
+        s0, f0, T0 = results[0]
+        for s, _, T in results[1:]:
             d = np.linalg.inv(T0) @ T
             if np.linalg.norm(d[:3, 3]) > o.distinct_m or _angle_deg(d) > o.distinct_deg:
-                if f > f0 - o.ambiguity_margin:
-                    log.info("recovery ambiguous: fitness %.3f vs %.3f elsewhere", f0, f)
+                if s > s0 - o.ambiguity_margin:
+                    log.info("recovery ambiguous: score %.3f vs %.3f elsewhere", s0, s)
                     return None
                 break
         return f0, T0
@@ -432,10 +452,12 @@ class CheckedOdometry:
         return T if res.fitness > 0 and np.all(np.isfinite(T)) else None
 
     # ---------------------------------------------------------------- one frame
-    def register(self, points: np.ndarray, t: float, motion: np.ndarray | None = None) -> tuple[np.ndarray, FrameHealth]:
+    def register(self, points: np.ndarray, t: float, motion: np.ndarray | None = None,
+                 index: int | None = None) -> tuple[np.ndarray, FrameHealth]:
         """Register one frame (sensor-frame points at time `t`); `motion` replaces the constant
-        velocity prediction (last←this, e.g. from prior poses). Returns (pose, health)."""
-        k = self._index
+        velocity prediction (last←this, e.g. from prior poses); `index`: the frame's number in
+        the run (default: how many frames this odometry has seen). Returns (pose, health)."""
+        k = self._index if index is None else index
         self._index += 1
         frame, source = self.preprocess(points)
         if self.local_map.empty():
@@ -464,7 +486,7 @@ class CheckedOdometry:
                     log.info("odometry: frame %d registered coarse-to-fine from the prior from %.1f m (fitness %.3f, "
                              "correction %.2f m / %.1f°)", k, sched[first], f, cm2, cd2)
                     return T, FrameHealth(k, t, "coarse", f, cm2, cd2, fit, True, True)
-        found = self.recover(source, frame, prediction, bounds)
+        found = self.recover(source, frame, prediction, bounds, tracked=(fit, pose))
         if found is None:
             log.warning("odometry: frame %d (t=%.3f s) failed: tracking fitness %.3f, correction %.2f m / %.1f°, "
                         "no consistent recovery; pose carried from the prediction, frame left out of the map",
@@ -478,6 +500,42 @@ class CheckedOdometry:
         log.info("odometry: frame %d recovered by %s (fitness %.3f, tracking fitness %.3f)", k, method, f, fit)
         return pose, FrameHealth(k, t, method, f, float(np.linalg.norm(corr[:3, 3])), _angle_deg(corr), fit, True, True)
 
+    def rejoin(self, frames: list[np.ndarray], poses: list[np.ndarray]) -> tuple[np.ndarray, float] | None:
+        """(correction world←segment world, fitness) that places a segment on this map, or None.
+
+        A segment is the stretch tracked by an odometry of its own since a frame this one lost
+        (`frames`: voxelised sensor-frame points, `poses`: their poses in the segment's world,
+        which starts at the lost frame's prediction). Its frames together, seen from its first
+        pose, overlap the map more than any one of them; they are searched for around the last
+        good pose, out to the first frame's predicted distance from it plus `grid_radius_m` (at
+        most three times that), and checked like a frame (`search`, `_consistent`), the rays
+        being the first frame's: the one nearest the map, whose rays reach into it."""
+        from kiss_icp.voxelization import voxel_down_sample
+
+        o = self.options
+        to_first = np.linalg.inv(poses[0])
+        rel = [to_first @ P for P in poses]
+        pts = np.vstack([f @ T[:3, :3].T + T[:3, 3] for f, T in zip(frames, rel, strict=True)])
+        frame = voxel_down_sample(pts, o.voxel_m * 0.5)
+        source = voxel_down_sample(frame, o.voxel_m * 1.5)
+        gap = float(np.linalg.norm(poses[0][:3, 3] - self.last_pose[:3, 3]))
+        radius = min(3 * o.grid_radius_m, o.grid_radius_m + gap)
+        best = self._consistent(self.search(source, frame, frames[0], self.last_pose, radius),
+                                max(o.min_fitness, o.rejoin_min_fitness))
+        if best is None:
+            return None
+        fitness, pose = best
+        return pose @ to_first, fitness
+
+    def adopt(self, frames: list[np.ndarray], poses: list[np.ndarray]) -> None:
+        """Add frames at their (world) poses to the map; the last one is the last good pose."""
+        for f, P in zip(frames, poses, strict=True):
+            self.local_map.update(f, P)
+        self._tree = None
+        self.last_pose = poses[-1]
+        self.last_delta = np.eye(4)  # the segment's own motion is no velocity to carry on with
+        self._pending = np.eye(4)
+
     def _update(self, frame: np.ndarray, pose: np.ndarray, deviation: np.ndarray | None) -> None:
         if deviation is not None:  # a recovery's jump is no model deviation of normal tracking
             self.threshold._update_model_deviation(model_deviation=deviation)
@@ -486,6 +544,28 @@ class CheckedOdometry:
         self.last_delta = np.linalg.inv(self.last_pose @ self._pending) @ pose
         self._pending = np.eye(4)
         self.last_pose = pose
+
+
+class _Segment:
+    """Frames tracked by an odometry of their own after the main one lost a frame (`rejoin`)."""
+
+    def __init__(self, options: RecoveryOptions, start_pose: np.ndarray) -> None:
+        self.odometry = CheckedOdometry(options, start_pose)
+        self.indices: list[int] = []
+        self.frames: list[np.ndarray] = []
+        self.poses: list[np.ndarray] = []
+        self.health: list[FrameHealth] = []
+
+    def add(self, k: int, points: np.ndarray, t: float) -> bool:
+        """Track frame `k` in the segment; False when the segment's own odometry lost it."""
+        pose, h = self.odometry.register(points, t, index=k)
+        if not h.accepted:
+            return False
+        self.indices.append(k)
+        self.frames.append(self.odometry.preprocess(points)[0])
+        self.poses.append(pose)
+        self.health.append(h)
+        return True
 
 
 def checked_odometry(frames: Iterable[tuple], options: RecoveryOptions = RecoveryOptions(),
@@ -500,6 +580,8 @@ def checked_odometry(frames: Iterable[tuple], options: RecoveryOptions = Recover
         priors = np.asarray(priors, dtype=np.float64)
         initial_pose = priors[0] if initial_pose is None else initial_pose
     odo = CheckedOdometry(options, initial_pose)
+    segments = priors is None and options.grid_radius_m > 0 and options.rejoin_frames > 0
+    seg: _Segment | None = None
     times, poses, health = [], [], []
     it = progress(frames, total=total, desc="odometry", unit="frame") if progress else frames
     for k, item in enumerate(it):  # (points, t) or (points, t, intensity)
@@ -507,10 +589,35 @@ def checked_odometry(frames: Iterable[tuple], options: RecoveryOptions = Recover
         motion = None
         if priors is not None and k > 0:
             motion = np.linalg.inv(priors[k - 1]) @ priors[k]
-        pose, h = odo.register(pts, float(t), motion)
+        if seg is not None and not seg.add(k, pts, float(t)):
+            log.warning("odometry: the segment of frames %s lost frame %d; a new one starts there",
+                        _ranges(seg.indices), k)
+            seg = None
+        if seg is None:
+            pose, h = odo.register(pts, float(t), motion, index=k)
+            if not h.accepted and segments:
+                seg = _Segment(options, pose)
+                seg.add(k, pts, float(t))
+        else:
+            pose = seg.poses[-1]
+            h = dataclasses.replace(seg.health[-1], method="failed", recovered=True, accepted=False)
         times.append(float(t))
         poses.append(pose)
         health.append(h)
+        if seg is not None and options.rejoin_frames <= len(seg.indices) < options.rejoin_frames + REJOIN_ATTEMPTS:
+            joined = odo.rejoin(seg.frames, seg.poses)
+            if joined is not None:
+                C, fitness = joined
+                world = [C @ P for P in seg.poses]
+                odo.adopt(seg.frames, world)
+                for j, P in zip(seg.indices, world, strict=True):
+                    corr = np.linalg.inv(poses[j]) @ P
+                    poses[j] = P
+                    health[j] = dataclasses.replace(health[j], method="rejoined", fitness=fitness,
+                                                    correction_m=float(np.linalg.norm(corr[:3, 3])),
+                                                    correction_deg=_angle_deg(corr), recovered=True, accepted=True)
+                log.info("odometry: frames %s rejoined the map (fitness %.3f)", _ranges(seg.indices), fitness)
+                seg = None
     if len(times) < 2:
         raise ValueError("odometry: fewer than two frames")
     res = OdometryResult(Trajectory(np.asarray(times), np.stack(poses)), health)
