@@ -50,7 +50,7 @@ def fast_turns(rays: int) -> dict:
 
 
 def imm() -> dict | None:
-    from tests.mapping.test_imm import IMM_ODOMETRY, imm_clouds, world
+    from tests.mapping.test_imm import IMM_ODOMETRY, IMM_POSE_FREE, imm_clouds, world
     from toolkit.io.poses import read_initial_poses
     from toolkit.io.scans import ScanFolder
     from toolkit.mapping.gicp import GicpOptions
@@ -83,17 +83,21 @@ def imm() -> dict | None:
     p2p = map_scans(frames, priors=priors, options=scan_mapping_options(gicp=GicpOptions(estimator="point_to_plane")),
                     odometry=IMM_ODOMETRY)
     t0, c0 = time.perf_counter(), time.process_time()
-    free = checked_odometry(frames, IMM_ODOMETRY)
+    free = checked_odometry(frames, IMM_POSE_FREE)
     t_free, c_free = time.perf_counter() - t0, time.process_time() - c0
     load_free = os.getloadavg()[0]
-    free_c = pairwise_corrections(clouds, free.trajectory.poses, pairs)
+    # over the scans it registered only: a failed scan's pose is a prediction, not a result
+    registered = [k for k in range(len(frames)) if k not in set(free.failed)]
+    free_pairs = [(i, j) for i, j in pairs if i in registered and j in registered]
+    free_c = pairwise_corrections(clouds, free.trajectory.poses, free_pairs)
     return {"n": len(frames), "before": before, "after": after, "odo_only": odo_only, "t_map": t_map, "c_map": c_map,
             "summary_priors": res.odometry.summary(), "prior_recovered": res.odometry.recovered,
             "free_summary": free.summary(), "free_recovered": free.recovered, "t_free": t_free, "c_free": c_free,
             "free": free_c, "factors": res.graph.graph.factors, "load_map": load_map, "load_free": load_free,
             "thin_before": planar_thickness(world(frames, priors)),
             "thin_after": planar_thickness(world(frames, res.trajectory.poses)),
-            "thin_free": planar_thickness(world(frames, free.trajectory.poses)),
+            "thin_free": planar_thickness([w for k, w in enumerate(world(frames, free.trajectory.poses))
+                                           if k in registered]), "free_pairs": len(free_pairs),
             "free_methods": {h.index: h.method for h in free.health if h.recovered and h.accepted},
             "free_failed": free.failed, "floor": floor,
             "p2p": pairwise_corrections(clouds, p2p.trajectory.poses, pairs),
@@ -148,7 +152,7 @@ over {ta.cells} cells of 2 m; one scan's own noise there: {1000 * ta.single_m:.1
 {_row("rough poses of the XML", im["before"], tb)}
 {_row("checked odometry with them as priors (before the graph)", im["odo_only"], None)}
 {_row("mapped with them as priors (odometry + GICP + graph)", im["after"], ta)}
-{_row("checked odometry without any poses", im["free"], im["thin_free"])}
+{_row(f"checked odometry without any poses ({im['free_pairs']} pairs of scans it registered)", im["free"], im["thin_free"])}
 {_row("mapped as above, point-to-plane factors instead of GICP (the measure's own estimator)", im["p2p"], im["thin_p2p"])}
 
 The measure's own floor: around the {len(im['floor'])} triplets (i, i+1, i+2) of the mapped poses, the same ICP's
@@ -158,8 +162,9 @@ differences of a few hundredths of a degree in the median correction are within 
 point-to-plane factors (the measure's estimator) the map agrees more with the measure while its planar surfaces
 (an estimator-free measure) get thicker.
 
-Options: `tests/mapping/test_imm.py`'s `IMM_ODOMETRY` (voxel 0.5 m, range ≤ 80 m, min fitness 0.3, heading ×
-translation grid within 10 m, no FPFH). With priors: {im['summary_priors']}; frames that needed the coarse-to-fine
+Options: `tests/mapping/test_imm.py`'s `IMM_ODOMETRY` (voxel 0.5 m, range ≤ 80 m, min fitness 0.3, correlative
+heading × translation search within 10 m, no FPFH); without poses `IMM_POSE_FREE` (the same, searching within 30 m:
+the longest step is 20.5 m). With priors: {im['summary_priors']}; frames that needed the coarse-to-fine
 or a search: {im['prior_recovered']}; graph factors {im['factors']}; **{im['n'] / im['t_map']:.2f} scans/s**
 ({im['t_map']:.0f} s wall, {im['c_map']:.0f} s CPU, 1-min load {im['load_map']:.1f} when it ended).
 Without poses: {im['free_summary']}; recovered frames (method) {im['free_methods']};
@@ -172,7 +177,7 @@ Without poses: {im['free_summary']}; recovered frames (method) {im['free_methods
 |---|---|---|---|
 | 16 | IMM with rough poses as priors: median pairwise correction ≤ 2 cm / 0.1° (from 0.39 m / 2.2°) | {100 * a[0]:.1f} cm / {a[1]:.3f}° (from {100 * np.median(im['before'][:, 0]):.0f} cm / {np.median(im['before'][:, 1]):.1f}°) | {'met' if a[0] <= 0.02 and a[1] <= 0.1 else '**not met**'} |
 | 16 | IMM planar surfaces as thin as one scan's noise | {ta.ratio:.2f}× (rough poses {tb.ratio:.2f}×) | {'met' if ta.ratio <= 1.3 else '**not met**'} |
-| 16 | IMM without poses: through all 66 scans | {im['n'] - len(im['free_failed'])} of {im['n']} registered, failed: {im['free_failed'] or 'none'} | {'met' if not im['free_failed'] else '**not met**'} |
+| 16 | IMM without poses: through all 66 scans | {im['n'] - len(im['free_failed'])} of {im['n']} registered ({im['free_summary'].split('), ')[-1]}) | {'met' if not im['free_failed'] else '**not met**'} |
 """
     path = write_results("mapping_recovery", "Mapping: checked odometry through fast turns, scan folders (`map --scans`)", body)
     print(path.read_text())

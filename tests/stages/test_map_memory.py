@@ -48,7 +48,10 @@ def test_long_lived_arrays_leave_nothing_in_the_heap():
     heap, mapped = _run("heap"), _run("mapped")
     assert mapped["mapped"] is True
     assert heap["grown"] > 40 and mapped["grown"] > 40  # 48 MiB of arrays made either way
-    # in glibc's heap, under a later allocation, the freed arrays stay resident: the growth of the
-    # peak RSS with the run's length that `map` showed (640 / 723 / 763 MiB for 150 / 600 / 1200 s)
-    assert heap["left"] > 40, heap
+    # in glibc's heap, under a later allocation, the freed arrays usually stay resident (48 MiB
+    # when run alone): the growth of the peak RSS with the run's length that `map` showed (640 /
+    # 723 / 763 MiB for 150 / 600 / 1200 s). Whether the small allocation lands above them
+    # depends on the heap the interpreter's imports left (in the full parallel suite it did not:
+    # 0 MiB), so that half is glibc's behaviour, not ours, and is not asserted alone
     assert mapped["left"] < 4, mapped  # each in its own mapping: returned when freed
+    assert mapped["left"] <= heap["left"] + 1, (heap, mapped)
