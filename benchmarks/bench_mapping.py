@@ -117,45 +117,61 @@ def _simulate(seconds: float, out: Path) -> float:
     return time.perf_counter() - t0
 
 
+#: Starts the command in argv[2:] and writes its ru_maxrss (KiB) to argv[1]. Linux carries a
+#: process's peak RSS across fork and exec (the forked copy of the parent's memory counts), so a
+#: command spawned by this benchmark's own process, which holds the previous run's graded map
+#: (GBs), reported that as its peak: 2356 MiB for the 3600 s run whose sampled peak was 703 MiB,
+#: and 1602 MiB for a 150 s run (712 MiB sampled) spawned by a process holding 1.5 GiB. Spawned
+#: from this small launcher instead, the figure is the command's own.
+LAUNCHER = ("import os, subprocess, sys; p = subprocess.Popen(sys.argv[2:]); _, st, ru = os.wait4(p.pid, 0); "
+            "open(sys.argv[1], 'w').write(str(ru.ru_maxrss)); sys.exit(os.waitstatus_to_exitcode(st))")
+
+
 def rss_run(cfg: Path, out: Path, sample_s: float = 0.2) -> dict:
-    """`mirrorlidar map CFG -o OUT` in its own process: peak RSS (the kernel's ru_maxrss of the
-    child, as /usr/bin/time -v reports it), wall and CPU time, and the RSS (psutil, sampled every
-    `sample_s`) reached by the end of each phase line the command prints (stderr not a terminal)."""
+    """`mirrorlidar map CFG -o OUT` in its own process, spawned by a small launcher (`LAUNCHER`):
+    peak RSS (the kernel's ru_maxrss of the command, as /usr/bin/time -v reports it), wall and
+    CPU time, and the RSS (psutil, sampled every `sample_s`) reached by the end of each phase
+    line the command prints (stderr not a terminal)."""
     import subprocess
+    import sys
+    import tempfile
     import threading
 
     import psutil
 
     load = _load()
     t0 = time.perf_counter()
-    proc = subprocess.Popen([_cli(), "map", str(cfg), "-o", str(out)], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
-    ps = psutil.Process(proc.pid)
-    high = [0]
-    done = threading.Event()
+    with tempfile.TemporaryDirectory() as tmp:
+        maxrss = Path(tmp) / "maxrss"
+        proc = subprocess.Popen([sys.executable, "-c", LAUNCHER, str(maxrss), _cli(), "map", str(cfg), "-o", str(out)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        launcher = psutil.Process(proc.pid)
+        high = [0]
+        done = threading.Event()
 
-    def sample() -> None:
-        while not done.is_set():
-            try:
-                high[0] = max(high[0], ps.memory_info().rss)
-            except psutil.Error:
-                return
-            done.wait(sample_s)
+        def sample() -> None:
+            while not done.is_set():
+                try:
+                    high[0] = max([high[0]] + [c.memory_info().rss for c in launcher.children()])
+                except psutil.Error:
+                    pass
+                done.wait(sample_s)
 
-    sampler = threading.Thread(target=sample, daemon=True)
-    sampler.start()
-    phases = []
-    for line in proc.stderr:  # type: ignore[union-attr]
-        if line.startswith("map: "):
-            phases.append((line[5:].split(":")[0], round(time.perf_counter() - t0, 1), high[0] / 2**20))
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    done.set()
-    wall = time.perf_counter() - t0
-    if proc.returncode != 0:
-        raise RuntimeError(f"mirrorlidar map {cfg} failed ({proc.returncode})")
+        sampler = threading.Thread(target=sample, daemon=True)
+        sampler.start()
+        phases = []
+        for line in proc.stderr:  # type: ignore[union-attr]
+            if line.startswith("map: "):
+                phases.append((line[5:].split(":")[0], round(time.perf_counter() - t0, 1), high[0] / 2**20))
+        _, status, usage = os.wait4(proc.pid, 0)  # CPU: the launcher's and the command's it waited for
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        done.set()
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            raise RuntimeError(f"mirrorlidar map {cfg} failed ({proc.returncode})")
+        peak_kib = int(maxrss.read_text())
     stats = json.loads((out / "stage.json").read_text())["statistics"]
-    return {"peak_mib": usage.ru_maxrss / 1024, "sampled_mib": high[0] / 2**20, "wall_s": wall,
+    return {"peak_mib": peak_kib / 1024, "sampled_mib": high[0] / 2**20, "wall_s": wall,
             "cpu_s": usage.ru_utime + usage.ru_stime, "load_before": load, "load_after": _load(),
             "phases": phases, "stats": stats}
 
