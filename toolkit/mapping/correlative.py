@@ -120,7 +120,7 @@ def correlative_search(map_points: np.ndarray, frame: np.ndarray, center: np.nda
         C[outside] = -np.inf
         scores[a] = C
     out, picked = [], []
-    for flat in np.argsort(-scores, axis=None):
+    for flat in _best_first(scores, heads):
         a, i, j = np.unravel_index(flat, scores.shape)
         if not np.isfinite(scores[a, i, j]):
             break
@@ -134,3 +134,27 @@ def correlative_search(map_points: np.ndarray, frame: np.ndarray, center: np.nda
         if len(out) >= candidates:
             break
     return out
+
+
+
+
+def _best_first(scores: np.ndarray, heads: np.ndarray, block: int = 4096):
+    """Flat indices of the (heading, x, y) `scores` from the highest down; equal scores (the
+    dilated hit term saturates) least moved first: nearest `center`'s position, then heading.
+    The first `block` come from a partial sort (the distinct-peak pick usually stops there, and a
+    rejoin's volume holds millions of cells), the rest from a full sort only if the pick goes on."""
+    flat = -scores.ravel()
+    r = (scores.shape[1] - 1) // 2
+
+    def ordered(ix: np.ndarray) -> np.ndarray:
+        a, i, j = np.unravel_index(ix, scores.shape)
+        turn = np.abs((np.asarray(heads)[a] + 180.0) % 360.0 - 180.0)
+        return ix[np.lexsort((turn, (i - r) ** 2 + (j - r) ** 2, flat[ix]))]
+
+    k = min(block, flat.size)
+    head = ordered(np.argpartition(flat, k - 1)[:k] if k < flat.size else np.arange(flat.size))
+    yield from head.tolist()
+    if k < flat.size:
+        rest = np.ones(flat.size, bool)
+        rest[head] = False
+        yield from ordered(np.flatnonzero(rest)).tolist()

@@ -297,6 +297,15 @@ class CheckedOdometry:
             T = self.align(sub, T, d, d / 3.0, coarse=True)
         return self.align(source, T, schedule[-1], schedule[-1] / 3.0)
 
+    def _fine_m(self) -> float:
+        """The fine ICP's correspondence distance: three times the adaptive threshold (KISS-ICP's
+        own choice), at least three inlier distances."""
+        return 3.0 * max(self.threshold._compute_threshold(), self.options.inlier_m)
+
+    def _coarse_subsample(self, source: np.ndarray) -> np.ndarray:
+        """About `coarse_points` points of `source`, for the many coarse ICP starts."""
+        return source[:: max(1, len(source) // self.options.coarse_points)]
+
     def search(self, source: np.ndarray, frame: np.ndarray, rays: np.ndarray, center: np.ndarray,
                radius_m: float, max_heading_deg: float = 180.0,
                agrees: Callable[[np.ndarray], bool] = lambda T: True) -> list[tuple[float, float, np.ndarray]]:
@@ -306,12 +315,7 @@ class CheckedOdometry:
         sensor's origin are checked for seeing through the map (`checked_score`); `agrees`: a
         filter on the poses (a prior's bounds)."""
         o = self.options
-        fine = 3.0 * max(self.threshold._compute_threshold(), o.inlier_m)
-        sub = source[:: max(1, len(source) // o.coarse_points)]
-
-        def best_first(results: list) -> list:
-            return sorted((r for r in results if agrees(r[2])), key=lambda r: -r[0])
-
+        fine, sub = self._fine_m(), self._coarse_subsample(source)
         starts = correlative_search(
             self.local_map.point_cloud(), frame, center, radius_m, max_heading_deg, cell_m=o.grid_step_m,
             slab_m=o.grid_slab_m, heading_step_deg=o.grid_heading_step_deg, candidates=o.grid_candidates,
@@ -323,14 +327,14 @@ class CheckedOdometry:
                 T = self.align(sub, T, d, d / 3.0, coarse=True)
             f = self.fitness(sub, T)
             coarse.append((self.checked_score(rays, f, T), f, T))
-        coarse = best_first(coarse)
+        coarse = _best_first(coarse, agrees)
         results = []
         for _, _, T in coarse[:o.refine_best]:
             T = self.align(source, T, fine, fine / 3.0)
             f = self.fitness(source, T)
             results.append((self.checked_score(rays, f, T), f, T))
         # the runners-up stay in as coarse results: a second basin that scores as well is ambiguity
-        return best_first(results) + coarse[o.refine_best:]
+        return _best_first(results, agrees) + coarse[o.refine_best:]
 
     def recover(self, source: np.ndarray, frame: np.ndarray, prediction: np.ndarray,
                 bounds: tuple[float, float, float] | None = None,
@@ -354,11 +358,7 @@ class CheckedOdometry:
         def scored(f: float, T: np.ndarray) -> tuple[float, float, np.ndarray]:
             return self.checked_score(frame, f, T), f, T
 
-        def best_first(results: list[tuple[float, float, np.ndarray]]) -> list[tuple[float, float, np.ndarray]]:
-            return sorted((r for r in results if agrees(r[2])), key=lambda r: -r[0])
-
-        fine = 3.0 * max(self.threshold._compute_threshold(), o.inlier_m)
-        sub = source[:: max(1, len(source) // o.coarse_points)]
+        fine, sub = self._fine_m(), self._coarse_subsample(source)
         if o.grid_radius_m > 0:
             center, radius, heading = prediction, o.grid_radius_m, 180.0
             if bounds is not None:
@@ -386,7 +386,7 @@ class CheckedOdometry:
                 T = self.align(source, T, o.coarse_m, o.coarse_m / 3.0)
                 T = self.align(source, T, fine, fine / 3.0)
                 results.append(scored(self.fitness(source, T), T))
-            results = best_first(results)
+            results = _best_first(results, agrees)
             method = "hypotheses"
         if tracked is not None and agrees(tracked[1]):
             results = results + [scored(*tracked)]
@@ -400,7 +400,7 @@ class CheckedOdometry:
                 T = self.align(source, T, fine, fine / 3.0)
                 f = self.fitness(source, T)
                 if f >= f_min and agrees(T):
-                    best = self._consistent(best_first(results + [scored(f, T)]), f_min)
+                    best = self._consistent(_best_first(results + [scored(f, T)], agrees), f_min)
                     if best is not None:
                         return "global", best[1], best[0]
         return None
@@ -544,6 +544,12 @@ class CheckedOdometry:
         self.last_delta = np.linalg.inv(self.last_pose @ self._pending) @ pose
         self._pending = np.eye(4)
         self.last_pose = pose
+
+
+def _best_first(results: list[tuple[float, float, np.ndarray]], agrees: Callable[[np.ndarray], bool]
+                ) -> list[tuple[float, float, np.ndarray]]:
+    """(score, fitness, pose) `results` whose pose `agrees`, highest score first."""
+    return sorted((r for r in results if agrees(r[2])), key=lambda r: -r[0])
 
 
 class _Segment:
