@@ -114,6 +114,8 @@ def c2c_cmd(compared, reference, max_distance_m, method, normal_radius_m, cylind
                 ("median [m]", s["median"]), ("rms [m]", s["rms"]), ("max [m]", s["max"]),
                 ("share < 10 cm", s["share_below"]["0.1"]), ("beyond max", s["n_beyond_max"])],
                title=f"C2C ({cfg.method})")
+    for w in res.warnings:
+        click.echo(f"Warning: {w}", err=True)
     click.echo(f"wrote {Path(cfg.output) / 'c2c.json'}, distances.parquet, c2c_histogram.png/.svg")
 
 

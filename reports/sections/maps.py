@@ -219,6 +219,8 @@ def _c2c(ctx: Context, path: Path, sec: Section, idx: int) -> tuple[str, str]:
             f"{beyond:,} points lie beyond the {H.cm(s.get('max_distance'), 0)} cap and are counted AT the cap in "
             "the mean, std, rms, max and percentiles below; c2c.json holds no statistics of the points within "
             "the cap alone."))
+    for w in s.get("warnings") or []:  # e.g. clouds that do not overlap (toolkit.stages.c2c)
+        parts.append(H.warning(str(w)))
     parts.append(H.kv_table(_stats_rows(s), caption=f"Nearest-neighbour distances ({ctx.this_run})"))
     dist_path = path.parent / "distances.parquet"
     d = None

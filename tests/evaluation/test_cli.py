@@ -43,6 +43,40 @@ def test_c2c_command(tmp_path):
     np.testing.assert_allclose(col.fields["distance"], d_ref, atol=1e-6)
     assert (tmp_path / "out" / "c2c_histogram.svg").exists()
 
+    assert "warnings" not in js  # the clouds overlap
+
+
+@pytest.mark.parametrize("tiled", [False, True])
+def test_c2c_of_clouds_that_do_not_overlap_warns(tmp_path, tiled):
+    # a cloud in another frame (here 3 km east, 40 m up) still gets its distances, but the run says
+    # they measure the gap between the clouds, on the terminal, in stage.json and in c2c.json
+    rng = np.random.default_rng(2)
+    ref = np.column_stack([rng.uniform(0, 5, (3000, 2)), np.zeros(3000)])
+    cmp_ = ref[:500] + [3005.0, 0.0, 40.0]
+    write_cloud(tmp_path / "ref.laz", ref, crs="EPSG:32633")
+    write_cloud(tmp_path / "cmp.laz", cmp_, crs="EPSG:32633")
+    extra = ["--tile-m", "2"] if tiled else []
+    r = CliRunner().invoke(app, ["evaluate", "c2c", str(tmp_path / "cmp.laz"), str(tmp_path / "ref.laz"),
+                                 "-o", str(tmp_path / "out"), *extra], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    assert "Warning: the compared and reference clouds do not overlap" in r.output
+    js = json.loads((tmp_path / "out" / "c2c.json").read_text())
+    gap = cmp_[:, 0].min() - ref[:, 0].max()
+    expected = gap if tiled else np.hypot(gap, 40.0)  # LAS headers: x, y; in memory: x, y, z
+    assert js["bounding_boxes_apart_m"] == pytest.approx(expected, abs=0.01)  # LAZ's 1 cm scale
+    assert len(js["warnings"]) == 1 and ("(x, y)" if tiled else "(x, y, z)") in js["warnings"][0]
+    assert json.loads((tmp_path / "out" / "stage.json").read_text())["warnings"] == js["warnings"]
+    assert js["min"] >= expected - 0.01
+
+
+def test_boxes_apart_is_the_gap_between_boxes():
+    from toolkit.evaluation.c2c import boxes_apart_m, disjoint_warning
+
+    lo, hi = np.zeros(3), np.ones(3)
+    assert boxes_apart_m(lo, hi, lo + 0.5, hi + 0.5) == 0.0 and disjoint_warning(0.0) is None
+    assert boxes_apart_m(lo, hi, lo + [3, 0, 0], hi + [3, 0, 0]) == pytest.approx(2.0)
+    assert boxes_apart_m(lo + [3, 5, 0], hi + [3, 5, 0], lo, hi) == pytest.approx(np.hypot(2, 4))
+
 
 @pytest.mark.slow
 def test_planes_command(tmp_path):

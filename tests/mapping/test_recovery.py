@@ -157,3 +157,43 @@ def test_a_segment_rejoins_the_map_where_its_frames_fit(stop_and_go):
     assert len(odo.local_map.point_cloud()) > 0 and odo.fitness(odo.preprocess(scans[2])[1], truth[2]) > 0.9
     junk = np.random.default_rng(1).uniform(-30, 30, (20_000, 3))
     assert odo.rejoin([odo.preprocess(junk)[0]], [np.eye(4)]) is None
+
+
+def _box_room(rng: np.random.Generator, n: int = 6000) -> np.ndarray:
+    """Points on the walls, floor and ceiling of a 20 m × 14 m × 4 m room with a pillar, world frame."""
+    u = rng.uniform(size=(n, 2))
+    faces = [np.c_[u[:, 0] * 20 - 10, np.full(n, 7.0), u[:, 1] * 4], np.c_[u[:, 0] * 20 - 10, np.full(n, -7.0), u[:, 1] * 4],
+             np.c_[np.full(n, 10.0), u[:, 0] * 14 - 7, u[:, 1] * 4], np.c_[np.full(n, -10.0), u[:, 0] * 14 - 7, u[:, 1] * 4],
+             np.c_[u[:, 0] * 20 - 10, u[:, 1] * 14 - 7, np.zeros(n)],
+             np.c_[3 + u[:, 0], np.full(n, 2.0), u[:, 1] * 4], np.c_[np.full(n, 3.0), 2 + u[:, 0], u[:, 1] * 4]]
+    return np.vstack(faces)
+
+
+def test_a_frame_without_usable_points_fails_and_never_starts_the_map():
+    # an all-NaN scan first and an out-of-range one later: both are reported failed (not "first"
+    # with fitness 1), the first real scan starts the map at its prior, the rest is tracked
+    rng = np.random.default_rng(3)
+    room = _box_room(rng)
+    truth = np.stack([np.eye(4)] * 5)
+    truth[:, 0, 3] = np.arange(5) * 0.3 - 2.0
+    truth[:, 2, 3] = 1.5
+
+    def seen_from(T):
+        return (room - T[:3, 3]) @ T[:3, :3]
+
+    frames = [(np.full((500, 3), np.nan), 0.0), (seen_from(truth[1]), 0.1), (seen_from(truth[2]), 0.2),
+              (rng.uniform(-0.5, 0.5, (3000, 3)), 0.3), (seen_from(truth[4]), 0.4)]
+    opts = RecoveryOptions(global_registration=False, min_range_m=1.0)
+    res = checked_odometry(frames, opts, priors=truth)
+    assert res.failed == [0, 3]
+    assert [h.method for h in res.health] == ["failed", "first", "prior", "failed", "prior"]
+    assert res.health[0].fitness == 0.0 and not res.health[0].accepted
+    np.testing.assert_allclose(res.trajectory.poses[1], truth[1], atol=1e-12)
+    err = np.linalg.norm(res.trajectory.poses[[2, 4], :3, 3] - truth[[2, 4], :3, 3], axis=1)
+    assert np.all(err < 0.02)
+    # without priors the same: the prediction carries nothing from the empty frames
+    res = checked_odometry(frames, opts, initial_pose=truth[1])
+    assert res.failed == [0, 3] and res.health[1].method == "first"
+    np.testing.assert_allclose(res.trajectory.poses[1], truth[1], atol=1e-12)
+    with pytest.raises(ValueError, match="min_points"):
+        RecoveryOptions(min_points=0)

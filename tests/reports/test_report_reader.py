@@ -152,6 +152,17 @@ def test_c2c_within_cap_statistics_are_shown_when_present(sim_run, tmp_path):
     assert "counted AT the cap" not in html
 
 
+
+def test_c2c_warnings_reach_the_report(sim_run, tmp_path):
+    # a stage warning in c2c.json (e.g. clouds that do not overlap) is shown beside the statistics
+    run = tmp_path / "r"
+    shutil.copytree(sim_run / "evaluation" / "c2c_livox_vlp16", run / "c2c")
+    s = json.loads((run / "c2c" / "c2c.json").read_text())
+    s["warnings"] = ["the compared and reference clouds do not overlap: test"]
+    (run / "c2c" / "c2c.json").write_text(json.dumps(s))
+    html = build_report(run, pdf=False).html.read_text(encoding="utf-8")
+    assert "the compared and reference clouds do not overlap: test" in html
+
 def test_table1_note_flags_and_no_negative_zero(built):
     html = built.html.read_text(encoding="utf-8")
     assert "Note: cumulative: every feature resampled" in html

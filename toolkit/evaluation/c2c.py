@@ -45,6 +45,24 @@ _CHUNK = 250_000
 LEAFSIZE = 32
 
 
+def boxes_apart_m(lo_a: np.ndarray, hi_a: np.ndarray, lo_b: np.ndarray, hi_b: np.ndarray) -> float:
+    """Distance between two axis-aligned bounding boxes (corners `lo`, `hi` over the same axes;
+    0 when they touch or overlap)."""
+    gap = np.maximum(0.0, np.maximum(np.asarray(lo_a, float) - hi_b, np.asarray(lo_b, float) - hi_a))
+    return float(np.linalg.norm(gap))
+
+
+def disjoint_warning(apart_m: float, axes: str = "x, y, z") -> str | None:
+    """The warning for clouds whose bounding boxes (over `axes`) are `apart_m` apart, or None when
+    they meet: every distance is then at least that gap, a measure of where the clouds are (another
+    frame or CRS, a wrong file), not of how their surfaces differ."""
+    if not apart_m > 0:
+        return None
+    return (f"the compared and reference clouds do not overlap: their bounding boxes ({axes}) are "
+            f"{apart_m:.6g} m apart, so every distance is at least that gap (clouds in different frames or "
+            f"CRSs?); these are not distances between the same surfaces")
+
+
 @dataclass
 class C2CResult:
     """Per-point distances of a compared cloud to a reference, with their statistics.

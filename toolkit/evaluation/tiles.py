@@ -71,7 +71,9 @@ def wants_tiles(tile_m: float | None, scheduler: str | None, *sources) -> bool:
     return any((point_count(p) or 0) > IN_MEMORY_POINTS for p in sources)
 
 
-def _source_bounds(source) -> tuple[tuple[float, float, float, float], int] | None:
+def source_bounds(source) -> tuple[tuple[float, float, float, float], int] | None:
+    """((xmin, ymin, xmax, ymax), count) of an array, a `GridIndex` or a LAS/LAZ file (its header);
+    None for other files (their bounds need a pass over the points)."""
     if isinstance(source, np.ndarray):
         P = np.asarray(source, dtype=float)
         fin = P[np.isfinite(P).all(axis=1)]
@@ -153,7 +155,7 @@ def _plan(compared, tile_m: float | None) -> float:
         if not (np.isfinite(tile_m) and tile_m > 0):
             raise InputError(f"tile size must be a positive number of metres, got {tile_m}")
         return float(tile_m)
-    b = _source_bounds(compared)
+    b = source_bounds(compared)
     if b is None:
         return 50.0
     return auto_tile_m(b[0], b[1])

@@ -68,6 +68,7 @@ class RecoveryOptions:
     min_range_m: float = 1.0
     max_range_m: float = 60.0
     max_points_per_voxel: int = 20
+    min_points: int = 50  # a frame with fewer (in range, finite, voxelised at 1.5 voxel) is failed: nothing to register
     initial_threshold_m: float = 2.0
     max_iterations: int = 500  # of the fine ICP (KISS-ICP's default; a slide runs them all)
     min_motion_m: float = 0.1
@@ -118,6 +119,8 @@ class RecoveryOptions:
             raise ValueError("odometry.max_range_m must be larger than odometry.min_range_m")
         if not 0.0 < self.prior_min_fitness <= 1.0:
             raise ValueError(f"odometry.prior_min_fitness: must be in (0, 1], got {self.prior_min_fitness}")
+        if self.min_points < 1:
+            raise ValueError(f"odometry.min_points: must be at least 1, got {self.min_points}")
         if self.max_iterations < 1:
             raise ValueError(f"odometry.max_iterations: must be at least 1, got {self.max_iterations}")
         if self.grid_radius_m < 0 or not (self.grid_step_m > 0 and self.grid_heading_step_deg > 0
@@ -460,10 +463,18 @@ class CheckedOdometry:
         k = self._index if index is None else index
         self._index += 1
         frame, source = self.preprocess(points)
-        if self.local_map.empty():
-            self._update(frame, self.last_pose, None)
-            return self.last_pose.copy(), FrameHealth(k, t, "first", 1.0, 0.0, 0.0, 1.0, False, True)
         prediction = self.last_pose @ self._pending @ (self.last_delta if motion is None else motion)
+        if len(source) < self.options.min_points:
+            # nothing to register (all points out of range or not finite): no "first" frame, no map
+            log.warning("odometry: frame %d (t=%.3f s) failed: %d usable points (finite, %g-%g m, voxelised), "
+                        "fewer than odometry.min_points=%d; pose carried from the prediction, frame left out "
+                        "of the map", k, t, len(source), self.options.min_range_m, self.options.max_range_m,
+                        self.options.min_points)
+            self._pending = np.linalg.inv(self.last_pose) @ prediction
+            return prediction.copy(), FrameHealth(k, t, "failed", 0.0, 0.0, 0.0, 0.0, False, False)
+        if self.local_map.empty():
+            self._update(frame, prediction, None)
+            return prediction.copy(), FrameHealth(k, t, "first", 1.0, 0.0, 0.0, 1.0, False, True)
         # a rough prior: bounds grow with its step (`prior_bounds`), coarse-to-fine from it on failure
         bounds = None if motion is None else self.prior_bounds(self._pending @ motion)
         sigma = self.threshold._compute_threshold()

@@ -8,6 +8,7 @@ Reads both clouds through `toolkit.io.clouds`, calls `toolkit.evaluation.c2c` an
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 from typing import ClassVar, Literal
 
@@ -19,6 +20,8 @@ from toolkit.parallel import map_threads
 from toolkit.stages._base import Finite, PositiveFinite, StageConfig, StageResult, arg_path, fmt_number
 from toolkit.stages._runner import execute, extra_tmp
 from toolkit.stages._tiling import TilingOptions
+
+log = logging.getLogger(__name__)
 
 EXPORT_EXTENSIONS = (".ply", ".las", ".laz", ".pcd")
 
@@ -111,6 +114,18 @@ def read_points(path: Path, what: str):
     return cloud
 
 
+def _warn_if_disjoint(result: C2CStageResult, lo_c, lo_r, hi_c, hi_r, axes: str = "x, y, z") -> None:
+    """Record (stage.json, the CLI, the log) that the two clouds' bounding boxes do not meet."""
+    from toolkit.evaluation.c2c import boxes_apart_m, disjoint_warning
+
+    text = disjoint_warning(boxes_apart_m(lo_c, hi_c, lo_r, hi_r), axes)
+    if text is not None:
+        log.warning("c2c: %s", text)
+        result.warnings.append(text)
+        result.statistics["bounding_boxes_apart_m"] = boxes_apart_m(lo_c, hi_c, lo_r, hi_r)
+        result.statistics.setdefault("warnings", []).append(text)  # c2c.json, read by the report
+
+
 def run_c2c(config: C2CConfig) -> C2CStageResult:
     """C2C (or M3C2) distances of ``config.compared`` to ``config.reference``."""
     from toolkit.evaluation.c2c import c2c_distances
@@ -135,13 +150,14 @@ def run_c2c(config: C2CConfig) -> C2CStageResult:
             res = c2c_distances(c, r, max_distance=config.max_distance_m, method=config.method,
                                 k=config.neighbours, viewpoint=vp, keep_points=keep)
         result = C2CStageResult(config, res.summary(), res.distances, res)
+        _warn_if_disjoint(result, *(np.nanmin(p, axis=0) for p in (c, r)), *(np.nanmax(p, axis=0) for p in (c, r)))
         if out is not None and not result.is_empty():
             export = extra_tmp(out, config, "export") if config.export is not None else None
             result.saved = result.save(out, export=export)
         return result
 
     def tiled(out: Path | None) -> C2CStageResult:
-        from toolkit.evaluation.tiles import c2c_distances_tiled
+        from toolkit.evaluation.tiles import c2c_distances_tiled, source_bounds
 
         if config.method != "nearest":
             raise InputError(f"tiled evaluation (--tile-m, --scheduler, clouds over 30 M points) supports "
@@ -151,6 +167,11 @@ def run_c2c(config: C2CConfig) -> C2CStageResult:
         res = c2c_distances_tiled(config.compared, config.reference, max_distance=config.max_distance_m,
                                   tile_m=config.tile_m, scheduler=config.scheduler)
         result = C2CStageResult(config, res.summary(), res.distances, res)
+        bounds = [source_bounds(p) for p in (config.compared, config.reference)]
+        if all(b is not None for b in bounds):  # LAS/LAZ headers: x, y only
+            (bc, _), (br, _) = bounds
+            _warn_if_disjoint(result, np.array(bc[:2]), np.array(br[:2]), np.array(bc[2:]), np.array(br[2:]),
+                              axes="x, y")
         if out is not None and not result.is_empty():
             result.saved = result.save(out)
         return result
