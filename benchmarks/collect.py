@@ -25,10 +25,10 @@ from pathlib import Path
 HERE = Path(__file__).parent
 ROOT = HERE.parent
 ORDER = ["sim", "sync", "sync_memory", "project", "calibration", "c2c", "scale", "registration", "mapping",
-         "mapping_recovery", "report"]
+         "mapping_recovery", "imm_graph", "report"]
 # Issue of the targets in files that do not say so themselves.
 STAGE_ISSUE = {"sim": 3, "sync": 4, "sync_memory": 10, "project": 2, "calibration": 5, "c2c": 7, "mapping": 6,
-               "report": 8, "mapping_recovery": 16, "scale": 20}
+               "report": 8, "mapping_recovery": 16, "imm_graph": 16, "scale": 20}
 # Targets of issues 2–7 that the test suite asserts (graded against truth) and no benchmark re-measures.
 IN_TESTS = [
     (2, "`mirrorlidar project` on a ray-traced log returns the true points, RMS < 0.1 mm",

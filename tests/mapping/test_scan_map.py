@@ -94,6 +94,31 @@ def test_map_scans_odometry_options_reach_the_odometry(tmp_path, monkeypatch):
     assert res.exit_code == 2 and "--grid-radius-m needs --scans" in res.output
 
 
+
+@pytest.mark.slow
+def test_failed_scans_without_the_search_point_to_it(tmp_path, caplog):
+    # a scan that cannot be registered is reported failed; with the correlative search off (the
+    # default) the run says which options find scans metres apart, on the terminal and in stage.json
+    from tests.mapping.test_recovery import _box_room
+    from toolkit.io.clouds import write_cloud
+    from toolkit.stages.map import GRID_HINT
+
+    rng = np.random.default_rng(6)
+    room = _box_room(rng, 3000)
+    for k in range(4):
+        T = np.eye(4)
+        T[:3, 3] = [0.3 * k - 2.0, 0.0, 1.5]
+        pts = (room - T[:3, 3]) if k != 2 else rng.uniform(-6, 6, (1500, 3))  # scan 2: no structure
+        write_cloud(tmp_path / "scans" / f"s{k}.ply", pts)
+    res = CliRunner().invoke(app, ["map", "--scans", str(tmp_path / "scans"), "-o", str(tmp_path / "o")])
+    assert res.exit_code == 0, res.output
+    assert "1 failed (frames 2)" in res.output and f"Warning: {GRID_HINT}" in res.output
+    lost = [r.getMessage() for r in caplog.records if "failed: tracking fitness" in r.getMessage()]
+    assert len(lost) == 1 and "odometry.grid_radius_m (--grid-radius-m)" in lost[0]  # said with the first lost frame
+    stage = json.loads((tmp_path / "o" / "stage.json").read_text())
+    assert GRID_HINT in stage["warnings"]
+
+
 # the real IMM scans: tests/mapping/test_imm.py
 
 
@@ -195,3 +220,25 @@ def test_no_pairs_no_corrections():
 
     assert pairwise_corrections([], np.tile(np.eye(4), (2, 1, 1)), []).shape == (0, 2)
     assert triplet_residuals([None, None], np.tile(np.eye(4), (2, 1, 1))).shape == (0, 2)
+
+
+def test_map_scans_reuses_a_given_odometry_run():
+    # the graph from a reused odometry run equals the one that runs its own (graph comparisons
+    # in benchmarks/bench_imm_graph.py rely on it); a run of other frames is refused
+    from tests.mapping.test_recovery import _box_room
+    from toolkit.mapping.recovery import RecoveryOptions
+    from toolkit.mapping.scan_map import map_scans
+
+    room = _box_room(np.random.default_rng(5))
+    truth = np.stack([np.eye(4)] * 4)
+    truth[:, 0, 3] = np.arange(4) * 0.4 - 2.0
+    truth[:, 2, 3] = 1.5
+    frames = [((room - T[:3, 3]) @ T[:3, :3], 0.1 * k) for k, T in enumerate(truth)]
+    opts = RecoveryOptions(global_registration=False)
+    own = map_scans(frames, odometry=opts)
+    reused = map_scans(frames, odometry=opts, odometry_result=own.odometry)
+    np.testing.assert_allclose(reused.trajectory.poses, own.trajectory.poses, atol=1e-9)  # threads: 1e-16 apart
+    rel = np.einsum("ij,njk->nik", np.linalg.inv(truth[0]), truth)
+    assert np.max(np.linalg.norm(own.trajectory.poses[:, :3, 3] - rel[:, :3, 3], axis=1)) < 0.02
+    with pytest.raises(ValueError, match="odometry_result holds 4 frames, not 3"):
+        map_scans(frames[:3], odometry=opts, odometry_result=own.odometry)

@@ -52,15 +52,22 @@ class ScanMappingResult:
 
 def map_scans(frames: Sequence[tuple], priors: np.ndarray | None = None,
               options: MappingOptions | None = None, odometry: RecoveryOptions = RecoveryOptions(),
-              progress: Callable | None = None) -> ScanMappingResult:
+              progress: Callable | None = None, odometry_result: OdometryResult | None = None) -> ScanMappingResult:
     """Map whole scans `frames[k] -> (points (N,3) sensor frame, t[, intensity])` (see the module docstring).
 
     Each scan is read twice (odometry, then nodes), so a long folder is never held whole beyond
-    the nodes' voxelised points (`options.submap_voxel_m`).
+    the nodes' voxelised points (`options.submap_voxel_m`). `odometry_result`: a checked odometry
+    run of the same frames, priors and `odometry` options to reuse (e.g. to compare graph options
+    on one odometry).
     """
     opts = scan_mapping_options() if options is None else options
     n = len(frames)
-    odo = checked_odometry((frames[k] for k in range(n)), odometry, priors=priors, progress=progress, total=n)
+    if odometry_result is not None:
+        if len(odometry_result.health) != n:
+            raise ValueError(f"odometry_result holds {len(odometry_result.health)} frames, not {n}")
+        odo = odometry_result
+    else:
+        odo = checked_odometry((frames[k] for k in range(n)), odometry, priors=priors, progress=progress, total=n)
     good = np.array([h.accepted for h in odo.health])
     nodes = np.flatnonzero(good)
     if len(nodes) < 2:
