@@ -117,6 +117,9 @@ def command(map_config, scans, bag, topic, initial_poses, scan_period_s, odometr
         summary = stats.pop("odometry", "")
         echo_table([(k, v) for k, v in stats.items()], title=f"map -> {cfg.output}")
         click.echo(summary, err=bool(res.statistics.get("failed")))
+        for w in res.warnings:
+            if w != summary:
+                click.echo(f"Warning: {w}", err=True)
         return
     given = [SCAN_FLAGS[k] for k, v in scan_flags.items() if v is not None] + (["--topic"] if topic is not None else [])
     if given:

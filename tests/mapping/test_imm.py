@@ -120,8 +120,9 @@ def test_without_poses_recovery_reports_where_it_fails(free15, mapped):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="issue 16, open: steps 2-3 and 3-4 of the pose-free odometry disagree by "
-                   "2.8 m / 3.3 m with the map made with the priors (measured 2026-12-17); which one slid is not "
-                   "settled yet")
+                   "2.8 m / 3.3 m with the map made with the priors (measured 2026-12-17); the pose-free one slid: "
+                   "over scans 0-13 it is thicker (1.25x against 1.13x one scan's noise) and a fine ICP moves its "
+                   "pair 1-3 by 0.54 m, the prior map's by 0.01 m")
 def test_without_poses_every_step_agrees_with_the_prior_map(free15, mapped):
     err = _step_disagreement(free15.trajectory.poses[:14], mapped.trajectory.poses[:14])
     assert np.max(err) <= 0.5

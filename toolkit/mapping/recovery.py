@@ -227,6 +227,7 @@ class CheckedOdometry:
         self._tree = None
         self._index = 0
         self._pending = np.eye(4)  # motion of failed frames since the last good pose
+        self._hinted = False  # `_search_hint` said once
 
     # ---------------------------------------------------------------- steps
     def preprocess(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -500,8 +501,8 @@ class CheckedOdometry:
         found = self.recover(source, frame, prediction, bounds, tracked=(fit, pose))
         if found is None:
             log.warning("odometry: frame %d (t=%.3f s) failed: tracking fitness %.3f, correction %.2f m / %.1f°, "
-                        "no consistent recovery; pose carried from the prediction, frame left out of the map",
-                        k, t, fit, cm, cd)
+                        "no consistent recovery; pose carried from the prediction, frame left out of the map%s",
+                        k, t, fit, cm, cd, self._search_hint())
             # the map and the last good pose stay; the next prediction carries this frame's motion too
             self._pending = np.linalg.inv(self.last_pose) @ prediction
             return prediction.copy(), FrameHealth(k, t, "failed", fit, cm, cd, fit, True, False)
@@ -510,6 +511,15 @@ class CheckedOdometry:
         self._update(frame, pose, None)
         log.info("odometry: frame %d recovered by %s (fitness %.3f, tracking fitness %.3f)", k, method, f, fit)
         return pose, FrameHealth(k, t, method, f, float(np.linalg.norm(corr[:3, 3])), _angle_deg(corr), fit, True, True)
+
+    def _search_hint(self) -> str:
+        """Said with the first lost frame while the correlative search is off: without it every
+        frame after a lost one is predicted from ever further back, and each costs a full recovery."""
+        if self.options.grid_radius_m > 0 or self._hinted:
+            return ""
+        self._hinted = True
+        return ("; scans metres apart need odometry.grid_radius_m (--grid-radius-m) about the largest step, "
+                "and frames after a lost one are tracked on their own only with it")
 
     def rejoin(self, frames: list[np.ndarray], poses: list[np.ndarray]) -> tuple[np.ndarray, float] | None:
         """(correction world←segment world, fitness) that places a segment on this map, or None.

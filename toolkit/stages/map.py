@@ -654,7 +654,15 @@ def build_scans(config: ScanMapStageConfig, progress=None, out: Path | None = No
     result = ScanMapResult(config, stats, traj, graph, health)
     if res.odometry.failed:
         result.warnings.append(res.odometry.summary())
+        if config.grid_radius_m == 0:
+            result.warnings.append(GRID_HINT)
     return _saved(result, out)
+
+
+#: the warning beside failed frames when the correlative search was off (its default)
+GRID_HINT = ("scans metres apart (stop-and-go, or a slow scan rate) are lost by tracking alone: --grid-radius-m "
+             "about the largest step between scans searches for them, and --odometry-min-fitness 0.3 lets partial "
+             "overlap pass (README, 'Mapping a folder of scans')")
 
 
 class _Frames:
