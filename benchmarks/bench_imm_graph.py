@@ -48,9 +48,7 @@ def variants() -> list[tuple[str, dict]]:
 
 
 def measure() -> dict | None:
-    from tests.mapping.test_imm import IMM_ODOMETRY, imm_clouds, world
-    from toolkit.io.poses import read_initial_poses
-    from toolkit.io.scans import ScanFolder
+    from tests.mapping.test_imm import IMM_ODOMETRY, imm_clouds, load_imm, world
     from toolkit.mapping.gicp import match_gicp
     from toolkit.mapping.recovery import checked_odometry
     from toolkit.mapping.scan_map import (
@@ -64,10 +62,7 @@ def measure() -> dict | None:
 
     if not (IMM / "data_processed").is_dir():
         return None
-    folder = ScanFolder(IMM / "data_processed")
-    priors = read_initial_poses(IMM / "model_processed_pointXYZIRNL.xml", len(folder),
-                                names=[f.name for f in folder.files])
-    frames = [(p[::2], t) for p, t in folder]
+    frames, priors = load_imm(IMM)
     clouds = imm_clouds(frames)
     pairs = [(i, i + 1) for i in range(len(frames) - 1)]
     t0 = time.perf_counter()

@@ -50,9 +50,7 @@ def fast_turns(rays: int) -> dict:
 
 
 def imm() -> dict | None:
-    from tests.mapping.test_imm import IMM_ODOMETRY, IMM_POSE_FREE, imm_clouds, world
-    from toolkit.io.poses import read_initial_poses
-    from toolkit.io.scans import ScanFolder
+    from tests.mapping.test_imm import IMM_ODOMETRY, IMM_POSE_FREE, imm_clouds, load_imm, world
     from toolkit.mapping.gicp import GicpOptions
     from toolkit.mapping.recovery import checked_odometry
     from toolkit.mapping.scan_map import (
@@ -65,10 +63,7 @@ def imm() -> dict | None:
 
     if not (IMM / "data_processed").is_dir():
         return None
-    folder = ScanFolder(IMM / "data_processed")
-    priors = read_initial_poses(IMM / "model_processed_pointXYZIRNL.xml", len(folder),
-                                names=[f.name for f in folder.files])
-    frames = [(p[::2], t) for p, t in folder]
+    frames, priors = load_imm(IMM)
     clouds = imm_clouds(frames)
     pairs = [(i, i + 1) for i in range(len(frames) - 1)]
     before = pairwise_corrections(clouds, priors, pairs)

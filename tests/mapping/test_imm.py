@@ -31,15 +31,20 @@ def imm(realdata):
     d = realdata / "imm"
     if not (d / "data_processed").is_dir():
         pytest.skip(f"{d} not available (the real IMM scans are not part of a user's clone)")
+    frames, priors = load_imm(d)
+    assert len(frames) == 66
+    return frames, priors
+
+
+def load_imm(d):
+    """(frames: (every second point, t) per scan, rough prior poses) of the IMM folder `d`."""
     from toolkit.io.poses import read_initial_poses
     from toolkit.io.scans import ScanFolder
 
     folder = ScanFolder(d / "data_processed")
     priors = read_initial_poses(d / "model_processed_pointXYZIRNL.xml", len(folder),
                                 names=[f.name for f in folder.files])
-    frames = [(p[::2], t) for p, t in folder]
-    assert len(frames) == 66
-    return frames, priors
+    return [(p[::2], t) for p, t in folder], priors
 
 
 def imm_clouds(frames):
