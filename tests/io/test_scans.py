@@ -81,3 +81,30 @@ def test_real_imm_folder(realdata):
     assert len(f) == 66 and f.files[0].name == "scan000.pcd" and f.files[-1].name == "scan065.pcd"
     pts, t = f[0]
     assert 34_000 <= len(pts) <= 70_000 and t == 0.0
+
+
+def test_a_quirk_of_every_scan_is_said_three_times_and_counted(tmp_path, caplog):
+    # five PCDs with bytes after their last point, each read twice (odometry, then nodes): the
+    # reader's warning shows for the first three only, the count is in `reader_warnings`
+    from toolkit.io.scans import SHOWN_READER_WARNINGS
+
+    for k in range(5):
+        write_cloud(tmp_path / f"s{k}.pcd", np.random.default_rng(k).uniform(-5, 5, (50, 3)))
+        with open(tmp_path / f"s{k}.pcd", "ab") as f:
+            f.write(b"\0" * 12)
+    folder = ScanFolder(tmp_path)
+    with caplog.at_level("WARNING"):
+        for _ in range(2):
+            for k in range(len(folder)):
+                assert len(folder[k][0]) == 50 and len(folder.read(k)[0]) == 50
+    said = [r.getMessage() for r in caplog.records if "bytes after the last PCD point" in r.getMessage()]
+    assert len(said) == SHOWN_READER_WARNINGS + 1 and "s0.pcd" in said[0]
+    assert "s3.pcd" in said[-1] and "further reader warnings of this folder are counted" in said[-1]
+    assert folder.reader_warnings() == ["5 of 5 scans: 12 bytes after the last PCD point ignored (first: s0.pcd)"]
+    # the filter is gone after each read: a cloud read outside the folder still warns
+    from toolkit.io.clouds import read_cloud
+
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        read_cloud(tmp_path / "s4.pcd")
+    assert any("s4.pcd: 12 bytes after" in r.getMessage() for r in caplog.records)

@@ -109,7 +109,9 @@ def test_failed_scans_without_the_search_point_to_it(tmp_path, caplog):
         T = np.eye(4)
         T[:3, 3] = [0.3 * k - 2.0, 0.0, 1.5]
         pts = (room - T[:3, 3]) if k != 2 else rng.uniform(-6, 6, (1500, 3))  # scan 2: no structure
-        write_cloud(tmp_path / "scans" / f"s{k}.ply", pts)
+        write_cloud(tmp_path / "scans" / f"s{k}.pcd", pts)
+        with open(tmp_path / "scans" / f"s{k}.pcd", "ab") as f:  # a quirk of every scan: counted once
+            f.write(b"\0" * 8)
     res = CliRunner().invoke(app, ["map", "--scans", str(tmp_path / "scans"), "-o", str(tmp_path / "o")])
     assert res.exit_code == 0, res.output
     assert "1 failed (frames 2)" in res.output and f"Warning: {GRID_HINT}" in res.output
@@ -117,6 +119,7 @@ def test_failed_scans_without_the_search_point_to_it(tmp_path, caplog):
     assert len(lost) == 1 and "odometry.grid_radius_m (--grid-radius-m)" in lost[0]  # said with the first lost frame
     stage = json.loads((tmp_path / "o" / "stage.json").read_text())
     assert GRID_HINT in stage["warnings"]
+    assert "4 of 4 scans: 8 bytes after the last PCD point ignored (first: s0.pcd)" in stage["warnings"]
 
 
 # the real IMM scans: tests/mapping/test_imm.py

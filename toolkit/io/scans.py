@@ -10,6 +10,8 @@ has to fit in memory.
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 import re
 from collections.abc import Iterator
@@ -22,6 +24,10 @@ from toolkit.errors import InputError
 #: the scan formats, by extension; `.bin` is KITTI's velodyne format (float32 x y z r)
 SCAN_EXTENSIONS = (".pcd", ".ply", ".las", ".laz", ".e57", ".bin")
 TIMES_FILE = "times.txt"
+#: scans of a folder whose reader warnings are shown; the rest are counted (`ScanFolder.reader_warnings`)
+SHOWN_READER_WARNINGS = 3
+#: the loggers of the cloud readers that warn about a file they still read
+READER_LOGGERS = ("toolkit.io.clouds.pcd", "toolkit.io.clouds.las", "toolkit.io.clouds.e57")
 
 
 def natural_key(name: str) -> tuple:
@@ -67,6 +73,46 @@ def read_scan(path: str | os.PathLike) -> np.ndarray:
     return read_scan_with_intensity(path)[0]
 
 
+class _FolderWarnings(logging.Filter):
+    """The readers' warnings about a folder's scans: each scan's once (it is read twice: odometry,
+    then nodes), those of the first `SHOWN_READER_WARNINGS` scans shown, the rest kept and counted,
+    so 66 scans with the same quirk say it three times, not 132. Attached to the readers' loggers
+    only while one scan is read: folders read one scan at a time, not from threads at once."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.by_scan: dict[str, list[str]] = {}
+        self.current = ""
+        self._told = False
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        text = record.getMessage()
+        seen = self.by_scan.setdefault(self.current, [])
+        if text in seen:
+            return False
+        seen.append(text)
+        if len(self.by_scan) <= SHOWN_READER_WARNINGS:
+            return True
+        if self._told:
+            return False
+        self._told = True
+        record.msg, record.args = "%s (further reader warnings of this folder are counted, not shown)", (text,)
+        return True
+
+    @contextlib.contextmanager
+    def reading(self, path: Path):
+        """Filter the readers' warnings while `path` is read."""
+        self.current = str(path)
+        loggers = [logging.getLogger(n) for n in READER_LOGGERS]
+        for lg in loggers:
+            lg.addFilter(self)
+        try:
+            yield
+        finally:
+            for lg in loggers:
+                lg.removeFilter(self)
+
+
 class ScanFolder:
     """The scans of one folder in natural file-name order, with their times."""
 
@@ -84,6 +130,7 @@ class ScanFolder:
             raise InputError(f"{self.path}: scans of several formats ({' '.join(sorted(kinds))}); keep one per folder")
         self.files = sorted(files, key=lambda f: natural_key(f.name))
         self.times = self._times(scan_period_s)
+        self._warnings = _FolderWarnings()
 
     def _times(self, period: float) -> np.ndarray:
         tf = self.path / TIMES_FILE
@@ -109,12 +156,23 @@ class ScanFolder:
         return len(self.files)
 
     def __getitem__(self, k: int) -> tuple[np.ndarray, float]:
-        return read_scan(self.files[k]), float(self.times[k])
+        with self._warnings.reading(self.files[k]):
+            return read_scan(self.files[k]), float(self.times[k])
 
     def read(self, k: int) -> tuple[np.ndarray, float, np.ndarray | None]:
         """Scan `k` with its intensity: (points, t, intensity or None)."""
-        xyz, inten = read_scan_with_intensity(self.files[k])
+        with self._warnings.reading(self.files[k]):
+            xyz, inten = read_scan_with_intensity(self.files[k])
         return xyz, float(self.times[k]), inten
+
+    def reader_warnings(self) -> list[str]:
+        """One line per kind of reader warning of the scans read so far: how many scans had it,
+        and the first one (the file's path taken out of the text, so one quirk is one line)."""
+        kinds: dict[str, list[str]] = {}
+        for scan, texts in self._warnings.by_scan.items():
+            for text in texts:
+                kinds.setdefault(text.replace(f"{scan}: ", "", 1), []).append(Path(scan).name)
+        return [f"{len(names)} of {len(self)} scans: {text} (first: {names[0]})" for text, names in kinds.items()]
 
     def __iter__(self) -> Iterator[tuple[np.ndarray, float]]:
         for k in range(len(self)):

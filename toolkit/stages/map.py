@@ -652,6 +652,7 @@ def build_scans(config: ScanMapStageConfig, progress=None, out: Path | None = No
     graph["summary"] = stats
     traj = TumTrajectory(res.trajectory.t, res.trajectory.poses)
     result = ScanMapResult(config, stats, traj, graph, health)
+    result.warnings += getattr(folder, "reader_warnings", list)()  # a scan folder's, counted (toolkit.io.scans)
     if res.odometry.failed:
         result.warnings.append(res.odometry.summary())
         if config.grid_radius_m == 0:
