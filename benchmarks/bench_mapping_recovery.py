@@ -82,8 +82,8 @@ def imm() -> dict | None:
     t_free, c_free = time.perf_counter() - t0, time.process_time() - c0
     load_free = os.getloadavg()[0]
     # over the scans it registered only: a failed scan's pose is a prediction, not a result
-    registered = [k for k in range(len(frames)) if k not in set(free.failed)]
-    free_pairs = [(i, j) for i, j in pairs if i in registered and j in registered]
+    failed = set(free.failed)
+    free_pairs = [(i, j) for i, j in pairs if i not in failed and j not in failed]
     free_c = pairwise_corrections(clouds, free.trajectory.poses, free_pairs)
     return {"n": len(frames), "before": before, "after": after, "odo_only": odo_only, "t_map": t_map, "c_map": c_map,
             "summary_priors": res.odometry.summary(), "prior_recovered": res.odometry.recovered,
@@ -92,7 +92,7 @@ def imm() -> dict | None:
             "thin_before": planar_thickness(world(frames, priors)),
             "thin_after": planar_thickness(world(frames, res.trajectory.poses)),
             "thin_free": planar_thickness([w for k, w in enumerate(world(frames, free.trajectory.poses))
-                                           if k in registered]), "free_pairs": len(free_pairs),
+                                           if k not in failed]), "free_pairs": len(free_pairs),
             "free_methods": {h.index: h.method for h in free.health if h.recovered and h.accepted},
             "free_failed": free.failed, "floor": floor,
             "p2p": pairwise_corrections(clouds, p2p.trajectory.poses, pairs),

@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from toolkit.geometry.tait_bryan import pose_from_tait_bryan
-from toolkit.mapping.correlative import _best_first, correlative_search, see_through_share
+from toolkit.mapping.correlative import _cells_best_first, correlative_search, see_through_share
 from toolkit.mapping.ndt import _angle_deg
 
 
@@ -76,7 +76,7 @@ def test_free_space_tells_a_street_place_from_a_slid_one():
 
 
 @pytest.mark.parametrize("shape, block", [((5, 7, 7), 10), ((3, 5, 5), 4096), ((40, 61, 61), 4096)])
-def test_best_first_orders_every_cell_by_score_then_least_motion(shape, block):
+def test_cells_best_first_orders_every_cell_by_score_then_least_motion(shape, block):
     # the partial sort must hand out the order of a full sort, past its first block too; ties go
     # to the offset nearest the centre, then to the smallest turn
     rng = np.random.default_rng(1)
@@ -85,7 +85,7 @@ def test_best_first_orders_every_cell_by_score_then_least_motion(shape, block):
     r = (shape[1] - 1) // 2
     scores[1, r, r + 1] = scores[1, r + 2, r + 2] = scores[0, r, r + 1] = 10.0  # tied best
     heads = np.linspace(-10.0, 10.0, shape[0]) if shape[0] > 2 else np.array([0.0, 5.0, -3.0])[: shape[0]]
-    got = list(_best_first(scores, heads, block))
+    got = list(_cells_best_first(scores, heads, block))
     assert sorted(got) == list(range(scores.size))
     a, i, j = np.unravel_index(np.arange(scores.size), shape)
     assert got == np.lexsort((np.abs(heads[a]), (i - r) ** 2 + (j - r) ** 2, -scores.ravel())).tolist()

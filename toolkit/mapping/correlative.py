@@ -120,7 +120,7 @@ def correlative_search(map_points: np.ndarray, frame: np.ndarray, center: np.nda
         C[outside] = -np.inf
         scores[a] = C
     out, picked = [], []
-    for flat in _best_first(scores, heads):
+    for flat in _cells_best_first(scores, heads):
         a, i, j = np.unravel_index(flat, scores.shape)
         if not np.isfinite(scores[a, i, j]):
             break
@@ -136,9 +136,7 @@ def correlative_search(map_points: np.ndarray, frame: np.ndarray, center: np.nda
     return out
 
 
-
-
-def _best_first(scores: np.ndarray, heads: np.ndarray, block: int = 4096):
+def _cells_best_first(scores: np.ndarray, heads: np.ndarray, block: int = 4096):
     """Flat indices of the (heading, x, y) `scores` from the highest down; equal scores (the
     dilated hit term saturates) least moved first: nearest `center`'s position, then heading.
     The first `block` come from a partial sort (the distinct-peak pick usually stops there, and a

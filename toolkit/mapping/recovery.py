@@ -471,8 +471,7 @@ class CheckedOdometry:
                         "fewer than odometry.min_points=%d; pose carried from the prediction, frame left out "
                         "of the map", k, t, len(source), self.options.min_range_m, self.options.max_range_m,
                         self.options.min_points)
-            self._pending = np.linalg.inv(self.last_pose) @ prediction
-            return prediction.copy(), FrameHealth(k, t, "failed", 0.0, 0.0, 0.0, 0.0, False, False)
+            return self._lost(prediction), FrameHealth(k, t, "failed", 0.0, 0.0, 0.0, 0.0, False, False)
         if self.local_map.empty():
             self._update(frame, prediction, None)
             return prediction.copy(), FrameHealth(k, t, "first", 1.0, 0.0, 0.0, 1.0, False, True)
@@ -503,14 +502,18 @@ class CheckedOdometry:
             log.warning("odometry: frame %d (t=%.3f s) failed: tracking fitness %.3f, correction %.2f m / %.1f°, "
                         "no consistent recovery; pose carried from the prediction, frame left out of the map%s",
                         k, t, fit, cm, cd, self._search_hint())
-            # the map and the last good pose stay; the next prediction carries this frame's motion too
-            self._pending = np.linalg.inv(self.last_pose) @ prediction
-            return prediction.copy(), FrameHealth(k, t, "failed", fit, cm, cd, fit, True, False)
+            return self._lost(prediction), FrameHealth(k, t, "failed", fit, cm, cd, fit, True, False)
         method, pose, f = found
         corr = np.linalg.inv(prediction) @ pose
         self._update(frame, pose, None)
         log.info("odometry: frame %d recovered by %s (fitness %.3f, tracking fitness %.3f)", k, method, f, fit)
         return pose, FrameHealth(k, t, method, f, float(np.linalg.norm(corr[:3, 3])), _angle_deg(corr), fit, True, True)
+
+    def _lost(self, prediction: np.ndarray) -> np.ndarray:
+        """A failed frame's pose, its prediction: the map and the last good pose stay, and the
+        next prediction carries this frame's motion too."""
+        self._pending = np.linalg.inv(self.last_pose) @ prediction
+        return prediction.copy()
 
     def _search_hint(self) -> str:
         """Said with the first lost frame while the correlative search is off: without it every

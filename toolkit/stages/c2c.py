@@ -114,15 +114,17 @@ def read_points(path: Path, what: str):
     return cloud
 
 
-def _warn_if_disjoint(result: C2CStageResult, lo_c, lo_r, hi_c, hi_r, axes: str = "x, y, z") -> None:
-    """Record (stage.json, the CLI, the log) that the two clouds' bounding boxes do not meet."""
+def _warn_if_disjoint(result: C2CStageResult, lo_c, hi_c, lo_r, hi_r, axes: str = "x, y, z") -> None:
+    """Record (stage.json, c2c.json, the log) that the compared (`lo_c`, `hi_c`) and reference
+    clouds' bounding boxes do not meet."""
     from toolkit.evaluation.c2c import boxes_apart_m, disjoint_warning
 
-    text = disjoint_warning(boxes_apart_m(lo_c, hi_c, lo_r, hi_r), axes)
+    apart = boxes_apart_m(lo_c, hi_c, lo_r, hi_r)
+    text = disjoint_warning(apart, axes)
     if text is not None:
         log.warning("c2c: %s", text)
         result.warnings.append(text)
-        result.statistics["bounding_boxes_apart_m"] = boxes_apart_m(lo_c, hi_c, lo_r, hi_r)
+        result.statistics["bounding_boxes_apart_m"] = apart
         result.statistics.setdefault("warnings", []).append(text)  # c2c.json, read by the report
 
 
@@ -150,7 +152,7 @@ def run_c2c(config: C2CConfig) -> C2CStageResult:
             res = c2c_distances(c, r, max_distance=config.max_distance_m, method=config.method,
                                 k=config.neighbours, viewpoint=vp, keep_points=keep)
         result = C2CStageResult(config, res.summary(), res.distances, res)
-        _warn_if_disjoint(result, *(np.nanmin(p, axis=0) for p in (c, r)), *(np.nanmax(p, axis=0) for p in (c, r)))
+        _warn_if_disjoint(result, np.nanmin(c, axis=0), np.nanmax(c, axis=0), np.nanmin(r, axis=0), np.nanmax(r, axis=0))
         if out is not None and not result.is_empty():
             export = extra_tmp(out, config, "export") if config.export is not None else None
             result.saved = result.save(out, export=export)
@@ -170,7 +172,7 @@ def run_c2c(config: C2CConfig) -> C2CStageResult:
         bounds = [source_bounds(p) for p in (config.compared, config.reference)]
         if all(b is not None for b in bounds):  # LAS/LAZ headers: x, y only
             (bc, _), (br, _) = bounds
-            _warn_if_disjoint(result, np.array(bc[:2]), np.array(br[:2]), np.array(bc[2:]), np.array(br[2:]),
+            _warn_if_disjoint(result, np.array(bc[:2]), np.array(bc[2:]), np.array(br[:2]), np.array(br[2:]),
                               axes="x, y")
         if out is not None and not result.is_empty():
             result.saved = result.save(out)
