@@ -25,6 +25,23 @@ def test_log_so3_near_pi():
     np.testing.assert_allclose(exp_so3(log_so3(exp_so3(w))), exp_so3(w), atol=1e-8)
 
 
+def test_log_so3_is_exact_on_both_sides_of_pi():
+    """Angles within 1e-9 … 0.1 rad of π, where arccos and vee / (2 sin θ) lose digits: the
+    rotation vector equals SciPy's and maps back to R to rounding (an arccos log was 4e-9 off at
+    w = (0, 3, 0.934), |w| 3e-4 past π)."""
+    rng = np.random.default_rng(7)
+    axes = rng.normal(size=(3000, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    offsets = rng.choice([-1, 1], 3000) * 10.0 ** rng.uniform(-9, -1, 3000)
+    for w in np.vstack([axes * (np.pi + offsets)[:, None], [[0.0, 3.0, 0.93359375]]]):
+        R = exp_so3(w)
+        got = log_so3(R)
+        np.testing.assert_allclose(exp_so3(got), R, atol=1e-12)
+        ref = Rotation.from_matrix(R).as_rotvec()
+        if np.pi - np.linalg.norm(ref) > 1e-7:  # at π itself ±axis are the same rotation
+            np.testing.assert_allclose(got, ref, atol=1e-11)
+
+
 @settings(max_examples=100, deadline=None)
 @given(vec, vec)
 def test_se3_round_trip(v, w):

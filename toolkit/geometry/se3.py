@@ -38,19 +38,22 @@ def log_so3(R: np.ndarray) -> np.ndarray:
     """Rotation vector of a rotation matrix (inverse of `exp_so3`), robust near 0 and π."""
     R = np.asarray(R, dtype=float)
     cos_t = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    theta = np.arccos(cos_t)
     vee = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    sin_t = 0.5 * float(np.linalg.norm(vee))
+    # atan2, not arccos: near π arccos's error (~1e-13) divided by a small sin θ cost 1e-9 in w
+    theta = np.arctan2(sin_t, cos_t)
     if theta < 1e-8:
         return 0.5 * vee
-    if np.pi - theta < 1e-6:
-        # Near π: axis from the diagonal of (R + I)/2 = a·aᵀ.
-        B = (R + np.eye(3)) / 2.0
+    if np.pi - theta < 1e-3:  # there sin θ is small, and vee's rounding tilts its axis
+        # Near π: axis from the symmetric part, (R + Rᵀ)/2 = cos θ·I + (1 − cos θ)·a·aᵀ
+        # (the skew part, sin θ·[a]×, would tilt it by (π − θ)/2)
+        B = ((R + R.T) / 2.0 - cos_t * np.eye(3)) / (1.0 - cos_t)
         i = int(np.argmax(np.diag(B)))
         axis = B[:, i] / np.sqrt(max(B[i, i], _EPS))
         if np.dot(axis, vee) < 0:
             axis = -axis
         return axis * theta
-    return theta / (2.0 * np.sin(theta)) * vee
+    return theta / (2.0 * sin_t) * vee
 
 
 def _left_jacobian_so3(w: np.ndarray) -> np.ndarray:
