@@ -23,7 +23,7 @@ from toolkit.stages.map import MapStageConfig, ScanMapStageConfig
 SCAN_FLAGS = {"initial_poses": "--initial-poses", "scan_period_s": "--scan-period-s",
               "odometry_voxel_m": "--odometry-voxel-m", "min_range_m": "--min-range-m", "max_range_m": "--max-range-m",
               "map_voxel_m": "--map-voxel-m", "odometry_min_fitness": "--odometry-min-fitness",
-              "grid_radius_m": "--grid-radius-m"}
+              "grid_radius_m": "--grid-radius-m", "search_every_scan": "--search-every-scan"}
 
 
 class _EchoHandler(logging.Handler):
@@ -85,10 +85,15 @@ def phase_reporting(prefix: str = "map: ") -> Iterator[Callable | None]:
 @click.option("--grid-radius-m", "grid_radius_m", type=float, default=None,
               help="With --scans: search a lost frame over headings x translations within this radius of "
                    "its prediction, m (default 0: off; set it to the largest step between scans).")
+@click.option("--search-every-scan", "search_every_scan", is_flag=True, default=None,
+              help="With --scans, --grid-radius-m and no --initial-poses: search every scan, the tracked pose "
+                   "competing, not only a lost one (stop-and-go scans along a street, where tracking can slide "
+                   "and still fit); one search per scan.")
 @stage_options("Output folder: trajectory_tum.txt, map.ply, graph.json, stage.json (with --scans also map.laz, "
                "health.json).")
 def command(map_config, scans, bag, topic, initial_poses, scan_period_s, odometry_voxel_m, min_range_m, max_range_m,
-            map_voxel_m, odometry_min_fitness, grid_radius_m, output, config_file, allow_empty) -> None:
+            map_voxel_m, odometry_min_fitness, grid_radius_m, search_every_scan, output, config_file,
+            allow_empty) -> None:
     """Unwarp, aggregate submaps, match them with NDT and optimise the factor graph (paper §5).
 
     \b
@@ -104,7 +109,8 @@ def command(map_config, scans, bag, topic, initial_poses, scan_period_s, odometr
 
     scan_flags = {"initial_poses": initial_poses, "scan_period_s": scan_period_s, "odometry_voxel_m": odometry_voxel_m,
                   "min_range_m": min_range_m, "max_range_m": max_range_m, "map_voxel_m": map_voxel_m,
-                  "odometry_min_fitness": odometry_min_fitness, "grid_radius_m": grid_radius_m}
+                  "odometry_min_fitness": odometry_min_fitness, "grid_radius_m": grid_radius_m,
+                  "search_every_scan": search_every_scan}
     if scans is not None or bag is not None:
         if map_config is not None:
             raise click.UsageError("Give either CONFIG.yaml or --scans DIR / --bag FILE, not both.")

@@ -4,6 +4,8 @@ plain KISS-ICP with the same voxel size loses track (issue 16)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -113,6 +115,23 @@ def test_grid_recovers_stop_and_go_steps_without_prediction(stop_and_go):
 
 
 @pytest.mark.slow
+def test_search_every_frame_checks_frames_tracking_would_take(npp_scene):
+    """With `search_every_frame` a frame that tracking registers is searched too, the tracked pose
+    competing (the IMM scans: a tracking that fits can have slid along a street); here both agree."""
+    from toolkit.geometry.tait_bryan import pose_from_tait_bryan
+    from toolkit.sim.mapping_dataset import multibeam_scan
+
+    truth = np.stack([pose_from_tait_bryan(np.array([12.0 + 0.3 * k, 12.0, 0.8, 0.0, 0.0, 0.0])) for k in range(3)])
+    rng = np.random.default_rng(5)
+    frames = [(multibeam_scan(npp_scene, T, 20_000, rng), float(k)) for k, T in enumerate(truth)]
+    opts = RecoveryOptions(global_registration=False, grid_radius_m=8.0)
+    assert [h.method for h in checked_odometry(frames, opts, initial_pose=truth[0]).health[1:]] == ["tracking"] * 2
+    res = checked_odometry(frames, dataclasses.replace(opts, search_every_frame=True), initial_pose=truth[0])
+    assert [h.method for h in res.health[1:]] == ["grid"] * 2 and res.recovered == [1, 2]
+    assert np.max(np.linalg.norm(res.trajectory.poses[:, :3, 3] - truth[:, :3, 3], axis=1)) <= 0.05
+
+
+@pytest.mark.slow
 def test_rough_prior_is_refined_coarse_to_fine_within_its_bounds(stop_and_go):
     from toolkit.mapping.ndt import _angle_deg
 
@@ -157,6 +176,28 @@ def test_a_segment_rejoins_the_map_where_its_frames_fit(stop_and_go):
     assert len(odo.local_map.point_cloud()) > 0 and odo.fitness(odo.preprocess(scans[2])[1], truth[2]) > 0.9
     junk = np.random.default_rng(1).uniform(-30, 30, (20_000, 3))
     assert odo.rejoin([odo.preprocess(junk)[0]], [np.eye(4)]) is None
+
+
+@pytest.mark.slow
+def test_a_segment_that_fits_nowhere_goes_on_as_a_new_piece_and_says_so():
+    """Three scans in one room, then six in another with no overlap: the later ones cannot be
+    placed on the first room (fitness, not a guess), so after the rejoin tries they form piece 1,
+    registered to each other, and the summary says the pieces' places are unverified."""
+    rng = np.random.default_rng(8)
+    room_a = _box_room(rng)
+    room_b = _box_room(rng) * np.array([1.7, 0.5, 1.0])  # 34 m x 7 m: fits nowhere on A
+    truth = np.stack([np.eye(4)] * 9)
+    truth[:, 0, 3] = np.r_[np.arange(3) * 0.4 - 2.0, np.arange(6) * 0.4 - 2.0]
+    truth[:, 2, 3] = 1.5
+    frames = [(((room_a if k < 3 else room_b) - T[:3, 3]) @ T[:3, :3], float(k)) for k, T in enumerate(truth)]
+    res = checked_odometry(frames, RecoveryOptions(global_registration=False, grid_radius_m=4.0))
+    assert res.failed == [] and res.pieces == [[0, 1, 2], list(range(3, 9))]
+    assert res.health[3].method == "piece" and {h.piece for h in res.health[3:]} == {1}
+    assert "in 2 pieces (starting at frames 0, 3)" in res.summary() and "unverified" in res.summary()
+    assert res.health_json()["pieces"] == [0, 3]
+    # within the piece the steps are right (0.4 m along x)
+    steps = np.linalg.norm(np.diff(res.trajectory.poses[3:, :3, 3], axis=0), axis=1)
+    np.testing.assert_allclose(steps, 0.4, atol=0.03)
 
 
 def _box_room(rng: np.random.Generator, n: int = 6000) -> np.ndarray:

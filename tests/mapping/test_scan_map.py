@@ -87,6 +87,13 @@ def test_map_scans_odometry_options_reach_the_odometry(tmp_path, monkeypatch):
                                    "--grid-radius-m", "10", "-o", str(tmp_path / "o")])
     assert res.exit_code == 2 and "stopped after the options were seen" in res.output
     assert seen["odometry"].min_fitness == 0.3 and seen["odometry"].grid_radius_m == 10.0
+    assert not seen["odometry"].search_every_frame
+    res = CliRunner().invoke(app, ["map", "--scans", str(tmp_path / "scans"), "--grid-radius-m", "10",
+                                   "--search-every-scan", "-o", str(tmp_path / "o")])
+    assert res.exit_code == 2 and seen["odometry"].search_every_frame
+    res = CliRunner().invoke(app, ["map", "--scans", str(tmp_path / "scans"), "--search-every-scan",
+                                   "-o", str(tmp_path / "o")])  # nothing to search with: said, not ignored
+    assert res.exit_code == 2 and "--search-every-scan needs --grid-radius-m > 0" in res.output
     res = CliRunner().invoke(app, ["map", "--scans", str(tmp_path / "scans"), "--grid-radius-m", "-1",
                                    "-o", str(tmp_path / "o")])
     assert res.exit_code == 2 and "--grid-radius-m" in res.output and "Traceback" not in res.output

@@ -34,6 +34,14 @@ point-to-point ICP) or Open3D:
    not be recovered keeps the predicted pose, is marked ``failed`` in its health record, is not
    added to the map, and the failure is counted in the summary and logged as a warning.
 
+Without priors, with the grid on, the frames after a lost one are tracked as a segment of their
+own and placed back on the map by the same search (`rejoin`). A segment that fits nowhere on the
+map after `REJOIN_ATTEMPTS` tries goes on as a new *piece*: its frames are registered to each
+other, and the piece sits where its first frame was predicted. That place is a guess the data
+could not check (IMM scan 14 overlaps the scans before it by 9 %), so every frame records its
+piece, and the summary and a warning say that the pieces' places relative to each other are
+unverified.
+
 The hand-written part is only the judgement and the hypothesis search: no library offers a
 checked, self-recovering frame-to-map odometry.
 """
@@ -53,11 +61,12 @@ from toolkit.mapping.ndt import _angle_deg
 log = logging.getLogger(__name__)
 
 #: a segment is tried against the map at this many lengths from `rejoin_frames` on; as it drives
-#: away from the map its overlap with it only shrinks, and each try is a search out to tens of metres
+#: away from the map its overlap with it only shrinks, and each try is a search out to tens of metres;
+#: after the last it goes on as a new piece
 REJOIN_ATTEMPTS = 3
 
 #: the health record's `method` values
-METHODS = ("first", "tracking", "prior", "coarse", "hypotheses", "grid", "global", "rejoined", "failed")
+METHODS = ("first", "tracking", "prior", "coarse", "hypotheses", "grid", "global", "rejoined", "piece", "failed")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +110,10 @@ class RecoveryOptions:
     grid_slab_m: float = 2.0  # its height slabs
     grid_heading_step_deg: float = 2.0
     grid_candidates: int = 10
+    # with the grid on and no priors: every frame is searched, the tracked pose competing, not
+    # only a lost one (stop-and-go scans metres apart: a tracking that fits can have slid along a
+    # street; IMM scan 3 fitted at 0.755 2.9 m off); costs a search per frame
+    search_every_frame: bool = False
     free_space_weight: float = 1.0  # weight of the rays that see through the map, in the search and its check
     # without priors, with the grid: frames after a lost one are tracked as a segment of their
     # own, placed on the map by the same search once it has this many frames (0: off; tried at
@@ -146,6 +159,7 @@ class FrameHealth:
     tracking_fitness: float
     recovered: bool
     accepted: bool
+    piece: int = 0  # which piece of the run (see the module docstring); 0 unless a segment fitted nowhere
 
     def as_dict(self) -> dict:
         """JSON-friendly record (health.json)."""
@@ -183,12 +197,23 @@ class OdometryResult:
                 f"{len(self.failed)} failed")
         if self.failed:
             text += f" (frames {_ranges(self.failed)})"
+        pieces = self.pieces
+        if len(pieces) > 1:
+            text += (f"; in {len(pieces)} pieces (starting at frames {', '.join(str(p[0]) for p in pieces)}) that fit "
+                     f"nowhere on each other: each later one is placed where its first frame was predicted, unverified")
         return text
+
+    @property
+    def pieces(self) -> list[list[int]]:
+        """The registered frames of each piece, in order (one piece unless a segment fitted nowhere)."""
+        ids = sorted({h.piece for h in self.health if h.accepted})
+        return [[h.index for h in self.health if h.accepted and h.piece == p] for p in ids]
 
     def health_json(self) -> dict:
         """health.json content: the summary and one record per frame."""
         return {"summary": self.summary(), "frames": len(self.health), "failed": self.failed,
-                "recovered": self.recovered, "per_frame": [h.as_dict() for h in self.health]}
+                "recovered": self.recovered, "pieces": [p[0] for p in self.pieces],
+                "per_frame": [h.as_dict() for h in self.health]}
 
 
 def _ranges(ix: list[int]) -> str:
@@ -481,7 +506,8 @@ class CheckedOdometry:
         pose = self.align(source, prediction, 3.0 * sigma, sigma)
         fit = self.fitness(source, pose)
         ok, cm, cd = self.judge(fit, prediction, pose, bounds)
-        if ok:
+        checked = motion is None and self.options.search_every_frame and self.options.grid_radius_m > 0
+        if ok and not checked:
             self._update(frame, pose, np.linalg.inv(prediction) @ pose)
             return pose, FrameHealth(k, t, "tracking" if motion is None else "prior", fit, cm, cd, fit, False, True)
         if motion is not None:
@@ -612,6 +638,7 @@ def checked_odometry(frames: Iterable[tuple], options: RecoveryOptions = Recover
     odo = CheckedOdometry(options, initial_pose)
     segments = priors is None and options.grid_radius_m > 0 and options.rejoin_frames > 0
     seg: _Segment | None = None
+    piece = 0
     times, poses, health = [], [], []
     it = progress(frames, total=total, desc="odometry", unit="frame") if progress else frames
     for k, item in enumerate(it):  # (points, t) or (points, t, intensity)
@@ -625,6 +652,7 @@ def checked_odometry(frames: Iterable[tuple], options: RecoveryOptions = Recover
             seg = None
         if seg is None:
             pose, h = odo.register(pts, float(t), motion, index=k)
+            h = dataclasses.replace(h, piece=piece)
             if not h.accepted and segments:
                 seg = _Segment(options, pose)
                 seg.add(k, pts, float(t))
@@ -645,9 +673,17 @@ def checked_odometry(frames: Iterable[tuple], options: RecoveryOptions = Recover
                     poses[j] = P
                     health[j] = dataclasses.replace(health[j], method="rejoined", fitness=fitness,
                                                     correction_m=float(np.linalg.norm(corr[:3, 3])),
-                                                    correction_deg=_angle_deg(corr), recovered=True, accepted=True)
+                                                    correction_deg=_angle_deg(corr), recovered=True, accepted=True,
+                                                    piece=piece)
                 log.info("odometry: frames %s rejoined the map (fitness %.3f)", _ranges(seg.indices), fitness)
                 seg = None
+            elif len(seg.indices) == options.rejoin_frames + REJOIN_ATTEMPTS - 1:
+                piece += 1
+                log.warning("odometry: frames %s fit nowhere on the map; they go on as piece %d, placed where frame "
+                            "%d was predicted (unverified)", _ranges(seg.indices), piece, seg.indices[0])
+                for j, hj in zip(seg.indices, seg.health, strict=True):
+                    health[j] = dataclasses.replace(hj, piece=piece, method="piece" if j == seg.indices[0] else hj.method)
+                odo, seg = seg.odometry, None
     if len(times) < 2:
         raise ValueError("odometry: fewer than two frames")
     res = OdometryResult(Trajectory(np.asarray(times), np.stack(poses)), health)

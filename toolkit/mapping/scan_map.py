@@ -105,7 +105,7 @@ def pairwise_icp(clouds: Sequence, poses: np.ndarray, pairs: Sequence[tuple[int,
     import open3d as o3d
 
     reg = o3d.pipelines.registration
-    out = _relative(poses, pairs)
+    out = relative_poses(poses, pairs)
     for k, (i, j) in enumerate(pairs):
         T = out[k]
         for d in max_distance_m:
@@ -122,10 +122,10 @@ def pairwise_corrections(clouds: Sequence, poses: np.ndarray, pairs: Sequence[tu
     (metres, degrees) a fine coarse-to-fine point-to-plane ICP (`pairwise_icp`) still applies to
     the relative pose i←j of `poses`."""
     icp = pairwise_icp(clouds, poses, pairs, max_distance_m)
-    return _sizes(np.linalg.inv(_relative(poses, pairs)) @ icp)
+    return _sizes(np.linalg.inv(relative_poses(poses, pairs)) @ icp)
 
 
-def _relative(poses: np.ndarray, pairs: Sequence[tuple[int, int]]) -> np.ndarray:
+def relative_poses(poses: np.ndarray, pairs: Sequence[tuple[int, int]]) -> np.ndarray:
     """(len(pairs),4,4) relative poses i←j of `poses` (none for no pairs)."""
     ij = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     P = np.asarray(poses, dtype=np.float64)

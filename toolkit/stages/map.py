@@ -548,11 +548,17 @@ class ScanMapStageConfig(StageConfig):
     grid_radius_m: float = Field(0.0, ge=0, le=1000, allow_inf_nan=False,
                                  description="Radius of the heading x translation search around a lost frame's "
                                              "prediction, m (0: off; set it to the largest step between scans).")
+    search_every_scan: bool = Field(False, description="With grid_radius_m > 0 and no initial poses: search every "
+                                    "scan, not only a lost one (stop-and-go scans along a street, where a tracking "
+                                    "that fits can still have slid); a search per scan.")
 
     @model_validator(mode="after")
     def _one_source(self) -> ScanMapStageConfig:
         if (self.scans is None) == (self.bag is None):
             raise ValueError("give exactly one of --scans DIR or --bag FILE")
+        if self.search_every_scan and (self.grid_radius_m == 0 or self.initial_poses is not None):
+            raise ValueError("--search-every-scan needs --grid-radius-m > 0 and no --initial-poses "
+                             "(rough poses are the check of each scan then)")
         return self
 
     def cli_args(self) -> list[str]:
@@ -566,7 +572,8 @@ class ScanMapStageConfig(StageConfig):
                        "--min-range-m", fmt_number(self.min_range_m), "--max-range-m", fmt_number(self.max_range_m),
                        "--map-voxel-m", fmt_number(self.map_voxel_m),
                        "--odometry-min-fitness", fmt_number(self.odometry_min_fitness),
-                       "--grid-radius-m", fmt_number(self.grid_radius_m)]
+                       "--grid-radius-m", fmt_number(self.grid_radius_m)] + (
+                           ["--search-every-scan"] if self.search_every_scan else [])
 
 
 class ScanMapResult(MapResult):
@@ -631,7 +638,7 @@ def build_scans(config: ScanMapStageConfig, progress=None, out: Path | None = No
         raise InputError(f"{source}: {len(folder)} scan; mapping needs at least 2")
     odo_opts = RecoveryOptions(voxel_m=config.odometry_voxel_m, min_range_m=config.min_range_m,
                                max_range_m=config.max_range_m, min_fitness=config.odometry_min_fitness,
-                               grid_radius_m=config.grid_radius_m)
+                               grid_radius_m=config.grid_radius_m, search_every_frame=config.search_every_scan)
     try:
         res = map_scans(_Frames(folder), priors, scan_mapping_options(map_voxel_m=config.map_voxel_m),
                         odo_opts, progress=progress)
@@ -646,14 +653,15 @@ def build_scans(config: ScanMapStageConfig, progress=None, out: Path | None = No
     health = res.odometry.health_json()
     acc = sum(1 for m in res.graph.matches if m.accepted)
     stats = {"scans": len(folder), "nodes": len(res.nodes), "recovered": len(res.odometry.recovered),
-             "failed": len(res.odometry.failed), "gicp_candidates": len(res.graph.matches), "gicp_accepted": acc,
+             "failed": len(res.odometry.failed), "pieces": len(res.odometry.pieces),
+             "gicp_candidates": len(res.graph.matches), "gicp_accepted": acc,
              "loop_closures": graph["factors"]["ndt_loop"], "map_points": n_map,
              "seconds": round(time.perf_counter() - t0, 3), "odometry": res.odometry.summary()}
     graph["summary"] = stats
     traj = TumTrajectory(res.trajectory.t, res.trajectory.poses)
     result = ScanMapResult(config, stats, traj, graph, health)
     result.warnings += getattr(folder, "reader_warnings", list)()  # a scan folder's, counted (toolkit.io.scans)
-    if res.odometry.failed:
+    if res.odometry.failed or len(res.odometry.pieces) > 1:  # lost frames, or pieces placed unverified
         result.warnings.append(res.odometry.summary())
         if config.grid_radius_m == 0:
             result.warnings.append(GRID_HINT)
