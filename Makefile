@@ -18,10 +18,10 @@ lint: install
 	$(BIN)/ruff check toolkit cli reports tests benchmarks
 
 test: install lint
-	$(PYTEST) -q -n 2
+	$(PYTEST) -q -n 2 --dist loadgroup
 
 test-fast: install
-	$(PYTEST) -q -m "not slow" -n 2
+	$(PYTEST) -q -m "not slow" -n 2 --dist loadgroup
 
 reproduce: install
 	$(BIN)/mirrorlidar reproduce -o $(OUT)

@@ -1,5 +1,6 @@
-"""Why the IMM angle sits at 0.108° (issue 16): graph variants on one odometry run, and the gap
-between the mapping's estimator (GICP) and the measure's (point-to-plane ICP).
+"""Where the IMM angle comes from (issue 16): graph variants on one odometry run, and the gap
+between the mapping's estimator (GICP) and the measure's (point-to-plane ICP). On every second
+point of each scan the default graph read 0.108° (2026-12-17); on the whole scans it meets 0.1°.
 
 The issue's measure is the median correction a fine point-to-plane ICP still applies between
 consecutive scans; the planar thickness (`scan_map.planar_thickness`) is a measure free of any
@@ -104,7 +105,7 @@ def main() -> None:
                           for name, c, thin, t, k in m["rows"])
         gm, gp = _fmt(m["gap"])
         best = m["rows"][0]
-        body = f"""The {m['n']} real IMM scans (every second point) mapped with their rough poses as priors; one
+        body = f"""The {m['n']} real IMM scans (whole scans) mapped with their rough poses as priors; one
 checked odometry run ({m['t_odo']:.0f} s; {m['summary']}) shared by every variant, so only the graph differs.
 Median and p90 over the {len(m['gap'])} consecutive pairs of the correction a fine coarse-to-fine
 point-to-plane ICP (Open3D, 1.0 → 0.1 m, 0.1 m clouds) still applies (the issue's measure); planar thickness

@@ -50,13 +50,20 @@ def fast_turns(rays: int) -> dict:
 
 
 def imm() -> dict | None:
-    from tests.mapping.test_imm import IMM_ODOMETRY, IMM_POSE_FREE, imm_clouds, load_imm, world
+    from tests.mapping.test_imm import (
+        IMM_ODOMETRY,
+        IMM_POSE_FREE,
+        imm_clouds,
+        load_imm,
+        overlap_with_before,
+        world,
+    )
     from toolkit.mapping.gicp import GicpOptions
-    from toolkit.mapping.recovery import checked_odometry
     from toolkit.mapping.scan_map import (
         map_scans,
         pairwise_corrections,
         planar_thickness,
+        relative_poses,
         scan_mapping_options,
         triplet_residuals,
     )
@@ -78,25 +85,45 @@ def imm() -> dict | None:
     p2p = map_scans(frames, priors=priors, options=scan_mapping_options(gicp=GicpOptions(estimator="point_to_plane")),
                     odometry=IMM_ODOMETRY)
     t0, c0 = time.perf_counter(), time.process_time()
-    free = checked_odometry(frames, IMM_POSE_FREE)
+    free_map = map_scans(frames, odometry=IMM_POSE_FREE)
+    free = free_map.odometry
     t_free, c_free = time.perf_counter() - t0, time.process_time() - c0
     load_free = os.getloadavg()[0]
-    # over the scans it registered only: a failed scan's pose is a prediction, not a result
-    failed = set(free.failed)
-    free_pairs = [(i, j) for i, j in pairs if i not in failed and j not in failed]
-    free_c = pairwise_corrections(clouds, free.trajectory.poses, free_pairs)
+    # within its pieces only: a failed scan's pose is a prediction, and so is a piece's place
+    pieces = free.pieces
+    free_pairs = [(i, j) for i, j in pairs if any(i in p and j in p for p in pieces)]
+    free_c = pairwise_corrections(clouds, free_map.trajectory.poses, free_pairs)
+    steps = np.linalg.norm((np.linalg.inv(relative_poses(res.trajectory.poses, free_pairs))
+                            @ relative_poses(free_map.trajectory.poses, free_pairs))[:, :3, 3], axis=1)
+    w_free, w_ref = world(frames, free_map.trajectory.poses), world(frames, res.trajectory.poses)
     return {"n": len(frames), "before": before, "after": after, "odo_only": odo_only, "t_map": t_map, "c_map": c_map,
             "summary_priors": res.odometry.summary(), "prior_recovered": res.odometry.recovered,
             "free_summary": free.summary(), "free_recovered": free.recovered, "t_free": t_free, "c_free": c_free,
+            "pieces": [p[0] for p in pieces], "overlap": overlap_with_before(frames, res.trajectory.poses),
+            "free_steps": steps, "free_pair_list": free_pairs,
             "free": free_c, "factors": res.graph.graph.factors, "load_map": load_map, "load_free": load_free,
             "thin_before": planar_thickness(world(frames, priors)),
             "thin_after": planar_thickness(world(frames, res.trajectory.poses)),
-            "thin_free": planar_thickness([w for k, w in enumerate(world(frames, free.trajectory.poses))
-                                           if k not in failed]), "free_pairs": len(free_pairs),
-            "free_methods": {h.index: h.method for h in free.health if h.recovered and h.accepted},
+            "thin_free": [planar_thickness([w_free[k] for k in p]).ratio for p in pieces],
+            "thin_free_ref": [planar_thickness([w_ref[k] for k in p]).ratio for p in pieces],
+            "free_pairs": len(free_pairs),
             "free_failed": free.failed, "floor": floor,
             "p2p": pairwise_corrections(clouds, p2p.trajectory.poses, pairs),
             "thin_p2p": planar_thickness(world(frames, p2p.trajectory.poses))}
+
+
+def _low(overlap: np.ndarray) -> str:
+    """The scans whose overlap with the ones before them is under 35 %, and the others' least."""
+    low = np.flatnonzero(overlap[1:] < 0.35) + 1
+    rest = np.delete(overlap[1:], low - 1)
+    return (", ".join(f"{100 * overlap[k]:.0f} % for scan {k}" for k in low) or "never under 35 %") + (
+        f", and at least {100 * rest.min():.0f} % for every other scan" if len(rest) else "")
+
+
+def _off(steps: np.ndarray, pairs: list) -> str:
+    """The pairs whose steps two maps disagree on by more than 0.2 m."""
+    far = [f"{i}–{j} ({steps[k]:.1f} m)" for k, (i, j) in enumerate(pairs) if steps[k] > 0.2]
+    return ", ".join(far) if far else "none"
 
 
 def _row(name: str, c: np.ndarray, thin) -> str:
@@ -135,7 +162,7 @@ Target (issue 16): APE ≤ 10 cm where KISS-ICP alone loses track — {'met' if 
         a = np.median(im["after"], axis=0)
         tb, ta = im["thin_before"], im["thin_after"]
         body += f"""
-### Real IMM scans ({im['n']} stop-and-go scans of a multi-beam lidar, steps 1–20.5 m, every second point)
+### Real IMM scans ({im['n']} stop-and-go scans of a multi-beam lidar, steps 1–20.5 m, whole scans)
 
 Correction a fine coarse-to-fine point-to-plane ICP (Open3D, 1.0 → 0.1 m; independent of the mapping's
 KISS-ICP odometry and GICP factors) still applies between consecutive scans ({len(im['before'])} pairs), and the map's planar
@@ -147,7 +174,7 @@ over {ta.cells} cells of 2 m; one scan's own noise there: {1000 * ta.single_m:.1
 {_row("rough poses of the XML", im["before"], tb)}
 {_row("checked odometry with them as priors (before the graph)", im["odo_only"], None)}
 {_row("mapped with them as priors (odometry + GICP + graph)", im["after"], ta)}
-{_row(f"checked odometry without any poses ({im['free_pairs']} pairs of scans it registered)", im["free"], im["thin_free"])}
+{_row(f"mapped without any poses ({im['free_pairs']} pairs within its {len(im['pieces'])} pieces)", im["free"], None)}
 {_row("mapped as above, point-to-plane factors instead of GICP (the measure's own estimator)", im["p2p"], im["thin_p2p"])}
 
 The measure's own floor: around the {len(im['floor'])} triplets (i, i+1, i+2) of the mapped poses, the same ICP's
@@ -162,9 +189,14 @@ heading × translation search within 10 m, no FPFH); without poses `IMM_POSE_FRE
 the longest step is 20.5 m). With priors: {im['summary_priors']}; frames that needed the coarse-to-fine
 or a search: {im['prior_recovered']}; graph factors {im['factors']}; **{im['n'] / im['t_map']:.2f} scans/s**
 ({im['t_map']:.0f} s wall, {im['c_map']:.0f} s CPU, 1-min load {im['load_map']:.1f} when it ended).
-Without poses: {im['free_summary']}; recovered frames (method) {im['free_methods']};
-**{im['n'] / im['t_free']:.2f} scans/s** ({im['t_free']:.0f} s wall, {im['c_free']:.0f} s CPU, 1-min load
-{im['load_free']:.1f} when it ended).
+Without poses (`IMM_POSE_FREE`: also `search_every_frame`, the CLI's `--search-every-scan`): {im['free_summary']};
+**{im['n'] / im['t_free']:.2f} scans/s** mapped ({im['t_free']:.0f} s wall, {im['c_free']:.0f} s CPU, 1-min load
+{im['load_free']:.1f} when it ended). Why the pieces: at the prior map's poses, the share of a scan's points within
+0.5 m of any scan before it is {_low(im['overlap'])}. Within the pieces, the
+pose-free map's steps agree with the prior map's within 0.2 m but for {_off(im['free_steps'], im['free_pair_list'])}
+(at these pairs one of the two maps slid along the street; the fine ICP from the other map's step moves it there).
+Planar thickness per piece: {', '.join(f'{a:.2f}×' for a in im['thin_free'])} (the prior map over the same scans:
+{', '.join(f'{a:.2f}×' for a in im['thin_free_ref'])}).
 
 ### Targets
 
@@ -172,7 +204,7 @@ Without poses: {im['free_summary']}; recovered frames (method) {im['free_methods
 |---|---|---|---|
 | 16 | IMM with rough poses as priors: median pairwise correction ≤ 2 cm / 0.1° (from 0.39 m / 2.2°) | {100 * a[0]:.1f} cm / {a[1]:.3f}° (from {100 * np.median(im['before'][:, 0]):.0f} cm / {np.median(im['before'][:, 1]):.1f}°) | {'met' if a[0] <= 0.02 and a[1] <= 0.1 else '**not met**'} |
 | 16 | IMM planar surfaces as thin as one scan's noise | {ta.ratio:.2f}× (rough poses {tb.ratio:.2f}×) | {'met' if ta.ratio <= 1.3 else '**not met**'} |
-| 16 | IMM without poses: through all 66 scans | {im['n'] - len(im['free_failed'])} of {im['n']} registered ({im['free_summary'].split('), ')[-1]}) | {'met' if not im['free_failed'] else '**not met**'} |
+| 16 | IMM without poses: through all 66 scans | {im['n'] - len(im['free_failed'])} of {im['n']} registered, in {len(im['pieces'])} pieces starting at scans {', '.join(map(str, im['pieces']))} ({len(im['free_failed'])} failed: {im['free_failed']}) | {'met' if not im['free_failed'] and len(im['pieces']) == 1 else '**not met**'} |
 """
     path = write_results("mapping_recovery", "Mapping: checked odometry through fast turns, scan folders (`map --scans`)", body)
     print(path.read_text())

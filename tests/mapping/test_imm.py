@@ -4,7 +4,9 @@ The XML's poses are odometry-grade (a fine ICP moves consecutive pairs by 0.39 m
 not a truth, so the measures are the map's self-consistency: the correction a fine point-to-plane
 ICP (Open3D, independent of the mapping's KISS-ICP odometry and GICP factors) still applies
 between consecutive scans, and how thin the map's planar surfaces are against one scan's noise.
-Every second point of each scan keeps the tests' time modest.
+The scans are used whole: mapped and measured on every second point, the same map's median angle
+read 0.108° against 0.076° on the whole scans (the measure's own noise), and the map itself came
+out 0.087° against 0.063° (2026-12-17).
 """
 
 from __future__ import annotations
@@ -16,14 +18,17 @@ import pytest
 
 from toolkit.mapping.recovery import RecoveryOptions
 
+pytestmark = pytest.mark.xdist_group("imm")  # one worker maps the scans once for all the tests here
+
 #: the odometry settings for these scans: up to 80 m range; stop-and-go steps up to 20.5 m leave
 #: a partial overlap, so 30 % inliers pass; without poses the heading × translation grid covers
 #: the steps the constant-velocity prediction misses (up to 10 m off); 100 ICP iterations (a
 #: frame that converges needs far fewer; one that slides along a street would spend 500)
 IMM_ODOMETRY = RecoveryOptions(voxel_m=0.5, max_range_m=80.0, min_fitness=0.3, grid_radius_m=10.0,
                                global_registration=False, max_iterations=100)
-#: without poses the correlative search reaches 30 m around a lost frame (the longest step is 20.5 m)
-IMM_POSE_FREE = dataclasses.replace(IMM_ODOMETRY, grid_radius_m=30.0)
+#: without poses the correlative search reaches 30 m (the longest step is 20.5 m) and checks every
+#: frame: a tracking that fits can have slid along the street (scan 3: fitness 0.755, 2.9 m off)
+IMM_POSE_FREE = dataclasses.replace(IMM_ODOMETRY, grid_radius_m=30.0, search_every_frame=True)
 
 
 @pytest.fixture(scope="module")
@@ -37,14 +42,14 @@ def imm(realdata):
 
 
 def load_imm(d):
-    """(frames: (every second point, t) per scan, rough prior poses) of the IMM folder `d`."""
+    """(frames: (points, t) per scan, rough prior poses) of the IMM folder `d`."""
     from toolkit.io.poses import read_initial_poses
     from toolkit.io.scans import ScanFolder
 
     folder = ScanFolder(d / "data_processed")
     priors = read_initial_poses(d / "model_processed_pointXYZIRNL.xml", len(folder),
                                 names=[f.name for f in folder.files])
-    return [(p[::2], t) for p, t in folder], priors
+    return list(folder), priors
 
 
 def imm_clouds(frames):
@@ -61,6 +66,23 @@ def imm_clouds(frames):
 
 def world(frames, poses):
     return [p @ T[:3, :3].T + T[:3, 3] for (p, _), T in zip(frames, poses, strict=True)]
+
+
+def overlap_with_before(frames, poses, inlier_m: float = 0.5, max_range_m: float = 80.0) -> np.ndarray:
+    """Share of scan k's points (every 10th, 1–80 m) within `inlier_m` of any scan before it, at
+    `poses`; 0 for scan 0. How much a scan can be registered by at all, whatever the method."""
+    from scipy.spatial import cKDTree
+
+    pts = []
+    for (p, _), T in zip(frames, poses, strict=True):
+        r = np.linalg.norm(p, axis=1)
+        p = p[(r > 1.0) & (r < max_range_m)]
+        pts.append(p @ T[:3, :3].T + T[:3, 3])
+    out = np.zeros(len(pts))
+    for k in range(1, len(pts)):
+        d, _ = cKDTree(np.vstack(pts[:k])).query(pts[k][::10], distance_upper_bound=inlier_m, workers=-1)
+        out[k] = float(np.mean(np.isfinite(d)))
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -83,51 +105,62 @@ def test_rough_poses_as_priors_make_a_consistent_map(imm, mapped):
     before = pairwise_corrections(clouds, priors, pairs)
     assert np.median(before[:, 0]) > 0.3 and np.median(before[:, 1]) > 1.5  # README: 0.39 m / 2.2°
     after = pairwise_corrections(clouds, res.trajectory.poses, pairs)
-    # issue 16: <= 2 cm / 0.1°; measured 1.79 cm / 0.108° (2026-12-17): the angle is not met yet,
-    # so the angle is held at what is reached (a regression guard), the target stays open
-    assert np.median(after[:, 0]) <= 0.02 and np.median(after[:, 1]) <= 0.12
+    # issue 16: <= 2 cm / 0.1°; measured 1.42 cm / 0.063° (2026-12-17)
+    assert np.median(after[:, 0]) <= 0.02 and np.median(after[:, 1]) <= 0.1
     # planar surfaces: from several times one scan's noise to about it
     thin0 = planar_thickness(world(frames, priors))
     thin = planar_thickness(world(frames, res.trajectory.poses))
     assert thin.cells > 1000 and thin0.ratio > 3.0  # rough poses: 4.2x one scan's noise (2 m cells)
-    assert thin.ratio <= 1.3
+    assert thin.ratio <= 1.3  # measured 1.28x (2026-12-17)
 
 
 @pytest.fixture(scope="module")
-def free15(imm):
-    from toolkit.mapping.recovery import checked_odometry
+def free(imm):
+    from toolkit.mapping.scan_map import map_scans
 
     frames, _ = imm
-    return checked_odometry(frames[:15], IMM_POSE_FREE)
+    return map_scans(frames, odometry=IMM_POSE_FREE)
 
 
-def _step_disagreement(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    da = np.einsum("nij,njk->nik", np.linalg.inv(a[:-1]), a[1:])
-    db = np.einsum("nij,njk->nik", np.linalg.inv(b[:-1]), b[1:])
-    return np.linalg.norm(da[:, :3, 3] - db[:, :3, 3], axis=1)
-
-
-@pytest.mark.slow
-def test_without_poses_recovery_reports_where_it_fails(free15, mapped):
-    """Without poses the checked odometry gets through scans 0–13 (most by the correlative
-    search: stop-and-go steps of 4–9 m), and the 20.5 m step to scan 14 is reported failed,
-    never carried silently: the search finds places 40 m along the street that fit it as well
-    as its own (measured 2026-12-17). Issue 16 asks for all 66 scans: not met (see the results file)."""
-    res = free15
-    assert res.failed == [14] and "1 failed (frames 14)" in res.summary()
-    assert len(res.recovered) >= 5  # stop-and-go: the constant-velocity prediction misses most steps
-    assert {res.health[k].method for k in res.recovered} == {"grid"}
-    # the registered steps agree with the map made with the poses as priors (an independent path:
-    # priors + coarse-to-fine + GICP + graph): median 3 cm
-    err = _step_disagreement(res.trajectory.poses[:14], mapped.trajectory.poses[:14])
-    assert np.median(err) <= 0.05
+def _within_pieces(res) -> list[tuple[int, int]]:
+    return [(i, i + 1) for p in res.odometry.pieces for i in p if i + 1 in p]
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 16, open: steps 2-3 and 3-4 of the pose-free odometry disagree by "
-                   "2.8 m / 3.3 m with the map made with the priors (measured 2026-12-17); the pose-free one slid: "
-                   "over scans 0-13 it is thicker (1.25x against 1.13x one scan's noise) and a fine ICP moves its "
-                   "pair 1-3 by 0.54 m, the prior map's by 0.01 m")
-def test_without_poses_every_step_agrees_with_the_prior_map(free15, mapped):
-    err = _step_disagreement(free15.trajectory.poses[:14], mapped.trajectory.poses[:14])
-    assert np.max(err) <= 0.5
+def test_without_poses_the_odometry_goes_through_in_pieces(imm, free, mapped):
+    """Without poses every frame is searched (stop-and-go steps of 1–20.5 m). The 20.5 m step to
+    scan 14 cannot be registered: at the prior map's poses scan 14 overlaps the scans before it by
+    9 %, every other scan by ≥ 40 %, and places 40 m along the street fit it 3× better. So scans
+    14 on go on as a piece of their own, placed where 14 was predicted, and the summary says that
+    this place is unverified (measured 2026-12-17: 63 of 66 in 3 pieces, at 0, 14 and 45; 32, 64,
+    65 failed). Issue 16 asks for all 66 in one: not met."""
+    frames, _ = imm
+    odo = free.odometry
+    overlap = overlap_with_before(frames, mapped.trajectory.poses)
+    assert overlap[14] < 0.15 and np.sum(overlap[1:] < 0.35) == 1  # the one link geometry cannot make
+    pieces = [p[0] for p in odo.pieces]
+    assert pieces[:2] == [0, 14] and len(pieces) <= 4 and len(odo.failed) <= 5
+    assert odo.health[14].method == "piece" and "unverified" in odo.summary()
+    assert odo.recovered[:13] == list(range(1, 14))  # every frame searched (`search_every_frame`)
+    assert {odo.health[k].method for k in range(1, 14)} == {"grid"}
+
+
+@pytest.mark.slow
+def test_without_poses_the_pieces_are_consistent_maps(imm, free, mapped):
+    """Within its pieces the pose-free map is as self-consistent as the map made with the priors
+    (median 1.4 cm / 0.08° over 59 pairs, 2026-12-17), and its steps agree with that map's, but
+    for a few along-street slides of 3–4 m (two of the pose-free map's, one of the prior map's).
+    Scans 0–13: every step within 7 cm of the prior map's (tracking alone let scan 3 slide 2.9 m
+    at fitness 0.755)."""
+    from toolkit.mapping.scan_map import pairwise_corrections, relative_poses
+
+    frames, _ = imm
+    pairs = _within_pieces(free)
+    assert len(pairs) >= 55
+    c = pairwise_corrections(imm_clouds(frames), free.trajectory.poses, pairs)
+    assert np.median(c[:, 0]) <= 0.02 and np.median(c[:, 1]) <= 0.1
+    d = np.linalg.inv(relative_poses(mapped.trajectory.poses, pairs)) @ relative_poses(free.trajectory.poses, pairs)
+    step = np.linalg.norm(d[:, :3, 3], axis=1)
+    assert np.sum(step > 0.2) <= 4
+    first = [k for k, (i, _) in enumerate(pairs) if i < 13]
+    assert len(first) == 13 and np.max(step[first]) <= 0.2
