@@ -65,7 +65,8 @@ def test_c2c_of_clouds_that_do_not_overlap_warns(tmp_path, tiled):
     expected = gap if tiled else np.hypot(gap, 40.0)  # LAS headers: x, y; in memory: x, y, z
     assert js["bounding_boxes_apart_m"] == pytest.approx(expected, abs=0.01)  # LAZ's 1 cm scale
     assert len(js["warnings"]) == 1 and ("(x, y)" if tiled else "(x, y, z)") in js["warnings"][0]
-    assert json.loads((tmp_path / "out" / "stage.json").read_text())["warnings"] == js["warnings"]
+    stage = json.loads((tmp_path / "out" / "stage.json").read_text())
+    assert stage["warnings"] == js["warnings"] and "warnings" not in stage["statistics"]  # said once there
     assert js["min"] >= expected - 0.01
 
 

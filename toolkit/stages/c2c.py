@@ -93,7 +93,9 @@ class C2CStageResult(StageResult):
     def save(self, path, export=None) -> list[Path]:
         if self.core is None:
             raise ValueError("a loaded C2C result is saved already")
-        return list(self.core.save(path, export=export, summary=self.statistics).values())
+        # the warnings so far go into c2c.json too, which the report reads; stage.json has them once
+        summary = {**self.statistics, **({"warnings": list(self.warnings)} if self.warnings else {})}
+        return list(self.core.save(path, export=export, summary=summary).values())
 
     @classmethod
     def _load(cls, path: Path, config: StageConfig) -> C2CStageResult:
@@ -115,7 +117,7 @@ def read_points(path: Path, what: str):
 
 
 def _warn_if_disjoint(result: C2CStageResult, lo_c, hi_c, lo_r, hi_r, axes: str = "x, y, z") -> None:
-    """Record (stage.json, c2c.json, the log) that the compared (`lo_c`, `hi_c`) and reference
+    """Record (the result's warnings, saved in stage.json and c2c.json; the log) that the compared (`lo_c`, `hi_c`) and reference
     clouds' bounding boxes do not meet."""
     from toolkit.evaluation.c2c import boxes_apart_m, disjoint_warning
 
@@ -125,7 +127,6 @@ def _warn_if_disjoint(result: C2CStageResult, lo_c, hi_c, lo_r, hi_r, axes: str 
         log.warning("c2c: %s", text)
         result.warnings.append(text)
         result.statistics["bounding_boxes_apart_m"] = apart
-        result.statistics.setdefault("warnings", []).append(text)  # c2c.json, read by the report
 
 
 def run_c2c(config: C2CConfig) -> C2CStageResult:
