@@ -130,7 +130,8 @@ def _within_pieces(res) -> list[tuple[int, int]]:
 def test_without_poses_the_odometry_goes_through_in_pieces(imm, free, mapped):
     """Without poses every frame is searched (stop-and-go steps of 1–20.5 m). The 20.5 m step to
     scan 14 cannot be registered: at the prior map's poses scan 14 overlaps the scans before it by
-    9 %, every other scan by ≥ 40 %, and places 40 m along the street fit it 3× better. So scans
+    11 %, every other scan by ≥ 53 %, and places 40 m along the street fit it better (fitness
+    0.32 against 0.08, or 0.20 after ICP, at its place, with scans 14–16 together). So scans
     14 on go on as a piece of their own, placed where 14 was predicted, and the summary says that
     this place is unverified (measured 2026-12-17: 63 of 66 in 3 pieces, at 0, 14 and 45; 32, 64,
     65 failed). Issue 16 asks for all 66 in one: not met."""

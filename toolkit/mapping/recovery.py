@@ -38,7 +38,7 @@ Without priors, with the grid on, the frames after a lost one are tracked as a s
 own and placed back on the map by the same search (`rejoin`). A segment that fits nowhere on the
 map after `REJOIN_ATTEMPTS` tries goes on as a new *piece*: its frames are registered to each
 other, and the piece sits where its first frame was predicted. That place is a guess the data
-could not check (IMM scan 14 overlaps the scans before it by 9 %), so every frame records its
+could not check (IMM scan 14 overlaps the scans before it by 11 %), so every frame records its
 piece, and the summary and a warning say that the pieces' places relative to each other are
 unverified.
 
