@@ -61,3 +61,14 @@ def test_fitness_is_measured_at_its_own_distance(pair):
 def test_unknown_estimator_is_an_error():
     with pytest.raises(ValueError, match="estimator"):
         GicpOptions(estimator="point_to_point")
+
+
+def test_a_match_rejected_for_its_correction_writes_to_json(pair):
+    """A correction beyond the bounds (the pose-free IMM map: pieces placed by prediction) is
+    rejected, and its record stays JSON (a NumPy bool from the bound check broke graph.json)."""
+    import json
+
+    target, source, _ = pair
+    m = match_gicp(target, source, np.eye(4), GicpOptions(downsample_m=0.1, max_correction_m=0.1))
+    assert not m.accepted and m.reason == "correction too large"
+    assert json.loads(json.dumps(m.summary()))["accepted"] is False

@@ -203,6 +203,8 @@ def write_json_atomic(path: str | os.PathLike, obj: object) -> None:
 def _json_default(o: object) -> object:
     import numpy as np
 
+    if isinstance(o, np.bool_):  # a comparison of NumPy numbers, e.g. a bound check
+        return bool(o)
     if isinstance(o, np.integer):
         return int(o)
     if isinstance(o, np.floating):

@@ -62,7 +62,7 @@ def match_gicp(target, source, initial: np.ndarray, options: GicpOptions = GicpO
                   reg.ICPConvergenceCriteria(max_iteration=options.max_iterations))
         T = np.asarray(res.transformation)
     corr = np.linalg.inv(initial) @ T
-    bounded = (np.linalg.norm(corr[:3, 3]) <= options.max_correction_m
+    bounded = bool(np.linalg.norm(corr[:3, 3]) <= options.max_correction_m
                and _angle_deg(corr) <= options.max_correction_deg)
     finite = bool(np.all(np.isfinite(T)))
     converged = bounded and finite
