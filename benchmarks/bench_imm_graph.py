@@ -117,8 +117,9 @@ as in `mapping_recovery.md` (× one scan's own noise; estimator-free).
 
 The estimators themselves: from the default map's poses, a GICP match of each consecutive pair (the
 graph's own clouds and options) and the measure's point-to-plane ICP of the same pair differ by {gm}
-(median; p90 {gp}). A map whose factors are GICP matches therefore cannot score much below that on a
-point-to-plane measure; the variants that do score lower give up planar thickness for it.
+(median; p90 {gp}): a map whose factors are GICP matches scores about that on a point-to-plane measure.
+Differences between the variants of a few hundredths of a degree are within the measure's own floor (its loops
+of three scans, `mapping_recovery.md`), so they do not rank the graphs; the default stays.
 
 ### Targets
 

@@ -238,3 +238,19 @@ def test_a_frame_without_usable_points_fails_and_never_starts_the_map():
     np.testing.assert_allclose(res.trajectory.poses[1], truth[1], atol=1e-12)
     with pytest.raises(ValueError, match="min_points"):
         RecoveryOptions(min_points=0)
+
+
+def test_free_space_decides_only_between_poses_that_fit_about_as_well():
+    """A pose that fits half as well never wins on free space alone (IMM scan 44: 37 m off and
+    turned 180° at fitness 0.44 outscored the right pose at 0.88); between poses that fit about as
+    well the one whose rays see through less of the map wins (a slide along a street)."""
+    odo = CheckedOdometry(RecoveryOptions())
+    right, far = np.eye(4), np.eye(4)
+    far[:3, 3] = [37.0, 0.0, 0.0]
+    fit, pose = odo._consistent([(0.44, 0.44, far), (0.30, 0.88, right)], 0.3)
+    assert fit == 0.88 and pose is right
+    fit, pose = odo._consistent([(0.60, 0.80, far), (0.30, 0.82, right)], 0.3)  # free space decides
+    assert fit == 0.80 and pose is far
+    assert odo._consistent([(0.44, 0.44, far), (0.30, 0.88, right)], 0.9) is None  # none fits enough
+    with pytest.raises(ValueError, match="fitness_share_of_best"):
+        RecoveryOptions(fitness_share_of_best=1.5)

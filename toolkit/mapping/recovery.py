@@ -115,6 +115,10 @@ class RecoveryOptions:
     # street; IMM scan 3 fitted at 0.755 2.9 m off); costs a search per frame
     search_every_frame: bool = False
     free_space_weight: float = 1.0  # weight of the rays that see through the map, in the search and its check
+    # free space decides between poses that fit about as well: a result whose fitness is under this
+    # share of the best result's is out (IMM scan 44: a pose 37 m off and turned 180° at fitness
+    # 0.44 outscored the right one at 0.88, whose rays passed through trees and earlier scans)
+    fitness_share_of_best: float = 0.8
     # without priors, with the grid: frames after a lost one are tracked as a segment of their
     # own, placed on the map by the same search once it has this many frames (0: off; tried at
     # `REJOIN_ATTEMPTS` lengths, then its frames stay failed)
@@ -142,6 +146,8 @@ class RecoveryOptions:
                              "grid_heading_step_deg > 0")
         if self.rejoin_frames < 0 or not 0.0 < self.rejoin_min_fitness <= 1.0:
             raise ValueError("odometry.rejoin_frames must be >= 0 and odometry.rejoin_min_fitness in (0, 1]")
+        if not 0.0 <= self.fitness_share_of_best <= 1.0:
+            raise ValueError(f"odometry.fitness_share_of_best: must be in [0, 1], got {self.fitness_share_of_best}")
         if not self.free_space_weight >= 0:
             raise ValueError(f"odometry.free_space_weight: must be >= 0, got {self.free_space_weight}")
 
@@ -437,10 +443,11 @@ class CheckedOdometry:
     def _consistent(self, results: list[tuple[float, float, np.ndarray]], min_fitness: float
                     ) -> tuple[float, np.ndarray] | None:
         """(fitness, pose) of the best-scored of (score, fitness, pose) `results`, if its fitness
-        reaches `min_fitness` and no other such result more than `distinct_m` / `distinct_deg` away
-        scores within `ambiguity_margin` of it."""
+        reaches `min_fitness` and `fitness_share_of_best` of the best fitness, and no other such
+        result more than `distinct_m` / `distinct_deg` away scores within `ambiguity_margin` of it."""
         o = self.options
-        results = sorted((r for r in results if r[1] >= min_fitness), key=lambda r: -r[0])
+        floor = max([min_fitness] + [o.fitness_share_of_best * r[1] for r in results])
+        results = sorted((r for r in results if r[1] >= floor), key=lambda r: -r[0])
         if not results:
             return None
         s0, f0, T0 = results[0]
