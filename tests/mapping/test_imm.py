@@ -133,8 +133,9 @@ def test_without_poses_the_odometry_goes_through_in_pieces(imm, free, mapped):
     11 %, every other scan by ≥ 53 %, and places 40 m along the street fit it better (fitness
     0.32 against 0.08, or 0.20 after ICP, at its place, with scans 14–16 together). So scans
     14 on go on as a piece of their own, placed where 14 was predicted, and the summary says that
-    this place is unverified (measured 2026-12-17: 63 of 66 in 3 pieces, at 0, 14 and 45; 32, 64,
-    65 failed). Issue 16 asks for all 66 in one: not met."""
+    this place is unverified (measured 2026-12-18: 66 of 66 in 2 pieces, at 0 and 14, 3 of them
+    rejoined after a lost frame; runs differ a little, KISS-ICP's threads). Issue 16 asks for all 66
+    in one: not met."""
     frames, _ = imm
     odo = free.odometry
     overlap = overlap_with_before(frames, mapped.trajectory.poses)
@@ -149,8 +150,9 @@ def test_without_poses_the_odometry_goes_through_in_pieces(imm, free, mapped):
 @pytest.mark.slow
 def test_without_poses_the_pieces_are_consistent_maps(imm, free, mapped):
     """Within its pieces the pose-free map is as self-consistent as the map made with the priors
-    (median 1.4 cm / 0.08° over 59 pairs, 2026-12-17), and its steps agree with that map's, but
-    for a few along-street slides of 3–4 m (two of the pose-free map's, one of the prior map's).
+    (median 1.3 cm / 0.066° over 64 pairs, worst 9.8 cm, 2026-12-18), and its steps agree with that
+    map's but for a few along-street slides of 3–4 m (the prior map's at 52–53; at 64 the two maps
+    differ by 2.8 m, each consistent there on its own).
     Scans 0–13: every step within 7 cm of the prior map's (tracking alone let scan 3 slide 2.9 m
     at fitness 0.755)."""
     from toolkit.mapping.scan_map import pairwise_corrections, relative_poses
