@@ -91,7 +91,7 @@ def imm() -> dict | None:
     load_free = os.getloadavg()[0]
     # within its pieces only: a failed scan's pose is a prediction, and so is a piece's place
     pieces = free.pieces
-    free_pairs = [(i, j) for i, j in pairs if any(i in p and j in p for p in pieces)]
+    free_pairs = free.piece_pairs()
     free_c = pairwise_corrections(clouds, free_map.trajectory.poses, free_pairs)
     steps = np.linalg.norm((np.linalg.inv(relative_poses(res.trajectory.poses, free_pairs))
                             @ relative_poses(free_map.trajectory.poses, free_pairs))[:, :3, 3], axis=1)

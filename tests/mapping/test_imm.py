@@ -122,10 +122,6 @@ def free(imm):
     return map_scans(frames, odometry=IMM_POSE_FREE)
 
 
-def _within_pieces(res) -> list[tuple[int, int]]:
-    return [(i, i + 1) for p in res.odometry.pieces for i in p if i + 1 in p]
-
-
 @pytest.mark.slow
 def test_without_poses_the_odometry_goes_through_in_pieces(imm, free, mapped):
     """Without poses every frame is searched (stop-and-go steps of 1–20.5 m). The 20.5 m step to
@@ -158,7 +154,7 @@ def test_without_poses_the_pieces_are_consistent_maps(imm, free, mapped):
     from toolkit.mapping.scan_map import pairwise_corrections, relative_poses
 
     frames, _ = imm
-    pairs = _within_pieces(free)
+    pairs = free.odometry.piece_pairs()
     assert len(pairs) >= 55
     c = pairwise_corrections(imm_clouds(frames), free.trajectory.poses, pairs)
     assert np.median(c[:, 0]) <= 0.02 and np.median(c[:, 1]) <= 0.1

@@ -195,6 +195,7 @@ def test_a_segment_that_fits_nowhere_goes_on_as_a_new_piece_and_says_so():
     assert res.health[3].method == "piece" and {h.piece for h in res.health[3:]} == {1}
     assert "in 2 pieces (starting at frames 0, 3)" in res.summary() and "unverified" in res.summary()
     assert res.health_json()["pieces"] == [0, 3]
+    assert res.piece_pairs() == [(0, 1), (1, 2)] + [(k, k + 1) for k in range(3, 8)]  # not 2-3: across pieces
     # within the piece the steps are right (0.4 m along x)
     steps = np.linalg.norm(np.diff(res.trajectory.poses[3:, :3, 3], axis=0), axis=1)
     np.testing.assert_allclose(steps, 0.4, atol=0.03)
@@ -254,3 +255,5 @@ def test_free_space_decides_only_between_poses_that_fit_about_as_well():
     assert odo._consistent([(0.44, 0.44, far), (0.30, 0.88, right)], 0.9) is None  # none fits enough
     with pytest.raises(ValueError, match="fitness_share_of_best"):
         RecoveryOptions(fitness_share_of_best=1.5)
+    with pytest.raises(ValueError, match="search_every_frame needs"):
+        RecoveryOptions(search_every_frame=True)  # with the grid off there is nothing to search with

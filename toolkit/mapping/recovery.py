@@ -121,7 +121,7 @@ class RecoveryOptions:
     fitness_share_of_best: float = 0.8
     # without priors, with the grid: frames after a lost one are tracked as a segment of their
     # own, placed on the map by the same search once it has this many frames (0: off; tried at
-    # `REJOIN_ATTEMPTS` lengths, then its frames stay failed)
+    # `REJOIN_ATTEMPTS` lengths, then it goes on as a new piece)
     rejoin_frames: int = 2
     rejoin_min_fitness: float = 0.5  # a wrong join corrupts the rest of the run: more evidence than a frame
 
@@ -146,6 +146,8 @@ class RecoveryOptions:
                              "grid_heading_step_deg > 0")
         if self.rejoin_frames < 0 or not 0.0 < self.rejoin_min_fitness <= 1.0:
             raise ValueError("odometry.rejoin_frames must be >= 0 and odometry.rejoin_min_fitness in (0, 1]")
+        if self.search_every_frame and self.grid_radius_m == 0:
+            raise ValueError("odometry.search_every_frame needs odometry.grid_radius_m > 0 (the search it runs)")
         if not 0.0 <= self.fitness_share_of_best <= 1.0:
             raise ValueError(f"odometry.fitness_share_of_best: must be in [0, 1], got {self.fitness_share_of_best}")
         if not self.free_space_weight >= 0:
@@ -214,6 +216,13 @@ class OdometryResult:
         """The registered frames of each piece, in order (one piece unless a segment fitted nowhere)."""
         ids = sorted({h.piece for h in self.health if h.accepted})
         return [[h.index for h in self.health if h.accepted and h.piece == p] for p in ids]
+
+    def piece_pairs(self) -> list[tuple[int, int]]:
+        """Consecutive frames (k, k+1) both registered in one piece: the steps the run measured
+        (a failed frame's pose and a piece's place are predictions)."""
+        h = self.health
+        return [(k, k + 1) for k in range(len(h) - 1)
+                if h[k].accepted and h[k + 1].accepted and h[k].piece == h[k + 1].piece]
 
     def health_json(self) -> dict:
         """health.json content: the summary and one record per frame."""

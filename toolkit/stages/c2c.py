@@ -117,8 +117,8 @@ def read_points(path: Path, what: str):
 
 
 def _warn_if_disjoint(result: C2CStageResult, lo_c, hi_c, lo_r, hi_r, axes: str = "x, y, z") -> None:
-    """Record (the result's warnings, saved in stage.json and c2c.json; the log) that the compared (`lo_c`, `hi_c`) and reference
-    clouds' bounding boxes do not meet."""
+    """Record (the result's warnings, saved in stage.json and c2c.json; the log) that the
+    compared (`lo_c`, `hi_c`) and reference (`lo_r`, `hi_r`) clouds' bounding boxes do not meet."""
     from toolkit.evaluation.c2c import boxes_apart_m, disjoint_warning
 
     apart = boxes_apart_m(lo_c, hi_c, lo_r, hi_r)
