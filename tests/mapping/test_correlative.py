@@ -91,3 +91,21 @@ def test_cells_best_first_orders_every_cell_by_score_then_least_motion(shape, bl
     assert got == np.lexsort((np.abs(heads[a]), (i - r) ** 2 + (j - r) ** 2, -scores.ravel())).tolist()
     ties = [np.ravel_multi_index(ix, shape) for ix in ((0, r, r + 1), (1, r, r + 1), (1, r + 2, r + 2))]
     assert set(got[:3]) == set(ties) and got[2] == ties[2]  # two cells off after one off, whatever the turn
+
+
+def test_slab_counts_equal_an_independent_histogram():
+    """The compiled rasteriser against NumPy's histogramdd of the rotated points (edges at whole
+    cells about the centre, slabs from z0), points on and beyond the grid's edges included."""
+    from toolkit.mapping._slab_kernel import slab_counts
+
+    rng = np.random.default_rng(3)
+    p = np.c_[rng.normal(0, 40, (50_000, 2)), rng.uniform(-8, 30, 50_000)]
+    p[:5] = [np.nan, 0, 0], [0, np.inf, 0], [1e30, 0, 0], [0, 0, -1e30], [5.0, -3.0, 2.0]
+    R = pose_from_tait_bryan([0, 0, 0, 0.02, -0.01, 1.1])[:3, :3]
+    n, n_slabs, cell, slab, z0 = 101, 9, 1.5, 2.0, -4.0
+    got = slab_counts(p, R, cell, slab, n, n_slabs, z0)
+    q = p[np.isfinite(p).all(axis=1)] @ R.T
+    edges_xy = (np.arange(n + 1) - n // 2) * cell
+    want, _ = np.histogramdd(q[:, [2, 0, 1]], bins=(z0 + np.arange(n_slabs + 1) * slab, edges_xy, edges_xy))
+    assert got.dtype == np.float32 and got.shape == (n_slabs, n, n)
+    assert got.sum() > 10_000 and np.array_equal(got, want.astype(np.float32))

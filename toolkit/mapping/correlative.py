@@ -24,6 +24,8 @@ from scipy import fft as sfft
 from scipy.ndimage import binary_dilation
 from scipy.spatial.transform import Rotation
 
+from toolkit.mapping._slab_kernel import slab_counts
+
 #: rays rising at least this much (rise over horizontal run) are used for free space: lower
 #: ones run along the ground they end on and would contradict any pose
 MIN_RAY_SLOPE = 0.1
@@ -66,15 +68,6 @@ def see_through_share(tree, frame: np.ndarray, pose: np.ndarray, tolerance_m: fl
     return float(len(np.unique(ray[np.isfinite(d)])) / n)
 
 
-def _slabs(points: np.ndarray, cell_m: float, slab_m: float, n: int, n_slabs: int, z0: float) -> np.ndarray:
-    """Point counts in an (n_slabs, n, n) grid centred on the origin horizontally, from `z0` up."""
-    ij = np.floor(points[:, :2] / cell_m).astype(np.int64) + n // 2
-    k = np.floor((points[:, 2] - z0) / slab_m).astype(np.int64)
-    ok = (ij >= 0).all(axis=1) & (ij < n).all(axis=1) & (k >= 0) & (k < n_slabs)
-    flat = (k[ok] * n + ij[ok, 0]) * n + ij[ok, 1]
-    return np.bincount(flat, minlength=n_slabs * n * n).reshape(n_slabs, n, n).astype(np.float32)
-
-
 def correlative_search(map_points: np.ndarray, frame: np.ndarray, center: np.ndarray, radius_m: float,
                        max_heading_deg: float = 180.0, cell_m: float = 1.0, slab_m: float = 2.0,
                        heading_step_deg: float = 2.0, candidates: int = 10, distinct_m: float = 3.0,
@@ -93,7 +86,7 @@ def correlative_search(map_points: np.ndarray, frame: np.ndarray, center: np.nda
         return []
     z0 = min(float(rel[:, 2].min()), float(frame[:, 2].min())) - slab_m
     n_slabs = int(np.ceil((max(float(rel[:, 2].max()), float(frame[:, 2].max())) + slab_m - z0) / slab_m)) + 1
-    occupied = _slabs(rel, cell_m, slab_m, n, n_slabs, z0) > 0
+    occupied = slab_counts(rel, np.eye(3), cell_m, slab_m, n, n_slabs, z0) > 0
     # returns may land a cell or a slab beside the map's own (noise, the heading step): dilated;
     # free space counts only cells the map itself occupies
     f_hit = sfft.rfft2(binary_dilation(occupied, np.ones((3, 3, 3), bool)).astype(np.float32), axes=(1, 2), workers=-1)
@@ -109,10 +102,10 @@ def correlative_search(map_points: np.ndarray, frame: np.ndarray, center: np.nda
     scores = np.empty((len(heads), 2 * r + 1, 2 * r + 1), dtype=np.float32)
     for a, h in enumerate(heads):
         R = yawed(center, float(h))[:3, :3]
-        S = _slabs(frame @ R.T, cell_m, slab_m, n, n_slabs, z0)
+        S = slab_counts(frame, R, cell_m, slab_m, n, n_slabs, z0)
         X = (f_hit * np.conj(sfft.rfft2(S, axes=(1, 2), workers=-1))).sum(axis=0) / max(float(S.sum()), 1.0)
         if len(free) and free_weight > 0:
-            F = _slabs(free @ R.T, cell_m, slab_m, n, n_slabs, z0)
+            F = slab_counts(free, R, cell_m, slab_m, n, n_slabs, z0)
             X -= free_weight * (f_free * np.conj(sfft.rfft2(F, axes=(1, 2), workers=-1))).sum(axis=0) / max(
                 float(F.sum()), 1.0)
         C = sfft.irfft2(X, s=(n, n), workers=-1)  # C[d] = Σ_x map(x + d) · frame(x), d wraps
