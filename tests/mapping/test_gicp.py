@@ -72,3 +72,26 @@ def test_a_match_rejected_for_its_correction_writes_to_json(pair):
     m = match_gicp(target, source, np.eye(4), GicpOptions(downsample_m=0.1, max_correction_m=0.1))
     assert not m.accepted and m.reason == "correction too large"
     assert json.loads(json.dumps(m.summary()))["accepted"] is False
+
+
+def test_normals_given_once_give_open3d_own_result(pair):
+    """`match_gicp` gives a cloud without normals the ones Open3D's GICP estimates on every call
+    (`with_gicp_normals`): the match equals Open3D's schedule run on clouds without them."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    target, source, _ = pair
+    bare_t, bare_s = (o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(c.points))) for c in (target, source))
+    opts = GicpOptions(downsample_m=0.1)
+    T = np.eye(4)
+    for d in opts.max_distance_m:
+        T = np.asarray(reg.registration_generalized_icp(
+            bare_s, bare_t, d, T, reg.TransformationEstimationForGeneralizedICP(),
+            reg.ICPConvergenceCriteria(max_iteration=opts.max_iterations)).transformation)
+    assert not bare_t.has_normals()  # Open3D works on copies
+    fresh_t, fresh_s = (o3d.geometry.PointCloud(c) for c in (bare_t, bare_s))
+    m = match_gicp(fresh_t, fresh_s, np.eye(4), opts)
+    assert fresh_t.has_normals() and fresh_s.has_normals()
+    np.testing.assert_allclose(m.transformation, T, atol=1e-12)
+    again = match_gicp(fresh_t, fresh_s, np.eye(4), opts)  # the normals are not estimated again
+    np.testing.assert_array_equal(again.transformation, m.transformation)

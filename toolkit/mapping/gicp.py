@@ -41,6 +41,25 @@ class GicpOptions:
 ESTIMATORS = ("generalized", "point_to_plane")
 
 
+#: the neighbours of the normals (the plane of each point's covariance) that Open3D's GICP
+#: estimates itself for a cloud without normals
+GICP_NORMAL_NEIGHBOURS = 20
+
+
+def with_gicp_normals(cloud):
+    """`cloud`, given the normals Open3D's GICP would estimate for it (in place, once).
+
+    Without normals, `registration_generalized_icp` estimates them for both clouds on every call:
+    three times per pair with the coarse-to-fine schedule, and again in each pair a cloud takes
+    part in (a third of an IMM pair's time). With them it builds the same covariances from them,
+    so a cached cloud is given them once and every match gives the same result."""
+    import open3d as o3d
+
+    if not cloud.has_normals():
+        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(GICP_NORMAL_NEIGHBOURS))
+    return cloud
+
+
 def match_gicp(target, source, initial: np.ndarray, options: GicpOptions = GicpOptions(),
                i: int = -1, j: int = -1, kind: str = "consecutive") -> NdtMatch:
     """Register Open3D cloud `source` (node j) onto `target` (node i) from `initial` (i←j)."""
@@ -53,6 +72,7 @@ def match_gicp(target, source, initial: np.ndarray, options: GicpOptions = GicpO
         estimation = reg.TransformationEstimationPointToPlane()
         run = reg.registration_icp
     else:
+        source, target = with_gicp_normals(source), with_gicp_normals(target)
         estimation = reg.TransformationEstimationForGeneralizedICP()
         run = reg.registration_generalized_icp
     T = np.asarray(initial, dtype=np.float64)
