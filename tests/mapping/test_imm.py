@@ -86,6 +86,11 @@ def overlap_with_before(frames, poses, inlier_m: float = 0.5, max_range_m: float
 
 
 @pytest.fixture(scope="module")
+def clouds(imm):
+    return imm_clouds(imm[0])
+
+
+@pytest.fixture(scope="module")
 def mapped(imm):
     from toolkit.mapping.scan_map import map_scans
 
@@ -94,23 +99,23 @@ def mapped(imm):
 
 
 @pytest.mark.slow
-def test_rough_poses_as_priors_make_a_consistent_map(imm, mapped):
+def test_rough_poses_as_priors_make_a_consistent_map(imm, clouds, mapped):
+    """The rough poses' own figures (0.39 m / 2.2° median correction) are the benchmark's
+    (`bench_mapping_recovery.py`); here their planar thickness shows them rough: 4 s, where 65 more
+    pairwise ICPs took 70 s."""
     from toolkit.mapping.scan_map import pairwise_corrections, planar_thickness
 
     frames, priors = imm
     res = mapped
     assert res.odometry.failed == [] and len(res.nodes) == 66
-    clouds = imm_clouds(frames)
     pairs = [(i, i + 1) for i in range(len(frames) - 1)]
-    before = pairwise_corrections(clouds, priors, pairs)
-    assert np.median(before[:, 0]) > 0.3 and np.median(before[:, 1]) > 1.5  # README: 0.39 m / 2.2°
     after = pairwise_corrections(clouds, res.trajectory.poses, pairs)
     # issue 16: <= 2 cm / 0.1°; measured 1.42 cm / 0.063° (2026-12-17)
     assert np.median(after[:, 0]) <= 0.02 and np.median(after[:, 1]) <= 0.1
     # planar surfaces: from several times one scan's noise to about it
     thin0 = planar_thickness(world(frames, priors))
     thin = planar_thickness(world(frames, res.trajectory.poses))
-    assert thin.cells > 1000 and thin0.ratio > 3.0  # rough poses: 4.2x one scan's noise (2 m cells)
+    assert thin.cells > 1000 and thin0.ratio > 3.0  # rough poses: 4.42x one scan's noise (2 m cells)
     assert thin.ratio <= 1.3  # measured 1.28x (2026-12-17)
 
 
@@ -144,7 +149,7 @@ def test_without_poses_the_odometry_goes_through_in_pieces(imm, free, mapped):
 
 
 @pytest.mark.slow
-def test_without_poses_the_pieces_are_consistent_maps(imm, free, mapped):
+def test_without_poses_the_pieces_are_consistent_maps(imm, clouds, free, mapped):
     """Within its pieces the pose-free map is as self-consistent as the map made with the priors
     (median 1.3 cm / 0.066° over 64 pairs, worst 9.8 cm, 2026-12-18), and its steps agree with that
     map's but for a few along-street slides of 3–4 m (the prior map's at 52–53; at 64 the two maps
@@ -156,7 +161,7 @@ def test_without_poses_the_pieces_are_consistent_maps(imm, free, mapped):
     frames, _ = imm
     pairs = free.odometry.piece_pairs()
     assert len(pairs) >= 55
-    c = pairwise_corrections(imm_clouds(frames), free.trajectory.poses, pairs)
+    c = pairwise_corrections(clouds, free.trajectory.poses, pairs)
     assert np.median(c[:, 0]) <= 0.02 and np.median(c[:, 1]) <= 0.1
     d = np.linalg.inv(relative_poses(mapped.trajectory.poses, pairs)) @ relative_poses(free.trajectory.poses, pairs)
     step = np.linalg.norm(d[:, :3, 3], axis=1)
