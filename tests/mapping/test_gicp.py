@@ -92,6 +92,8 @@ def test_normals_given_once_give_open3d_own_result(pair):
     fresh_t, fresh_s = (o3d.geometry.PointCloud(c) for c in (bare_t, bare_s))
     m = match_gicp(fresh_t, fresh_s, np.eye(4), opts)
     assert fresh_t.has_normals() and fresh_s.has_normals()
-    np.testing.assert_allclose(m.transformation, T, atol=1e-12)
-    again = match_gicp(fresh_t, fresh_s, np.eye(4), opts)  # the normals are not estimated again
-    np.testing.assert_array_equal(again.transformation, m.transformation)
+    np.testing.assert_allclose(m.transformation, T, atol=1e-9)  # Open3D's threaded sums: not bit-equal
+    normals = np.asarray(fresh_t.normals).copy()
+    again = match_gicp(fresh_t, fresh_s, np.eye(4), opts)
+    np.testing.assert_array_equal(np.asarray(fresh_t.normals), normals)  # not estimated again
+    np.testing.assert_allclose(again.transformation, m.transformation, atol=1e-9)
