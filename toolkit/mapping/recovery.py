@@ -614,7 +614,11 @@ class CheckedOdometry:
 
 def _best_first(results: list[tuple[float, float, np.ndarray]], agrees: Callable[[np.ndarray], bool]
                 ) -> list[tuple[float, float, np.ndarray]]:
-    """(score, fitness, pose) `results` whose pose `agrees`, highest score first."""
+    """(score, fitness, pose) `results` whose pose `agrees`, highest score first.
+
+    No `fitness_share_of_best` floor here: this ranking picks which coarse candidates the fine
+    ICP refines, and a coarse fitness (`coarse_points`, `coarse_to_fine_m`) is too rough to drop a basin on;
+    the floor applies where a result is accepted (`_consistent`), on the refined fitnesses."""
     return sorted((r for r in results if agrees(r[2])), key=lambda r: -r[0])
 
 
