@@ -17,12 +17,10 @@ from toolkit.mapping.recovery import CheckedOdometry, OdometryResult, RecoveryOp
 
 @pytest.fixture(scope="module")
 def fast_turns(npp_scene):
-    """The fast-turn loop at half the benchmark's rays (`bench_mapping_recovery.py`: 30 000, APE
-    0.8 cm): 15 000 gave 0.92 / 1.01 cm for seeds 0 / 1 (KISS-ICP alone 20.6 / 20.1 m) in 69 s
-    instead of 121 s (2026-12-18)."""
+    """The benchmark's fast-turn loop (`bench_mapping_recovery.py`, 30 000 rays per scan)."""
     from toolkit.sim.mapping_dataset import fast_turn_sequence
 
-    return fast_turn_sequence(seed=0, n_rays=15_000, scene=npp_scene)
+    return fast_turn_sequence(seed=0, n_rays=30_000, scene=npp_scene)
 
 
 def plain_kiss_icp(seq) -> Trajectory:
